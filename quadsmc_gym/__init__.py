@@ -1,0 +1,36 @@
+"""quadsmc-gym: the disturbed 6-DoF quadrotor of Alattas et al. (Sensors 2022) as a
+Gymnasium benchmark.
+
+Importing the package registers ``QuadSMC-v0``::
+
+    import gymnasium as gym
+    import quadsmc_gym  # noqa: F401
+    env = gym.make("QuadSMC-v0", scenario="paper-abrupt")
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from . import disturbances, references
+from ._layout import AXES, INPUT_NAMES, POS, STATE_NAMES, VEL
+from .env import QuadSMCEnv
+from .params import PAPER, PRESETS, REFERENCE, QuadParams, get_preset
+from .scenarios import Scenario, get_scenario, register_scenario, scenario_names
+from .simulator import ActionBounds, Limits, RewardConfig, Simulator
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AXES", "INPUT_NAMES", "POS", "STATE_NAMES", "VEL", "QuadSMCEnv", "PAPER", "PRESETS",
+    "REFERENCE", "QuadParams", "get_preset", "Scenario", "get_scenario", "register_scenario",
+    "scenario_names", "ActionBounds", "Limits", "RewardConfig", "Simulator", "disturbances",
+    "references", "__version__",
+]
+
+if "QuadSMC-v0" not in registry:
+    register(
+        id="QuadSMC-v0",
+        entry_point="quadsmc_gym.env:QuadSMCEnv",
+        vector_entry_point="quadsmc_gym.vector:QuadSMCVectorEnv",
+    )

@@ -1,0 +1,451 @@
+"""The compiled hot loop: dynamics eq. (1)/(6), references, disturbances, RK4 with
+zero-order hold, observation, reward and termination -- written once, batch-first.
+
+Every function here is a numba ``njit`` function with ``cache=True``; all of them can also be
+called from Python (the reference and disturbance classes do, so there is one
+implementation of every formula).  A single env is a batch of one; the vector env passes
+``N`` rows.  Layouts of the flat vectors are in :mod:`quadsmc_gym._layout`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ._layout import (
+    C_CTRL_DT,
+    C_DIST,
+    C_LIM_INT,
+    C_LIM_POS,
+    C_LIM_RATE,
+    C_LIM_TILT,
+    C_LIM_VEL,
+    C_NSUB,
+    C_OBS_HIGH,
+    C_OMEGA_BAR,
+    C_PARAMS,
+    C_REF,
+    C_SATURATE,
+    C_SIM_DT,
+    C_UHALF,
+    C_UHI,
+    C_ULO,
+    C_UTRIM,
+    C_WERR,
+    C_WU,
+    D_BASE,
+    D_BURST,
+    D_T_OFF,
+    D_T_ON,
+    N_OBS,
+    N_OUT,
+    N_STATE,
+    O_DDREF,
+    O_DIST,
+    O_DREF,
+    O_ERR,
+    O_NSAT,
+    O_OBS,
+    O_REF,
+    O_REWARD,
+    O_STATUS,
+    O_U,
+    P_ARM,
+    P_CD,
+    P_G,
+    P_INERTIA,
+    P_JR,
+    P_KFA,
+    P_KFD,
+    P_MASS,
+)
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+# reference kinds (see references.py for the maths of each)
+REF_PAPER, REF_HOVER, REF_STEP, REF_CIRCLE, REF_FIGURE8 = 0, 1, 2, 3, 4
+
+
+# =============================================================================================
+# Dynamics, eq. (1) (equivalently eq. (6) with the rho/q coefficients of eq. (3))
+# =============================================================================================
+@njit(**_JIT)
+def derivative(z, u, delta, omega_bar, p, out):
+    """Right-hand side of eq. (6): ``out = f(z, u, Delta)``, state in the paper's order.
+
+    ``x'' = (-K_fd,x x' + u_z u_x)/M + Delta_x`` (eq. (1); eq. (4)/(6) misprint ``u_x/M u_x``).
+    """
+    m = p[P_MASS]
+    ixx = p[P_INERTIA]
+    iyy = p[P_INERTIA + 1]
+    izz = p[P_INERTIA + 2]
+    jr = p[P_JR]
+    dphi = z[7]
+    dth = z[9]
+    dpsi = z[11]
+    out[0] = z[1]
+    out[1] = (-p[P_KFD] * z[1] + u[2] * u[0]) / m + delta[0]
+    out[2] = z[3]
+    out[3] = (-p[P_KFD + 1] * z[3] + u[2] * u[1]) / m + delta[1]
+    out[4] = z[5]
+    out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
+    out[6] = dphi
+    out[7] = (
+        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * dphi - jr * omega_bar * dth + p[P_ARM] * u[3]
+    ) / ixx + delta[3]
+    out[8] = dth
+    out[9] = (
+        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * dth + jr * omega_bar * dphi + p[P_ARM] * u[4]
+    ) / iyy + delta[4]
+    out[10] = dpsi
+    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * dpsi + p[P_CD] * u[5]) / izz + delta[5]
+
+
+@njit(**_JIT)
+def derivative_batch(z, u, delta, omega_bar, p):
+    """Batch-first ``(N, 12)`` version of :func:`derivative` (for tests and analysis)."""
+    n = z.shape[0]
+    out = np.empty((n, N_STATE))
+    for i in range(n):
+        derivative(z[i], u[i], delta[i], omega_bar[i], p, out[i])
+    return out
+
+
+# =============================================================================================
+# Disturbances: Delta_i(t) = b_i + a_i sin(w_i t + phi_i), a different harmonic on [t_on, t_off)
+# =============================================================================================
+@njit(**_JIT)
+def disturbance(t, d, out):
+    """Matched disturbance ``Delta(t)`` (6 axes) from the 50-vector ``d``."""
+    k = D_BURST if (t >= d[D_T_ON] and t < d[D_T_OFF]) else D_BASE
+    for i in range(6):
+        out[i] = d[k + i] + d[k + 6 + i] * math.sin(d[k + 12 + i] * t + d[k + 18 + i])
+
+
+@njit(**_JIT)
+def disturbance_series(t, d):
+    """``Delta`` at each time of ``t`` (1-D array) -> ``(len(t), 6)``."""
+    out = np.empty((t.shape[0], 6))
+    for j in range(t.shape[0]):
+        disturbance(t[j], d, out[j])
+    return out
+
+
+# =============================================================================================
+# References with analytic first and second derivatives
+# =============================================================================================
+@njit(**_JIT)
+def reference(t, r, q, dq, ddq):
+    """Desired ``q_d``, ``q_d'``, ``q_d''`` (6 axes each) at time ``t`` from the 16-vector r."""
+    kind = int(r[0])
+    for i in range(6):
+        q[i] = 0.0
+        dq[i] = 0.0
+        ddq[i] = 0.0
+    if kind == REF_PAPER:
+        # const position; phi_d = A (sin(w t + c) + cos(w t + c)), theta_d = B sin(w t + c)
+        q[0], q[1], q[2] = r[1], r[2], r[3]
+        a_phi, a_th, c, w = r[4], r[5], r[6], r[8]
+        sn = math.sin(w * t + c)
+        cs = math.cos(w * t + c)
+        q[3] = a_phi * (sn + cs)
+        dq[3] = a_phi * w * (cs - sn)
+        ddq[3] = -a_phi * w * w * (sn + cs)
+        q[4] = a_th * sn
+        dq[4] = a_th * w * cs
+        ddq[4] = -a_th * w * w * sn
+        q[5] = r[7]
+    elif kind == REF_HOVER:
+        q[0], q[1], q[2], q[5] = r[1], r[2], r[3], r[4]
+    elif kind == REF_STEP:
+        # quintic smooth step from p0 = r[1:4] to p1 = r[4:7], starting r[7], lasting r[8]
+        tau = (t - r[7]) / r[8]
+        if tau <= 0.0:
+            s, ds, dds = 0.0, 0.0, 0.0
+        elif tau >= 1.0:
+            s, ds, dds = 1.0, 0.0, 0.0
+        else:
+            s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+            ds = 30.0 * tau * tau * (1.0 - tau) ** 2 / r[8]
+            dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (r[8] * r[8])
+        for i in range(3):
+            delta = r[4 + i] - r[1 + i]
+            q[i] = r[1 + i] + delta * s
+            dq[i] = delta * ds
+            ddq[i] = delta * dds
+        q[5] = r[9]
+    elif kind == REF_CIRCLE:
+        # centre r[1:4], radius r[4], rate r[5] rad/s, climb r[6] m/s (helix), yaw r[7]
+        rad, w = r[4], r[5]
+        sn = math.sin(w * t)
+        cs = math.cos(w * t)
+        q[0] = r[1] + rad * cs
+        q[1] = r[2] + rad * sn
+        q[2] = r[3] + r[6] * t
+        dq[0] = -rad * w * sn
+        dq[1] = rad * w * cs
+        dq[2] = r[6]
+        ddq[0] = -rad * w * w * cs
+        ddq[1] = -rad * w * w * sn
+        q[5] = r[7]
+    elif kind == REF_FIGURE8:
+        # centre r[1:4], half-width r[4], rate r[5]: x = a sin(w t), y = a/2 sin(2 w t)
+        a, w = r[4], r[5]
+        q[0] = r[1] + a * math.sin(w * t)
+        q[1] = r[2] + 0.5 * a * math.sin(2.0 * w * t)
+        q[2] = r[3]
+        dq[0] = a * w * math.cos(w * t)
+        dq[1] = a * w * math.cos(2.0 * w * t)
+        ddq[0] = -a * w * w * math.sin(w * t)
+        ddq[1] = -2.0 * a * w * w * math.sin(2.0 * w * t)
+        q[5] = r[6]
+    else:
+        for i in range(6):
+            q[i] = math.nan
+
+
+@njit(**_JIT)
+def reference_series(t, r):
+    """``(q_d, q_d', q_d'')`` at each time of ``t`` -> three ``(len(t), 6)`` arrays."""
+    n = t.shape[0]
+    q = np.empty((n, 6))
+    dq = np.empty((n, 6))
+    ddq = np.empty((n, 6))
+    for j in range(n):
+        reference(t[j], r, q[j], dq[j], ddq[j])
+    return q, dq, ddq
+
+
+# =============================================================================================
+# RK4 over one control interval with zero-order hold of the input
+# =============================================================================================
+@njit(**_JIT)
+def rk4_hold(z, u, t0, cfg, n_sub, dt, work):
+    """Advance ``z`` in place by ``n_sub`` RK4 steps of ``dt`` with ``u`` held constant.
+
+    ``work`` is a ``(6, 12)`` scratch array (k1..k4, stage state, disturbance).
+    """
+    p = cfg[C_PARAMS:]
+    d = cfg[C_DIST:]
+    ob = cfg[C_OMEGA_BAR]
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    zs = work[4]
+    dl = work[5]
+    half = 0.5 * dt
+    for j in range(n_sub):
+        t = t0 + j * dt
+        disturbance(t, d, dl)
+        derivative(z, u, dl, ob, p, k1)
+        for i in range(N_STATE):
+            zs[i] = z[i] + half * k1[i]
+        disturbance(t + half, d, dl)
+        derivative(zs, u, dl, ob, p, k2)
+        for i in range(N_STATE):
+            zs[i] = z[i] + half * k2[i]
+        derivative(zs, u, dl, ob, p, k3)
+        for i in range(N_STATE):
+            zs[i] = z[i] + dt * k3[i]
+        disturbance(t + dt, d, dl)
+        derivative(zs, u, dl, ob, p, k4)
+        for i in range(N_STATE):
+            z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(**_JIT)
+def integrate(z0, u, t0, cfg, n_sub, dt):
+    """Pure function: ``(N, 12)`` states after ``n_sub`` RK4 steps with ``u`` ``(N, 6)`` held.
+
+    ``cfg`` is ``(N, n_cfg)``.  Used by the simulator's physical-input path and by tests.
+    """
+    n = z0.shape[0]
+    z = z0.copy()
+    work = np.empty((6, N_STATE))
+    for i in range(n):
+        rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work)
+    return z
+
+
+# =============================================================================================
+# Observation, reward, termination; the env step
+# =============================================================================================
+@njit(**_JIT)
+def observe_row(z, t, integ, cfg, out):
+    """Fill the observation, reference, error, disturbance and status fields of ``out``."""
+    q = out[O_REF : O_REF + 6]
+    dq = out[O_DREF : O_DREF + 6]
+    ddq = out[O_DDREF : O_DDREF + 6]
+    reference(t, cfg[C_REF:], q, dq, ddq)
+    disturbance(t, cfg[C_DIST:], out[O_DIST : O_DIST + 6])
+    obs = out[O_OBS : O_OBS + N_OBS]
+    finite = True
+    for i in range(N_STATE):
+        if not math.isfinite(z[i]):
+            finite = False
+    err_cost = 0.0
+    for i in range(6):
+        e = z[2 * i] - q[i]
+        de = z[2 * i + 1] - dq[i]
+        out[O_ERR + i] = e
+        obs[i] = e
+        obs[6 + i] = de
+        obs[12 + i] = integ[i]
+        obs[18 + i] = dq[i]
+        obs[24 + i] = ddq[i]
+        err_cost += cfg[C_WERR + i] * e * e
+    for i in range(3):
+        obs[30 + i] = z[6 + 2 * i]
+    for i in range(N_OBS):
+        hi = cfg[C_OBS_HIGH + i]
+        v = obs[i]
+        if v != v:
+            v = 0.0
+        obs[i] = min(max(v, -hi), hi)
+    status = 0
+    if not finite:
+        status = 1
+    else:
+        lim_pos = cfg[C_LIM_POS]
+        lim_vel = cfg[C_LIM_VEL]
+        lim_rate = cfg[C_LIM_RATE]
+        for i in range(3):
+            if abs(z[2 * i] - q[i]) > lim_pos:
+                status = 2
+        if status == 0:
+            for i in range(3):
+                if abs(z[2 * i + 1]) > lim_vel:
+                    status = 3
+        if status == 0 and (abs(z[6]) > cfg[C_LIM_TILT] or abs(z[8]) > cfg[C_LIM_TILT]):
+            status = 4
+        if status == 0:
+            for i in range(3):
+                if abs(z[7 + 2 * i]) > lim_rate:
+                    status = 5
+    out[O_STATUS] = status
+    return err_cost
+
+
+@njit(**_JIT)
+def map_input(a, cfg, normalized, u, a_used):
+    """Map an action to the physical input ``u`` and the normalised action ``a_used``.
+
+    ``normalized``: ``a`` in [-1, 1] (clipped), ``u = trim + half * a``; otherwise ``a`` is
+    already physical.  If the saturate flag is set ``u`` is clipped to ``[u_lo, u_hi]``.
+    Returns the number of inputs at a bound.
+    """
+    nsat = 0
+    saturate = cfg[C_SATURATE] != 0.0
+    for i in range(6):
+        half = cfg[C_UHALF + i]
+        trim = cfg[C_UTRIM + i]
+        if normalized:
+            ai = min(max(a[i], -1.0), 1.0)
+            ui = trim + half * ai
+        else:
+            ui = a[i]
+        if saturate:
+            lo = cfg[C_ULO + i]
+            hi = cfg[C_UHI + i]
+            if ui <= lo:
+                ui = lo
+                nsat += 1
+            elif ui >= hi:
+                ui = hi
+                nsat += 1
+        u[i] = ui
+        a_used[i] = (ui - trim) / half
+    return nsat
+
+
+@njit(**_JIT)
+def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
+    """One control step ``t_k -> t_{k+1}`` of one env: map, integrate, observe.
+
+    Times are ``k * control_dt`` (never accumulated), so the same step index gives the same
+    time bit for bit in every env.
+    """
+    n_sub = int(cfg[C_NSUB])
+    dt = cfg[C_SIM_DT]
+    ctrl_dt = cfg[C_CTRL_DT]
+    u = out[O_U : O_U + 6]
+    nsat = map_input(a, cfg, normalized, u, abuf)
+    t0 = step_index * ctrl_dt
+    rk4_hold(z, u, t0, cfg, n_sub, dt, work)
+    t1 = (step_index + 1) * ctrl_dt
+    # integral of the error at the new time (rectangle rule), clipped (anti wind-up)
+    lim = cfg[C_LIM_INT]
+    q = out[O_REF : O_REF + 6]
+    dq = out[O_DREF : O_DREF + 6]
+    ddq = out[O_DDREF : O_DDREF + 6]
+    reference(t1, cfg[C_REF:], q, dq, ddq)
+    for i in range(6):
+        v = integ[i] + (z[2 * i] - q[i]) * ctrl_dt
+        if v != v:
+            v = 0.0
+        integ[i] = min(max(v, -lim), lim)
+    err_cost = observe_row(z, t1, integ, cfg, out)
+    a_cost = 0.0
+    for i in range(6):
+        a_cost += abuf[i] * abuf[i]
+    out[O_REWARD] = -(err_cost + cfg[C_WU] * a_cost)
+    out[O_NSAT] = nsat
+
+
+@njit(**_JIT)
+def _all_finite(a):
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not math.isfinite(a[i, j]):
+                return False
+    return True
+
+
+@njit(**_JIT)
+def step_batch(z, k, integ, a, cfg, normalized):
+    """One control step of ``N`` envs, in place on ``z (N,12)``, ``k (N,)`` (int64 step
+    counters) and ``integ (N,6)``.
+
+    Returns the ``(N, N_OUT)`` output rows, or an empty ``(0, N_OUT)`` array (and changes
+    nothing) if any action is non-finite.
+    """
+    n = z.shape[0]
+    if not _all_finite(a):
+        return np.empty((0, N_OUT))
+    out = np.empty((n, N_OUT))
+    work = np.empty((6, N_STATE))
+    abuf = np.empty(6)
+    for i in range(n):
+        step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
+        k[i] += 1
+    return out
+
+
+@njit(parallel=True, **_JIT)
+def step_batch_parallel(z, k, integ, a, cfg, normalized):
+    """:func:`step_batch` with the rows spread over threads (for large ``N``)."""
+    n = z.shape[0]
+    if not _all_finite(a):
+        return np.empty((0, N_OUT))
+    out = np.empty((n, N_OUT))
+    for i in prange(n):
+        work = np.empty((6, N_STATE))
+        abuf = np.empty(6)
+        step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
+        k[i] += 1
+    return out
+
+
+@njit(**_JIT)
+def observe_batch(z, k, integ, cfg):
+    """Output rows (observation etc.) at the current time without stepping."""
+    n = z.shape[0]
+    out = np.zeros((n, N_OUT))
+    for i in range(n):
+        t = k[i] * cfg[i, C_CTRL_DT]
+        observe_row(z[i], t, integ[i], cfg[i], out[i])
+        out[i, O_NSAT] = 0.0
+    return out

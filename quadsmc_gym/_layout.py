@@ -1,0 +1,151 @@
+"""Named indices of the state, observation and the flat config the compiled kernel reads.
+
+Everything that crosses into numba is a float64 vector with a fixed layout; the layout is
+declared here once, by name, so no other module uses a magic index.
+
+State (paper eq. (5)), shape ``(..., 12)``::
+
+    z1 z2  z3 z4  z5 z6  z7  z8   z9  z10  z11 z12
+    x  x'  y  y'  z  z'  phi phi' th  th'  psi psi'
+
+The six axes ``(x, y, z, phi, theta, psi)`` are a length-6 vector everywhere:
+``state[..., POS]`` are the generalised coordinates, ``state[..., VEL]`` their rates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+N_STATE = 12
+N_AXES = 6
+N_INPUTS = 6
+AXES = ("x", "y", "z", "phi", "theta", "psi")
+STATE_NAMES = tuple(n for a in AXES for n in (a, f"d{a}"))
+INPUT_NAMES = ("u_x", "u_y", "u_z", "u_phi", "u_theta", "u_psi")
+
+POS = slice(0, 12, 2)
+"""Generalised coordinates ``(x, y, z, phi, theta, psi)`` = z1, z3, ..., z11."""
+VEL = slice(1, 12, 2)
+"""Their rates = z2, z4, ..., z12."""
+IX, IY, IZ, IPHI, ITHETA, IPSI = range(6)
+"""Axis indices into a length-6 axis vector."""
+
+
+def _offsets(fields: list[tuple[str, int]]) -> tuple[dict[str, slice], int]:
+    out, k = {}, 0
+    for name, size in fields:
+        out[name] = slice(k, k + size)
+        k += size
+    return out, k
+
+
+# ---- model parameters ---------------------------------------------------------------------
+P_MASS, P_G = 0, 1
+P_INERTIA = 2  # 3 values
+P_KFD = 5  # 3 values
+P_KFA = 8  # 3 values
+P_ARM, P_JR, P_CD = 11, 12, 13
+N_PARAMS = 14
+
+# ---- reference: kind + parameters (see references.py) ---------------------------------------
+N_REF = 16
+# ---- disturbance: base harmonic (4 x 6), burst harmonic (4 x 6), t_on, t_off ---------------
+N_DIST = 50
+D_BASE, D_BURST, D_T_ON, D_T_OFF = 0, 24, 48, 49
+
+# ---- observation ----------------------------------------------------------------------------
+OBS_FIELDS = [
+    ("error", 6),  # E = q - q_d, eq. (7)
+    ("error_rate", 6),  # E'
+    ("error_integral", 6),  # int E dt (clipped)
+    ("ref_velocity", 6),  # q_d'
+    ("ref_acceleration", 6),  # q_d''
+    ("attitude", 3),  # phi, theta, psi
+]
+OBS, N_OBS = _offsets(OBS_FIELDS)
+
+# ---- flat per-env config --------------------------------------------------------------------
+CFG_FIELDS = [
+    ("params", N_PARAMS),
+    ("ref", N_REF),
+    ("dist", N_DIST),
+    ("u_lo", 6),  # physical input bounds
+    ("u_hi", 6),
+    ("u_trim", 6),  # affine action map u = trim + half * a
+    ("u_half", 6),
+    ("sim", 4),  # sim_dt, n_sub, control_dt, saturate flag
+    ("w_err", 6),  # reward weights on E^2
+    ("w_u", 1),  # reward weight on |a|^2
+    ("limits", 5),  # pos error, speed, tilt, angular rate, integral
+    ("omega_bar", 1),  # rotor speed sum of eq. (1) (0 in virtual mode)
+    ("obs_high", N_OBS),
+]
+CFG, N_CFG = _offsets(CFG_FIELDS)
+C_PARAMS = CFG["params"].start
+C_REF = CFG["ref"].start
+C_DIST = CFG["dist"].start
+C_ULO = CFG["u_lo"].start
+C_UHI = CFG["u_hi"].start
+C_UTRIM = CFG["u_trim"].start
+C_UHALF = CFG["u_half"].start
+C_SIM_DT = CFG["sim"].start
+C_NSUB = C_SIM_DT + 1
+C_CTRL_DT = C_SIM_DT + 2
+C_SATURATE = C_SIM_DT + 3
+C_WERR = CFG["w_err"].start
+C_WU = CFG["w_u"].start
+C_LIM_POS = CFG["limits"].start
+C_LIM_VEL = C_LIM_POS + 1
+C_LIM_TILT = C_LIM_POS + 2
+C_LIM_RATE = C_LIM_POS + 3
+C_LIM_INT = C_LIM_POS + 4
+C_OMEGA_BAR = CFG["omega_bar"].start
+C_OBS_HIGH = CFG["obs_high"].start
+
+# ---- per-env output row of one step ---------------------------------------------------------
+OUT_FIELDS = [
+    ("obs", N_OBS),
+    ("reward", 1),
+    ("status", 1),  # termination code, see TERMINATION_REASONS
+    ("u", 6),  # applied physical input (after the map and the bounds)
+    ("ref", 6),  # q_d at the new time
+    ("ref_velocity", 6),
+    ("ref_acceleration", 6),
+    ("error", 6),  # unclipped E at the new time
+    ("disturbance", 6),  # Delta at the new time
+    ("n_saturated", 1),  # number of inputs at a bound
+]
+OUT, N_OUT = _offsets(OUT_FIELDS)
+O_OBS = OUT["obs"].start
+O_REWARD = OUT["reward"].start
+O_STATUS = OUT["status"].start
+O_U = OUT["u"].start
+O_REF = OUT["ref"].start
+O_DREF = OUT["ref_velocity"].start
+O_DDREF = OUT["ref_acceleration"].start
+O_ERR = OUT["error"].start
+O_DIST = OUT["disturbance"].start
+O_NSAT = OUT["n_saturated"].start
+
+TERMINATION_REASONS = {
+    0: None,
+    1: "non-finite state",
+    2: "position error limit exceeded",
+    3: "speed limit exceeded",
+    4: "tilt limit exceeded",
+    5: "angular rate limit exceeded",
+}
+
+
+def pack_params(params) -> np.ndarray:
+    """Pack a :class:`~quadsmc_gym.params.QuadParams` into the kernel's float64 vector."""
+    p = np.zeros(N_PARAMS)
+    p[P_MASS] = params.mass
+    p[P_G] = params.gravity
+    p[P_INERTIA : P_INERTIA + 3] = params.inertia
+    p[P_KFD : P_KFD + 3] = params.k_fd
+    p[P_KFA : P_KFA + 3] = params.k_fa
+    p[P_ARM] = params.arm_length
+    p[P_JR] = params.rotor_inertia
+    p[P_CD] = params.yaw_coefficient
+    return p

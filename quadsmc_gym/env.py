@@ -1,0 +1,216 @@
+"""``QuadSMC-v0``: the disturbed 6-DoF quadrotor of Alattas et al. (2022) as a Gymnasium env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ._layout import (
+    N_OBS,
+    O_DIST,
+    O_ERR,
+    O_NSAT,
+    O_OBS,
+    O_REF,
+    O_DREF,
+    O_DDREF,
+    O_REWARD,
+    O_STATUS,
+    O_U,
+    TERMINATION_REASONS,
+)
+from .params import QuadParams, get_preset
+from .scenarios import Scenario, get_scenario
+from .simulator import ActionBounds, Limits, RewardConfig, Simulator
+
+__all__ = ["QuadSMCEnv", "ACTION_MODES"]
+
+ACTION_MODES = ("virtual",)
+
+
+def build_scenario(scenario: str | Scenario, params: str | QuadParams | None,
+                   sim_dt: float | None, control_dt: float | None,
+                   duration: float | None) -> Scenario:
+    """The scenario with the env's overrides applied (each validated by ``Scenario``)."""
+    over: dict[str, Any] = {}
+    if params is not None:
+        over["params"] = get_preset(params)
+    if duration is not None:
+        over["duration"] = duration
+    over["sim_dt"] = 1e-3 if sim_dt is None else sim_dt
+    over["control_dt"] = 1e-2 if control_dt is None else control_dt
+    return get_scenario(scenario, **over)
+
+
+class QuadSMCEnv(gym.Env):
+    r"""Tracking control of the disturbed 6-DoF quadrotor of Alattas et al., Sensors 2022.
+
+    ## Description
+    The plant is eq. (1)/(6) of the paper: position ``(x, y, z)`` and attitude
+    ``(phi, theta, psi)`` driven by six "virtual" inputs ``(u_x, u_y, u_z, u_phi, u_theta,
+    u_psi)`` (Remark 1), with a matched disturbance ``Delta_i(t)`` on each acceleration.  The
+    task is to track the scenario's reference (by default the paper's Section 5 reference
+    under the abrupt disturbance of Section 5.2).  Integration is fixed-step RK4 at
+    ``sim_dt`` with the input held over each ``control_dt`` (zero-order hold).
+
+    ## Action Space
+    ``Box(-1, 1, (6,), float32)``, mapped affinely onto the physical bounds of
+    :class:`~quadsmc_gym.simulator.ActionBounds`: ``u = (lo + hi)/2 + a (hi - lo)/2``, so
+    ``a = 0`` is hover.  Out-of-range actions are clipped; NaN/inf raise ``ValueError`` and
+    leave the state unchanged.
+
+    | index | input   | default range (``paper`` preset)                              |
+    |-------|---------|---------------------------------------------------------------|
+    | 0, 1  | u_x,u_y | [-1, 1] (thrust direction components)                         |
+    | 2     | u_z     | [0, 2 M g] N                                                  |
+    | 3, 4  | u_phi,u_theta | +-50 I/D (angular acceleration authority 50 rad/s^2)    |
+    | 5     | u_psi   | +-50 I_zz/C_D                                                 |
+
+    ## Observation Space
+    ``Box(-high, high, (33,), float32)``, each entry clipped to its bound
+    (:meth:`Limits.observation_high`); all six-vectors in axis order (x, y, z, phi, theta, psi).
+
+    | slice   | quantity                          | bound                            |
+    |---------|-----------------------------------|----------------------------------|
+    | 0:6     | tracking error E = q - q_d (eq. 7)| position_error m / 4 pi rad      |
+    | 6:12    | error rate E'                     | 2 speed / 2 angular_rate         |
+    | 12:18   | integral of E (clipped)           | error_integral                   |
+    | 18:24   | reference rate q_d'               | 1e3                              |
+    | 24:30   | reference acceleration q_d''      | 1e3                              |
+    | 30:33   | attitude (phi, theta, psi)        | tilt, tilt, 4 pi                 |
+
+    The disturbance is not observed (a controller never sees it).
+
+    ## Rewards
+    ``r = -sum_i w_i E_i^2 - c |a|^2`` at the end of each control step
+    (:class:`~quadsmc_gym.simulator.RewardConfig`; default ``w = 1``, ``c = 0.01``).
+
+    ## Starting State
+    The scenario's ``z(0)`` (``paper-abrupt``: ``[0.5, 0.1] x 6``), plus Gaussian noise of the
+    scenario's ``initial_noise`` drawn from ``self.np_random`` (0 for the paper scenarios).
+    Random disturbance families are drawn at reset from ``self.np_random`` as well.
+
+    ## Episode End
+    * ``terminated``: the state is non-finite or leaves :class:`Limits` (position error,
+      speed, tilt, angular rate); ``info["termination_reason"]`` says which.
+    * ``truncated``: the scenario's duration is reached (20 s: 2000 steps at 100 Hz).  The env
+      truncates itself so that it is right for every ``control_dt``.
+
+    ## Arguments
+    ``gym.make("QuadSMC-v0", scenario="paper-abrupt", params=None, sim_dt=1e-3,
+    control_dt=1e-2, duration=None, bounds=ActionBounds(), reward=RewardConfig(),
+    limits=Limits(), action_mode="virtual", render_mode=None)``.
+    ``scenario`` is a registered name (:func:`~quadsmc_gym.scenarios.scenario_names`) or a
+    :class:`~quadsmc_gym.scenarios.Scenario`; ``params`` a preset name or
+    :class:`~quadsmc_gym.params.QuadParams` replacing the plant.
+
+    ``info`` (every step): ``time``, ``state`` (true, 12), ``reference``,
+    ``reference_velocity``, ``reference_acceleration``, ``input`` (applied physical u),
+    ``error``, ``disturbance`` (at ``time``), ``saturation_fraction``,
+    ``termination_reason``.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(self, scenario: str | Scenario = "paper-abrupt", *,
+                 params: str | QuadParams | None = None, sim_dt: float | None = None,
+                 control_dt: float | None = None, duration: float | None = None,
+                 bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
+                 limits: Limits | None = None, action_mode: str = "virtual",
+                 render_mode: str | None = None) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+        self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits)
+        high = self.sim.limits.observation_high().astype(np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        self._max_steps = self.scenario.max_steps
+        self._history: list[np.ndarray] = []
+        self._last = None
+
+    # ---- Gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        self.sim.reset_env(0, self.np_random, state=options.get("state"),
+                           disturbance=options.get("disturbance"))
+        out = self.sim.observe()[0]
+        self._last = out
+        if self.render_mode is not None:
+            self._history = [self._record(out)]
+        return out[O_OBS : O_OBS + N_OBS].astype(np.float32), self._info(out)
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (6,):
+            raise ValueError(f"action must have shape (6,), got {a.shape}")
+        out = self.sim.step(a.reshape(1, 6))[0]
+        self._last = out
+        status = int(out[O_STATUS])
+        terminated = status != 0
+        truncated = (not terminated) and int(self.sim.k[0]) >= self._max_steps
+        if self.render_mode is not None:
+            self._history.append(self._record(out))
+        return (out[O_OBS : O_OBS + N_OBS].astype(np.float32), float(out[O_REWARD]),
+                terminated, truncated, self._info(out))
+
+    def _info(self, out: np.ndarray) -> dict[str, Any]:
+        status = int(out[O_STATUS])
+        return {
+            "time": float(self.sim.k[0] * self.scenario.control_dt),
+            "state": self.sim.z[0].copy(),
+            "reference": out[O_REF : O_REF + 6],
+            "reference_velocity": out[O_DREF : O_DREF + 6],
+            "reference_acceleration": out[O_DDREF : O_DDREF + 6],
+            "input": out[O_U : O_U + 6],
+            "error": out[O_ERR : O_ERR + 6],
+            "disturbance": out[O_DIST : O_DIST + 6],
+            "saturation_fraction": out[O_NSAT] / 6.0,
+            "termination_reason": TERMINATION_REASONS[status],
+        }
+
+    # ---- helpers for controllers and wrappers ---------------------------------------------------
+    @property
+    def time(self) -> float:
+        return float(self.sim.k[0] * self.scenario.control_dt)
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the true state (12, paper order)."""
+        return self.sim.z[0].copy()
+
+    def physical_to_action(self, u: np.ndarray) -> np.ndarray:
+        """Inverse of the action map (unclipped): ``a = (u - trim) / half``."""
+        return (np.asarray(u, dtype=float) - self.sim.u_trim) / self.sim.u_half
+
+    def action_to_physical(self, a: np.ndarray) -> np.ndarray:
+        return self.sim.u_trim + self.sim.u_half * np.clip(np.asarray(a, dtype=float), -1, 1)
+
+    # ---- rendering ------------------------------------------------------------------------------
+    def _record(self, out: np.ndarray) -> np.ndarray:
+        return np.concatenate([[self.time], self.sim.z[0, 0:6:2], out[O_REF : O_REF + 3],
+                               out[O_ERR : O_ERR + 6]])
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from .render import render_rgb
+
+        return render_rgb(np.asarray(self._history), title=self.scenario.name)
+
+    def close(self) -> None:
+        self._history = []

@@ -1,0 +1,187 @@
+"""Physical parameters of the quadrotor model (paper Table 1-2, eq. (3)).
+
+Parameters are data: a frozen dataclass with a unit and a source per value, validated on
+construction.  Model mismatch is made with :func:`dataclasses.replace`::
+
+    plant = dataclasses.replace(PAPER, mass=0.55)
+
+Two presets exist (see ``docs/derivation.md`` section 1 and DESIGN.md section 4):
+
+``paper``
+    Table 2 of Alattas et al. (2022) exactly as printed.  No lift factor ``K_p`` is given
+    there, so rotor-level quantities are undefined for this preset.
+``reference``
+    The physically consistent vehicle of the paper's references [34]-[36]
+    (Mokhtari/Benallegue line).  Table 2's ``3.8278e-5`` and ``3.2320e-2`` are most likely
+    slips for this preset's ``3.8278e-3`` and ``3.2320e-7``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["QuadParams", "PAPER", "REFERENCE", "PRESETS", "get_preset"]
+
+
+def _check_positive(name: str, value: float, *, allow_zero: bool = False) -> None:
+    ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
+    if not ok:
+        rng = "[0, inf)" if allow_zero else "(0, inf)"
+        raise ValueError(f"QuadParams.{name} must be finite and in {rng}, got {value!r}")
+
+
+def _vec3(name: str, value) -> tuple[float, float, float]:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (3,))
+    return tuple(float(v) for v in arr)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class QuadParams:
+    """Parameters of the disturbed 6-DoF quadrotor, eq. (1)-(3).
+
+    Attributes
+    ----------
+    mass : float
+        ``M`` [kg], vehicle mass.
+    gravity : float
+        ``g`` [m/s^2].
+    inertia : tuple of 3 floats
+        ``(I_xx, I_yy, I_zz)`` [kg m^2] (Table 1 writes N m/rad/s^2).
+    k_fd : tuple of 3 floats
+        ``(K_fd_xx, K_fd_yy, K_fd_zz)`` [N s/m], translational drag coefficients.
+    k_fa : tuple of 3 floats
+        ``(K_fa_xx, K_fa_yy, K_fa_zz)`` [N m s^2/rad^2], aerodynamic friction factors of the
+        rotational axes (they multiply the squared rates in eq. (1)).
+    arm_length : float
+        ``D`` [m], distance between rotor axis and centre.
+    rotor_inertia : float
+        ``J_r`` [kg m^2], rotor inertia (gyroscopic terms, eq. (1)).
+    yaw_coefficient : float
+        ``C_D`` of eq. (1): the factor multiplying ``u_psi`` in the yaw equation.  For the
+        ``reference`` preset this is the rotor drag factor ``d`` [N m s^2/rad^2] and ``u_psi``
+        is ``w1^2 - w2^2 + w3^2 - w4^2``; eq. (2) writes ``C_d`` again in ``u_psi``, which would
+        count it twice (erratum, see docs/derivation.md).
+    lift_factor : float or None
+        ``K_p`` [N s^2/rad^2] of eq. (2); ``None`` if the preset gives none (``paper``).
+    rotor_speed_limits : tuple of 2 floats or None
+        ``(w_min, w_max)`` [rad/s] of each rotor, ``None`` if unknown.
+    name : str
+        Preset name, for provenance.
+    """
+
+    mass: float = 0.486
+    gravity: float = 9.81
+    inertia: tuple[float, float, float] = (3.8278e-5, 3.8278e-5, 3.8278e-5)
+    k_fd: tuple[float, float, float] = (5.567e-4, 5.567e-4, 5.567e-4)
+    k_fa: tuple[float, float, float] = (5.567e-4, 5.567e-4, 5.567e-4)
+    arm_length: float = 0.25
+    rotor_inertia: float = 2.8385e-5
+    yaw_coefficient: float = 3.2320e-2
+    lift_factor: float | None = None
+    rotor_speed_limits: tuple[float, float] | None = None
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self) -> None:
+        for vec in ("inertia", "k_fd", "k_fa"):
+            object.__setattr__(self, vec, _vec3(vec, getattr(self, vec)))
+        _check_positive("mass", self.mass)
+        _check_positive("gravity", self.gravity, allow_zero=True)
+        for i, v in enumerate(self.inertia):
+            _check_positive(f"inertia[{i}]", v)
+        for vec in ("k_fd", "k_fa"):
+            for i, v in enumerate(getattr(self, vec)):
+                _check_positive(f"{vec}[{i}]", v, allow_zero=True)
+        _check_positive("arm_length", self.arm_length)
+        _check_positive("rotor_inertia", self.rotor_inertia, allow_zero=True)
+        _check_positive("yaw_coefficient", self.yaw_coefficient)
+        if self.lift_factor is not None:
+            _check_positive("lift_factor", self.lift_factor)
+        if self.rotor_speed_limits is not None:
+            lo, hi = (float(v) for v in self.rotor_speed_limits)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+                raise ValueError(
+                    "QuadParams.rotor_speed_limits must satisfy 0 <= w_min < w_max < inf, "
+                    f"got {self.rotor_speed_limits!r}"
+                )
+            object.__setattr__(self, "rotor_speed_limits", (lo, hi))
+
+    # ---- derived coefficients of eq. (3); never stored twice -----------------------------
+    @property
+    def rho(self) -> np.ndarray:
+        """``rho_1 .. rho_11`` of eq. (3), as an array indexed ``rho[k - 1]``."""
+        m = self.mass
+        ixx, iyy, izz = self.inertia
+        return np.array(
+            [
+                -self.k_fd[0] / m,
+                -self.k_fd[1] / m,
+                -self.k_fd[2] / m,
+                (iyy - izz) / ixx,
+                -self.k_fa[0] / ixx,
+                -self.rotor_inertia / ixx,
+                (izz - ixx) / iyy,
+                -self.k_fa[1] / iyy,
+                self.rotor_inertia / iyy,
+                (ixx - iyy) / izz,
+                -self.k_fa[2] / izz,
+            ]
+        )
+
+    @property
+    def q(self) -> np.ndarray:
+        """``q_1, q_2, q_3`` of eq. (3): ``D/I_xx, D/I_yy, C_D/I_zz``."""
+        ixx, iyy, izz = self.inertia
+        return np.array([self.arm_length / ixx, self.arm_length / iyy, self.yaw_coefficient / izz])
+
+    @property
+    def hover_thrust(self) -> float:
+        """``u_z`` [N] that balances gravity at level attitude: ``M g``."""
+        return self.mass * self.gravity
+
+    def to_array(self) -> np.ndarray:
+        """Pack into the float64 vector the compiled kernel reads (layout in ``_layout``)."""
+        from ._layout import pack_params
+
+        return pack_params(self)
+
+
+PAPER = QuadParams(name="paper")
+"""Table 2 of the paper exactly as printed (all values from Table 2; g = 9.81 from eq. (1))."""
+
+REFERENCE = QuadParams(
+    mass=0.486,  # Table 2 / [34]-[36]
+    gravity=9.81,
+    inertia=(3.8278e-3, 3.8278e-3, 7.6566e-3),  # [34]-[36]; Table 2 prints 3.8278e-5
+    k_fd=(5.567e-4, 5.567e-4, 6.354e-4),  # [34]-[36]
+    k_fa=(5.567e-4, 5.567e-4, 6.354e-4),  # [34]-[36]
+    arm_length=0.25,  # Table 2 / [34]-[36]
+    rotor_inertia=2.8385e-5,  # Table 2 / [34]-[36]
+    yaw_coefficient=3.2320e-7,  # d of [34]-[36]; Table 2 prints C_D = 3.2320e-2
+    lift_factor=2.9842e-5,  # b of [34]-[36]
+    rotor_speed_limits=(20.0, 283.0),  # hover ~200 rad/s, thrust-to-weight 2
+    name="reference",
+)
+"""The consistent vehicle of the paper's references [34]-[36] (DESIGN.md section 4)."""
+
+PRESETS: dict[str, QuadParams] = {"paper": PAPER, "reference": REFERENCE}
+
+
+def get_preset(name: str | QuadParams) -> QuadParams:
+    """Return a preset by name (or pass a :class:`QuadParams` through)."""
+    if isinstance(name, QuadParams):
+        return name
+    try:
+        return PRESETS[name]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"params must be a QuadParams or one of {sorted(PRESETS)}, got {name!r}"
+        ) from None
+
+
+def replace(params: QuadParams, **changes) -> QuadParams:
+    """:func:`dataclasses.replace` re-exported for convenience."""
+    return dataclasses.replace(params, **changes)

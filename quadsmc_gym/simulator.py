@@ -1,0 +1,265 @@
+"""Batched simulator: ``N`` quadrotors of one scenario on the compiled kernel.
+
+The simulator owns the batched state ``(N, 12)``, the integer step counters (time is
+``k * control_dt``, never accumulated), the error integrals, and one flat config row per env
+(parameters, reference, the disturbance drawn at reset, input bounds, reward weights,
+limits).  The env (one row) and the vector env (``N`` rows) are thin shells over it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernel
+from ._layout import (
+    C_CTRL_DT,
+    C_DIST,
+    C_LIM_INT,
+    C_LIM_POS,
+    C_LIM_RATE,
+    C_LIM_TILT,
+    C_LIM_VEL,
+    C_NSUB,
+    C_OBS_HIGH,
+    C_OMEGA_BAR,
+    C_PARAMS,
+    C_REF,
+    C_SATURATE,
+    C_SIM_DT,
+    C_UHALF,
+    C_UHI,
+    C_ULO,
+    C_UTRIM,
+    C_WERR,
+    C_WU,
+    N_CFG,
+    N_DIST,
+    N_OBS,
+    N_PARAMS,
+    N_REF,
+    N_STATE,
+    OBS,
+)
+from .params import QuadParams
+from .scenarios import Scenario, check_rates
+
+__all__ = ["ActionBounds", "RewardConfig", "Limits", "Simulator"]
+
+
+def _positive(owner: str, name: str, value, *, upper: float = math.inf) -> None:
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0) or np.any(arr > upper):
+        rng = f"(0, {upper}]" if math.isfinite(upper) else "(0, inf)"
+        raise ValueError(f"{owner}.{name} must be in {rng}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ActionBounds:
+    """Physical input bounds of the virtual (six-input) mode.
+
+    The normalised action ``a`` in ``[-1, 1]^6`` maps affinely onto ``[u_lo, u_hi]``:
+    ``u = (u_lo + u_hi)/2 + a (u_hi - u_lo)/2``, so ``a = 0`` is hover at level attitude.
+
+    Attributes
+    ----------
+    thrust_to_weight : float
+        ``u_z`` in ``[0, thrust_to_weight * M g]`` [N].  Default 2 (the reference vehicle),
+        which puts hover at ``a_z = 0``.
+    direction_max : float
+        ``|u_x|, |u_y| <= direction_max`` [-]: they are components of the thrust direction
+        (``u_x = cos phi sin theta cos psi + sin phi sin psi``), so at most 1.
+    angular_accel_max : tuple of 3 floats
+        Authority of ``u_phi, u_theta, u_psi`` as angular acceleration [rad/s^2]:
+        ``|u_phi| <= a_max I_xx / D``, ``|u_theta| <= a_max I_yy / D``,
+        ``|u_psi| <= a_max I_zz / C_D``.
+    """
+
+    thrust_to_weight: float = 2.0
+    direction_max: float = 1.0
+    angular_accel_max: tuple[float, float, float] = (50.0, 50.0, 50.0)
+
+    def __post_init__(self) -> None:
+        _positive("ActionBounds", "thrust_to_weight", self.thrust_to_weight)
+        _positive("ActionBounds", "direction_max", self.direction_max, upper=1.0)
+        acc = np.broadcast_to(np.asarray(self.angular_accel_max, dtype=float), (3,))
+        _positive("ActionBounds", "angular_accel_max", acc)
+        object.__setattr__(self, "angular_accel_max", tuple(float(v) for v in acc))
+
+    def physical(self, params: QuadParams) -> tuple[np.ndarray, np.ndarray]:
+        """``(u_lo, u_hi)`` in physical units for ``params``."""
+        ixx, iyy, izz = params.inertia
+        ax, ay, az = self.angular_accel_max
+        att = np.array([ax * ixx / params.arm_length, ay * iyy / params.arm_length,
+                        az * izz / params.yaw_coefficient])
+        hi = np.concatenate([[self.direction_max, self.direction_max,
+                              self.thrust_to_weight * params.hover_thrust], att])
+        lo = np.concatenate([[-self.direction_max, -self.direction_max, 0.0], -att])
+        return lo, hi
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """``r = -sum_i w_i E_i^2 - action_weight * |a|^2`` per control step (``a`` normalised,
+    after clipping and saturation)."""
+
+    error_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    action_weight: float = 0.01
+
+    def __post_init__(self) -> None:
+        w = np.broadcast_to(np.asarray(self.error_weights, dtype=float), (6,))
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"RewardConfig.error_weights must be 6 values in [0, inf), got {self.error_weights!r}")
+        if not (math.isfinite(self.action_weight) and self.action_weight >= 0):
+            raise ValueError(f"RewardConfig.action_weight must be in [0, inf), got {self.action_weight!r}")
+        object.__setattr__(self, "error_weights", tuple(float(v) for v in w))
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Divergence bounds (the episode terminates beyond them) and the integral clip.
+
+    Attributes
+    ----------
+    position_error : float   [m], on ``|E_x|, |E_y|, |E_z|``
+    speed : float            [m/s], on ``|x'|, |y'|, |z'|``
+    tilt : float             [rad], on ``|phi|, |theta|`` (``cos phi cos theta`` -> 0 beyond)
+    angular_rate : float     [rad/s], on ``|phi'|, |theta'|, |psi'|``
+    error_integral : float   clip of each ``int E dt`` in the observation [m s or rad s]
+    """
+
+    position_error: float = 10.0
+    speed: float = 20.0
+    tilt: float = 1.4
+    angular_rate: float = 50.0
+    error_integral: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("position_error", "speed", "angular_rate", "error_integral"):
+            _positive("Limits", name, getattr(self, name))
+        _positive("Limits", "tilt", self.tilt, upper=math.pi / 2)
+
+    def observation_high(self) -> np.ndarray:
+        """Per-component bound of the observation (its ``Box`` high)."""
+        h = np.empty(N_OBS)
+        ang = 4.0 * math.pi
+        h[OBS["error"]] = [self.position_error] * 3 + [ang] * 3
+        h[OBS["error_rate"]] = [2 * self.speed] * 3 + [2 * self.angular_rate] * 3
+        h[OBS["error_integral"]] = self.error_integral
+        h[OBS["ref_velocity"]] = 1e3
+        h[OBS["ref_acceleration"]] = 1e3
+        h[OBS["attitude"]] = [self.tilt, self.tilt, ang]
+        return h.astype(np.float32).astype(np.float64)
+
+
+class Simulator:
+    """``num`` copies of ``scenario`` stepped together by the compiled kernel.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    num : int
+        Batch size ``N``.
+    bounds, reward, limits
+        See :class:`ActionBounds`, :class:`RewardConfig`, :class:`Limits`.
+    saturate : bool
+        Clip physical inputs to the bounds (the env always does; the paper reproduction
+        runs unsaturated, as the paper does).
+    """
+
+    def __init__(self, scenario: Scenario, num: int = 1, *, bounds: ActionBounds | None = None,
+                 reward: RewardConfig | None = None, limits: Limits | None = None,
+                 saturate: bool = True) -> None:
+        if not (isinstance(num, (int, np.integer)) and num >= 1):
+            raise ValueError(f"num must be an integer >= 1, got {num!r}")
+        self.scenario = scenario
+        self.num = int(num)
+        self.bounds = bounds or ActionBounds()
+        self.reward = reward or RewardConfig()
+        self.limits = limits or Limits()
+        self.n_substeps = check_rates(scenario.sim_dt, scenario.control_dt)
+        self.u_lo, self.u_hi = self.bounds.physical(scenario.params)
+        row = np.zeros(N_CFG)
+        row[C_PARAMS : C_PARAMS + N_PARAMS] = scenario.params.to_array()
+        row[C_REF : C_REF + N_REF] = scenario.reference.to_array()
+        row[C_ULO : C_ULO + 6] = self.u_lo
+        row[C_UHI : C_UHI + 6] = self.u_hi
+        row[C_UTRIM : C_UTRIM + 6] = 0.5 * (self.u_lo + self.u_hi)
+        row[C_UHALF : C_UHALF + 6] = 0.5 * (self.u_hi - self.u_lo)
+        row[C_SIM_DT] = scenario.sim_dt
+        row[C_NSUB] = self.n_substeps
+        row[C_CTRL_DT] = scenario.control_dt
+        row[C_SATURATE] = 1.0 if saturate else 0.0
+        row[C_WERR : C_WERR + 6] = self.reward.error_weights
+        row[C_WU] = self.reward.action_weight
+        row[C_LIM_POS] = self.limits.position_error
+        row[C_LIM_VEL] = self.limits.speed
+        row[C_LIM_TILT] = self.limits.tilt
+        row[C_LIM_RATE] = self.limits.angular_rate
+        row[C_LIM_INT] = self.limits.error_integral
+        row[C_OMEGA_BAR] = 0.0  # virtual mode: no rotor speeds (DESIGN.md section 4)
+        row[C_OBS_HIGH : C_OBS_HIGH + N_OBS] = self.limits.observation_high()
+        self.cfg = np.tile(row, (self.num, 1))
+        self.z = np.zeros((self.num, N_STATE))
+        self.k = np.zeros(self.num, dtype=np.int64)
+        self.integ = np.zeros((self.num, 6))
+        self.disturbances: list = [None] * self.num
+        self._parallel = self.num >= 256
+
+    # ---- time -------------------------------------------------------------------------------
+    @property
+    def control_dt(self) -> float:
+        return self.scenario.control_dt
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.k * self.scenario.control_dt
+
+    @property
+    def u_trim(self) -> np.ndarray:
+        return self.cfg[0, C_UTRIM : C_UTRIM + 6].copy()
+
+    @property
+    def u_half(self) -> np.ndarray:
+        return self.cfg[0, C_UHALF : C_UHALF + 6].copy()
+
+    # ---- reset ------------------------------------------------------------------------------
+    def reset_env(self, i: int, rng: np.random.Generator, state=None, disturbance=None) -> None:
+        """Reset row ``i``: draw its disturbance and initial state from ``rng`` (only)."""
+        sc = self.scenario
+        d = (disturbance if disturbance is not None else sc.disturbance).sample(rng)
+        self.disturbances[i] = d
+        self.cfg[i, C_DIST : C_DIST + N_DIST] = d.to_array()
+        z0 = sc.sample_initial_state(rng) if state is None else np.asarray(state, dtype=float)
+        if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
+            raise ValueError(f"initial state must be 12 finite numbers, got shape {z0.shape}")
+        self.z[i] = z0
+        self.k[i] = 0
+        self.integ[i] = 0.0
+
+    def reset(self, rngs) -> np.ndarray:
+        """Reset every row, row ``i`` from ``rngs[i]``; return the output rows at ``t = 0``."""
+        for i in range(self.num):
+            self.reset_env(i, rngs[i])
+        return self.observe()
+
+    def observe(self) -> np.ndarray:
+        return _kernel.observe_batch(self.z, self.k, self.integ, self.cfg)
+
+    # ---- step -------------------------------------------------------------------------------
+    def step(self, action: np.ndarray, normalized: bool = True) -> np.ndarray:
+        """Advance every row by one control interval; ``action`` is ``(N, 6)``.
+
+        ``normalized``: ``action`` in ``[-1, 1]`` (clipped); else physical inputs.  A
+        non-finite action raises ``ValueError`` and changes nothing.
+        """
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.num, 6):
+            raise ValueError(f"action must have shape ({self.num}, 6), got {a.shape}")
+        fn = _kernel.step_batch_parallel if self._parallel else _kernel.step_batch
+        out = fn(self.z, self.k, self.integ, a, self.cfg, normalized)
+        if out.shape[0] == 0:
+            raise ValueError("action contains NaN or inf; the state was not changed")
+        return out
