@@ -120,8 +120,20 @@ def derivative_batch(z, u, delta, omega_bar, p):
 def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the 50-vector ``d``."""
     k = D_BURST if (t >= d[D_T_ON] and t < d[D_T_OFF]) else D_BASE
+    # axes sharing (omega, phase) with the previous axis reuse its sine: the same inputs give
+    # the same value, so this is exact, and the paper's disturbances (one harmonic on all six
+    # axes) cost one sine instead of six
+    w_prev = math.nan
+    ph_prev = math.nan
+    s = 0.0
     for i in range(6):
-        out[i] = d[k + i] + d[k + 6 + i] * math.sin(d[k + 12 + i] * t + d[k + 18 + i])
+        w = d[k + 12 + i]
+        ph = d[k + 18 + i]
+        if not (w == w_prev and ph == ph_prev):
+            s = math.sin(w * t + ph)
+            w_prev = w
+            ph_prev = ph
+        out[i] = d[k + i] + d[k + 6 + i] * s
 
 
 @njit(**_JIT)
@@ -225,7 +237,12 @@ def reference_series(t, r):
 def rk4_hold(z, u, t0, cfg, n_sub, dt, work):
     """Advance ``z`` in place by ``n_sub`` RK4 steps of ``dt`` with ``u`` held constant.
 
-    ``work`` is a ``(6, 12)`` scratch array (k1..k4, stage state, disturbance).
+    The disturbance is evaluated once per distinct time: at the nodes ``t_j = t0 + j dt``
+    (``j = 0..n_sub``; the end node of one substep is the start node of the next) and at the
+    midpoints ``t_j + dt/2`` (shared by the stages k2 and k3), i.e. ``2 n_sub + 1``
+    evaluations instead of ``3 n_sub``.  Node times are computed from ``j``, never
+    accumulated.  ``work`` is a ``(6, 12)`` scratch array (k1..k4, stage state, and the
+    node and midpoint disturbances in its last row).
     """
     p = cfg[C_PARAMS:]
     d = cfg[C_DIST:]
@@ -235,23 +252,24 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work):
     k3 = work[2]
     k4 = work[3]
     zs = work[4]
-    dl = work[5]
+    dn = work[5, 0:6]  # Delta at the current node t_j (overwritten by Delta(t_{j+1}) for k4)
+    dm = work[5, 6:12]  # Delta at the midpoint t_j + dt/2
     half = 0.5 * dt
+    disturbance(t0, d, dn)
     for j in range(n_sub):
         t = t0 + j * dt
-        disturbance(t, d, dl)
-        derivative(z, u, dl, ob, p, k1)
+        derivative(z, u, dn, ob, p, k1)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k1[i]
-        disturbance(t + half, d, dl)
-        derivative(zs, u, dl, ob, p, k2)
+        disturbance(t + half, d, dm)
+        derivative(zs, u, dm, ob, p, k2)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k2[i]
-        derivative(zs, u, dl, ob, p, k3)
+        derivative(zs, u, dm, ob, p, k3)
         for i in range(N_STATE):
             zs[i] = z[i] + dt * k3[i]
-        disturbance(t + dt, d, dl)
-        derivative(zs, u, dl, ob, p, k4)
+        disturbance(t0 + (j + 1) * dt, d, dn)
+        derivative(zs, u, dn, ob, p, k4)
         for i in range(N_STATE):
             z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -326,6 +344,14 @@ def observe_row(z, t, integ, cfg, out):
                 if abs(z[7 + 2 * i]) > lim_rate:
                     status = 5
     out[O_STATUS] = status
+    # a diverged (non-finite, overflowing or merely huge) state: the largest penalty the
+    # clipped error can give, so the terminal reward stays finite even in float32 (a learner's
+    # buffers), never NaN or -inf (within the limits only a yaw error of turns reaches it)
+    cap = 0.0
+    for i in range(6):
+        cap += cfg[C_WERR + i] * cfg[C_OBS_HIGH + i] * cfg[C_OBS_HIGH + i]
+    if not err_cost <= cap:
+        err_cost = cap
     return err_cost
 
 
@@ -424,6 +450,10 @@ def step_batch(z, k, integ, a, cfg, normalized):
     return out
 
 
+_ROWS_PER_CHUNK = 16
+"""Rows per task of :func:`step_batch_parallel` (one scratch allocation per task)."""
+
+
 @njit(parallel=True, **_JIT)
 def step_batch_parallel(z, k, integ, a, cfg, normalized):
     """:func:`step_batch` with the rows spread over threads (for large ``N``)."""
@@ -431,11 +461,15 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized):
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    for i in prange(n):
+    # contiguous chunks of _ROWS_PER_CHUNK rows, each with its own scratch (allocating it per
+    # row would serialise the threads on the allocator)
+    n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+    for c in prange(n_chunks):
         work = np.empty((6, N_STATE))
         abuf = np.empty(6)
-        step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
-        k[i] += 1
+        for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
+            k[i] += 1
     return out
 
 

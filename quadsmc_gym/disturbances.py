@@ -43,12 +43,14 @@ __all__ = [
 
 def _vec6(owner: str, name: str, value) -> tuple[float, ...]:
     try:
-        arr = np.broadcast_to(np.asarray(value, dtype=float), (6,))
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (6,):  # (broadcast_to is slow; random families build these per reset)
+            arr = np.broadcast_to(arr, (6,))
     except ValueError:
         raise ValueError(f"{owner}.{name} must be a scalar or 6 values, got {value!r}") from None
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
-    return tuple(float(v) for v in arr)
+    return tuple(arr.tolist())
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,9 @@ from .simulator import ActionBounds, Limits, RewardConfig, Simulator
 __all__ = ["QuadSMCEnv", "ACTION_MODES"]
 
 ACTION_MODES = ("virtual",)
+RENDER_MODES = ("rgb_array",)
+
+_REASONS = np.array([TERMINATION_REASONS[s] for s in range(len(TERMINATION_REASONS))], dtype=object)
 
 
 def build_scenario(scenario: str | Scenario, params: str | QuadParams | None,
@@ -45,6 +48,61 @@ def build_scenario(scenario: str | Scenario, params: str | QuadParams | None,
     return get_scenario(scenario, **over)
 
 
+# ---- pieces shared by QuadSMCEnv and QuadSMCVectorEnv (one definition of each) ----------------
+def check_modes(action_mode: str, render_mode: str | None) -> None:
+    """``ValueError`` unless ``action_mode`` is in :data:`ACTION_MODES` and ``render_mode`` is
+    ``None`` or in :data:`RENDER_MODES`."""
+    if action_mode not in ACTION_MODES:
+        raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be None or one of {list(RENDER_MODES)}, got {render_mode!r}")
+
+
+def make_spaces(sim: Simulator) -> tuple[spaces.Box, spaces.Box]:
+    """The (single-env) observation and action spaces of ``sim``'s limits."""
+    high = sim.limits.observation_high().astype(np.float32)
+    return (spaces.Box(-high, high, dtype=np.float32),
+            spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32))
+
+
+def observation(out: np.ndarray) -> np.ndarray:
+    """The float32 observation of kernel output rows ``out`` ``(..., N_OUT)`` -> ``(..., 33)``."""
+    return out[..., O_OBS : O_OBS + N_OBS].astype(np.float32)
+
+
+def termination_reason(status):
+    """``info["termination_reason"]`` of a status code (``None`` or a str), or an object array
+    of them for an array of codes."""
+    if np.ndim(status) == 0:
+        return TERMINATION_REASONS[int(status)]
+    return _REASONS[np.asarray(status).astype(np.intp)]
+
+
+def info_from_output(out: np.ndarray, time, state: np.ndarray) -> dict[str, Any]:
+    """The ``info`` dict of kernel output rows ``out`` ``(..., N_OUT)`` at ``time`` ``(...)``
+    with true state ``state`` ``(..., 12)``: one row gives the single env's info, ``N`` rows
+    the vector env's batched arrays."""
+    return {
+        "time": time,
+        "state": state,
+        "reference": out[..., O_REF : O_REF + 6],
+        "reference_velocity": out[..., O_DREF : O_DREF + 6],
+        "reference_acceleration": out[..., O_DDREF : O_DDREF + 6],
+        "input": out[..., O_U : O_U + 6],
+        "error": out[..., O_ERR : O_ERR + 6],
+        "disturbance": out[..., O_DIST : O_DIST + 6],
+        "saturation_fraction": out[..., O_NSAT] / 6.0,
+        "termination_reason": termination_reason(out[..., O_STATUS]),
+    }
+
+
+def render_record(time, state: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """History row(s) ``[t, x, y, z, x_d, y_d, z_d, E(6)]`` drawn by :func:`render.render_rgb`."""
+    t = np.asarray(time, dtype=float)[..., None]
+    return np.concatenate([t, state[..., 0:6:2], out[..., O_REF : O_REF + 3],
+                           out[..., O_ERR : O_ERR + 6]], axis=-1)
+
+
 class QuadSMCEnv(gym.Env):
     r"""Tracking control of the disturbed 6-DoF quadrotor of Alattas et al., Sensors 2022.
 
@@ -59,8 +117,8 @@ class QuadSMCEnv(gym.Env):
     ## Action Space
     ``Box(-1, 1, (6,), float32)``, mapped affinely onto the physical bounds of
     :class:`~quadsmc_gym.simulator.ActionBounds`: ``u = (lo + hi)/2 + a (hi - lo)/2``, so
-    ``a = 0`` is hover.  Out-of-range actions are clipped; NaN/inf raise ``ValueError`` and
-    leave the state unchanged.
+    ``a = 0`` is hover (for the default ``thrust_to_weight = 2``).  Out-of-range actions are
+    clipped; NaN/inf raise ``ValueError`` and leave the state unchanged.
 
     | index | input   | default range (``paper`` preset)                              |
     |-------|---------|---------------------------------------------------------------|
@@ -116,7 +174,7 @@ class QuadSMCEnv(gym.Env):
     * v0: initial version.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
     def __init__(self, scenario: str | Scenario = "paper-abrupt", *,
                  params: str | QuadParams | None = None, sim_dt: float | None = None,
@@ -124,19 +182,12 @@ class QuadSMCEnv(gym.Env):
                  bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
                  limits: Limits | None = None, action_mode: str = "virtual",
                  render_mode: str | None = None) -> None:
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
-            )
+        check_modes(action_mode, render_mode)
         self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
         self.action_mode = action_mode
         self.render_mode = render_mode
         self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits)
-        high = self.sim.limits.observation_high().astype(np.float32)
-        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        self.observation_space, self.action_space = make_spaces(self.sim)
         self._max_steps = self.scenario.max_steps
         self._history: list[np.ndarray] = []
         self._last = None
@@ -151,7 +202,7 @@ class QuadSMCEnv(gym.Env):
         self._last = out
         if self.render_mode is not None:
             self._history = [self._record(out)]
-        return out[O_OBS : O_OBS + N_OBS].astype(np.float32), self._info(out)
+        return observation(out), self._info(out)
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
@@ -164,23 +215,10 @@ class QuadSMCEnv(gym.Env):
         truncated = (not terminated) and int(self.sim.k[0]) >= self._max_steps
         if self.render_mode is not None:
             self._history.append(self._record(out))
-        return (out[O_OBS : O_OBS + N_OBS].astype(np.float32), float(out[O_REWARD]),
-                terminated, truncated, self._info(out))
+        return observation(out), float(out[O_REWARD]), terminated, truncated, self._info(out)
 
     def _info(self, out: np.ndarray) -> dict[str, Any]:
-        status = int(out[O_STATUS])
-        return {
-            "time": float(self.sim.k[0] * self.scenario.control_dt),
-            "state": self.sim.z[0].copy(),
-            "reference": out[O_REF : O_REF + 6],
-            "reference_velocity": out[O_DREF : O_DREF + 6],
-            "reference_acceleration": out[O_DDREF : O_DDREF + 6],
-            "input": out[O_U : O_U + 6],
-            "error": out[O_ERR : O_ERR + 6],
-            "disturbance": out[O_DIST : O_DIST + 6],
-            "saturation_fraction": out[O_NSAT] / 6.0,
-            "termination_reason": TERMINATION_REASONS[status],
-        }
+        return info_from_output(out, self.time, self.sim.z[0].copy())
 
     # ---- helpers for controllers and wrappers ---------------------------------------------------
     @property
@@ -201,8 +239,7 @@ class QuadSMCEnv(gym.Env):
 
     # ---- rendering ------------------------------------------------------------------------------
     def _record(self, out: np.ndarray) -> np.ndarray:
-        return np.concatenate([[self.time], self.sim.z[0, 0:6:2], out[O_REF : O_REF + 3],
-                               out[O_ERR : O_ERR + 6]])
+        return render_record(self.time, self.sim.z[0], out)
 
     def render(self):
         if self.render_mode is None:

@@ -61,7 +61,9 @@ class ActionBounds:
     """Physical input bounds of the virtual (six-input) mode.
 
     The normalised action ``a`` in ``[-1, 1]^6`` maps affinely onto ``[u_lo, u_hi]``:
-    ``u = (u_lo + u_hi)/2 + a (u_hi - u_lo)/2``, so ``a = 0`` is hover at level attitude.
+    ``u = (u_lo + u_hi)/2 + a (u_hi - u_lo)/2``, so ``a = 0`` is hover at level attitude
+    for the default ``thrust_to_weight = 2`` (otherwise ``a = 0`` gives
+    ``u_z = thrust_to_weight M g / 2``).
 
     Attributes
     ----------
@@ -103,7 +105,12 @@ class ActionBounds:
 @dataclass(frozen=True)
 class RewardConfig:
     """``r = -sum_i w_i E_i^2 - action_weight * |a|^2`` per control step (``a`` normalised,
-    after clipping and saturation)."""
+    after clipping and saturation).
+
+    The error term is capped at its largest clipped value ``sum_i w_i high_i^2`` (``high`` the
+    error bounds of :meth:`Limits.observation_high`); only a diverged state (non-finite, or
+    huge within one step; the episode terminates) reaches the cap, so the reward is always
+    finite, also in float32."""
 
     error_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     action_weight: float = 0.01

@@ -1,0 +1,357 @@
+"""``QuadSMC-v0`` as a native Gymnasium vector env: ``N`` quadrotors on one compiled kernel.
+
+``gym.make_vec("QuadSMC-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
+:class:`QuadSMCVectorEnv`.  It is the same simulator as the single env (a
+:class:`~quadsmc_gym.simulator.Simulator` with ``num = N``, stepped by
+:func:`~quadsmc_gym._kernel.step_batch`, or its threaded twin for ``N >= 256``), and it behaves
+exactly like ``gym.make_vec("QuadSMC-v0", N, vectorization_mode="sync")``: same seeding, same
+autoreset, same batched ``info`` -- bit for bit (``tests/test_vector.py``) -- without a Python
+loop over the envs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import error, logger
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import _kernel
+from ._layout import N_STATE, O_REWARD, O_STATUS
+from .env import (
+    RENDER_MODES,
+    build_scenario,
+    check_modes,
+    info_from_output,
+    make_spaces,
+    observation,
+    render_record,
+)
+from .params import QuadParams
+from .scenarios import Scenario
+from .simulator import ActionBounds, Limits, RewardConfig, Simulator
+
+__all__ = ["QuadSMCVectorEnv"]
+
+
+class QuadSMCVectorEnv(VectorEnv):
+    r"""``num_envs`` independent copies of :class:`~quadsmc_gym.env.QuadSMCEnv`, batched.
+
+    Everything per env -- dynamics eq. (1)/(6), RK4 with zero-order hold, observation, reward,
+    termination, truncation, ``info`` -- is the single env's (see its docstring); this class
+    only batches it.  Row ``i`` of every array is sub-env ``i``.
+
+    Spaces
+        ``single_observation_space`` / ``single_action_space`` are the single env's spaces;
+        ``observation_space`` ``Box((N, 33), float32)`` and ``action_space``
+        ``Box(-1, 1, (N, 6), float32)`` are their :func:`~gymnasium.vector.utils.batch_space`.
+
+    Seeding
+        As :class:`~gymnasium.vector.SyncVectorEnv`: ``reset(seed=s)`` seeds sub-env ``i``
+        with ``s + i``, ``reset(seed=[s_0, ..., s_{N-1}])`` with ``s_i`` (``None`` entries
+        keep that env's generator).  Each sub-env has its own generator
+        ``gymnasium.utils.seeding.np_random(s_i)`` -- the one the single env gets from
+        ``reset(seed=s_i)`` -- and draws its initial state and random disturbance from it and
+        from nothing else; :attr:`np_random` and :attr:`np_random_seed` are their tuples.
+
+    Autoreset
+        ``autoreset_mode`` (``metadata["autoreset_mode"]``) as in ``SyncVectorEnv``:
+
+        * ``NEXT_STEP`` (default): an env that terminated or truncated at step ``t`` is reset
+          at step ``t + 1``; its action there is ignored, its reward is 0 and its
+          ``terminated`` / ``truncated`` are ``False``, and its observation and ``info`` are
+          those of the reset.
+        * ``SAME_STEP``: the env is reset in the step that ends it; the returned observation
+          and ``info`` are the reset's, the last ones are in ``info["final_obs"]`` (object
+          array) and ``info["final_info"]`` (a batched info dict), masked by
+          ``info["_final_obs"]`` / ``info["_final_info"]``.
+        * ``DISABLED``: the caller resets ended envs with
+          ``reset(options={"reset_mask": mask})``; stepping an ended env raises
+          ``RuntimeError``.
+
+    Info
+        The single env's keys, each an array with a leading ``N`` axis, and for each key
+        ``k`` a boolean mask ``info["_" + k]`` of the envs that report it (all of them, except
+        in a ``reset_mask`` reset) -- Gymnasium's vector info format.
+
+    Reset options
+        ``"state"``: an initial state ``(12,)`` for all envs or ``(N, 12)`` (row ``i`` for env
+        ``i``); ``"disturbance"``: a disturbance (or random family) for all envs or a sequence
+        of ``N``; ``"reset_mask"``: a boolean ``(N,)`` array, reset only those envs (the others
+        keep their state and return their last observation).
+
+    Actions
+        ``(N, 6)``, clipped to ``[-1, 1]`` as in the single env.  A NaN or inf anywhere in the
+        batch (even in a row whose action would be ignored by the autoreset) raises
+        ``ValueError`` and changes nothing.
+
+    Parameters
+    ----------
+    num_envs : int
+        Batch size ``N >= 1``.
+    scenario, params, sim_dt, control_dt, duration, bounds, reward, limits, action_mode,
+    render_mode
+        As :class:`~quadsmc_gym.env.QuadSMCEnv`.
+    autoreset_mode : AutoresetMode or str
+        See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, scenario: str | Scenario = "paper-abrupt", *,
+                 params: str | QuadParams | None = None, sim_dt: float | None = None,
+                 control_dt: float | None = None, duration: float | None = None,
+                 bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
+                 limits: Limits | None = None, action_mode: str = "virtual",
+                 render_mode: str | None = None,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP) -> None:
+        if isinstance(num_envs, bool) or not (isinstance(num_envs, (int, np.integer))
+                                              and num_envs >= 1):
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        mode = _autoreset_mode(autoreset_mode)
+        check_modes(action_mode, render_mode)
+        self.num_envs = int(num_envs)
+        self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+        self.autoreset_mode = mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.sim = Simulator(self.scenario, self.num_envs, bounds=bounds, reward=reward,
+                             limits=limits)
+        self.single_observation_space, self.single_action_space = make_spaces(self.sim)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._max_steps = self.scenario.max_steps
+        n = self.num_envs
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._seeds: list[int | None] = [None] * n
+        self._ready = np.zeros(n, dtype=np.bool_)  # reset at least once
+        self._ended = np.zeros(n, dtype=np.bool_)  # terminated or truncated at the last step
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+        self._history: list[list[np.ndarray]] = [[] for _ in range(n)]
+
+    # ---- generators (one per sub-env) -----------------------------------------------------------
+    def _rng(self, i: int) -> np.random.Generator:
+        if self._rngs[i] is None:
+            self._rngs[i], self._seeds[i] = seeding.np_random()
+        return self._rngs[i]
+
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """The sub-envs' generators (created unseeded on first use, as ``Env.np_random``)."""
+        return tuple(self._rng(i) for i in range(self.num_envs))
+
+    @property
+    def np_random_seed(self) -> tuple[int | None, ...]:
+        """The seeds of :attr:`np_random` (-1 if unknown, as ``Env.np_random_seed``)."""
+        for i in range(self.num_envs):
+            self._rng(i)
+        return tuple(self._seeds)
+
+    # ---- Gymnasium vector API -------------------------------------------------------------------
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        n = self.num_envs
+        if seed is None:
+            seeds: list = [None] * n
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(n)]
+        else:
+            seeds = list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"If seeds are passed as a list the length must match "
+                             f"num_envs={n} but got length={len(seeds)}.")
+        options = dict(options) if options else {}
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, dtype=np.bool_)
+        else:
+            _check_reset_mask(mask, n)
+        state = _per_env(options.get("state"), n, "state", lambda v: np.ndim(v) == 2)
+        dist = _per_env(options.get("disturbance"), n, "disturbance",
+                        lambda v: isinstance(v, (list, tuple)))
+        rows = np.flatnonzero(mask)
+        for i in rows:
+            if seeds[i] is not None:
+                self._rngs[i], self._seeds[i] = seeding.np_random(seeds[i])
+            self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i])
+        self._ready[rows] = True
+        self._ended[rows] = False
+        out = self._observe(rows)
+        self._obs[rows] = observation(out)
+        info = info_from_output(out, self.sim.time[rows], self.sim.z[rows])
+        if self.render_mode is not None:
+            self._record(rows, out, reset=True)
+        return self._obs.copy(), _scatter(info, rows, n)
+
+    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                     dict[str, Any]]:
+        if not np.all(self._ready):
+            raise error.ResetNeeded("Cannot call step() before calling reset() on every env")
+        if self.autoreset_mode == AutoresetMode.DISABLED and np.any(self._ended):
+            raise RuntimeError(
+                f"autoreset_mode=DISABLED: envs {np.flatnonzero(self._ended).tolist()} ended; "
+                "reset them with reset(options={'reset_mask': mask}) before stepping")
+        a = np.asarray(actions, dtype=np.float64)
+        n = self.num_envs
+        if a.shape != (n, 6):
+            raise ValueError(f"actions must have shape ({n}, 6), got {a.shape}")
+        # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
+        # are autoreset now are then overwritten by their reset
+        out = self.sim.step(a)
+        reward = out[:, O_REWARD].copy()
+        terminated = out[:, O_STATUS] != 0
+        truncated = ~terminated & (self.sim.k >= self._max_steps)
+        extra: dict[str, Any] = {}
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            rows = np.flatnonzero(self._ended)
+            reward[rows] = 0.0
+            terminated[rows] = False
+            truncated[rows] = False
+        elif self.autoreset_mode == AutoresetMode.SAME_STEP:
+            rows = np.flatnonzero(terminated | truncated)
+            if rows.size:
+                last = out[rows]
+                extra = _final(observation(last), info_from_output(
+                    last, self.sim.time[rows], self.sim.z[rows]), rows, n)
+        else:
+            rows = np.zeros(0, dtype=np.intp)
+        if self.render_mode is not None:
+            self._record(np.arange(n), out)  # the histories of reset rows restart below
+        for i in rows:
+            self.sim.reset_env(i, self._rng(i))
+        if rows.size:
+            out[rows] = self._observe(rows)
+            if self.render_mode is not None:
+                self._record(rows, out[rows], reset=True)
+        self._ended = terminated | truncated
+        self._obs = observation(out)
+        info = info_from_output(out, self.sim.time, self.sim.z.copy())
+        vinfo = _scatter(info, np.arange(n), n)
+        vinfo.update(extra)
+        return self._obs.copy(), reward, terminated, truncated, vinfo
+
+    def _observe(self, rows: np.ndarray) -> np.ndarray:
+        s = self.sim
+        return _kernel.observe_batch(s.z[rows], s.k[rows], s.integ[rows], s.cfg[rows])
+
+    # ---- helpers for controllers ------------------------------------------------------------
+    @property
+    def time(self) -> np.ndarray:
+        """Time of each env [s], ``(N,)``."""
+        return self.sim.time
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the true states ``(N, 12)`` (paper order)."""
+        return self.sim.z.copy()
+
+    def physical_to_action(self, u: np.ndarray) -> np.ndarray:
+        """Inverse of the action map (unclipped), batch-first: ``a = (u - trim) / half``."""
+        return (np.asarray(u, dtype=float) - self.sim.u_trim) / self.sim.u_half
+
+    def action_to_physical(self, a: np.ndarray) -> np.ndarray:
+        """The action map, batch-first: ``u = trim + half * clip(a, -1, 1)``."""
+        return self.sim.u_trim + self.sim.u_half * np.clip(np.asarray(a, dtype=float), -1, 1)
+
+    # ---- rendering ----------------------------------------------------------------------------
+    def _record(self, rows: np.ndarray, out: np.ndarray, reset: bool = False) -> None:
+        rec = render_record(self.sim.time[rows], self.sim.z[rows], out)
+        for j, i in enumerate(rows):
+            if reset:
+                self._history[i] = [rec[j]]
+            else:
+                self._history[i].append(rec[j])
+
+    def render(self) -> tuple[np.ndarray | None, ...]:
+        """One ``rgb_array`` frame per env (the single env's picture of its episode so far)."""
+        if self.render_mode is None:
+            logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return tuple(None for _ in range(self.num_envs))
+        from .render import render_rgb
+
+        return tuple(render_rgb(np.asarray(h), title=self.scenario.name) for h in self._history)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._history = [[] for _ in range(self.num_envs)]
+
+
+def _autoreset_mode(value) -> AutoresetMode:
+    """An :class:`AutoresetMode`, its value (``"SameStep"``) or its name in any case
+    (``"same_step"``)."""
+    if isinstance(value, AutoresetMode):
+        return value
+    for m in AutoresetMode:
+        if isinstance(value, str) and value in (m.value, m.name, m.name.lower()):
+            return m
+    raise ValueError(f"autoreset_mode must be an AutoresetMode or one of "
+                     f"{[m.name.lower() for m in AutoresetMode]}, got {value!r}")
+
+
+# ---- batched info in Gymnasium's format ----------------------------------------------------------
+def _check_reset_mask(mask, n: int) -> None:
+    """The checks of ``SyncVectorEnv.reset`` on ``options["reset_mask"]``."""
+    if not isinstance(mask, np.ndarray):
+        raise TypeError(f"`options['reset_mask']` must be a numpy array, got {type(mask)}")
+    if mask.shape != (n,):
+        raise ValueError(f"`options['reset_mask']` must have shape `({n},)`, got {mask.shape}")
+    if mask.dtype != np.bool_:
+        raise TypeError(f"`options['reset_mask']` must have `dtype=np.bool_`, got {mask.dtype}")
+    if not np.any(mask):
+        raise ValueError("`options['reset_mask']` must contain a boolean array with at least one "
+                         f"True value, got reset_mask={mask}")
+
+
+def _per_env(value, n: int, name: str, is_batch) -> list:
+    """``value`` for each env: a per-env batch (``is_batch(value)``) of length ``n``, or one
+    value (or ``None``) shared by all."""
+    if value is None or not is_batch(value):
+        return [value] * n
+    if len(value) != n:
+        raise ValueError(f"options[{name!r}] must hold one entry or num_envs={n} entries, "
+                         f"got {len(value)}")
+    if name == "state":
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (n, N_STATE):
+            raise ValueError(f"options['state'] must have shape (12,) or ({n}, 12), got {arr.shape}")
+        return list(arr)
+    return list(value)
+
+
+def _scatter(info: dict[str, Any], rows: np.ndarray, n: int) -> dict[str, Any]:
+    """Vector info (Gymnasium's format: ``key`` arrays and ``_key`` masks) of ``n`` envs from
+    the batched ``info`` of envs ``rows``, exactly as ``VectorEnv._add_info`` builds it from the
+    single envs' infos: rows not in ``rows`` hold zeros (``None`` for objects), masks False."""
+    mask = np.zeros(n, dtype=np.bool_)
+    mask[rows] = True
+    full = rows.size == n
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        v = np.asarray(value)
+        if full:
+            arr = v
+        elif v.dtype == object:
+            arr = np.full((n, *v.shape[1:]), None, dtype=object)
+            arr[rows] = v
+        else:
+            arr = np.zeros((n, *v.shape[1:]), dtype=v.dtype)
+            arr[rows] = v
+        out[key] = arr
+        out[f"_{key}"] = mask.copy()
+    return out
+
+
+def _final(obs: np.ndarray, info: dict[str, Any], rows: np.ndarray, n: int) -> dict[str, Any]:
+    """``final_obs`` / ``final_info`` entries of a same-step autoreset (``SyncVectorEnv``'s)."""
+    final_obs = np.full(n, None, dtype=object)
+    for j, i in enumerate(rows):
+        final_obs[i] = obs[j]
+    mask = np.zeros(n, dtype=np.bool_)
+    mask[rows] = True
+    return {"final_obs": final_obs, "_final_obs": mask,
+            "final_info": _scatter(info, rows, n), "_final_info": mask.copy()}

@@ -1,0 +1,408 @@
+"""The native vector env (``QuadSMCVectorEnv``) and its SB3 adapter.
+
+The reference for every behaviour is what Gymnasium / SB3 build from N single envs:
+``gym.make_vec(..., vectorization_mode="sync")`` and SB3's ``DummyVecEnv``.  The native env
+must equal them bit for bit (observations, rewards, flags, every info array and mask),
+through autoresets, for random-disturbance and noisy-start scenarios and for int and list
+seeds.  The kernel's threaded path (N >= 256) must equal its serial path and the single env.
+"""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.error import ResetNeeded
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+import quadsmc_gym  # noqa: F401  (registers QuadSMC-v0)
+from quadsmc_gym import Simulator, _kernel, get_scenario
+from quadsmc_gym.vector import QuadSMCVectorEnv
+
+N = 4
+DURATION = 0.3  # 30 control steps: every env truncates (or terminates) several times in 100 steps
+N_STEPS = 100
+SCENARIOS = ["heldout-random-sinusoid", "hover-nominal"]
+SEEDS = [7, [3, 11, 0, 42]]
+
+
+def make_native(n=N, **kw) -> QuadSMCVectorEnv:
+    return gym.make_vec("QuadSMC-v0", n, vectorization_mode="vector_entry_point", **kw)
+
+
+def make_sync(n=N, autoreset_mode=AutoresetMode.NEXT_STEP, **kw):
+    return gym.make_vec("QuadSMC-v0", n, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": autoreset_mode}, **kw)
+
+
+def assert_same(a, b, path="") -> None:
+    """Bit-for-bit equality of nested (info) dicts, arrays and scalars, dtypes included."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict), path
+        assert set(a) == set(b), f"{path}: keys differ {set(a) ^ set(b)}"
+        for key in a:
+            assert_same(a[key], b[key], f"{path}/{key}")
+        return
+    if isinstance(a, tuple):  # (obs, info) or (obs, reward, terminated, truncated, info)
+        assert isinstance(b, tuple) and len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{path}[{k}]")
+        return
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), f"{path}: {a.dtype}{a.shape} vs {b.dtype}{b.shape}"
+        if a.dtype == object:
+            for x, y in zip(a.ravel(), b.ravel(), strict=True):
+                assert_same(x, y, path)
+        else:
+            assert a.tobytes() == b.tobytes(), f"{path}: {a} != {b}"
+        return
+    if isinstance(a, float) and isinstance(b, float):
+        assert np.float64(a).tobytes() == np.float64(b).tobytes(), f"{path}: {a!r} != {b!r}"
+        return
+    assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def actions(rng: np.random.Generator, n: int = N) -> np.ndarray:
+    """Rows 0 and 1 act uniformly at random (they diverge within ~10-20 steps and terminate),
+    the others act gently (they run into the time limit); row 0 always at full thrust."""
+    a = rng.uniform(-1.0, 1.0, (n, 6)).astype(np.float32)
+    a[2:] *= np.float32(0.05)
+    a[0, 2] = 1.0
+    return a
+
+
+# ---- the native env is gym.make_vec(..., "sync"), bit for bit -------------------------------
+def test_make_vec_builds_the_native_env():
+    env = make_native()
+    single = gym.make("QuadSMC-v0")
+    assert isinstance(env, QuadSMCVectorEnv)
+    assert env.num_envs == N
+    assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    assert env.single_observation_space == single.observation_space
+    assert env.single_action_space == single.action_space
+    assert env.observation_space == batch_space(single.observation_space, N)
+    assert env.action_space == batch_space(single.action_space, N)
+    assert env.spec is not None and env.spec.id == "QuadSMC-v0"
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("seed", SEEDS, ids=["int", "list"])
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_equals_sync_vector_env(scenario, seed, mode):
+    kw = dict(scenario=scenario, duration=DURATION)
+    native = make_native(autoreset_mode=mode, **kw)
+    sync = make_sync(autoreset_mode=mode, **kw)
+    assert_same(native.reset(seed=seed), sync.reset(seed=seed))
+    assert native.np_random_seed == sync.np_random_seed
+    rng = np.random.default_rng(0)
+    ended = np.zeros(N, dtype=int)
+    kinds = set()
+    for _ in range(N_STEPS):
+        a = actions(rng)
+        out_native, out_sync = native.step(a), sync.step(a)
+        assert_same(out_native, out_sync)
+        _, _, terminated, truncated, _ = out_native
+        ended += terminated | truncated
+        kinds |= {"terminated"} if terminated.any() else set()
+        kinds |= {"truncated"} if truncated.any() else set()
+    # the run exercised both episode ends and several autoresets of every env
+    assert kinds == {"terminated", "truncated"}
+    assert np.all(ended >= 2)
+    for g_native, g_sync in zip(native.np_random, sync.np_random, strict=True):
+        assert g_native.bit_generator.state == g_sync.bit_generator.state
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_disabled_autoreset_with_reset_mask_equals_sync(scenario):
+    kw = dict(scenario=scenario, duration=DURATION)
+    native = make_native(autoreset_mode="disabled", **kw)
+    sync = make_sync(autoreset_mode=AutoresetMode.DISABLED, **kw)
+    assert_same(native.reset(seed=5), sync.reset(seed=5))
+    rng = np.random.default_rng(1)
+    n_masked = 0
+    for _ in range(60):
+        out_native, out_sync = native.step(a := actions(rng)), sync.step(a)
+        assert_same(out_native, out_sync)
+        mask = out_native[2] | out_native[3]
+        if mask.any() and not mask.all():
+            n_masked += 1
+        if mask.any():
+            with pytest.raises(RuntimeError, match="DISABLED"):
+                native.step(a)
+            opts = {"reset_mask": mask}
+            assert_same(native.reset(options=dict(opts)), sync.reset(options=dict(opts)))
+    assert n_masked > 0  # partial resets (masked info, unchanged rows) were compared
+
+
+def test_reset_options_state_and_mask_equal_sync():
+    kw = dict(scenario="hover-nominal", duration=DURATION)
+    native, sync = make_native(**kw), make_sync(**kw)
+    z0 = np.linspace(-0.2, 0.2, 12)
+    assert_same(native.reset(seed=1, options={"state": z0}), sync.reset(seed=1, options={"state": z0}))
+    assert np.array_equal(native.state, np.tile(z0, (N, 1)))
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        assert_same(native.step(a := actions(rng)), sync.step(a))
+    mask = np.array([False, True, False, True])
+    opts = {"reset_mask": mask, "state": z0}
+    assert_same(native.reset(seed=[None, 9, None, 4], options=dict(opts)),
+                sync.reset(seed=[None, 9, None, 4], options=dict(opts)))
+    for _ in range(5):
+        assert_same(native.step(a := actions(rng)), sync.step(a))
+
+
+def test_per_env_initial_states():
+    env = QuadSMCVectorEnv(N, "paper-abrupt")
+    z0 = np.arange(N * 12, dtype=float).reshape(N, 12) / 100.0
+    _, info = env.reset(seed=0, options={"state": z0})
+    assert np.array_equal(info["state"], z0)
+    with pytest.raises(ValueError, match="state"):
+        env.reset(options={"state": z0[:2]})
+
+
+# ---- the threaded kernel path ----------------------------------------------------------------
+def test_parallel_kernel_equals_serial_and_single_env():
+    sc = get_scenario("heldout-random-sinusoid", duration=DURATION)
+    n = 256  # the Simulator switches to step_batch_parallel here
+    par = Simulator(sc, n)
+    assert par._parallel
+    par.reset([np.random.default_rng(i) for i in range(n)])
+    ser_z, ser_k, ser_i = par.z.copy(), par.k.copy(), par.integ.copy()
+    singles = []
+    for i in (0, 1, 128, 255):
+        s = Simulator(sc, 1)
+        s.reset([np.random.default_rng(i)])
+        singles.append((i, s))
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        a = rng.uniform(-1.0, 1.0, (n, 6))
+        out_par = par.step(a)
+        out_ser = _kernel.step_batch(ser_z, ser_k, ser_i, a, par.cfg, True)
+        assert out_par.tobytes() == out_ser.tobytes()
+        assert par.z.tobytes() == ser_z.tobytes() and par.integ.tobytes() == ser_i.tobytes()
+        for i, s in singles:
+            assert s.step(a[i : i + 1]).tobytes() == out_par[i : i + 1].tobytes()
+    assert np.any(out_par[:, _kernel.O_STATUS] != 0)  # diverged rows were compared too
+
+
+def test_large_vector_env_equals_small_ones():
+    """N = 256 (threaded) rows equal the same rows of an N = 4 (serial) env, seeds s + i."""
+    kw = dict(scenario="hover-nominal", duration=DURATION)
+    big, small = QuadSMCVectorEnv(256, **kw), QuadSMCVectorEnv(N, **kw)
+    obs_big, _ = big.reset(seed=10)
+    obs_small, _ = small.reset(seed=10)
+    assert obs_big[:N].tobytes() == obs_small.tobytes()
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        a = actions(rng, 256)
+        r_big, r_small = big.step(a), small.step(a[:N])
+        for x, y in zip(r_big[:4], r_small[:4], strict=True):
+            assert x[:N].tobytes() == y.tobytes()
+
+
+def test_disturbance_shares_sines_exactly():
+    """The kernel reuses one sine for axes with equal (omega, phase): same values as the
+    direct formula ``b + a sin(omega t + phase)``, also when they differ."""
+    t = np.linspace(0.0, 20.0, 401)
+    rng = np.random.default_rng(5)
+    for dist in (quadsmc_gym.disturbances.paper_abrupt(),
+                 quadsmc_gym.disturbances.RandomSinusoid().sample(rng)):
+        got = dist.evaluate(t)
+        for harmonic, sel in ((dist.base, (t < dist.t_on) | (t >= dist.t_off)),
+                              (dist.burst, (t >= dist.t_on) & (t < dist.t_off))):
+            b, amp, w, ph = (np.array(v) for v in (harmonic.offset, harmonic.amplitude,
+                                                    harmonic.omega, harmonic.phase))
+            want = b + amp * np.array([[np.sin(wi * ti + pi) for wi, pi in zip(w, ph)] for ti in t])
+            assert np.array_equal(got[sel], want[sel])
+
+
+# ---- Gymnasium API sanity (the env_checker's checks, for a vector env) --------------------
+def test_api_sanity():
+    env = make_native(scenario="hover-nominal")
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs in env.observation_space
+    assert isinstance(info, dict) and all(info[f"_{k}"].all() for k in info if not k.startswith("_"))
+    obs2, _ = env.reset(seed=0)
+    assert np.array_equal(obs, obs2)  # same seed, same start
+    assert not np.array_equal(obs[0], obs[1])  # noisy start: sub-envs differ
+    obs3, _ = env.reset(seed=1)
+    assert not np.array_equal(obs, obs3)
+    env.action_space.seed(0)
+    a = env.action_space.sample()
+    o1, r, te, tr, info = env.step(a)
+    assert o1 in env.observation_space
+    assert r.dtype == np.float64 and r.shape == (N,)
+    assert te.dtype == np.bool_ and tr.dtype == np.bool_ and te.shape == tr.shape == (N,)
+    kept = o1.copy()
+    env.step(env.action_space.sample())
+    assert np.array_equal(o1, kept)  # returned data is not reused
+    # np_random: the generators the single env would get
+    env.reset(seed=[5, 6, 7, 8])
+    sim = Simulator(env.scenario, 1)
+    for g, s in zip(env.np_random, (5, 6, 7, 8), strict=True):
+        f, _ = seeding.np_random(s)
+        sim.reset_env(0, f)  # draw what a reset draws
+        assert g.bit_generator.state == f.bit_generator.state
+    env.close()
+
+
+def test_pickle_roundtrip_continues_identically():
+    env = QuadSMCVectorEnv(N, "heldout-random-sinusoid", duration=DURATION)
+    env.reset(seed=3)
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        env.step(actions(rng))
+    clone = pickle.loads(pickle.dumps(env))
+    for _ in range(40):  # through autoresets drawing from the copied generators
+        a = actions(rng)
+        assert_same(env.step(a), clone.step(a))
+
+
+def test_bad_input():
+    env = QuadSMCVectorEnv(N, "heldout-random-sinusoid")
+    with pytest.raises(ResetNeeded):
+        env.step(np.zeros((N, 6)))
+    env.reset(seed=0)
+    ref = QuadSMCVectorEnv(N, "heldout-random-sinusoid")
+    ref.reset(seed=0)
+    before = (env.sim.z.copy(), env.sim.k.copy(), env.sim.integ.copy())
+    for bad in (np.nan, np.inf, -np.inf):
+        a = np.zeros((N, 6))
+        a[N - 1, 3] = bad
+        with pytest.raises(ValueError, match="NaN or inf"):
+            env.step(a)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((N + 1, 6)))
+    after = (env.sim.z, env.sim.k, env.sim.integ)
+    assert all(np.array_equal(x, y) for x, y in zip(before, after, strict=True))
+    assert_same(env.step(np.zeros((N, 6))), ref.step(np.zeros((N, 6))))  # nothing changed
+    with pytest.raises(ValueError, match="length"):
+        env.reset(seed=[1, 2])
+    with pytest.raises(TypeError, match="reset_mask"):
+        env.reset(options={"reset_mask": [True] * N})
+    with pytest.raises(TypeError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.ones(N, dtype=int)})
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.zeros(N, dtype=bool)})
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.ones(N + 1, dtype=bool)})
+    for kwargs, match in (({"num_envs": 0}, "num_envs"), ({"num_envs": 2.0}, "num_envs"),
+                          ({"autoreset_mode": "sometimes"}, "autoreset_mode"),
+                          ({"render_mode": "human"}, "render_mode"),
+                          ({"action_mode": "rotor"}, "action_mode"),
+                          ({"scenario": "nope"}, "scenario")):
+        with pytest.raises(ValueError, match=match):
+            QuadSMCVectorEnv(**{"num_envs": 2, **kwargs})
+
+
+def test_render_equals_sync():
+    kw = dict(scenario="hover-nominal", duration=0.05, render_mode="rgb_array")
+    native, sync = make_native(2, **kw), make_sync(2, **kw)
+    native.reset(seed=0)
+    sync.reset(seed=0)
+    rng = np.random.default_rng(7)
+    for _ in range(7):  # past one autoreset
+        a = rng.uniform(-0.1, 0.1, (2, 6)).astype(np.float32)
+        native.step(a)
+        sync.step(a)
+    frames, want = native.render(), sync.render()
+    assert len(frames) == 2
+    for f, w in zip(frames, want, strict=True):
+        assert f.dtype == np.uint8 and f.ndim == 3 and np.array_equal(f, w)
+
+
+def test_helpers_are_the_single_env_maps():
+    env = QuadSMCVectorEnv(N, "paper-abrupt")
+    single = gym.make("QuadSMC-v0").unwrapped
+    a = np.random.default_rng(8).uniform(-1.5, 1.5, (N, 6))
+    u = env.action_to_physical(a)
+    assert np.array_equal(u, np.stack([single.action_to_physical(row) for row in a]))
+    assert np.allclose(env.physical_to_action(u), np.clip(a, -1, 1))
+
+
+def test_package_import_does_not_pull_torch_or_sb3():
+    code = ("import sys, quadsmc_gym, quadsmc_gym.vector; "
+            "bad = {'torch', 'stable_baselines3'} & set(sys.modules); assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# ---- SB3 adapter -----------------------------------------------------------------------------
+def _sb3_pair(n=N, **kw):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
+
+    adapter = QuadSMCSB3VecEnv(num_envs=n, **kw)
+    dummy = DummyVecEnv([lambda: gym.make("QuadSMC-v0", **kw) for _ in range(n)])
+    return adapter, dummy
+
+
+def _assert_same_infos(infos_a, infos_b):
+    assert len(infos_a) == len(infos_b)
+    for ia, ib in zip(infos_a, infos_b, strict=True):
+        assert set(ia) == set(ib), set(ia) ^ set(ib)
+        for key in ia:
+            if isinstance(ib[key], np.ndarray):
+                assert ia[key].dtype == ib[key].dtype and ia[key].tobytes() == ib[key].tobytes(), key
+            else:
+                assert ia[key] == ib[key], (key, ia[key], ib[key])
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_sb3_adapter_equals_dummy_vec_env(scenario):
+    adapter, dummy = _sb3_pair(scenario=scenario, duration=DURATION)
+    assert adapter.seed(21) == dummy.seed(21)
+    assert adapter.reset().tobytes() == dummy.reset().tobytes()
+    _assert_same_infos(adapter.reset_infos, dummy.reset_infos)
+    rng = np.random.default_rng(9)
+    n_done = n_time_limit = 0
+    for _ in range(N_STEPS):
+        a = actions(rng)
+        obs_a, rew_a, done_a, infos_a = adapter.step(a)
+        obs_d, rew_d, done_d, infos_d = dummy.step(a)
+        for x, y in ((obs_a, obs_d), (rew_a, rew_d), (done_a, done_d)):
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
+        _assert_same_infos(infos_a, infos_d)
+        _assert_same_infos(adapter.reset_infos, dummy.reset_infos)
+        n_done += int(done_a.sum())
+        n_time_limit += sum(i["TimeLimit.truncated"] for i in infos_a)
+    assert n_done >= 2 * N and 0 < n_time_limit < n_done  # both kinds of episode end
+    # options at the next reset only, per env
+    z0 = np.full(12, 0.05)
+    for venv in (adapter, dummy):
+        venv.seed(4)
+        venv.set_options([{"state": z0}] + [{}] * (N - 1))
+    assert adapter.reset().tobytes() == dummy.reset().tobytes()
+    _assert_same_infos(adapter.reset_infos, dummy.reset_infos)
+
+
+def test_sb3_adapter_api_and_ppo_smoke():
+    adapter, _ = _sb3_pair(scenario="paper-abrupt", duration=DURATION)
+    from stable_baselines3 import PPO
+
+    from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
+
+    assert adapter.get_attr("render_mode") == [None] * N
+    assert adapter.get_attr("num_envs", indices=[0, 2]) == [N, N]
+    assert adapter.env_is_wrapped(gym.Wrapper) == [False] * N
+    u = adapter.env_method("action_to_physical", np.zeros((N, 6)), indices=1)
+    assert len(u) == 1 and np.array_equal(u[0], np.tile(adapter.env.sim.u_trim, (N, 1)))
+    adapter.set_attr("marker", 3)
+    assert adapter.get_attr("marker") == [3] * N
+    with pytest.raises(ValueError, match="all"):
+        adapter.set_attr("marker", 4, indices=[0])
+    with pytest.raises(ValueError, match="same_step"):
+        QuadSMCSB3VecEnv(QuadSMCVectorEnv(2))
+    model = PPO("MlpPolicy", adapter, n_steps=64, batch_size=64, n_epochs=1, device="cpu", seed=0)
+    model.learn(256)
+    assert model.num_timesteps == 256
