@@ -44,6 +44,7 @@ import abc
 import math
 
 import numpy as np
+
 from quadsmc_gym._layout import IPHI, IPSI, ITHETA, IX, IY, IZ, POS, VEL
 from quadsmc_gym.params import QuadParams, get_preset
 

@@ -220,10 +220,16 @@ class PIDGains(_GainsBase):
     r"""Per-axis PID on the tracking error, in units of acceleration (see :class:`baselines.PID`).
 
     ``a_i = -(kp_i E_i + ki_i \int E_i dt + kd_i E'_i)``; the integral is clipped to
-    ``+-integral_limit_i`` (anti-windup).  Defaults were tuned on ``paper-abrupt`` (the
-    attitude axes need high gains to reject the ``-K_fa phi'^2 / I`` drag of Table 2's small
-    inertia, which the PID does not cancel); closed-loop characteristic polynomial
-    ``s^3 + kd s^2 + kp s + ki`` (stable iff ``kd kp > ki``).
+    ``+-integral_limit_i`` (anti-windup).  Closed-loop characteristic polynomial per axis
+    (drift ignored) ``s^3 + kd s^2 + kp s + ki``, stable iff ``kd kp > ki``.
+
+    Defaults, tuned on ``paper-abrupt`` (1 kHz and 100 Hz, saturated or not): position
+    ``(kp, ki, kd) = (49, 50, 14)``, attitude ``(200, 400, 100)``.  The attitude axes need a
+    large ``kd``: the PID does not cancel the drag ``-K_fa phi'^2 / I_xx`` of eq. (1), which
+    with Table 2's inertia is ``rho_5 = -14.5`` and *accelerates* negative rates; once
+    ``|phi'| > kd / |rho_5|`` it outgrows the damping and the rate runs away (with
+    ``kd = 50`` the angular rate limit is hit within 0.2 s).  ``kd dt < 2`` is needed at the
+    control period ``dt`` (the defaults run at 100 Hz, not at 50 Hz).
 
     Attributes
     ----------
@@ -233,9 +239,9 @@ class PIDGains(_GainsBase):
     integral_limit : float or 6 floats, > 0 (inf allowed)   [m s or rad s]
     """
 
-    kp: Axis6 = (16.0, 16.0, 16.0, 400.0, 400.0, 400.0)
-    ki: Axis6 = (8.0, 8.0, 8.0, 800.0, 800.0, 800.0)
-    kd: Axis6 = (8.0, 8.0, 8.0, 40.0, 40.0, 40.0)
+    kp: Axis6 = (49.0, 49.0, 49.0, 200.0, 200.0, 200.0)
+    ki: Axis6 = (50.0, 50.0, 50.0, 400.0, 400.0, 400.0)
+    kd: Axis6 = (14.0, 14.0, 14.0, 100.0, 100.0, 100.0)
     integral_limit: Axis6 = 5.0
 
     def __post_init__(self) -> None:

@@ -20,6 +20,7 @@ clipped to ``+-integral_limit`` (anti-windup).
 from __future__ import annotations
 
 import numpy as np
+
 from quadsmc_gym._layout import IZ
 
 from .base import Controller

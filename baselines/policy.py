@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadsmc_gym._layout import N_OBS, OBS
 
 __all__ = ["ControllerPolicy"]

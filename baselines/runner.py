@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from quadsmc_gym._layout import AXES, INPUT_NAMES, O_STATUS, O_U, STATE_NAMES, TERMINATION_REASONS
 from quadsmc_gym.scenarios import Scenario, get_scenario
 from quadsmc_gym.simulator import ActionBounds, Limits, Simulator

@@ -44,7 +44,10 @@ __all__ = [
 def _vec6(owner: str, name: str, value) -> tuple[float, ...]:
     try:
         arr = np.asarray(value, dtype=float)
-        if arr.shape != (6,):  # (broadcast_to is slow; random families build these per reset)
+        # (np.broadcast_to is slow, and random families build these at every reset)
+        if arr.ndim == 0:
+            arr = np.full(6, arr)
+        elif arr.shape != (6,):
             arr = np.broadcast_to(arr, (6,))
     except ValueError:
         raise ValueError(f"{owner}.{name} must be a scalar or 6 values, got {value!r}") from None

@@ -122,7 +122,9 @@ class QuadSMCSB3VecEnv(VecEnv):
         for k in keys:
             v = np.asarray(info[k])[idx]
             cols.append(v.tolist() if v.ndim == 1 else list(v))
-        return [dict(zip(keys, vals)) for vals in zip(*cols)] if keys else [{} for _ in idx]
+        if not keys:
+            return [{} for _ in idx]
+        return [dict(zip(keys, vals, strict=True)) for vals in zip(*cols, strict=True)]
 
     def close(self) -> None:
         self.env.close()

@@ -148,7 +148,7 @@ class QuadSMCVectorEnv(VectorEnv):
 
     @property
     def np_random_seed(self) -> tuple[int | None, ...]:
-        """The seeds of :attr:`np_random` (-1 if unknown, as ``Env.np_random_seed``)."""
+        """The seeds of :attr:`np_random` (drawn by ``seeding.np_random()`` if unseeded)."""
         for i in range(self.num_envs):
             self._rng(i)
         return tuple(self._seeds)
@@ -172,13 +172,15 @@ class QuadSMCVectorEnv(VectorEnv):
             mask = np.ones(n, dtype=np.bool_)
         else:
             _check_reset_mask(mask, n)
-        state = _per_env(options.get("state"), n, "state", lambda v: np.ndim(v) == 2)
+        state = _per_env(options.get("state"), n, "state", None)
         dist = _per_env(options.get("disturbance"), n, "disturbance",
                         lambda v: isinstance(v, (list, tuple)))
         rows = np.flatnonzero(mask)
+        # everything that can raise (a bad seed or state) before anything changes
+        seeded = {i: seeding.np_random(seeds[i]) for i in rows if seeds[i] is not None}
+        for i, (rng, s) in seeded.items():
+            self._rngs[i], self._seeds[i] = rng, s
         for i in rows:
-            if seeds[i] is not None:
-                self._rngs[i], self._seeds[i] = seeding.np_random(seeds[i])
             self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i])
         self._ready[rows] = True
         self._ended[rows] = False
@@ -308,18 +310,19 @@ def _check_reset_mask(mask, n: int) -> None:
 
 
 def _per_env(value, n: int, name: str, is_batch) -> list:
-    """``value`` for each env: a per-env batch (``is_batch(value)``) of length ``n``, or one
-    value (or ``None``) shared by all."""
+    """``value`` for each env: a per-env batch (``is_batch(value)``; for ``"state"`` an
+    ``(n, 12)`` array) of length ``n``, or one value (or ``None``) shared by all."""
+    if name == "state" and value is not None:
+        arr = np.asarray(value, dtype=float)
+        if arr.shape not in ((N_STATE,), (n, N_STATE)) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"options['state'] must be finite with shape (12,) or ({n}, 12), "
+                             f"got shape {arr.shape}")
+        return list(arr) if arr.ndim == 2 else [arr] * n
     if value is None or not is_batch(value):
         return [value] * n
     if len(value) != n:
         raise ValueError(f"options[{name!r}] must hold one entry or num_envs={n} entries, "
                          f"got {len(value)}")
-    if name == "state":
-        arr = np.asarray(value, dtype=float)
-        if arr.shape != (n, N_STATE):
-            raise ValueError(f"options['state'] must have shape (12,) or ({n}, 12), got {arr.shape}")
-        return list(arr)
     return list(value)
 
 

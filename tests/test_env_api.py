@@ -117,6 +117,26 @@ def test_observation_and_info_agree():
     assert info["saturation_fraction"] == 0.0 and info["termination_reason"] is None
 
 
+def test_error_integral_is_the_rectangle_rule_sum_and_is_clipped():
+    """obs[12:18] = clip(sum_k E(t_k) control_dt), E at the end of each step (t_1, t_2, ...)."""
+    env = gym.make(ENV_ID, scenario="paper-abrupt-reference", control_dt=2e-2,
+                   limits=Limits(error_integral=0.05))
+    env.reset(seed=0)
+    total = np.zeros(6)
+    clipped = False
+    for a in _actions(40, scale=0.05):
+        obs, _, terminated, _, info = env.step(a)
+        assert not terminated
+        total += info["error"] * 2e-2
+        # the clip acts on the running sum (anti wind-up), so follow it step by step
+        total = np.clip(total, -0.05, 0.05)
+        clipped |= bool(np.any(np.abs(total) == 0.05))
+        np.testing.assert_allclose(env.unwrapped.sim.integ[0], total, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(obs[OBS["error_integral"]], total.astype(np.float32))
+    assert clipped  # the clip was exercised (E_x = 0.5 - 0.25 at start: 0.05 after ~10 steps)
+    assert np.any((np.abs(total) > 0) & (np.abs(total) < 0.05))  # and the sum itself
+
+
 def test_disturbance_is_not_observed():
     """Two plants differing only in the disturbance give the same first observation."""
     env = gym.make(ENV_ID, scenario="paper-abrupt")
@@ -286,8 +306,9 @@ def _state(**entries):
     # full thrust, no disturbance: climbs at g; |E_z| = 10 m after about 1.4 s (v = 14 m/s)
     ("paper-abrupt-reference", [0, 0, 1, 0, 0, 0], {"disturbance": zero(), "state": _state()},
      "position error limit exceeded"),
-    # full roll authority, 50 rad/s^2: phi = 1.4 rad after about 0.24 s
+    # full roll (pitch) authority, 50 rad/s^2 from phi = 0.5: 1.4 rad after about 0.19 s
     ("paper-abrupt-reference", [0, 0, 0, 1, 0, 0], {}, "tilt limit exceeded"),
+    ("paper-abrupt-reference", [0, 0, 0, 0, -1, 0], {}, "tilt limit exceeded"),
     ("paper-abrupt-reference", [0, 0, 0, 0, 0, 0], {"state": _state(dx=25.0)},
      "speed limit exceeded"),
     ("paper-abrupt-reference", [0, 0, 0, 0, 0, 0], {"state": _state(dtheta=60.0)},
@@ -301,6 +322,11 @@ def test_termination_with_reason(scenario, action, options, reason):
     assert terminated and not truncated
     assert info["termination_reason"] == reason
     assert reason in TERMINATION_REASONS.values()
+    if reason == "tilt limit exceeded":
+        # roll: 0.5 + 0.1 t + 51 t^2 / 2 = 1.4 at t = 0.19 s; pitch: 0.5 + 0.1 t - 49 t^2 / 2
+        # = -1.4 at t = 0.28 s; the -K_fa rate^2 term (0.145 rate^2) shifts each by a step
+        t_cross = 0.19 if action[3] else 0.28
+        assert abs(k * 1e-2 - t_cross) <= 0.015, k
     # the terminal transition is still a valid one: finite observation in the space, finite reward
     assert np.all(np.isfinite(obs)) and env.observation_space.contains(obs)
     assert np.isfinite(reward)

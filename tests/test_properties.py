@@ -13,9 +13,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from quadsmc_gym import PAPER, REFERENCE, ActionBounds, Limits
+from quadsmc_gym import PAPER, REFERENCE, ActionBounds, Limits, Simulator, get_scenario
 from quadsmc_gym import _kernel
-from quadsmc_gym._layout import N_OBS
+from quadsmc_gym._layout import N_OBS, O_U
 
 ENVS = {
     "paper": gym.make("QuadSMC-v0", scenario="paper-abrupt").unwrapped,
@@ -97,6 +97,21 @@ def test_kernel_applies_the_documented_action_map(name, a):
     np.testing.assert_allclose(info["input"], want, rtol=1e-15, atol=1e-300)
     n_at_bound = np.sum(np.abs(np.clip(a.astype(np.float32), -1, 1)) == 1.0)
     assert info["saturation_fraction"] == n_at_bound / 6
+
+
+UNSATURATED = Simulator(get_scenario("paper-abrupt-reference"), 1, saturate=False)
+
+
+@given(any_actions)
+def test_kernel_clips_normalised_actions_even_without_saturation(a):
+    """``map_input`` clips ``a`` to [-1, 1] itself; the physical bounds (``saturate``) are a
+    separate, second clip.  With saturation off, the applied input is still the map of the
+    clipped action."""
+    sim = UNSATURATED
+    sim.reset_env(0, np.random.default_rng(0))
+    out = sim.step(a[None, :], normalized=True)
+    want = sim.u_trim + sim.u_half * np.clip(a, -1.0, 1.0)
+    np.testing.assert_allclose(out[0, O_U : O_U + 6], want, rtol=1e-15, atol=1e-300)
 
 
 # ---------------------------------------------------------------------------------------------

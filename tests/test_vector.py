@@ -9,6 +9,7 @@ seeds.  The kernel's threaded path (N >= 256) must equal its serial path and the
 
 from __future__ import annotations
 
+import math
 import pickle
 import subprocess
 import sys
@@ -219,7 +220,8 @@ def test_disturbance_shares_sines_exactly():
                               (dist.burst, (t >= dist.t_on) & (t < dist.t_off))):
             b, amp, w, ph = (np.array(v) for v in (harmonic.offset, harmonic.amplitude,
                                                     harmonic.omega, harmonic.phase))
-            want = b + amp * np.array([[np.sin(wi * ti + pi) for wi, pi in zip(w, ph)] for ti in t])
+            want = b + amp * np.array([[math.sin(wi * ti + pi) for wi, pi in zip(w, ph, strict=True)]
+                                      for ti in t])
             assert np.array_equal(got[sel], want[sel])
 
 
@@ -251,6 +253,23 @@ def test_api_sanity():
         sim.reset_env(0, f)  # draw what a reset draws
         assert g.bit_generator.state == f.bit_generator.state
     env.close()
+
+
+def test_gymnasium_vector_wrappers_see_the_same_env():
+    kw = dict(scenario="heldout-random-sinusoid", duration=0.1)
+    stats = [gym.wrappers.vector.RecordEpisodeStatistics(e) for e in (make_native(**kw), make_sync(**kw))]
+    for e in stats:
+        e.reset(seed=2)
+    rng = np.random.default_rng(10)
+    n_episodes = 0
+    for _ in range(40):
+        a = actions(rng)
+        (*_, info_native), (*_, info_sync) = (e.step(a) for e in stats)
+        for info in (info_native, info_sync):  # wall-clock episode time differs, of course
+            info.get("episode", {}).pop("t", None)
+        assert_same(info_native, info_sync)
+        n_episodes += int(info_native.get("_episode", np.zeros(N, bool)).sum())
+    assert n_episodes >= N
 
 
 def test_pickle_roundtrip_continues_identically():
@@ -295,6 +314,15 @@ def test_bad_input():
         env.reset(options={"reset_mask": np.zeros(N, dtype=bool)})
     with pytest.raises(ValueError, match="reset_mask"):
         env.reset(options={"reset_mask": np.ones(N + 1, dtype=bool)})
+    # a bad seed or state in a reset changes nothing either (checked before any row is reset)
+    g_before = [g.bit_generator.state for g in env.np_random]
+    z_before = env.sim.z.copy()
+    with pytest.raises(gym.error.Error):
+        env.reset(seed=[1, 2, -3, 4])
+    with pytest.raises(ValueError, match="state"):
+        env.reset(options={"state": np.full(12, np.nan)})
+    assert [g.bit_generator.state for g in env.np_random] == g_before
+    assert np.array_equal(env.sim.z, z_before)
     for kwargs, match in (({"num_envs": 0}, "num_envs"), ({"num_envs": 2.0}, "num_envs"),
                           ({"autoreset_mode": "sometimes"}, "autoreset_mode"),
                           ({"render_mode": "human"}, "render_mode"),
@@ -403,6 +431,10 @@ def test_sb3_adapter_api_and_ppo_smoke():
         adapter.set_attr("marker", 4, indices=[0])
     with pytest.raises(ValueError, match="same_step"):
         QuadSMCSB3VecEnv(QuadSMCVectorEnv(2))
+    lean = QuadSMCSB3VecEnv(num_envs=2, info_keys=("time",), scenario="paper-abrupt")
+    lean.reset()
+    _, _, _, infos = lean.step(np.zeros((2, 6), np.float32))
+    assert [set(i) for i in infos] == [{"time", "TimeLimit.truncated"}] * 2
     model = PPO("MlpPolicy", adapter, n_steps=64, batch_size=64, n_epochs=1, device="cpu", seed=0)
     model.learn(256)
     assert model.num_timesteps == 256

@@ -1,0 +1,384 @@
+"""Shared helpers of the experiment scripts: repository paths, provenance, atomic writes, and
+the ``argv -> dataclass`` parser.
+
+Every file an experiment writes under ``results/`` says which command, commit, package
+versions and seeds produced it (DESIGN.md section 2, STYLE.md 10):
+
+* CSV files start with a ``# key: value`` comment header (:func:`write_csv_atomic`); read them
+  back with ``pandas.read_csv(path, comment="#")`` and the header with :func:`read_csv_header`;
+* Markdown files carry a provenance section (:func:`provenance_markdown`);
+* PNG files carry the same keys as PNG text chunks and a one-line footer
+  (:func:`save_figure`), and are always saved beside the CSV they were drawn from.
+
+All writes go to a temporary file in the destination folder followed by :func:`os.replace`, so
+a reader never sees a half-written file and an interrupted run leaves no partial result.
+
+Provenance values that are not strings (seeds, versions) are written as one-line JSON, so the
+header round-trips: ``read_csv_header(path)["seeds"] == [0]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import datetime as _dt
+import importlib.metadata
+import inspect
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import tempfile
+import textwrap
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+__all__ = [
+    "repo_root",
+    "resolve_out",
+    "git_state",
+    "package_versions",
+    "provenance",
+    "command_line",
+    "write_text_atomic",
+    "write_csv_atomic",
+    "read_csv_header",
+    "provenance_markdown",
+    "save_figure",
+    "parse_dataclass_args",
+    "field_docs",
+]
+
+#: Distributions whose versions every provenance record lists (``None`` if not installed).
+#: Versions come from the installed metadata, so torch is never imported just to be named.
+PACKAGES = ("numpy", "numba", "gymnasium", "pandas", "matplotlib", "scipy", "torch",
+            "stable-baselines3", "quadsmc-gym")
+
+T = TypeVar("T")
+
+
+def repo_root() -> Path:
+    """The repository root (the folder holding ``pyproject.toml``), from this file's location.
+
+    Never the current working directory: ``python -m experiments.X`` run from anywhere writes
+    to the same place.
+    """
+    return Path(__file__).resolve().parents[1]
+
+
+def resolve_out(path: str | os.PathLike) -> Path:
+    """``path`` if absolute, else relative to :func:`repo_root` (never to the cwd)."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else repo_root() / p
+
+
+# ---- provenance -----------------------------------------------------------------------------
+def _git(*args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", *args], cwd=repo_root(), capture_output=True, text=True,
+                             check=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip()
+
+
+def git_state() -> tuple[str, bool | None]:
+    """``(commit, dirty)`` of the repository.
+
+    ``commit`` is ``git rev-parse HEAD`` (``"unknown"`` outside a git checkout).  ``dirty`` is
+    True when any file outside ``results/`` differs from that commit (modified, staged or
+    untracked, per ``git status --porcelain``): the code that ran is then not exactly the
+    commit.  Generated results are excluded, since writing them must not make the next run
+    "dirty".  ``None`` if git is unavailable.
+    """
+    commit = _git("rev-parse", "HEAD")
+    if commit is None:
+        return "unknown", None
+    status = _git("status", "--porcelain", "--", ".", ":(exclude)results")
+    return commit, (None if status is None else bool(status))
+
+
+def package_versions() -> dict[str, str | None]:
+    """Python and :data:`PACKAGES` versions (installed metadata; ``None`` if absent)."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.system()} {platform.release()} {platform.machine()}; {cpu}; {os.cpu_count()} logical CPUs"
+
+
+def provenance(command: str | Sequence[str], seeds: Iterable[int] | int | None) -> dict[str, Any]:
+    """The provenance record of one experiment run.
+
+    Parameters
+    ----------
+    command : str or sequence of str
+        The command line that regenerates the file (a sequence is shell-quoted and joined).
+    seeds : int, iterable of int or None
+        Every seed the run used (``None``: the run is deterministic and draws no random numbers;
+        recorded as an empty list).
+
+    Returns
+    -------
+    dict
+        ``command, commit, dirty, time_utc, versions (dict), seeds (list), machine``.
+    """
+    if not isinstance(command, str):
+        command = shlex.join(str(c) for c in command)
+    if seeds is None:
+        seed_list: list[int] = []
+    elif isinstance(seeds, int):
+        seed_list = [int(seeds)]
+    else:
+        seed_list = [int(s) for s in seeds]
+    commit, dirty = git_state()
+    return {
+        "command": command,
+        "commit": commit,
+        "dirty": dirty,
+        "time_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "versions": package_versions(),
+        "seeds": seed_list,
+        "machine": _machine(),
+    }
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, str):
+        text = value
+    else:
+        text = json.dumps(value, sort_keys=False, default=str)
+    return " ".join(text.splitlines())  # one physical line per key
+
+
+def _header_lines(prov: dict[str, Any]) -> list[str]:
+    lines = []
+    for key, value in prov.items():
+        if not isinstance(key, str) or not key or ":" in key or key != key.strip():
+            raise ValueError(f"provenance key must be a non-empty string without ':', got {key!r}")
+        lines.append(f"# {key}: {_value_text(value)}")
+    return lines
+
+
+# ---- atomic writes --------------------------------------------------------------------------
+def _atomic(path: Path, write: Callable[[str], None]) -> Path:
+    """Run ``write(tmp)`` on a temp file beside ``path``, then ``os.replace`` it onto ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; create the folder if needed."""
+
+    def write(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+
+    return _atomic(Path(path), write)
+
+
+def write_csv_atomic(df, path: str | os.PathLike, provenance: dict[str, Any],
+                     *, notes: dict[str, Any] | None = None, float_format: str = "%.7g",
+                     index: bool = False) -> Path:
+    """Write ``df`` as CSV with a ``# key: value`` provenance header, atomically.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+    path : path
+    provenance : dict
+        From :func:`provenance` (written first, in order).
+    notes : dict, optional
+        Further header keys about this file (e.g. ``sample_rate_hz``, ``decimated``, column
+        descriptions), written after the provenance.
+    float_format : str
+        ``printf`` format of floats (7 significant digits keeps the files modest).
+    index : bool
+        Write the frame's index as a column.
+    """
+    header = _header_lines({**provenance, **(notes or {})})
+
+    def write(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write("\n".join(header) + "\n")
+            df.to_csv(fh, index=index, float_format=float_format, lineterminator="\n")
+
+    return _atomic(Path(path), write)
+
+
+def read_csv_header(path: str | os.PathLike) -> dict[str, Any]:
+    """The ``# key: value`` header of a CSV written by :func:`write_csv_atomic`.
+
+    JSON values (lists, dicts, numbers, booleans, null) are decoded; anything else stays a
+    string.
+    """
+    out: dict[str, Any] = {}
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            key, sep, value = line[1:].strip().partition(":")
+            if not sep:
+                continue
+            value = value.strip()
+            try:
+                out[key.strip()] = json.loads(value)
+            except json.JSONDecodeError:
+                out[key.strip()] = value
+    return out
+
+
+def provenance_markdown(prov: dict[str, Any]) -> str:
+    """A Markdown "Provenance" section listing every key of ``prov``."""
+    versions = prov.get("versions", {})
+    lines = ["## Provenance", "",
+             f"- command (from the repository root): `{prov.get('command', '?')}`",
+             f"- commit: `{prov.get('commit', '?')}`"
+             + (" (with uncommitted changes outside results/)" if prov.get("dirty") else ""),
+             f"- generated (UTC): {prov.get('time_utc', '?')}",
+             f"- seeds: {_value_text(prov.get('seeds', []))}",
+             "- versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v is not None),
+             f"- machine: {prov.get('machine', '?')}"]
+    for key, value in prov.items():
+        if key not in ("command", "commit", "dirty", "time_utc", "seeds", "versions", "machine"):
+            lines.append(f"- {key}: {_value_text(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def save_figure(fig, path: str | os.PathLike, provenance: dict[str, Any] | None = None,
+                *, dpi: int = 120, footer: bool = True) -> Path:
+    """Save a matplotlib figure as PNG atomically, with the provenance embedded.
+
+    The provenance keys are stored as PNG text chunks (``quadsmc:<key>``; ``Software`` gets the
+    command and commit); with ``footer`` a small grey line naming the command, commit and the
+    CSV beside the figure is drawn at the bottom.  Works with a bare
+    :class:`matplotlib.figure.Figure` (no pyplot state); a pyplot figure is closed afterwards.
+    """
+    path = Path(path)
+    meta: dict[str, str] = {}
+    if provenance is not None:
+        meta = {f"quadsmc:{k}": _value_text(v) for k, v in provenance.items()}
+        meta["Software"] = f"{provenance.get('command', '')} @ {provenance.get('commit', '')}"
+        if footer:
+            engine = fig.get_layout_engine()
+            if engine is not None and hasattr(engine, "set") and "rect" in engine.get():
+                engine.set(rect=(0.0, 0.02, 1.0, 0.98))  # room for the footer
+            commit = str(provenance.get("commit", "?"))[:10]
+            dirty = "+dirty" if provenance.get("dirty") else ""
+            fig.text(0.995, 0.003, f"{provenance.get('command', '')}  |  commit {commit}{dirty}  |  "
+                     f"data: {path.with_suffix('.csv').name}", ha="right", va="bottom",
+                     fontsize=6, color="0.45")
+
+    def write(tmp: str) -> None:
+        fig.savefig(tmp, format="png", dpi=dpi, metadata=meta)
+
+    try:
+        return _atomic(path, write)
+    finally:
+        if "matplotlib.pyplot" in sys.modules:  # a pyplot-managed figure: release it
+            sys.modules["matplotlib.pyplot"].close(fig)
+
+
+# ---- command line ---------------------------------------------------------------------------
+def field_docs(cls: type) -> dict[str, str]:
+    """Attribute docstrings (a string literal right after a field) of a dataclass, by name."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError, SyntaxError):
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = inspect.cleandoc(nxt.value.value)
+    return docs
+
+
+def _flag_value(value: Any) -> list[str]:
+    if isinstance(value, (tuple, list)):
+        return [str(v) for v in value]
+    return [str(value)]
+
+
+def command_line(module: str, args: Any) -> str:
+    """``python -m module`` plus a ``--flag value`` for every field of the dataclass ``args``
+    that differs from its default: the command that regenerates the run."""
+    parts = ["python", "-m", module]
+    default = type(args)()
+    for f in dataclasses.fields(args):
+        value = getattr(args, f.name)
+        if value == getattr(default, f.name):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(value, bool):
+            parts.append(flag if value else "--no-" + f.name.replace("_", "-"))
+        else:
+            parts += [flag, *_flag_value(value)]
+    return shlex.join(parts)
+
+
+def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None, *, prog: str,
+                         description: str | None = None) -> T:
+    """Parse ``argv`` into the dataclass ``cls``: one ``--flag`` per field (``_`` -> ``-``).
+
+    The type of each flag is that of the field's default (``bool`` fields get
+    ``--flag/--no-flag``, tuple fields take one or more values of their first element's type);
+    ``--help`` shows each field's attribute docstring.  A ``ValueError`` raised by the
+    dataclass' validation becomes an argparse error naming the problem.
+    """
+    parser = argparse.ArgumentParser(prog=prog, description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    defaults = cls()
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        default = getattr(defaults, f.name)
+        flag = "--" + f.name.replace("_", "-")
+        helptext = f"{docs.get(f.name, '')} (default: {default!r})".replace("%", "%%")
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                                help=helptext)
+        elif isinstance(default, tuple):
+            elem = type(default[0]) if default else str
+            parser.add_argument(flag, nargs="+", type=elem, default=list(default), help=helptext)
+        else:
+            parser.add_argument(flag, type=type(default), default=default, help=helptext)
+    ns = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    kw = {}
+    for f in dataclasses.fields(cls):
+        value = getattr(ns, f.name)
+        kw[f.name] = tuple(value) if isinstance(getattr(defaults, f.name), tuple) else value
+    try:
+        return cls(**kw)
+    except ValueError as exc:
+        parser.error(str(exc))
+        raise  # unreachable: parser.error exits
