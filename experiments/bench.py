@@ -28,6 +28,7 @@ import dataclasses
 import inspect
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
@@ -162,21 +163,21 @@ def time_cases(section: str, cases: list[Case], args: BenchArgs) -> list[Row]:
     """
     envs = [c.make() for c in cases]
     streams = [action_stream(e.action_space, args.steps, c.actions, args.seed)
-               for e, c in zip(envs, cases)]
-    for e, c in zip(envs, cases):  # warm-up (untimed)
+               for e, c in zip(envs, cases, strict=True)]
+    for e, c in zip(envs, cases, strict=True):  # warm-up (untimed)
         if args.warmup:
             warm = action_stream(e.action_space, args.warmup, c.actions, args.seed + 1)
             _timed_run(e, warm, args.seed)
     timings = [Timing() for _ in cases]
     for r in range(args.repeats):
-        for e, acts, tm in zip(envs, streams, timings):
+        for e, acts, tm in zip(envs, streams, timings, strict=True):
             elapsed, ended = _timed_run(e, acts, args.seed + r)
             tm.rates.append(args.steps / elapsed)
             tm.episodes.append(ended)
     for e in envs:
         e.close()
     return [tm.row(section, c.label, reference=c.reference, note=c.note)
-            for c, tm in zip(cases, timings)]
+            for c, tm in zip(cases, timings, strict=True)]
 
 
 # =============================================================================================
@@ -214,7 +215,8 @@ def bench_layers(args: BenchArgs) -> list[Row]:
     """Where one step's time goes: the same hover step timed at each layer (QuadSMC on
     ``paper-abrupt-reference``, inside the limits for 100 steps at a = 0; its state is
     restored every 100 calls), and Pendulum-v1 without and with its wrappers (reset every 100
-    calls).  Repeats interleaved across the layers."""
+    calls); then one ``reset()`` of each (what random-action episodes add).  Repeats
+    interleaved across the layers."""
     from quadsmc_gym import _kernel
 
     env = gym.make("QuadSMC-v0", scenario="paper-abrupt-reference")
@@ -246,18 +248,21 @@ def bench_layers(args: BenchArgs) -> list[Row]:
         ("QuadSMC `gym.make` env.step (+ wrappers)", lambda: env.step(a32), restore),
         ("Pendulum-v1 unwrapped step", lambda: p_raw.step(p_act), p_restore),
         ("Pendulum-v1 `gym.make` env.step (+ wrappers)", lambda: pend.step(p_act), p_restore),
+        ("QuadSMC `gym.make` env.reset() (unseeded; calls/s)", lambda: env.reset(), lambda: None),
+        ("Pendulum-v1 `gym.make` env.reset() (unseeded; calls/s)", lambda: pend.reset(),
+         lambda: None),
     ]
     timings = [Timing() for _ in layers]
     for _, fn, restore_fn in layers:  # warm-up
         _layer_run(fn, restore_fn, max(args.warmup, 1))
     for _ in range(args.repeats):
-        for (_, fn, restore_fn), tm in zip(layers, timings):
+        for (_, fn, restore_fn), tm in zip(layers, timings, strict=True):
             tm.rates.append(_layer_run(fn, restore_fn, args.steps))
             tm.episodes.append(0)
     rows = [tm.row("layers", label, reference=(i == 0))
-            for i, ((label, _, _), tm) in enumerate(zip(layers, timings))]
+            for i, ((label, _, _), tm) in enumerate(zip(layers, timings, strict=True))]
     for r in rows:
-        r.note = f"{1e6 / r.steps_per_s:.2f} us/step"
+        r.note = f"{1e6 / r.steps_per_s:.2f} us/call"
     return rows
 
 
@@ -312,7 +317,8 @@ def machine_info(argv: Sequence[str]) -> dict[str, str]:
 def section_table(rows: list[Row]) -> list[str]:
     ref = next((r for r in rows if r.reference), rows[0])
     lines = [
-        f"| case | steps/s (median) | min - max | episodes ended / repeat | x {ref.case.split(',')[0]} | note |",
+        f"| case | steps/s (median) | min - max | episodes ended / repeat | "
+        f"x {re.split(r'[,(]', ref.case)[0].strip()} | note |",
         "|---|---:|---:|---:|---:|---|",
     ]
     for r in rows:
@@ -342,6 +348,7 @@ def write_atomic(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

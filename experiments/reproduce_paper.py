@@ -419,6 +419,20 @@ def _sigma_band(ax, col: str, ctx: dict[str, Any]) -> None:
                    label=r"$\pm\varepsilon$ (barrier band)" if sgn > 0 else None)
         ax.axhline(sgn * frac * eps, color="C2", ls=":", lw=0.8,
                    label=rf"$\pm${frac:g}$\varepsilon$ (switch to barrier)" if sgn > 0 else None)
+    lo, hi = ax.get_ylim()
+    lo, hi = min(lo, -1.2 * eps), max(hi, 1.2 * eps)
+    ax.set_ylim(lo, hi)
+    ticks = [-eps, -frac * eps, 0.0, frac * eps, eps]
+    decade = 10.0 ** np.ceil(np.log10(eps * 1.0001))
+    while decade <= hi:
+        ticks.append(decade)
+        decade *= 10.0
+    decade = -10.0 ** np.ceil(np.log10(eps * 1.0001))
+    while decade >= lo:
+        ticks.insert(0, decade)
+        decade *= 10.0
+    ax.set_yticks(ticks, [f"{v:g}" for v in ticks])
+    ax.minorticks_off()
     if col.endswith("_x"):
         ax.legend(loc="upper right", fontsize=8)
 
@@ -562,8 +576,13 @@ def render_summary(args: ReproduceArgs, runs, prov: dict[str, Any], figures: lis
     lines += ["", "## Files", "",
               "Each PNG is drawn from the CSV with the same stem (CSV header: provenance, sample "
               "rate, columns).", ""]
-    lines += [f"- `{f}`" for f in figures]
-    lines += ["- `summary.csv`: every metric of every run above (one row per scenario and switching)", ""]
+    lines.append(md_table(["figure", "PNG", "CSV (same stem)"],
+                          [[spec.title.replace("|", "/"), f"`{spec.stem}.png`", f"`{spec.stem}.csv`"]
+                           for spec in FIGURES if f"{spec.stem}.png" in figures], align="lll"))
+    lines += ["", "`summary.csv`: every metric of every run above (one row per scenario and "
+              "switching; columns as in `baselines.metrics` plus `t_bar_*`, "
+              "`sigma_max_after_tbar_*`, `settle_*`, `final_abs_e_*`, `maxabs_u_*`, "
+              "`outside_bounds_u_*`, `qhat_tv_*`).", ""]
     lines.append(provenance_markdown(prov))
     return "\n".join(lines)
 
@@ -634,19 +653,25 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
     qmax = max(float(ma[f"qhat_max_{a}"]) for a in AXES)
     deficit = 2.5 - mu
     chat = float(ma["chattering_u_z"])
+    qtv = max(float(ma[f"qhat_tv_{a}"]) for a in AXES)
     line = (f"- **Barrier gain (Figs. 8, 14): \"these signals are chattering-free, and they act in "
-            f"the limited and bounded range around zero\".** Bounded: yes, max Qhat = {fmt(qmax)} "
-            f"in 5.2 (the theory of `docs/derivation.md` section 4 gives max|Delta| - mu = "
-            f"{deficit:g}) and {fmt(max(float(mn[f'qhat_max_{a}']) for a in AXES))} in 5.1; it "
-            "follows the disturbance down again after 15 s. Chattering: with "
-            f"`{sw}` the gain itself is a smooth function of |sigma| but the *inputs* chatter "
-            f"(total variation of u_z {fmt(chat)} N/s in 5.2)")
+            f"the limited and bounded range around zero\".** Bounded and near zero: yes, max Qhat = "
+            f"{fmt(qmax)} in 5.2 (the theory of `docs/derivation.md` section 4 gives max|Delta| - mu "
+            f"= {deficit:g}) and {fmt(max(float(mn[f'qhat_max_{a}']) for a in AXES))} in 5.1; it "
+            "follows the disturbance down again after 15 s (eq. (29) alone would only grow, "
+            f"`results/claims.md` (b)). Chattering-free: only approximately with `{sw}`: Qhat = "
+            "|sigma|/(eps - |sigma|) inherits the sampled limit cycle of sigma (total variation "
+            f"up to {fmt(qtv)} per second in 5.2, a ripple of a few hundredths per step on a "
+            f"0-{fmt(qmax, 2)} signal), and the *inputs* chatter strongly (total variation of u_z "
+            f"{fmt(chat)} N/s = {fmt(chat / tsa.attrs['hover_thrust'])} M g per second)")
     if ("paper-abrupt", "tanh") in runs and sw != "tanh":
         mt = runs[("paper-abrupt", "tanh")][1]
-        line += (f"; tanh(sigma/h), h = {g.h[0]:g} (Remark 3) brings it to "
-                 f"{fmt(mt['chattering_u_z'])} N/s at a windowed position RMSE of "
-                 f"{fmt(_group_rmse(mt, 'rmse_window', POS_AXES))} (sgn: "
-                 f"{fmt(_group_rmse(ma, 'rmse_window', POS_AXES))})")
+        line += (f". With tanh(sigma/h), h = {g.h[0]:g} (Remark 3), the u_z total variation is "
+                 f"{fmt(mt['chattering_u_z'])} N/s and Qhat's "
+                 f"{fmt(max(float(mt[f'qhat_tv_{a}']) for a in AXES))} per second, at a position "
+                 f"RMSE on [10, 15) of {fmt(_group_rmse(mt, 'rmse_window', POS_AXES))} m (sgn: "
+                 f"{fmt(_group_rmse(ma, 'rmse_window', POS_AXES))} m) and max Qhat "
+                 f"{fmt(max(float(mt[f'qhat_max_{a}']) for a in AXES))}")
     out.append(line + ".")
     # 5. robustness to the abrupt change (5.2)
     failed = bool(ma["failed"])

@@ -34,3 +34,9 @@ if "QuadSMC-v0" not in registry:
         entry_point="quadsmc_gym.env:QuadSMCEnv",
         vector_entry_point="quadsmc_gym.vector:QuadSMCVectorEnv",
     )
+
+if "QuadSMC-Residual-v0" not in registry:
+    register(
+        id="QuadSMC-Residual-v0",
+        entry_point="quadsmc_gym.wrappers:make_residual_env",
+    )

@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from quadsmc_gym import PAPER, REFERENCE, Simulator, get_scenario
-from quadsmc_gym import _kernel
+from quadsmc_gym import PAPER, REFERENCE, Simulator, _kernel, get_scenario
 from quadsmc_gym._layout import C_OMEGA_BAR, N_OUT, O_U
 from quadsmc_gym.disturbances import Disturbance, Harmonic, zero
 
@@ -86,7 +85,7 @@ def independent_trajectory(z0, inputs, params, omega_bar, control_dt):
     states = []
     for k, u in enumerate(inputs):
         t0, t1 = k * control_dt, (k + 1) * control_dt
-        sol = solve_ivp(lambda t, y: rhs_eq6(y, u, nominal_disturbance(t), omega_bar, params),
+        sol = solve_ivp(lambda t, y, u=u: rhs_eq6(y, u, nominal_disturbance(t), omega_bar, params),
                         (t0, t1), z, method="DOP853", rtol=1e-10, atol=1e-12)
         assert sol.success
         z = sol.y[:, -1]
@@ -194,47 +193,53 @@ def test_hover_is_an_exact_equilibrium(preset, normalized):
 # ---------------------------------------------------------------------------------------------
 # 3. Each term of eq. (1) isolated
 # ---------------------------------------------------------------------------------------------
-# (state entries, u, Delta, Omega_bar, expected accelerations as functions of the params)
+# name: (state entries, u entries, Delta entries, Omega_bar, expected non-kinematic rates as a
+# function of (params, M, (I_xx, I_yy, I_zz)); unlisted accelerations are 0, z'' is -g)
 _CASES = {
-    "phi<-psi'theta'": ({DPSI: 1.7, DTH: -0.9}, {}, {}, 0.0, lambda p, M, I: {
-        DPHI: (I[1] - I[2]) / I[0] * 1.7 * -0.9,
-        DTH: -p.k_fa[1] * 0.81 / I[1],
-        DPSI: -p.k_fa[2] * 1.7**2 / I[2]}),
-    "theta<-psi'phi'": ({DPSI: 1.3, DPHI: 0.6}, {}, {}, 0.0, lambda p, M, I: {
-        DTH: (I[2] - I[0]) / I[1] * 1.3 * 0.6,
-        DPHI: -p.k_fa[0] * 0.36 / I[0],
-        DPSI: -p.k_fa[2] * 1.69 / I[2]}),
-    "psi<-phi'theta'": ({DPHI: -1.1, DTH: 0.8}, {}, {}, 0.0, lambda p, M, I: {
-        DPSI: (I[0] - I[1]) / I[2] * -1.1 * 0.8,
-        DPHI: -p.k_fa[0] * 1.21 / I[0],
-        DTH: -p.k_fa[1] * 0.64 / I[1]}),
-    "gyro theta'": ({DTH: 0.5}, {}, {}, 40.0, lambda p, M, I: {
-        DPHI: -p.rotor_inertia * 40.0 * 0.5 / I[0],  # -J_r Omega_bar theta' / I_xx
-        DTH: -p.k_fa[1] * 0.25 / I[1]}),
-    "gyro phi'": ({DPHI: 0.5}, {}, {}, 40.0, lambda p, M, I: {
-        DTH: +p.rotor_inertia * 40.0 * 0.5 / I[1],  # +J_r Omega_bar phi' / I_yy
-        DPHI: -p.k_fa[0] * 0.25 / I[0]}),
-    "no gyro on psi": ({DPSI: 0.5}, {}, {}, 40.0, lambda p, M, I: {
-        DPSI: -p.k_fa[2] * 0.25 / I[2]}),
-    "rotational drag is -K phi'^2 (eq. (6)), also for phi' < 0": (
-        {DPHI: -2.0}, {}, {}, 0.0, lambda p, M, I: {DPHI: -p.k_fa[0] * 4.0 / I[0]}),
-    "drag x'": ({DX: 2.0}, {}, {}, 0.0, lambda p, M, I: {DX: -p.k_fd[0] * 2.0 / M}),
-    "drag y'": ({DY: -3.0}, {}, {}, 0.0, lambda p, M, I: {DY: -p.k_fd[1] * -3.0 / M}),
-    "drag z'": ({DZ: 1.5}, {}, {}, 0.0, lambda p, M, I: {DZ: -p.k_fd[2] * 1.5 / M - p.gravity}),
-    "thrust projection": ({PHI: 0.3, TH: -0.4}, {2: 5.0}, {}, 0.0, lambda p, M, I: {
+    "phi<-psi'theta'": ({DPSI: 1.7, DTH: -0.9}, {}, {}, 0.0, lambda p, M, inr: {
+        DPHI: (inr[1] - inr[2]) / inr[0] * 1.7 * -0.9,
+        DTH: -p.k_fa[1] * 0.81 / inr[1],
+        DPSI: -p.k_fa[2] * 1.7**2 / inr[2]}),
+    "theta<-psi'phi'": ({DPSI: 1.3, DPHI: 0.6}, {}, {}, 0.0, lambda p, M, inr: {
+        DTH: (inr[2] - inr[0]) / inr[1] * 1.3 * 0.6,
+        DPHI: -p.k_fa[0] * 0.36 / inr[0],
+        DPSI: -p.k_fa[2] * 1.69 / inr[2]}),
+    "psi<-phi'theta'": ({DPHI: -1.1, DTH: 0.8}, {}, {}, 0.0, lambda p, M, inr: {
+        DPSI: (inr[0] - inr[1]) / inr[2] * -1.1 * 0.8,
+        DPHI: -p.k_fa[0] * 1.21 / inr[0],
+        DTH: -p.k_fa[1] * 0.64 / inr[1]}),
+    "gyro theta'": ({DTH: 0.5}, {}, {}, 40.0, lambda p, M, inr: {
+        DPHI: -p.rotor_inertia * 40.0 * 0.5 / inr[0],  # -J_r Omega_bar theta' / I_xx
+        DTH: -p.k_fa[1] * 0.25 / inr[1]}),
+    "gyro phi'": ({DPHI: 0.5}, {}, {}, 40.0, lambda p, M, inr: {
+        DTH: +p.rotor_inertia * 40.0 * 0.5 / inr[1],  # +J_r Omega_bar phi' / I_yy
+        DPHI: -p.k_fa[0] * 0.25 / inr[0]}),
+    "no gyro on psi": ({DPSI: 0.5}, {}, {}, 40.0, lambda p, M, inr: {
+        DPSI: -p.k_fa[2] * 0.25 / inr[2]}),
+    # eq. (6) prints rho_5 z8^2 (not z8 |z8|): the same sign for negative rates
+    "drag -K phi'^2, phi' < 0": (
+        {DPHI: -2.0}, {}, {}, 0.0, lambda p, M, inr: {DPHI: -p.k_fa[0] * 4.0 / inr[0]}),
+    "drag -K theta'^2, theta' < 0": (
+        {DTH: -1.5}, {}, {}, 0.0, lambda p, M, inr: {DTH: -p.k_fa[1] * 2.25 / inr[1]}),
+    "drag -K psi'^2, psi' < 0": (
+        {DPSI: -0.7}, {}, {}, 0.0, lambda p, M, inr: {DPSI: -p.k_fa[2] * 0.49 / inr[2]}),
+    "drag x'": ({DX: 2.0}, {}, {}, 0.0, lambda p, M, inr: {DX: -p.k_fd[0] * 2.0 / M}),
+    "drag y'": ({DY: -3.0}, {}, {}, 0.0, lambda p, M, inr: {DY: -p.k_fd[1] * -3.0 / M}),
+    "drag z'": ({DZ: 1.5}, {}, {}, 0.0, lambda p, M, inr: {DZ: -p.k_fd[2] * 1.5 / M - p.gravity}),
+    "thrust projection": ({PHI: 0.3, TH: -0.4}, {2: 5.0}, {}, 0.0, lambda p, M, inr: {
         DZ: math.cos(0.3) * math.cos(-0.4) * 5.0 / M - p.gravity}),
-    "u_z u_x / M (not u_x^2 / M)": ({}, {0: 0.3, 1: -0.2, 2: 4.0}, {}, 0.0, lambda p, M, I: {
+    "u_z u_x / M (not u_x^2 / M)": ({}, {0: 0.3, 1: -0.2, 2: 4.0}, {}, 0.0, lambda p, M, inr: {
         DX: 4.0 * 0.3 / M, DY: 4.0 * -0.2 / M, DZ: 4.0 / M - p.gravity}),
-    "u_x without thrust does nothing": ({}, {0: 0.3, 1: -0.2}, {}, 0.0, lambda p, M, I: {}),
-    "q1 u_phi": ({}, {3: 2e-3}, {}, 0.0, lambda p, M, I: {DPHI: p.arm_length * 2e-3 / I[0]}),
-    "q2 u_theta": ({}, {4: -3e-3}, {}, 0.0, lambda p, M, I: {DTH: p.arm_length * -3e-3 / I[1]}),
-    "q3 u_psi": ({}, {5: 4e-3}, {}, 0.0, lambda p, M, I: {
-        DPSI: p.yaw_coefficient * 4e-3 / I[2]}),
+    "u_x without thrust does nothing": ({}, {0: 0.3, 1: -0.2}, {}, 0.0, lambda p, M, inr: {}),
+    "q1 u_phi": ({}, {3: 2e-3}, {}, 0.0, lambda p, M, inr: {DPHI: p.arm_length * 2e-3 / inr[0]}),
+    "q2 u_theta": ({}, {4: -3e-3}, {}, 0.0, lambda p, M, inr: {DTH: p.arm_length * -3e-3 / inr[1]}),
+    "q3 u_psi": ({}, {5: 4e-3}, {}, 0.0, lambda p, M, inr: {
+        DPSI: p.yaw_coefficient * 4e-3 / inr[2]}),
     "matched Delta": ({}, {}, {0: 0.1, 1: 0.2, 2: 0.3, 3: 0.4, 4: 0.5, 5: 0.6}, 0.0,
-                      lambda p, M, I: {DX: 0.1, DY: 0.2, DZ: 0.3 - p.gravity, DPHI: 0.4,
+                      lambda p, M, inr: {DX: 0.1, DY: 0.2, DZ: 0.3 - p.gravity, DPHI: 0.4,
                                        DTH: 0.5, DPSI: 0.6}),
     "positions do not drive accelerations": ({X: 3.0, Y: -2.0, Z: 7.0, PSI: 1.0}, {}, {}, 9.0,
-                                             lambda p, M, I: {}),
+                                             lambda p, M, inr: {}),
 }
 
 

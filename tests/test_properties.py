@@ -13,8 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from quadsmc_gym import PAPER, REFERENCE, ActionBounds, Limits, Simulator, get_scenario
-from quadsmc_gym import _kernel
+from quadsmc_gym import PAPER, REFERENCE, ActionBounds, Limits, Simulator, _kernel, get_scenario
 from quadsmc_gym._layout import N_OBS, O_U
 
 ENVS = {

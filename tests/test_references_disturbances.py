@@ -180,11 +180,12 @@ def test_disturbance_shapes():
 @pytest.mark.parametrize("family", [RandomSinusoid(offset=0.5), RandomStep()],
                          ids=["sinusoid", "step"])
 def test_random_families_use_only_the_given_generator(family):
+    global_state = np.random.get_state()  # noqa: NPY002
     a = family.sample(np.random.default_rng(3))
-    np.random.seed(0)  # the global RNG must not matter
     b = family.sample(np.random.default_rng(3))
-    np.random.seed(1)
     c = family.sample(np.random.default_rng(4))
+    after = np.random.get_state()  # noqa: NPY002  (the global RNG was not touched)
+    assert all(np.array_equal(x, y) for x, y in zip(global_state, after, strict=True))
     np.testing.assert_array_equal(a.to_array(), b.to_array())
     assert not np.array_equal(a.to_array(), c.to_array())
 

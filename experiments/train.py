@@ -1,0 +1,467 @@
+"""Train a pure or residual PPO / SAC policy: ``python -m experiments.train``.
+
+Examples (from anywhere; paths are anchored at the repository)::
+
+    python -m experiments.train --algo ppo --residual --seed 0 --timesteps 400000
+    python -m experiments.train --algo sac --no-residual --seed 1
+    python -m experiments.train --algo ppo --seed 0 --resume        # continue a killed run
+
+A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` (gitignored):
+
+* ``config.json`` -- the arguments, the hyperparameters actually used, provenance;
+* ``checkpoints/`` -- ``CheckpointCallback`` every ``checkpoint_freq`` env steps: model,
+  ``VecNormalize`` statistics (PPO) and replay buffer (SAC); ``--resume`` loads the latest and
+  continues with the model's own timestep counter (``reset_num_timesteps=False``);
+* ``eval/evaluations.npz`` and ``eval/learning_curve.csv`` -- ``EvalCallback`` on the training
+  scenario every ``eval_freq`` steps (one deterministic episode: the paper scenarios are
+  deterministic), with the eval episode's tracking RMSE recorded from ``info["error"]``;
+* ``monitor/`` -- per-env ``Monitor`` CSVs; ``tb/`` -- TensorBoard logs;
+* ``final_model.zip`` (+ ``vecnormalize.pkl``) and ``progress.json`` (timesteps, wall time,
+  resumes).
+
+With ``--publish`` (default) the final artefacts are copied to ``results/models/<run>/``:
+``model.zip``, ``vecnormalize.pkl`` (PPO), ``config.json``, ``learning_curve.csv``.
+
+Hyperparameters come from ``experiments/hyperparams/<algo>.yml`` (rl-zoo3's format, keyed by
+env id; see the comments there for the project's extension keys).  Residual policies start at
+the expert: the last layer of the actor mean is zero (PPO: ``action_net``; SAC: ``mu``) and
+the initial noise is small (PPO ``log_std_init``; SAC a constant ``log_std`` layer); SAC's
+replay buffer is first filled with ``warmstart_steps`` expert (zero-residual) transitions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from experiments._provenance import (
+    command_line,
+    parse_dataclass_args,
+    provenance,
+    repo_root,
+    resolve_out,
+    write_csv_atomic,
+    write_text_atomic,
+)
+
+MODULE = "experiments.train"
+ALGOS = ("ppo", "sac")
+RESIDUAL_ENV = "QuadSMC-Residual-v0"
+PURE_ENV = "QuadSMC-v0"
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
+
+
+@dataclass
+class TrainArgs:
+    """Arguments of ``python -m experiments.train``."""
+
+    algo: str = "ppo"
+    """Algorithm: ``ppo`` or ``sac``."""
+    residual: bool = True
+    """Residual policy on the tanh barrier NTSMC expert (``QuadSMC-Residual-v0``) or pure RL
+    (``QuadSMC-v0``)."""
+    env_id: str = ""
+    """Env id; empty: ``QuadSMC-Residual-v0`` if ``residual`` else ``QuadSMC-v0``."""
+    env_kwargs: str = "{}"
+    """JSON dict of ``gym.make`` keyword arguments (e.g. ``{"scenario": "paper-abrupt"}``)."""
+    seed: int = 0
+    """Seed of the model, the env resets and the eval env."""
+    timesteps: int = 0
+    """Training env steps (excluding SAC's expert warm start); 0: ``n_timesteps`` of the
+    hyperparameter file."""
+    n_envs: int = 0
+    """Parallel envs (``DummyVecEnv``); 0: ``n_envs`` of the hyperparameter file."""
+    out_dir: str = "runs"
+    """Folder of the run folders (relative to the repository root)."""
+    run_name: str = ""
+    """Run folder name; empty: ``<algo>-<resid|pure>-s<seed>``."""
+    hyperparams: str = ""
+    """YAML file of hyperparameters; empty: ``experiments/hyperparams/<algo>.yml``."""
+    checkpoint_freq: int = 50_000
+    """Env steps between checkpoints (model + VecNormalize + SAC replay buffer)."""
+    eval_freq: int = 20_000
+    """Env steps between evaluations (``EvalCallback``)."""
+    resume: bool = False
+    """Continue from the run folder's latest checkpoint (error if there is none)."""
+    progress_bar: bool = False
+    """Show SB3's progress bar (needs tqdm and rich)."""
+    publish: bool = True
+    """Copy the final artefacts to ``results/models/<run>/``."""
+    models_dir: str = "results/models"
+    """Where ``publish`` copies to (relative to the repository root)."""
+    torch_threads: int = 1
+    """``torch.set_num_threads`` (the machine is shared)."""
+    verbose: int = 0
+    """SB3 verbosity."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"TrainArgs.algo must be one of {ALGOS}, got {self.algo!r}")
+        for name in ("timesteps", "n_envs"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"TrainArgs.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("checkpoint_freq", "eval_freq", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainArgs.{name} must be >= 1, got {getattr(self, name)!r}")
+        try:
+            kw = json.loads(self.env_kwargs)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"TrainArgs.env_kwargs must be a JSON dict, got {self.env_kwargs!r} "
+                             f"({exc})") from None
+        if not isinstance(kw, dict):
+            raise ValueError(f"TrainArgs.env_kwargs must be a JSON dict, got {self.env_kwargs!r}")
+
+    @property
+    def env(self) -> str:
+        return self.env_id or (RESIDUAL_ENV if self.residual else PURE_ENV)
+
+    @property
+    def name(self) -> str:
+        return self.run_name or f"{self.algo}-{'resid' if self.residual else 'pure'}-s{self.seed}"
+
+    @property
+    def run_dir(self) -> Path:
+        return resolve_out(self.out_dir) / self.name
+
+
+# ---- hyperparameters (rl-zoo3 format) --------------------------------------------------------
+def load_hyperparams(args: TrainArgs) -> dict[str, Any]:
+    """The hyperparameter block of ``args.env`` from the algo's YAML file (a copy)."""
+    path = Path(args.hyperparams) if args.hyperparams else HYPERPARAMS_DIR / f"{args.algo}.yml"
+    path = path if path.is_absolute() else resolve_out(path)
+    with open(path, encoding="utf-8") as fh:
+        table = yaml.safe_load(fh)
+    if args.env not in table:
+        raise ValueError(f"{path} has no entry for env id {args.env!r} (has {sorted(table)})")
+    return dict(table[args.env])
+
+
+def _eval_expr(text: str) -> Any:
+    """rl-zoo3 stores ``policy_kwargs`` / ``normalize`` as Python expressions."""
+    import torch.nn as nn
+
+    return eval(text, {"__builtins__": {}}, {"dict": dict, "nn": nn, "True": True, "False": False})  # noqa: S307
+
+
+def _wrapper_factory(spec):
+    """rl-zoo3 ``env_wrapper``: a list of ``{"module:Class": kwargs}`` (or strings)."""
+    from quadsmc_gym.wrappers import load_entry_point
+
+    if not spec:
+        return None
+    items = spec if isinstance(spec, list) else [spec]
+    wrappers = []
+    for item in items:
+        if isinstance(item, str):
+            wrappers.append((load_entry_point(item), {}))
+        else:
+            ((name, kw),) = item.items()
+            wrappers.append((load_entry_point(name), dict(kw or {})))
+
+    def wrap(env):
+        for cls, kw in wrappers:
+            env = cls(env, **kw)
+        return env
+
+    return wrap
+
+
+# ---- environments -----------------------------------------------------------------------------
+def make_venv(args: TrainArgs, hp: dict[str, Any], n_envs: int, seed: int,
+              monitor_dir: Path | None, append_monitor: bool = False):
+    import gymnasium as gym
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import quadsmc_gym  # noqa: F401
+
+    env_kwargs = json.loads(args.env_kwargs)
+    wrap = _wrapper_factory(hp.get("env_wrapper"))
+    return make_vec_env(lambda **kw: gym.make(args.env, **kw), n_envs=n_envs, seed=seed,
+                        env_kwargs=env_kwargs, wrapper_class=wrap,
+                        monitor_dir=None if monitor_dir is None else str(monitor_dir),
+                        monitor_kwargs={"override_existing": not append_monitor},
+                        vec_env_cls=DummyVecEnv)
+
+
+def _normalize_kwargs(hp: dict[str, Any]) -> dict[str, Any] | None:
+    norm = hp.get("normalize", False)
+    if isinstance(norm, str):
+        norm = _eval_expr(norm)
+    if norm is True:
+        return {}
+    if not norm:
+        return None
+    return dict(norm)
+
+
+# ---- residual initialisation ------------------------------------------------------------------
+def residual_init(model, algo: str, log_std: float | None = None) -> None:
+    """Make the policy's mean output exactly 0 (the residual starts at the expert).
+
+    PPO: zero weight and bias of ``policy.action_net`` (the log-std is ``log_std_init``).
+    SAC: zero ``actor.mu``; zero the weight of ``actor.log_std`` and set its bias to
+    ``log_std`` (a constant, state-independent initial noise).
+    """
+    import torch
+
+    with torch.no_grad():
+        if algo == "ppo":
+            layer = model.policy.action_net
+            layer.weight.zero_()
+            layer.bias.zero_()
+        else:
+            model.actor.mu.weight.zero_()
+            model.actor.mu.bias.zero_()
+            if log_std is not None:
+                model.actor.log_std.weight.zero_()
+                model.actor.log_std.bias.fill_(float(log_std))
+
+
+def warmstart_replay(model, venv, steps: int) -> int:
+    """Fill SAC's replay buffer with ``steps`` zero-residual (expert) transitions.
+
+    Returns the number of env steps taken.  Terminal observations of ended episodes are
+    stored as ``next_obs`` and time-limit truncations are flagged (SB3's own
+    ``_store_transition`` rules, without VecNormalize).
+    """
+    n = venv.num_envs
+    obs = venv.reset()
+    taken = 0
+    zero = np.zeros((n,) + venv.action_space.shape, dtype=np.float32)
+    while taken < steps:
+        new_obs, rewards, dones, infos = venv.step(zero)
+        next_obs = new_obs.copy()
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                next_obs[i] = infos[i]["terminal_observation"]
+        model.replay_buffer.add(obs, next_obs, zero, rewards, dones, infos)
+        obs = new_obs
+        taken += n
+    return taken
+
+
+# ---- callbacks ----------------------------------------------------------------------------------
+def _make_eval_callback(eval_env, run_dir: Path, eval_freq: int, n_envs: int, previous=None):
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    class TrackingEvalCallback(EvalCallback):
+        """``EvalCallback`` that also records the eval episode's tracking RMSE (all six axes,
+        from ``info["error"]``) and writes ``learning_curve.csv`` after each evaluation."""
+
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            self._sq: list[np.ndarray] = []
+            self.rmse_history: list[list[float]] = []
+
+        def _log_success_callback(self, locals_, globals_):
+            super()._log_success_callback(locals_, globals_)
+            info = locals_["info"]
+            if "error" in info:
+                self._sq.append(np.square(np.asarray(info["error"], dtype=float)))
+
+        def _on_step(self) -> bool:
+            before = len(self.evaluations_timesteps)
+            self._sq = []
+            cont = super()._on_step()
+            if len(self.evaluations_timesteps) > before:
+                sq = np.asarray(self._sq) if self._sq else np.full((1, 6), np.nan)
+                self.rmse_history.append(list(np.sqrt(sq.mean(axis=0))))
+                self.write_curve()
+            return cont
+
+        def write_curve(self) -> None:
+            import pandas as pd
+
+            rows = []
+            for k, ts in enumerate(self.evaluations_timesteps):
+                r = np.asarray(self.evaluations_results[k], dtype=float)
+                ln = np.asarray(self.evaluations_length[k], dtype=float)
+                rm = self.rmse_history[k] if k < len(self.rmse_history) else [np.nan] * 6
+                row = {"timesteps": int(ts), "mean_reward": r.mean(), "std_reward": r.std(),
+                       "mean_length": ln.mean()}
+                row.update({f"rmse_{a}": v for a, v in zip(
+                    ("x", "y", "z", "phi", "theta", "psi"), rm, strict=True)})
+                rows.append(row)
+            df = pd.DataFrame(rows)
+            df["rmse_position"] = np.sqrt((df[["rmse_x", "rmse_y", "rmse_z"]] ** 2).mean(axis=1))
+            df["rmse_attitude"] = np.sqrt((df[["rmse_phi", "rmse_theta", "rmse_psi"]] ** 2).mean(axis=1))
+            cfg = json.loads((run_dir / "config.json").read_text())
+            write_csv_atomic(df, run_dir / "eval" / "learning_curve.csv", cfg["provenance"],
+                             notes={"run": run_dir.name,
+                                    "columns": "EvalCallback on the training scenario; rmse_* "
+                                               "over the eval episode's control steps"})
+
+    cb = TrackingEvalCallback(eval_env, n_eval_episodes=1, eval_freq=max(eval_freq // n_envs, 1),
+                              log_path=str(run_dir / "eval"), best_model_save_path=None,
+                              deterministic=True, render=False, verbose=0)
+    if previous is not None:  # resume: keep the curve of the killed run
+        cb.evaluations_timesteps = [int(v) for v in previous["timesteps"]]
+        cb.evaluations_results = [list(v) for v in previous["results"]]
+        cb.evaluations_length = [list(v) for v in previous["ep_lengths"]]
+        cb.rmse_history = [list(v) for v in previous.get("rmse", [])]
+    return cb
+
+
+def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
+    best = None
+    for p in ckpt_dir.glob("rl_model_*_steps.zip"):
+        try:
+            steps = int(p.stem.split("_")[-2])
+        except ValueError:
+            continue
+        if best is None or steps > best[0]:
+            best = (steps, p)
+    return best
+
+
+# ---- main ----------------------------------------------------------------------------------------
+def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
+    """Train one run; returns ``progress.json``'s content."""
+    if not isinstance(args, TrainArgs):
+        args = parse(args)
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(args.torch_threads)
+    hp = load_hyperparams(args)
+    hp_used = dict(hp)
+    n_envs = args.n_envs or int(hp.pop("n_envs", 1))
+    hp.pop("n_envs", None)
+    timesteps = args.timesteps or int(float(hp.pop("n_timesteps")))
+    hp.pop("n_timesteps", None)
+    hp.pop("env_wrapper", None)
+    policy = hp.pop("policy", "MlpPolicy")
+    norm_kw = _normalize_kwargs(hp)
+    hp.pop("normalize", None)
+    do_residual_init = bool(hp.pop("residual_init", False))
+    res_log_std = hp.pop("residual_log_std", None)
+    warm_steps = int(hp.pop("warmstart_steps", 0))
+    if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
+        hp["policy_kwargs"] = _eval_expr(hp["policy_kwargs"])
+    hp_used.update(n_envs=n_envs, n_timesteps=timesteps)
+
+    run_dir = args.run_dir
+    ckpt_dir = run_dir / "checkpoints"
+    latest = _latest_checkpoint(ckpt_dir) if args.resume else None
+    if args.resume and latest is None:
+        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
+    if not args.resume and run_dir.exists():
+        shutil.rmtree(run_dir)  # a fresh run never mixes with an old one
+    run_dir.mkdir(parents=True, exist_ok=True)
+    prog_path = run_dir / "progress.json"
+    progress = json.loads(prog_path.read_text()) if args.resume and prog_path.exists() else {
+        "resumes": [], "wall_time_s": 0.0, "warmstart_steps": 0}
+    prov = provenance(command_line(MODULE, args), [args.seed])
+    config = {"args": dataclasses.asdict(args), "env_id": args.env, "run": args.name,
+              "hyperparams": hp_used, "provenance": prov}
+    write_text_atomic(run_dir / "config.json", json.dumps(config, indent=2, default=str) + "\n")
+
+    venv = make_venv(args, hp, n_envs, args.seed, run_dir / "monitor", append_monitor=args.resume)
+    eval_env = make_venv(args, hp, 1, args.seed + 10_000, None)
+    algo_cls = PPO if args.algo == "ppo" else SAC
+    t_start = time.perf_counter()
+    if latest is not None:
+        steps0, path = latest
+        if norm_kw is not None:
+            venv = VecNormalize.load(str(ckpt_dir / f"rl_model_vecnormalize_{steps0}_steps.pkl"), venv)
+            venv.training = True
+        model = algo_cls.load(str(path), env=venv, device="cpu",
+                              tensorboard_log=str(run_dir / "tb"))
+        if args.algo == "sac":
+            model.load_replay_buffer(str(ckpt_dir / f"rl_model_replay_buffer_{steps0}_steps.pkl"))
+        progress["resumes"].append(int(model.num_timesteps))
+    else:
+        if norm_kw is not None:
+            venv = VecNormalize(venv, **norm_kw)
+        model = algo_cls(policy, venv, seed=args.seed, device="cpu", verbose=args.verbose,
+                         tensorboard_log=str(run_dir / "tb"), **hp)
+        if do_residual_init:
+            residual_init(model, args.algo, res_log_std)
+        if args.algo == "sac" and warm_steps > 0:
+            progress["warmstart_steps"] = warmstart_replay(model, venv, warm_steps)
+    if norm_kw is not None:
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                                **{k: v for k, v in norm_kw.items() if k not in ("norm_reward", "training")})
+    previous = None
+    npz = run_dir / "eval" / "evaluations.npz"
+    if latest is not None and npz.exists():
+        data = np.load(npz)
+        keep = data["timesteps"] <= latest[0]
+        previous = {k: data[k][keep] for k in ("timesteps", "results", "ep_lengths")}
+        rm = run_dir / "eval" / "rmse_history.json"
+        if rm.exists():
+            previous["rmse"] = json.loads(rm.read_text())[: int(keep.sum())]
+    eval_cb = _make_eval_callback(eval_env, run_dir, args.eval_freq, n_envs, previous)
+    ckpt_cb = CheckpointCallback(save_freq=max(args.checkpoint_freq // n_envs, 1),
+                                 save_path=str(ckpt_dir), name_prefix="rl_model",
+                                 save_replay_buffer=args.algo == "sac",
+                                 save_vecnormalize=norm_kw is not None)
+
+    class _SaveRmse(BaseCallback):
+        """Persist the eval RMSE history and wall time next to every checkpoint."""
+
+        def _on_step(self) -> bool:
+            if ckpt_cb.n_calls % ckpt_cb.save_freq == 0:
+                write_text_atomic(run_dir / "eval" / "rmse_history.json",
+                                  json.dumps(eval_cb.rmse_history))
+                snap = dict(progress, num_timesteps=int(self.model.num_timesteps),
+                            wall_time_s=progress["wall_time_s"] + time.perf_counter() - t_start)
+                write_text_atomic(prog_path, json.dumps(snap, indent=2) + "\n")
+            return True
+
+    remaining = timesteps - int(model.num_timesteps)
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=CallbackList([eval_cb, ckpt_cb, _SaveRmse()]),
+                    reset_num_timesteps=latest is None, progress_bar=args.progress_bar,
+                    tb_log_name="tb")
+    wall = time.perf_counter() - t_start
+    progress.update(num_timesteps=int(model.num_timesteps), wall_time_s=progress["wall_time_s"] + wall,
+                    n_envs=n_envs, timesteps_target=timesteps, finished=True)
+    model.save(str(run_dir / "final_model.zip"))
+    if norm_kw is not None:
+        venv.save(str(run_dir / "vecnormalize.pkl"))
+    write_text_atomic(run_dir / "eval" / "rmse_history.json", json.dumps(eval_cb.rmse_history))
+    write_text_atomic(prog_path, json.dumps(progress, indent=2) + "\n")
+    if args.publish:
+        publish(args, run_dir, config, progress)
+    venv.close()
+    eval_env.close()
+    return progress
+
+
+def publish(args: TrainArgs, run_dir: Path, config: dict[str, Any], progress: dict[str, Any]) -> Path:
+    """Copy the final artefacts of ``run_dir`` to ``results/models/<run>/`` (atomically per file)."""
+    dest = resolve_out(args.models_dir) / args.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for src, name in ((run_dir / "final_model.zip", "model.zip"),
+                      (run_dir / "vecnormalize.pkl", "vecnormalize.pkl"),
+                      (run_dir / "eval" / "learning_curve.csv", "learning_curve.csv")):
+        if src.exists():
+            tmp = dest / f".{name}.tmp"
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, dest / name)
+    cfg = dict(config, training=progress)
+    write_text_atomic(dest / "config.json", json.dumps(cfg, indent=2, default=str) + "\n")
+    return dest
+
+
+def parse(argv: Sequence[str] | None) -> TrainArgs:
+    return parse_dataclass_args(TrainArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
+
+
+if __name__ == "__main__":
+    main(parse(sys.argv[1:]))

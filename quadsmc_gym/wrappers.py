@@ -1,0 +1,293 @@
+r"""Residual RL on top of a classical controller: ``QuadSMC-Residual-v0`` (DESIGN.md section 10).
+
+The residual env is a :class:`gymnasium.Wrapper` around :class:`~quadsmc_gym.env.QuadSMCEnv`
+(a wrapper, not a fork, STYLE.md 8).  At every control step the *expert* (by default the
+paper's barrier-function adaptive NTSMC with ``tanh(sigma / h)`` switching, ``h = 0.01``,
+Remark 3) computes its input ``u_E`` from the observation -- exactly what a real controller
+sees: the tracking error, its rate, the reference derivatives and the attitude, never the
+disturbance -- and the agent's action ``a_R in [-1, 1]^6`` is added in the env's normalised
+action space:
+
+.. math::
+
+    a_E = \mathrm{clip}\big((u_E - u_{trim}) / u_{half},\,-1,\,1\big), \qquad
+    a = \mathrm{clip}(a_E + \lambda\, a_R,\,-1,\,1), \qquad
+    u = u_{trim} + u_{half}\, a ,
+
+i.e. ``u = clip(u_E + lambda a_R u_half)``: ``lambda`` (``residual_scale``, in ``(0, 1]``) is
+the fraction of each input's half-range (``ActionBounds``) the residual can add or remove.
+With ``a_R = 0`` the wrapper applies exactly the action that
+:class:`baselines.ControllerPolicy` would (same float32 action), so the trajectory is the
+expert's, bit for bit (``tests/test_residual.py``).
+
+Observation (float32, finite ``Box``)
+-------------------------------------
+=========  ==================================================  ===================
+slice      quantity                                            bound
+=========  ==================================================  ===================
+0:33       the base observation (``QuadSMCEnv``, its table)     its bounds
+33:39      the expert's normalised action ``a_E`` (clipped)     [-1, 1]
+39:45      the expert's surface ``s`` (eq. (8), normalised)     +-``signal_bound``
+45:51      the expert's terminal surface ``sigma`` (eq. (11))   +-``signal_bound``
+51:57      the expert's robust gain ``Qhat`` (eq. (28)-(30))    [0, ``signal_bound``]
+=========  ==================================================  ===================
+
+The last block exists only with ``include_qhat=True`` (default) and for experts exposing
+``Qhat``; signals an expert does not have are 0.  The expert's signals are those of the call
+that produced ``a_E`` in the same observation (i.e. computed from the base observation in
+slices 0:33).
+
+Reward
+------
+``r = -sum_i w_i E_i^2 - residual_weight * |a_R|^2``: the base env's tracking term
+(:class:`~quadsmc_gym.simulator.RewardConfig` ``error_weights``) and a penalty on the
+*residual* only.  The base env is built with ``action_weight = 0`` unless a ``reward`` is
+passed, so the expert's own (large, e.g. hover-thrust) action is not penalised: the agent is
+asked to improve tracking with as small a correction as possible, and at ``a_R = 0`` its reward
+is exactly the expert's tracking reward.
+
+``info`` adds ``expert_action`` (``a_E`` applied in this step), ``residual_action``
+(``clip(a_R)``), ``applied_action`` (``a``) and the expert's signals of this step
+(``expert_s, expert_sigma, expert_Qhat, expert_excursions`` when it has them).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ._layout import N_OBS, OBS
+from .simulator import RewardConfig
+
+__all__ = ["ResidualWrapper", "SurvivalBonus", "make_residual_env", "load_entry_point",
+           "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
+
+DEFAULT_EXPERT = "baselines.ntsmc:BarrierAdaptiveNTSMC"
+"""Entry point of the default expert (imported lazily: ``quadsmc_gym`` never imports
+``baselines`` at import time)."""
+DEFAULT_EXPERT_KWARGS: Mapping[str, Any] = {"gains": {"switching": "tanh", "h": 0.01}}
+"""Keyword arguments of the default expert: tanh switching with ``h = 0.01`` (Remark 3), the
+expert that stays in its barrier band at the env's 100 Hz (DESIGN.md section 6)."""
+
+_SIGNALS = ("s", "sigma")
+
+
+def load_entry_point(name: str) -> Any:
+    """The object named ``"package.module:attribute"`` (imported on call)."""
+    if not isinstance(name, str) or ":" not in name:
+        raise ValueError(f"expert entry point must be a 'module:attribute' string, got {name!r}")
+    mod, _, attr = name.partition(":")
+    obj: Any = importlib.import_module(mod)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> Any:
+    """Resolve ``expert`` (entry-point string, class/factory, or instance) to a controller.
+
+    A factory is called as ``factory(scenario.params, dt=scenario.control_dt, **kwargs)``.  A
+    ``gains`` keyword given as a dict is turned into the factory's ``gains_type`` (e.g.
+    :class:`baselines.NTSMCGains`), so the whole expert is described by plain data.
+    """
+    if isinstance(expert, str):
+        expert = load_entry_point(expert)
+    kwargs = dict(expert_kwargs or {})
+    if inspect.isclass(expert) or (callable(expert) and not hasattr(expert, "compute")):
+        gains = kwargs.get("gains")
+        if isinstance(gains, Mapping):
+            gains_type = getattr(expert, "gains_type", None)
+            if gains_type is None:
+                raise ValueError(f"expert_kwargs['gains'] is a dict but {expert!r} has no "
+                                 "gains_type to build it with; pass a gains object")
+            kwargs["gains"] = gains_type(**gains)
+        ctrl = expert(scenario.params, dt=scenario.control_dt, **kwargs)
+    else:
+        if kwargs:
+            raise ValueError("expert_kwargs must be empty when expert is a controller instance, "
+                             f"got {sorted(kwargs)}")
+        ctrl = expert
+    for attr in ("compute", "reset"):
+        if not callable(getattr(ctrl, attr, None)):
+            raise ValueError(f"expert must have a callable {attr!r} (the baselines.Controller "
+                             f"interface), got {type(ctrl).__name__}")
+    dt = getattr(ctrl, "dt", None)
+    if dt is not None and not math.isclose(dt, scenario.control_dt, rel_tol=1e-9):
+        raise ValueError(f"expert.dt must equal the env's control_dt={scenario.control_dt!r}, "
+                         f"got {dt!r}")
+    return ctrl
+
+
+class ResidualWrapper(gym.Wrapper):
+    """Residual policy on top of a classical expert (module docstring for the full contract).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``QuadSMC-v0`` env (possibly wrapped) with a 33-dim observation.
+    expert : str, factory or controller
+        ``"module:attribute"`` entry point or a factory ``f(params, dt=..., **expert_kwargs)``
+        (e.g. a :mod:`baselines` controller class), or a controller instance with
+        ``reset(num)`` and ``compute(E, E', q', phi, theta, q_d'', t=None)``.
+    expert_kwargs : mapping, optional
+        Keyword arguments of the factory (``gains`` may be a dict, see :func:`_build_expert`).
+    residual_scale : float in (0, 1]
+        ``lambda``: the residual's authority as a fraction of each input's half-range.
+    residual_weight : float >= 0
+        Weight of ``|a_R|^2`` in the reward.
+    include_qhat : bool
+        Append the expert's ``Qhat`` (6) to the observation.
+    signal_bound : float > 0
+        Clip of ``s``, ``sigma`` and ``Qhat`` in the observation.
+    """
+
+    def __init__(self, env: gym.Env, expert: str | Callable[..., Any] | Any = DEFAULT_EXPERT,
+                 expert_kwargs: Mapping[str, Any] | None = None, *, residual_scale: float = 0.2,
+                 residual_weight: float = 1e-3, include_qhat: bool = True,
+                 signal_bound: float = 100.0) -> None:
+        super().__init__(env)
+        if not (isinstance(residual_scale, (int, float)) and 0.0 < residual_scale <= 1.0):
+            raise ValueError(f"residual_scale must be in (0, 1], got {residual_scale!r}")
+        if not (isinstance(residual_weight, (int, float)) and math.isfinite(residual_weight)
+                and residual_weight >= 0.0):
+            raise ValueError(f"residual_weight must be in [0, inf), got {residual_weight!r}")
+        if not (isinstance(signal_bound, (int, float)) and math.isfinite(signal_bound)
+                and signal_bound > 0.0):
+            raise ValueError(f"signal_bound must be in (0, inf), got {signal_bound!r}")
+        base_space = env.observation_space
+        if not (isinstance(base_space, spaces.Box) and base_space.shape == (N_OBS,)):
+            raise ValueError(f"env must have the ({N_OBS},) QuadSMC-v0 observation, got {base_space}")
+        if isinstance(expert, str) and expert == DEFAULT_EXPERT and expert_kwargs is None:
+            expert_kwargs = DEFAULT_EXPERT_KWARGS
+        self.expert = _build_expert(expert, expert_kwargs, env.unwrapped.scenario)
+        self.residual_scale = float(residual_scale)
+        self.residual_weight = float(residual_weight)
+        self.signal_bound = float(signal_bound)
+        self.include_qhat = bool(include_qhat)
+        sb = self.signal_bound
+        n_sig = 12 + (6 if self.include_qhat else 0)
+        low = np.concatenate([base_space.low, -np.ones(6), np.full(12, -sb),
+                              np.zeros(n_sig - 12)]).astype(np.float32)
+        high = np.concatenate([base_space.high, np.ones(6),
+                               np.full(n_sig, sb)]).astype(np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        self._a_expert = np.zeros(6, dtype=np.float32)
+        self._signals: dict[str, np.ndarray] = {}
+
+    # ---- expert -------------------------------------------------------------------------------
+    def _expert_step(self, obs: np.ndarray) -> np.ndarray:
+        """Call the expert on ``obs`` (as :class:`baselines.ControllerPolicy` does), store its
+        clipped float32 action and signals, return the augmented observation."""
+        o = np.asarray(obs, dtype=np.float64).reshape(1, N_OBS)
+        err = o[:, OBS["error"]]
+        derr = o[:, OBS["error_rate"]]
+        att = o[:, OBS["attitude"]]
+        u = self.expert.compute(err, derr, derr + o[:, OBS["ref_velocity"]], att[:, 0],
+                                att[:, 1], o[:, OBS["ref_acceleration"]])
+        a = np.asarray(self.env.unwrapped.physical_to_action(np.asarray(u).reshape(6)))
+        a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0)  # non-finite u: hover action
+        self._a_expert = np.clip(a, -1.0, 1.0).astype(np.float32)
+        sig = {name: np.asarray(getattr(self.expert, name, np.zeros((1, 6))), dtype=float).reshape(6)
+               for name in (*_SIGNALS, "Qhat")}
+        self._signals = sig
+        parts = [np.asarray(obs, dtype=np.float32), self._a_expert,
+                 sig["s"], sig["sigma"]]
+        if self.include_qhat:
+            parts.append(sig["Qhat"])
+        out = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+        out = np.nan_to_num(out, nan=0.0, posinf=self.signal_bound, neginf=-self.signal_bound)
+        return np.clip(out, self.observation_space.low, self.observation_space.high).astype(np.float32)
+
+    # ---- Gymnasium API --------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.expert.reset(1)
+        return self._expert_step(obs), info
+
+    def step(self, action):
+        a_r = np.asarray(action, dtype=np.float64)
+        if a_r.shape != (6,):
+            raise ValueError(f"action must have shape (6,), got {a_r.shape}")
+        if not np.all(np.isfinite(a_r)):
+            raise ValueError(f"action must be finite, got {a_r}")
+        a_r = np.clip(a_r, -1.0, 1.0)
+        a_e = self._a_expert
+        a_env = np.clip(a_e + self.residual_scale * a_r, -1.0, 1.0).astype(np.float32)
+        sig = self._signals
+        obs, reward, terminated, truncated, info = self.env.step(a_env)
+        reward = float(reward) - self.residual_weight * float(np.dot(a_r, a_r))
+        info = dict(info)
+        info["expert_action"] = a_e.copy()
+        info["residual_action"] = a_r.astype(np.float32)
+        info["applied_action"] = a_env
+        for name in (*_SIGNALS, "Qhat"):
+            info[f"expert_{name}"] = sig[name]
+        exc = getattr(self.expert, "excursions", None)
+        if exc is not None:
+            info["expert_excursions"] = np.asarray(exc).reshape(6).copy()
+        return self._expert_step(obs), reward, terminated, truncated, info
+
+
+def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
+                      expert_kwargs: Mapping[str, Any] | None = None,
+                      residual_scale: float = 0.2, residual_weight: float = 1e-3,
+                      include_qhat: bool = True, signal_bound: float = 100.0,
+                      reward: RewardConfig | None = None, **env_kwargs: Any) -> ResidualWrapper:
+    """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
+    with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
+    docstring) wrapped in :class:`ResidualWrapper`."""
+    from .env import QuadSMCEnv
+
+    if reward is None:
+        reward = RewardConfig(action_weight=0.0)
+    env = QuadSMCEnv(scenario, reward=reward, **env_kwargs)
+    return ResidualWrapper(env, expert, expert_kwargs, residual_scale=residual_scale,
+                           residual_weight=residual_weight, include_qhat=include_qhat,
+                           signal_bound=signal_bound)
+
+
+class SurvivalBonus(gym.RewardWrapper):
+    r"""Reward shaping for *pure* RL: ``r' = r + alive_bonus`` each step, and
+    ``- termination_penalty`` on the step that terminates (divergence).
+
+    The base reward ``-sum w E^2 - c |a|^2`` is negative at every step, so an agent that
+    diverges early collects *more* reward than one that keeps flying badly; a policy trained
+    from scratch then learns to crash.  The bonus makes staying alive worth more than any
+    tracking error inside the :class:`~quadsmc_gym.simulator.Limits` of a typical step, and
+    the penalty makes termination the worst outcome.  Evaluation never uses this reward (the
+    benchmark scores the recorded errors with :func:`baselines.metrics`).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+    alive_bonus : float >= 0
+        Added to every step's reward.
+    termination_penalty : float >= 0
+        Subtracted on a terminating step.
+    """
+
+    def __init__(self, env: gym.Env, alive_bonus: float = 1.0,
+                 termination_penalty: float = 100.0) -> None:
+        super().__init__(env)
+        for name, v in (("alive_bonus", alive_bonus), ("termination_penalty", termination_penalty)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"SurvivalBonus.{name} must be in [0, inf), got {v!r}")
+        self.alive_bonus = float(alive_bonus)
+        self.termination_penalty = float(termination_penalty)
+        self._terminated = False
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        r = float(reward) + self.alive_bonus - (self.termination_penalty if terminated else 0.0)
+        return obs, r, terminated, truncated, info
+
+    def reward(self, reward):  # required by RewardWrapper; step() above does the work
+        return reward
