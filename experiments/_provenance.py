@@ -4,8 +4,9 @@ the ``argv -> dataclass`` parser.
 Every file an experiment writes under ``results/`` says which command, commit, package
 versions and seeds produced it (DESIGN.md section 2, STYLE.md 10):
 
-* CSV files start with a ``# key: value`` comment header (:func:`write_csv_atomic`); read them
-  back with ``pandas.read_csv(path, comment="#")`` and the header with :func:`read_csv_header`;
+* CSV files start with a ``# key: value`` comment header (:func:`write_csv_atomic`); read the
+  data back with :func:`read_csv` (or ``pandas.read_csv(path, comment="#")``) and the header
+  with :func:`read_csv_header`;
 * Markdown files carry a provenance section (:func:`provenance_markdown`);
 * PNG files carry the same keys as PNG text chunks and a one-line footer
   (:func:`save_figure`), and are always saved beside the CSV they were drawn from.
@@ -47,6 +48,7 @@ __all__ = [
     "write_text_atomic",
     "write_csv_atomic",
     "read_csv_header",
+    "read_csv",
     "provenance_markdown",
     "save_figure",
     "parse_dataclass_args",
@@ -254,6 +256,20 @@ def read_csv_header(path: str | os.PathLike) -> dict[str, Any]:
             except json.JSONDecodeError:
                 out[key.strip()] = value
     return out
+
+
+def read_csv(path: str | os.PathLike, **kwargs):
+    """The data of a CSV written by :func:`write_csv_atomic` (the leading ``#`` header lines
+    are skipped, so a ``#`` inside a value is safe, unlike ``comment="#"``)."""
+    import pandas as pd
+
+    n = 0
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            n += 1
+    return pd.read_csv(path, skiprows=n, **kwargs)
 
 
 def provenance_markdown(prov: dict[str, Any]) -> str:

@@ -184,10 +184,10 @@ def claim_a(args: ClaimsArgs, ts: pd.DataFrame, led: Ledger) -> dict[str, Any]:
     for j, a in enumerate(AXES):
         after = (t >= tb[j]) if math.isfinite(tb[j]) else np.zeros(len(t), dtype=bool)
         smax = float(sig[after, j].max()) if after.any() else math.nan
-        h1 = bool(after.any() and smax < eps[j])
+        h1 = bool(smax < eps[j]) if after.any() else None  # None: the barrier never switched on
         led.add("a1", "t_bar (barrier on)", tb[j], axis=a, unit="s")
         led.add("a1", "max |sigma| after t_bar", smax, axis=a,
-                criterion=f"< eps = {eps[j]:g}", holds=h1 if after.any() else None)
+                criterion=f"< eps = {eps[j]:g}", holds=h1)
         qmax = float(q[:, j].max()) if len(t) else math.nan
         in_burst = bool(np.any((t >= t_on) & (t < t_off)))
         h2 = abs(qmax - deficit[j]) <= args.qhat_tolerance * deficit[j] if in_burst else None

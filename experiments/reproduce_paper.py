@@ -400,7 +400,8 @@ def draw_figure(spec: FigureSpec, df: pd.DataFrame, ctx: dict[str, Any]) -> Figu
                 if math.isfinite(tb):
                     ax.axvline(tb, color="C2", ls=":", lw=1,
                                label=rf"$\bar t$ = {tb:.3g} s (barrier on)")
-                ax.legend(loc="upper right", fontsize=8)
+                if ax.get_legend_handles_labels()[0]:
+                    ax.legend(loc="upper right", fontsize=8)
         if spec.kind == "tracking" or (window is not None and spec.kind != "sigma"):
             panel["x"].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
@@ -636,40 +637,55 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
         f"sigma enters the band |sigma| < {g.switch_fraction:g} eps = {g.switch_fraction * eps:g} at "
         f"t_bar = {fmt(np.nanmax(tbn) if np.isfinite(tbn).any() else math.nan)} s (5.1, slowest axis) and "
         f"{fmt(np.nanmax(tb) if np.isfinite(tb).any() else math.nan)} s (5.2), and stays inside "
-        f"|sigma| < eps afterwards (max {fmt(smax[0])} on {smax[1]}, {fmt(ma['excursions'])} "
-        "excursions): supported for sigma. The linear surface s reaches a neighbourhood of 0 "
-        "only as fast as the sigma = 0 phase allows (previous item).")
+        f"|sigma| < eps afterwards? max {fmt(smax[0])} on {smax[1]}, {fmt(ma['excursions'])} "
+        "excursions: "
+        + ("supported for sigma" if smax[0] < eps and ma["excursions"] == 0 and mn["excursions"] == 0
+           else "**not** supported")
+        + ". The linear surface s reaches a neighbourhood of 0 only as fast as the sigma = 0 "
+        "phase allows (previous item).")
     # 3. bounded, appropriate inputs (Figs. 7, 9)
     peak = max(float(mn["thrust_peak"]), float(ma["thrust_peak"]))
     outside = max(float(m[f"outside_bounds_{u}"]) for m in (mn, ma) for u in INPUT_NAMES)
+    finite = bool(np.isfinite([mn[f"maxabs_{u}"] for u in INPUT_NAMES]
+                              + [ma[f"maxabs_{u}"] for u in INPUT_NAMES]).all())
+    inertia = get_scenario("paper-abrupt", params=args.params).params.inertia[0]
+    inertia_txt = (f"With Table 2's inertia as printed ({inertia:g} kg m^2, preset `paper`) the "
+                   "attitude inputs are tiny" if args.params == "paper"
+                   else f"With the `{args.params}` preset's inertia ({inertia:g} kg m^2)")
     out.append(
         f"- **Inputs (Figs. 7, 9): \"the amplitude of the control inputs is appropriate, and the "
-        f"control inputs are bounded\".** Bounded: yes, peak u_z = {fmt(peak)} M g over both "
-        f"scenarios; {100 * outside:.3g} % of the samples of the worst input lie outside the env's "
-        "default action bounds. With Table 2's inertia (3.8278e-5 kg m^2) the attitude inputs are "
-        f"tiny (max |u_phi| = {fmt(max(mn['maxabs_u_phi'], ma['maxabs_u_phi']))} N, "
+        f"control inputs are bounded\".** Bounded: {'yes' if finite else '**no**'}, peak u_z = "
+        f"{fmt(peak)} M g over both scenarios; {100 * outside:.3g} % of the samples of the worst "
+        f"input lie outside the env's default action bounds. {inertia_txt} "
+        f"(max |u_phi| = {fmt(max(mn['maxabs_u_phi'], ma['maxabs_u_phi']))} N, "
         "DESIGN.md section 4 / erratum M5).")
     # 4. chattering-free barrier gain (Figs. 8, 14)
     qmax = max(float(ma[f"qhat_max_{a}"]) for a in AXES)
     deficit = 2.5 - mu
     chat = float(ma["chattering_u_z"])
     qtv = max(float(ma[f"qhat_tv_{a}"]) for a in AXES)
+    t_end = float(tsa["t"].iloc[-1]) if len(tsa) else 0.0
+    t_off = tsa.attrs["disturbance_offset"][0]
+    q_end = float(tsa[[f"Qhat_{a}" for a in AXES]].iloc[-1].max()) if len(tsa) else math.nan
+    down = (f"; after the burst it comes back down (max over axes {fmt(q_end)} at the end; eq. (29) "
+            "alone would only grow, `results/claims.md` (b))" if t_end > t_off else "")
     line = (f"- **Barrier gain (Figs. 8, 14): \"these signals are chattering-free, and they act in "
-            f"the limited and bounded range around zero\".** Bounded and near zero: yes, max Qhat = "
+            f"the limited and bounded range around zero\".** Bounded and near zero: "
+            f"{'yes' if qmax <= 1.05 * deficit else '**no**'}, max Qhat = "
             f"{fmt(qmax)} in 5.2 (the theory of `docs/derivation.md` section 4 gives max|Delta| - mu "
-            f"= {deficit:g}) and {fmt(max(float(mn[f'qhat_max_{a}']) for a in AXES))} in 5.1; it "
-            "follows the disturbance down again after 15 s (eq. (29) alone would only grow, "
-            f"`results/claims.md` (b)). Chattering-free: only approximately with `{sw}`: Qhat = "
-            "|sigma|/(eps - |sigma|) inherits the sampled limit cycle of sigma (total variation "
-            f"up to {fmt(qtv)} per second in 5.2, a ripple of a few hundredths per step on a "
-            f"0-{fmt(qmax, 2)} signal), and the *inputs* chatter strongly (total variation of u_z "
-            f"{fmt(chat)} N/s = {fmt(chat / tsa.attrs['hover_thrust'])} M g per second)")
+            f"= {deficit:g}) and {fmt(max(float(mn[f'qhat_max_{a}']) for a in AXES))} in 5.1{down}. "
+            f"Chattering: with `{sw}` Qhat = |sigma|/(eps - |sigma|) inherits sigma's sampled "
+            f"motion: total variation up to {fmt(qtv)} per second in 5.2, i.e. "
+            f"{fmt(qtv * args.control_dt)} per control step on average, on a 0-{fmt(qmax, 2)} "
+            f"signal; the total variation of u_z is {fmt(chat)} N/s = "
+            f"{fmt(chat / tsa.attrs['hover_thrust'])} M g per second")
     if ("paper-abrupt", "tanh") in runs and sw != "tanh":
         mt = runs[("paper-abrupt", "tanh")][1]
-        line += (f". With tanh(sigma/h), h = {g.h[0]:g} (Remark 3), the u_z total variation is "
+        line += (f". So with `{sw}` the gain is nearly chattering-free but the inputs are not; with "
+                 f"tanh(sigma/h), h = {g.h[0]:g} (Remark 3), the u_z total variation is "
                  f"{fmt(mt['chattering_u_z'])} N/s and Qhat's "
                  f"{fmt(max(float(mt[f'qhat_tv_{a}']) for a in AXES))} per second, at a position "
-                 f"RMSE on [10, 15) of {fmt(_group_rmse(mt, 'rmse_window', POS_AXES))} m (sgn: "
+                 f"RMSE on [10, 15) of {fmt(_group_rmse(mt, 'rmse_window', POS_AXES))} m ({sw}: "
                  f"{fmt(_group_rmse(ma, 'rmse_window', POS_AXES))} m) and max Qhat "
                  f"{fmt(max(float(mt[f'qhat_max_{a}']) for a in AXES))}")
     out.append(line + ".")

@@ -314,7 +314,40 @@ def _make_eval_callback(eval_env, run_dir: Path, eval_freq: int, n_envs: int, pr
     return cb
 
 
+def _ActorDelay(steps: int):
+    """Callback freezing SAC's actor for its first ``steps`` env steps (critic burn-in).
+
+    With the actor's parameters not requiring gradients, SB3's actor update is a no-op, so
+    the residual policy stays at its zero initialisation while the critics learn the value of
+    the expert from the warm-start buffer and the first transitions.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ActorDelay(BaseCallback):
+        def _set(self, flag: bool) -> None:
+            for p in self.model.actor.parameters():
+                p.requires_grad_(flag)
+
+        def _on_training_start(self) -> None:
+            self._set(self.model.num_timesteps >= steps)
+
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps == steps:
+                self._set(True)
+            return True
+
+    return ActorDelay()
+
+
 def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
+    """The newest *complete* checkpoint: the one named by ``latest.json`` (written atomically
+    after the model, VecNormalize and replay buffer files), else the highest step count."""
+    marker = ckpt_dir / "latest.json"
+    if marker.exists():
+        steps = int(json.loads(marker.read_text())["steps"])
+        path = ckpt_dir / f"rl_model_{steps}_steps.zip"
+        if path.exists():
+            return steps, path
     best = None
     for p in ckpt_dir.glob("rl_model_*_steps.zip"):
         try:
@@ -324,6 +357,17 @@ def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
         if best is None or steps > best[0]:
             best = (steps, p)
     return best
+
+
+def _prune_checkpoints(ckpt_dir: Path) -> None:
+    """Keep only the latest checkpoint (a SAC replay buffer is ~100 MB each)."""
+    latest = _latest_checkpoint(ckpt_dir)
+    if latest is None:
+        return
+    tag = f"_{latest[0]}_steps."
+    for p in ckpt_dir.glob("rl_model_*_steps.*"):
+        if tag not in p.name:
+            p.unlink(missing_ok=True)
 
 
 # ---- main ----------------------------------------------------------------------------------------
@@ -350,6 +394,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     do_residual_init = bool(hp.pop("residual_init", False))
     res_log_std = hp.pop("residual_log_std", None)
     warm_steps = int(hp.pop("warmstart_steps", 0))
+    actor_delay = int(hp.pop("actor_delay", 0))
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
         hp["policy_kwargs"] = _eval_expr(hp["policy_kwargs"])
     hp_used.update(n_envs=n_envs, n_timesteps=timesteps)
@@ -421,11 +466,17 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
                 snap = dict(progress, num_timesteps=int(self.model.num_timesteps),
                             wall_time_s=progress["wall_time_s"] + time.perf_counter() - t_start)
                 write_text_atomic(prog_path, json.dumps(snap, indent=2) + "\n")
+                done = int(self.model.num_timesteps)
+                write_text_atomic(ckpt_dir / "latest.json", json.dumps({"steps": done}) + "\n")
+                _prune_checkpoints(ckpt_dir)
             return True
 
+    callbacks = [eval_cb, ckpt_cb, _SaveRmse()]
+    if actor_delay > 0 and args.algo == "sac":
+        callbacks.append(_ActorDelay(actor_delay))
     remaining = timesteps - int(model.num_timesteps)
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=CallbackList([eval_cb, ckpt_cb, _SaveRmse()]),
+        model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
                     reset_num_timesteps=latest is None, progress_bar=args.progress_bar,
                     tb_log_name="tb")
     wall = time.perf_counter() - t_start

@@ -1,0 +1,288 @@
+"""The abrupt-disturbance benchmark table and figures: ``python -m experiments.tabulate``.
+
+Reads what ``experiments.evaluate`` and ``experiments.train`` wrote (no number is typed by
+hand) and writes:
+
+* ``results/abrupt_table.csv`` and ``results/abrupt_table.md`` -- one row per controller on
+  ``paper-abrupt`` at the env's 100 Hz: per-axis and overall RMSE, RMSE and max |E| on the
+  abrupt window [10, 15) s, recovery time after 15 s, ITAE from t = 10 s, control effort,
+  chattering index, saturation fraction, failure rate; learned rows as mean +- std over their
+  training seeds (one deterministic episode per seed), with the number of seeds and the
+  training budget (env steps and wall time per seed);
+* ``results/eval/summary.csv`` -- the same aggregates on every evaluated scenario;
+* ``results/figures/abrupt_error.png`` (+ ``.csv``) -- position and attitude error norms vs
+  time of every controller on ``paper-abrupt`` (learned: mean over training seeds);
+* ``results/figures/learning_curves.png`` (+ ``.csv``) -- the EvalCallback tracking RMSE vs
+  training steps (mean +- std over seeds) with the tanh expert's level as a line.
+
+Aggregates (from the per-axis columns of :func:`baselines.metrics`):
+``rmse_pos = sqrt(mean_{x,y,z} rmse_a^2)`` (the RMS of the position error over axes and time,
+m), ``rmse_att`` likewise over ``phi, theta, psi`` (rad), ``rmse_all`` over all six;
+``maxabs_window_pos/att`` the max over the axes; ``recovery`` the max over the six axes (the
+time until *every* axis is back inside 0.01 for good; ``inf`` if one never is); ``itae_pos/att``
+sums over the axes; ``effort``/``chattering`` sums over the six inputs each divided by its
+half-range (squared for the effort), i.e. in normalised action units, and the thrust's
+``effort_u_z`` [N^2 s] and ``chattering_u_z`` [N/s] in physical units.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from experiments._provenance import (
+    command_line,
+    parse_dataclass_args,
+    provenance,
+    provenance_markdown,
+    read_csv_header,
+    resolve_out,
+    save_figure,
+    write_csv_atomic,
+    write_text_atomic,
+)
+from quadsmc_gym._layout import AXES
+
+MODULE = "experiments.tabulate"
+POS_AXES, ATT_AXES = AXES[:3], AXES[3:]
+ORDER = ("expert-sgn", "expert-tanh", "fixed-gain-tanh", "adaptive-tanh", "equivalent-control",
+         "pid", "ppo-resid", "sac-resid", "ppo-pure", "sac-pure")
+MAIN_COLUMNS = [
+    ("rmse_pos", "RMSE pos [m]"), ("rmse_att", "RMSE att [rad]"),
+    ("rmse_window_pos", "RMSE pos [10,15)"), ("rmse_window_att", "RMSE att [10,15)"),
+    ("maxabs_window_pos", "max|E| pos [10,15)"), ("maxabs_window_att", "max|E| att [10,15)"),
+    ("recovery", "recovery [s]"), ("itae_pos", "ITAE pos"), ("itae_att", "ITAE att"),
+    ("effort", "effort (norm.)"), ("chattering", "chattering (norm./s)"),
+    ("saturation", "saturation"), ("failed", "failure rate"),
+]
+AXIS_COLUMNS = [(f"rmse_{a}", f"RMSE {a}") for a in AXES]
+
+
+@dataclass
+class TabulateArgs:
+    """Arguments of ``python -m experiments.tabulate``."""
+
+    eval_dir: str = "results/eval"
+    """Folder of ``metrics.csv`` and ``abrupt_timeseries.csv`` (from experiments.evaluate)."""
+    models_dir: str = "results/models"
+    """Folder of the shipped runs (their ``config.json`` and ``learning_curve.csv``)."""
+    out_dir: str = "results"
+    """Where ``abrupt_table.*`` and ``figures/`` are written."""
+    scenario: str = "paper-abrupt"
+    """Scenario of the table and the error figure."""
+
+
+def aggregate(table: pd.DataFrame) -> pd.DataFrame:
+    """Add the aggregate columns of the module docstring to a :func:`baselines.metrics` table."""
+    t = table.copy()
+    for name, axes in (("pos", POS_AXES), ("att", ATT_AXES), ("all", AXES)):
+        t[f"rmse_{name}"] = np.sqrt((t[[f"rmse_{a}" for a in axes]] ** 2).mean(axis=1))
+        t[f"rmse_window_{name}"] = np.sqrt((t[[f"rmse_window_{a}" for a in axes]] ** 2).mean(axis=1))
+        t[f"maxabs_window_{name}"] = t[[f"maxabs_window_{a}" for a in axes]].max(axis=1)
+        t[f"itae_{name}"] = t[[f"itae_{a}" for a in axes]].sum(axis=1)
+    t["recovery"] = t[[f"recovery_{a}" for a in AXES]].max(axis=1)
+    t["failed"] = t["failed"].astype(float)
+    return t
+
+
+def per_controller(table: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
+    """Mean and std over training seeds (each seed first averaged over its episodes)."""
+    per_seed = table.groupby(["controller", "train_seed"], sort=False)[list(columns)].mean()
+    with np.errstate(invalid="ignore"):
+        g = per_seed.groupby(level="controller", sort=False)
+        mean, std, n = g.mean(), g.std(ddof=1), g.size()
+    out = pd.concat({"mean": mean, "std": std}, axis=1)
+    out.columns = [f"{c}_{s}" for s, c in out.columns]
+    out["n_seeds"] = n
+    order = [c for c in ORDER if c in out.index] + [c for c in out.index if c not in ORDER]
+    return out.loc[order]
+
+
+def budgets(models_dir) -> pd.DataFrame:
+    """Training budget per learned controller: env steps and wall time per seed (mean)."""
+    rows = []
+    for cfg_path in sorted(models_dir.glob("*/config.json")):
+        cfg = json.loads(cfg_path.read_text())
+        a, tr = cfg["args"], cfg.get("training", {})
+        name = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
+        rows.append({"controller": name, "train_seed": int(a["seed"]),
+                     "train_steps": tr.get("num_timesteps", math.nan),
+                     "warmstart_steps": tr.get("warmstart_steps", 0),
+                     "train_wall_min": tr.get("wall_time_s", math.nan) / 60.0})
+    if not rows:
+        return pd.DataFrame(columns=["train_steps", "warmstart_steps", "train_wall_min",
+                                     "train_wall_min_total"])
+    df = pd.DataFrame(rows)
+    g = df.groupby("controller")
+    out = g[["train_steps", "warmstart_steps", "train_wall_min"]].mean()
+    out["train_wall_min_total"] = g["train_wall_min"].sum()
+    return out
+
+
+def _fmt(mean: float, std: float, digits: int) -> str:
+    if not np.isfinite(mean):
+        return "inf" if mean == np.inf else "n/a"
+    if not np.isfinite(std) or std == 0:
+        return f"{mean:.{digits}g}"
+    return f"{mean:.{digits}g} ± {std:.2g}"
+
+
+def markdown(tab: pd.DataFrame, scenario: str, prov: dict) -> str:
+    """The Markdown rendering of :func:`main`'s table."""
+
+    def render(columns):
+        head = ["controller", "seeds", "train steps/seed", "wall min/seed"] + [c[1] for c in columns]
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for name, r in tab.iterrows():
+            steps = r.get("train_steps", math.nan)
+            wall = r.get("train_wall_min", math.nan)
+            cells = [name, "-" if r["kind"] == "classical" else str(int(r["n_seeds"])),
+                     "-" if not np.isfinite(steps) else f"{steps:,.0f}"
+                     + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else ""),
+                     "-" if not np.isfinite(wall) else f"{wall:.1f}"]
+            cells += [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3) for c, _ in columns]
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+    return "\n".join([
+        f"# Abrupt-disturbance benchmark ({scenario}, 100 Hz control)", "",
+        "Generated by `python -m experiments.tabulate` from `results/eval/metrics.csv`; "
+        "definitions in `baselines/metrics.py` and `experiments/tabulate.py`. Learned rows: "
+        "mean ± std over training seeds (one deterministic episode each); classical rows: one "
+        "deterministic episode. Budget = training env steps and wall-clock minutes per seed "
+        "(2 shared CPU cores).", "",
+        "## Summary", "", render(MAIN_COLUMNS), "",
+        "## RMSE per axis (whole run, m or rad)", "", render(AXIS_COLUMNS), "",
+        provenance_markdown(prov)])
+
+
+# ---- figures --------------------------------------------------------------------------------
+def error_figure(ts: pd.DataFrame, out, prov) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    ts = ts.copy()
+    ts["e_pos_norm"] = np.sqrt((ts[[f"e_{a}" for a in POS_AXES]] ** 2).sum(axis=1))
+    ts["e_att_norm"] = np.sqrt((ts[[f"e_{a}" for a in ATT_AXES]] ** 2).sum(axis=1))
+    g = ts.groupby(["controller", "t"], sort=False)
+    data = g[["e_pos_norm", "e_att_norm"]].mean()
+    data["n_seeds"] = g["train_seed"].nunique()
+    data = data.reset_index()
+    write_csv_atomic(data, out.with_suffix(".csv"), prov,
+                     notes={"columns": "norms of the position / attitude error [m, rad]; mean "
+                                       "over training seeds for learned controllers"})
+    fig = Figure(figsize=(10, 6.5), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    names = [c for c in ORDER if c in set(data["controller"])]
+    for name in names:
+        d = data[data["controller"] == name]
+        style = "-" if name.endswith(("resid", "pure")) else "--"
+        for ax, col in zip(axes, ("e_pos_norm", "e_att_norm"), strict=True):
+            ax.semilogy(d["t"], np.maximum(d[col], 1e-6), style, lw=1.0, label=name)
+    for ax, lab in zip(axes, ("|E_pos| [m]", "|E_att| [rad]"), strict=True):
+        ax.axvspan(10, 15, color="0.9", zorder=0)
+        ax.set_ylabel(lab)
+        ax.set_ylim(1e-4, None)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(ncol=5, fontsize=7, loc="upper right")
+    axes[1].set_xlabel("t [s]  (shaded: abrupt disturbance 2.5 sin 2t)")
+    fig.suptitle("paper-abrupt at 100 Hz: tracking error norms")
+    save_figure(fig, out, prov)
+
+
+def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    frames = []
+    for path in sorted(models_dir.glob("*/learning_curve.csv")):
+        cfg = json.loads((path.parent / "config.json").read_text())
+        a = cfg["args"]
+        df = pd.read_csv(path, comment="#")
+        df["controller"] = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
+        df["train_seed"] = int(a["seed"])
+        frames.append(df)
+    if not frames:
+        return False
+    curves = pd.concat(frames, ignore_index=True)
+    curves["rmse_all"] = np.sqrt((curves[[f"rmse_{a}" for a in AXES]] ** 2).mean(axis=1))
+    curves["expert_tanh_rmse_all"] = expert_rmse
+    keep = ["controller", "train_seed", "timesteps", "mean_reward", "mean_length", "rmse_all",
+            *[f"rmse_{a}" for a in AXES], "expert_tanh_rmse_all"]
+    write_csv_atomic(curves[keep], out.with_suffix(".csv"), prov,
+                     notes={"columns": "EvalCallback evaluations (one deterministic paper-abrupt "
+                                       "episode); rmse_all = RMS over the six axes and time; "
+                                       "expert_tanh_rmse_all from results/eval/metrics.csv"})
+    names = [c for c in ORDER if c in set(curves["controller"])]
+    fig = Figure(figsize=(5 * len(names), 4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(names), sharey=True))
+    for ax, name in zip(axes, names, strict=True):
+        c = curves[curves["controller"] == name]
+        for _, d in c.groupby("train_seed"):
+            ax.semilogy(d["timesteps"], d["rmse_all"], color="C0", alpha=0.3, lw=0.8)
+        g = c.groupby("timesteps")["rmse_all"]
+        ax.semilogy(g.median().index, g.median().values, color="C0", lw=2, label="median over seeds")
+        ax.axhline(expert_rmse, color="k", ls="--", lw=1, label="tanh expert")
+        ax.set_title(f"{name} ({c['train_seed'].nunique()} seeds)")
+        ax.set_xlabel("training env steps")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("eval RMSE over 6 axes (paper-abrupt)")
+    axes[0].legend(fontsize=8)
+    save_figure(fig, out, prov)
+    return True
+
+
+def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
+    """Write the table, the summary and the two figures; return the table."""
+    if not isinstance(args, TabulateArgs):
+        args = parse(args)
+    eval_dir, models_dir, out_dir = (resolve_out(p) for p in (args.eval_dir, args.models_dir,
+                                                              args.out_dir))
+    src = eval_dir / "metrics.csv"
+    table = aggregate(pd.read_csv(src, comment="#"))
+    header = read_csv_header(src)
+    prov = provenance(command_line(MODULE, args), header.get("seeds", []))
+    prov["source"] = f"{src.relative_to(resolve_out('.'))} (commit {header.get('commit', '?')})"
+    cols = sorted({c for c, _ in MAIN_COLUMNS + AXIS_COLUMNS} | {"rmse_all", "excursions",
+                  "effort_u_z", "chattering_u_z"} | {f"{m}_{a}" for m in ("rmse_window", "maxabs_window", "recovery", "itae") for a in AXES})
+    kinds = table.groupby("controller")["kind"].first()
+    summaries = []
+    for sc, part in table.groupby("scenario", sort=False):
+        s = per_controller(part, cols)
+        s.insert(0, "scenario", sc)
+        summaries.append(s)
+    summary = pd.concat(summaries)
+    summary.insert(1, "kind", kinds.reindex(summary.index).values)
+    write_csv_atomic(summary.reset_index(), eval_dir / "summary.csv", prov,
+                     notes={"rows": "one per (scenario, controller)"})
+    tab = summary[summary["scenario"] == args.scenario].drop(columns="scenario")
+    tab = tab.join(budgets(models_dir))
+    write_csv_atomic(tab.reset_index(), out_dir / "abrupt_table.csv", prov,
+                     notes={"scenario": args.scenario, "control_rate_hz": 100,
+                            "definitions": "experiments/tabulate.py module docstring"})
+    write_text_atomic(out_dir / "abrupt_table.md", markdown(tab, args.scenario, prov))
+    ts_path = eval_dir / "abrupt_timeseries.csv"
+    if ts_path.exists():
+        error_figure(pd.read_csv(ts_path, comment="#"), out_dir / "figures" / "abrupt_error.png", prov)
+    if "expert-tanh" in tab.index:
+        learning_figure(models_dir, float(tab.loc["expert-tanh", "rmse_all_mean"]),
+                        out_dir / "figures" / "learning_curves.png", prov)
+    return tab
+
+
+def parse(argv: Sequence[str] | None) -> TabulateArgs:
+    return parse_dataclass_args(TabulateArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
+
+
+if __name__ == "__main__":
+    main(parse(sys.argv[1:]))

@@ -1,0 +1,289 @@
+"""Experiment scripts: the provenance helpers, the analysis helpers, and smoke runs of
+``reproduce_paper``, ``claims`` and ``control_rate`` on a short duration into ``tmp_path``.
+
+Every path is absolute (``tmp_path`` or anchored at the repository); nothing depends on the cwd
+and nothing is written under ``results/``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shlex
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.figure import Figure
+
+from experiments import _provenance as prov_mod
+from experiments import claims, control_rate, reproduce_paper
+from experiments._provenance import (
+    command_line,
+    parse_dataclass_args,
+    provenance,
+    read_csv,
+    read_csv_header,
+    repo_root,
+    resolve_out,
+    save_figure,
+    write_csv_atomic,
+    write_text_atomic,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+PROV_KEYS = {"command", "commit", "dirty", "time_utc", "versions", "seeds", "machine"}
+
+
+def _only(path: Path) -> list[str]:
+    """Names in ``path``'s folder (to check no temporary file is left behind)."""
+    return sorted(p.name for p in path.parent.iterdir())
+
+
+# ---- provenance helpers -----------------------------------------------------------------------
+def test_repo_root_is_the_repository_not_the_cwd(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert repo_root() == ROOT
+    assert (repo_root() / "pyproject.toml").is_file()
+    assert resolve_out("results/x") == ROOT / "results" / "x"
+    assert resolve_out(tmp_path / "y") == tmp_path / "y"
+
+
+def test_provenance_record():
+    p = provenance(["python", "-m", "experiments.x", "--out", "a b"], [3, 4])
+    assert set(p) == PROV_KEYS
+    assert p["command"] == "python -m experiments.x --out 'a b'"
+    assert p["seeds"] == [3, 4]
+    assert provenance("cmd", None)["seeds"] == [] and provenance("cmd", 7)["seeds"] == [7]
+    assert p["commit"] == "unknown" or re.fullmatch(r"[0-9a-f]{40}", p["commit"])
+    assert p["dirty"] in (True, False, None)
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", p["time_utc"])
+    assert p["versions"]["numpy"] == np.__version__
+    for name in ("python", "numba", "gymnasium", "pandas", "matplotlib"):
+        assert p["versions"][name]
+
+
+def test_write_text_atomic_leaves_no_temp_file(tmp_path):
+    target = tmp_path / "sub" / "a.md"
+    write_text_atomic(target, "one\n")
+    write_text_atomic(target, "two\n")  # replaces
+    assert target.read_text() == "two\n"
+    assert _only(target) == ["a.md"]
+
+
+class _Exploding:
+    """Stands in for a DataFrame whose serialisation fails half-way."""
+
+    def to_csv(self, fh, **kw):
+        fh.write("partial,")
+        raise RuntimeError("disk full")
+
+
+def test_failed_write_keeps_old_file_and_no_temp(tmp_path):
+    target = tmp_path / "t.csv"
+    write_csv_atomic(pd.DataFrame({"a": [1]}), target, {"command": "c"})
+    before = target.read_text()
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_csv_atomic(_Exploding(), target, {"command": "c2"})
+    assert target.read_text() == before
+    assert _only(target) == ["t.csv"]
+
+
+def test_csv_header_round_trip(tmp_path):
+    p = provenance("python -m experiments.x", [0, 1])
+    df = pd.DataFrame({"t": [0.0, 0.5], "value": [1.25, -3.0], "name": ["a", "b#c"]})
+    path = write_csv_atomic(df, tmp_path / "d.csv", p, notes={"sample_rate_hz": 100.0,
+                                                             "note": "multi\nline"})
+    assert _only(path) == ["d.csv"]
+    head = read_csv_header(path)
+    for key in PROV_KEYS:
+        assert head[key] == p[key], key
+    assert head["sample_rate_hz"] == 100.0 and head["note"] == "multi line"
+    pd.testing.assert_frame_equal(read_csv(path), df)  # the '#' inside a value survives
+
+
+def test_bad_provenance_key_raises(tmp_path):
+    with pytest.raises(ValueError, match="provenance key"):
+        write_csv_atomic(pd.DataFrame({"a": [1]}), tmp_path / "x.csv", {"bad:key": 1})
+
+
+def test_save_figure_embeds_provenance(tmp_path):
+    fig = Figure(figsize=(2, 2), layout="constrained")
+    fig.subplots().plot([0, 1], [0, 1])
+    p = provenance("python -m experiments.x", [5])
+    path = save_figure(fig, tmp_path / "f.png", p)
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    assert b"quadsmc:commit" in data and b"quadsmc:seeds" in data
+    assert p["commit"].encode() in data
+    assert _only(path) == ["f.png"]
+
+
+def test_parse_dataclass_args_and_command_line_round_trip():
+    args = parse_dataclass_args(control_rate.ControlRateArgs,
+                                ["--rates", "200", "50", "--duration", "3", "--blocks", "saturated"],
+                                prog="x")
+    assert args.rates == (200, 50) and args.duration == 3.0 and args.blocks == ("saturated",)
+    cmd = command_line(control_rate.MODULE, args)
+    assert cmd.startswith("python -m experiments.control_rate ")
+    assert control_rate.parse_args(shlex.split(cmd)[3:]) == args
+    rp = reproduce_paper.parse_args(["--no-compare-tanh", "--switching", "tanh"])
+    assert rp.compare_tanh is False and rp.switching == "tanh"
+    assert reproduce_paper.parse_args(shlex.split(command_line(reproduce_paper.MODULE, rp))[3:]) == rp
+    assert command_line(claims.MODULE, claims.ClaimsArgs()) == "python -m experiments.claims"
+
+
+@pytest.mark.parametrize("argv", [["--switching", "sign"], ["--duration", "-1"],
+                                  ["--params", "nope"]])
+def test_bad_arguments_exit_with_a_message(argv, capsys):
+    with pytest.raises(SystemExit):
+        reproduce_paper.parse_args(argv)
+    assert "must be" in capsys.readouterr().err
+
+
+def test_bad_rate_is_rejected():
+    with pytest.raises(ValueError, match="rates"):
+        control_rate.ControlRateArgs(rates=(300,))  # 1/300 s is not a multiple of 1 ms
+
+
+# ---- analysis helpers ---------------------------------------------------------------------------
+def test_decimate_keeps_first_sample_and_envelope():
+    ts = pd.DataFrame({"t": np.arange(7) * 0.1, "a": [0.0, 5, -1, 2, 2, 9, 4], "b": np.arange(7.0)})
+    d = reproduce_paper.decimate(ts, ["a", "b"], 3, envelope=["a"])
+    np.testing.assert_allclose(d["t"], [0.0, 0.3, 0.6])
+    np.testing.assert_allclose(d["b"], [0.0, 3.0, 6.0])  # first sample of each bin
+    np.testing.assert_allclose(d["a"], [4 / 3, 13 / 3, 4.0])  # bin mean
+    np.testing.assert_allclose(d["a_min"], [-1, 2, 4])
+    np.testing.assert_allclose(d["a_max"], [5, 9, 4])
+    assert "b_min" not in d
+    same = reproduce_paper.decimate(ts, ["a"], 1, envelope=["a"])
+    np.testing.assert_allclose(same["a"], ts["a"])
+    assert list(same.columns) == ["t", "a"]
+
+
+def test_entry_time():
+    t = np.arange(5) * 0.5
+    f = reproduce_paper.entry_time
+    assert f(t, np.array([1, 1, 1, 1, 1], bool), 0.5) == 0.0
+    assert f(t, np.array([0, 1, 0, 1, 1], bool), 0.5) == 1.5
+    assert f(t, np.array([1, 1, 1, 1, 0], bool), 0.5) == math.inf
+    assert math.isnan(f(t[:0], np.array([], bool), 0.5))
+
+
+@pytest.mark.parametrize("r", [3 / 5, 5 / 3])
+def test_separable_solution_solves_the_sigma_zero_phase(r):
+    """``predicted_abs_s`` solves ``s' = -alpha sig(s)^r`` (eq. (23)-(26)); eq. (26) is its
+    zero crossing for ``r < 1`` and negative for ``r > 1``."""
+    alpha, s0 = 0.1, 0.074
+    tau = np.linspace(0.0, 6.0, 60001)
+    y = claims.predicted_abs_s(s0, tau, alpha, r)
+    assert y[0] == pytest.approx(s0)
+    dy = np.gradient(y, tau)
+    np.testing.assert_allclose(dy[1:-1], -alpha * y[1:-1] ** r, rtol=1e-3, atol=1e-9)
+    ts = claims.eq26(s0, alpha, r)
+    if r < 1:
+        assert ts == pytest.approx(s0 ** 0.4 / 0.04)
+        assert claims.predicted_abs_s(s0, np.array([ts * 0.999, ts * 1.001]), alpha, r)[1] == 0.0
+        assert claims.time_to(s0, 0.005, alpha, r) < ts
+    else:
+        assert ts < 0
+        assert np.all(np.diff(y) < 0) and y[-1] > 0  # algebraic decay, never 0
+    assert claims.time_to(0.001, 0.005, alpha, r) == 0.0
+
+
+def test_diverging_run_is_a_failure_row_not_a_crash(monkeypatch):
+    args = control_rate.ControlRateArgs(duration=3.0)
+    row = control_rate.run_one(args, "paper-nominal", 50, "tanh", False)
+    assert row["failed"] and row["termination_reason"]  # 50 Hz tanh diverges (DESIGN.md 6)
+    assert math.isfinite(row["failure_time"]) and row["failure_time"] < 3.0
+
+    def boom(*a, **k):
+        raise FloatingPointError("overflow in the kernel")
+
+    monkeypatch.setattr(control_rate, "run_closed_loop", boom)
+    row = control_rate.run_one(args, "paper-abrupt", 100, "sgn", True)
+    assert row["failed"] and row["termination_reason"].startswith("exception: FloatingPointError")
+
+
+# ---- smoke runs of each script ------------------------------------------------------------------
+def _assert_provenance_csv(path: Path, module: str, out: Path) -> dict:
+    head = read_csv_header(path)
+    assert PROV_KEYS <= set(head), path
+    assert head["command"].startswith(f"python -m {module}") and str(out) in head["command"]
+    assert head["seeds"] == [0]
+    assert len(read_csv(path)) > 0
+    return head
+
+
+def _assert_provenance_md(path: Path, module: str) -> None:
+    text = path.read_text()
+    assert "## Provenance" in text and f"python -m {module}" in text
+    assert re.search(r"commit: `([0-9a-f]{40}|unknown)`", text)
+
+
+def _no_temp_files(out: Path) -> None:
+    leftovers = [p for p in out.iterdir() if p.name.startswith(".")]
+    assert not leftovers, leftovers
+
+
+def test_reproduce_paper_smoke(tmp_path):
+    out = tmp_path / "paper"
+    res = reproduce_paper.main(["--out", str(out), "--duration", "0.3", "--no-compare-tanh"])
+    for spec in reproduce_paper.FIGURES:
+        png, csv = out / f"{spec.stem}.png", out / f"{spec.stem}.csv"
+        assert png.is_file() and png.stat().st_size > 1000, png
+        head = _assert_provenance_csv(csv, reproduce_paper.MODULE, out)
+        assert head["sample_rate_hz"] == 100.0 and head["scenario"] == spec.scenario
+        assert b"quadsmc:command" in png.read_bytes()
+    _assert_provenance_md(out / "summary.md", reproduce_paper.MODULE)
+    summary = _assert_provenance_csv(out / "summary.csv", reproduce_paper.MODULE, out)
+    assert summary["commit"]
+    table = read_csv(out / "summary.csv")
+    assert set(table["scenario"]) == set(reproduce_paper.SCENARIOS)
+    np.testing.assert_allclose(table["duration"], 0.3)
+    assert all(p.exists() for p in res["files"])
+    _no_temp_files(out)
+
+
+def test_claims_smoke(tmp_path):
+    res = claims.main(["--out", str(tmp_path), "--duration", "0.3"])
+    _assert_provenance_md(tmp_path / "claims.md", claims.MODULE)
+    table = read_csv(tmp_path / "claims.csv")
+    assert {"a1", "a2", "a3", "a4", "b1", "b2", "c", "c1", "c2", "d", "d1", "d2"} <= set(table["claim"])
+    _assert_provenance_csv(tmp_path / "claims.csv", claims.MODULE, tmp_path)
+    for stem in ("claims_a_sigma", "claims_b_gain", "claims_c_s_phase", "claims_d_switch"):
+        assert (tmp_path / f"{stem}.png").is_file()
+        _assert_provenance_csv(tmp_path / f"{stem}.csv", claims.MODULE, tmp_path)
+    text = (tmp_path / "claims.md").read_text()
+    for cid in ("a1", "a2", "a3", "a4", "b1", "b2", "c1", "c2", "d1", "d2"):
+        assert f"| {cid} |" in text
+    # 0.3 s is enough for the barrier to switch on (t_bar < 0.3 s on z and psi) and for (d)
+    assert res["a"]["a1"] is True and res["a"]["a3"] is True
+    assert res["d"]["eps"]["qmax"] > res["d"]["eps/2"]["qmax"]
+    _no_temp_files(tmp_path)
+
+
+def test_control_rate_smoke(tmp_path):
+    res = control_rate.main(["--out", str(tmp_path), "--duration", "0.3", "--rates", "1000", "100",
+                             "--scenarios", "paper-abrupt"])
+    df = res["table"]
+    assert len(df) == 2 * 2 * 1 * 2  # blocks x rates x scenarios x switchings
+    assert set(df["rate_hz"]) == {1000, 100} and set(df["block"]) == set(control_rate.BLOCKS)
+    assert not df["failed"].any()
+    _assert_provenance_csv(tmp_path / "control_rate.csv", control_rate.MODULE, tmp_path)
+    _assert_provenance_md(tmp_path / "control_rate.md", control_rate.MODULE)
+    assert b"quadsmc:commit" in (tmp_path / "control_rate.png").read_bytes()
+    back = read_csv(tmp_path / "control_rate.csv")
+    np.testing.assert_allclose(back["rmse_pos"], df["rmse_pos"], rtol=1e-6)
+    _no_temp_files(tmp_path)
+
+
+def test_provenance_module_is_shared_by_every_script():
+    for mod in (reproduce_paper, claims, control_rate):
+        assert mod.provenance is prov_mod.provenance
+        assert mod.write_csv_atomic is prov_mod.write_csv_atomic
+    assert json.loads(json.dumps(provenance("c", [1])))  # JSON-serialisable record
+    assert os.path.commonpath([repo_root(), Path(reproduce_paper.__file__)]) == str(ROOT)

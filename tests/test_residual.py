@@ -1,0 +1,185 @@
+"""API and semantics of the residual env ``QuadSMC-Residual-v0`` (quadsmc_gym/wrappers.py)."""
+
+from __future__ import annotations
+
+import functools
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import quadsmc_gym  # noqa: F401
+from baselines import BarrierAdaptiveNTSMC, ControllerPolicy, NTSMCGains, PID
+from quadsmc_gym.wrappers import ResidualWrapper, SurvivalBonus, make_residual_env
+
+ID = "QuadSMC-Residual-v0"
+TANH = NTSMCGains(switching="tanh", h=0.01)
+
+
+def _rollout(env, actions, seed=0):
+    obs, info = env.reset(seed=seed)
+    states, obses, rewards = [info["state"]], [obs], []
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        states.append(info["state"])
+        obses.append(obs)
+        rewards.append(r)
+        if term or trunc:
+            break
+    return np.array(states), np.array(obses), np.array(rewards)
+
+
+def test_zero_residual_reproduces_expert_exactly():
+    """a_R = 0: the same trajectory, bit for bit, as QuadSMC-v0 driven by ControllerPolicy."""
+    base = gym.make("QuadSMC-v0", scenario="paper-abrupt")
+    policy = ControllerPolicy(BarrierAdaptiveNTSMC("paper", TANH, dt=0.01), base)
+    obs, info = base.reset(seed=0)
+    ref_states, ref_rewards, ref_actions = [info["state"]], [], []
+    for _ in range(1200):  # past the onset of the abrupt disturbance at 10 s
+        a, _ = policy.predict(obs)
+        obs, r, term, trunc, info = base.step(a)
+        ref_states.append(info["state"])
+        ref_rewards.append(r)
+        ref_actions.append(a)
+    env = gym.make(ID, scenario="paper-abrupt")
+    states, obses, rewards = _rollout(env, [np.zeros(6, np.float32)] * 1200)
+    np.testing.assert_array_equal(states, np.array(ref_states))
+    # the expert block of each observation is the action ControllerPolicy applied next
+    np.testing.assert_array_equal(obses[:-1, 33:39], np.array(ref_actions))
+    # the residual reward at a_R = 0 is the base reward without its action penalty
+    a = np.array(ref_actions, dtype=float)
+    np.testing.assert_allclose(rewards, np.array(ref_rewards) + 0.01 * np.sum(a * a, axis=1),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_reward_is_tracking_minus_residual_penalty():
+    env = gym.make(ID, residual_weight=0.5)
+    env.reset(seed=0)
+    a = np.full(6, 0.5, np.float32)
+    _, r, _, _, info = env.step(a)
+    e = np.asarray(info["error"])
+    assert r == pytest.approx(-np.sum(e * e) - 0.5 * np.sum(a.astype(float) ** 2), rel=1e-9)
+    np.testing.assert_allclose(info["applied_action"],
+                               np.clip(info["expert_action"] + 0.2 * a, -1, 1), rtol=1e-6)
+
+
+def test_residual_scale_is_fraction_of_half_range():
+    env = gym.make(ID, residual_scale=0.3)
+    env.reset(seed=0)
+    base = env.unwrapped
+    a = np.array([1, -1, 0.5, -0.5, 0.25, 0], np.float32)
+    _, _, _, _, info = env.step(a)
+    expect = np.clip(info["expert_action"].astype(float) + 0.3 * a, -1, 1)
+    np.testing.assert_allclose(info["input"], base.action_to_physical(expect), rtol=1e-6)
+
+
+@pytest.mark.parametrize("value", [0.0, -0.1, 1.5, float("nan")])
+def test_bad_residual_scale(value):
+    with pytest.raises(ValueError, match="residual_scale"):
+        gym.make(ID, residual_scale=value)
+
+
+def test_bad_action_raises():
+    env = make_residual_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.full(6, np.nan, np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(5, np.float32))
+
+
+def test_observation_layout_and_space():
+    env = gym.make(ID)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.shape == (57,) and env.observation_space.dtype == np.float32
+    assert env.observation_space.contains(obs)
+    expert = env.unwrapped  # base env
+    w = env.env.env  # the ResidualWrapper under PassiveEnvChecker / OrderEnforcing
+    assert isinstance(w, ResidualWrapper)
+    np.testing.assert_array_equal(obs[33:39], w._a_expert)
+    np.testing.assert_allclose(obs[39:45], w.expert.s.reshape(6), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(obs[45:51], w.expert.sigma.reshape(6), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(obs[51:57], w.expert.Qhat.reshape(6), rtol=1e-6)
+    assert expert.scenario.name == "paper-abrupt"
+    env2 = gym.make(ID, include_qhat=False)
+    assert env2.observation_space.shape == (51,)
+
+
+def test_checkers_zero_warnings():
+    """SB3's check_env: no warning at all.  Gymnasium's check_env: no warning except the
+    notice that the checked env is a wrapper (``env.unwrapped is not env``), which any
+    ``gymnasium.Wrapper`` triggers by construction; every other check runs on the wrapper."""
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(make_residual_env(), skip_render_check=True)
+    others = [str(w.message) for w in caught
+              if "is different from the unwrapped version" not in str(w.message)]
+    assert others == []
+    assert len(caught) <= 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(make_residual_env(), warn=True)
+
+
+def test_same_seed_same_trajectory_and_pickle():
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1, 1, (300, 6)).astype(np.float32)
+    env = gym.make(ID, scenario="heldout-random-step")
+    s1, o1, r1 = _rollout(env, actions, seed=7)
+    s2, o2, r2 = _rollout(env, actions, seed=7)
+    np.testing.assert_array_equal(s1, s2)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(r1, r2)
+    # pickling mid-episode: the copy continues exactly like the original
+    env.reset(seed=7)
+    for a in actions[:50]:
+        env.step(a)
+    clone = pickle.loads(pickle.dumps(env))
+    for a in actions[50:80]:
+        oa, ra, *_ = env.step(a)
+        ob, rb, *_ = clone.step(a)
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb
+
+
+def test_any_controller_factory_and_instance():
+    pid_env = make_residual_env(expert=PID)
+    obs, _ = pid_env.reset(seed=0)
+    assert obs.shape == (57,)
+    assert np.all(obs[39:] == 0)  # PID has no sliding variables
+    inst = BarrierAdaptiveNTSMC("paper", TANH, dt=0.01)
+    e1 = make_residual_env(expert=inst)
+    e2 = make_residual_env(expert=functools.partial(BarrierAdaptiveNTSMC, gains=TANH))
+    s1, *_ = _rollout(e1, [np.zeros(6)] * 100)
+    s2, *_ = _rollout(e2, [np.zeros(6)] * 100)
+    np.testing.assert_array_equal(s1, s2)
+    with pytest.raises(ValueError, match="expert_kwargs"):
+        make_residual_env(expert=inst, expert_kwargs={"gains": {}})
+    with pytest.raises(ValueError, match="control_dt"):
+        make_residual_env(expert=BarrierAdaptiveNTSMC("paper", TANH, dt=0.001))
+
+
+def test_import_does_not_load_baselines_or_torch():
+    code = ("import sys, gymnasium as gym, quadsmc_gym; "
+            "assert 'baselines' not in sys.modules and 'torch' not in sys.modules; "
+            "gym.make('QuadSMC-Residual-v0'); assert 'torch' not in sys.modules; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
+
+
+def test_survival_bonus():
+    env = SurvivalBonus(gym.make("QuadSMC-v0"), alive_bonus=1.0, termination_penalty=50.0)
+    env.reset(seed=0)
+    _, r, term, _, info = env.step(np.zeros(6, np.float32))
+    e = np.asarray(info["error"])
+    assert not term
+    assert r == pytest.approx(1.0 - np.sum(e * e), rel=1e-9)
+    with pytest.raises(ValueError, match="alive_bonus"):
+        SurvivalBonus(gym.make("QuadSMC-v0"), alive_bonus=-1.0)

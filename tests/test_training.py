@@ -1,0 +1,144 @@
+"""Smoke tests of experiments.train / evaluate / tabulate (tiny budgets) and of the shipped
+policies (``results/models`` against ``results/eval/metrics.csv``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+
+from experiments import evaluate, train  # noqa: E402
+from experiments._provenance import repo_root  # noqa: E402
+
+ROOT = repo_root()
+
+
+def _small_hyperparams(tmp_path: Path, algo: str) -> Path:
+    """The shipped hyperparameters with tiny buffers/rollouts (same keys, same code paths)."""
+    table = yaml.safe_load((train.HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    for block in table.values():
+        if algo == "ppo":
+            block.update(n_steps=128, batch_size=64, n_epochs=2)
+        else:
+            block.update(buffer_size=5000, batch_size=64, warmstart_steps=300,
+                         learning_starts=min(int(block.get("learning_starts", 0)), 200),
+                         actor_delay=min(int(block.get("actor_delay", 0)), 200))
+    path = tmp_path / f"{algo}.yml"
+    path.write_text(yaml.safe_dump(table))
+    return path
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+@pytest.mark.parametrize("residual", [True, False])
+def test_train_smoke_then_evaluate(tmp_path, algo, residual):
+    steps = 1024 if algo == "ppo" else 600
+    args = train.TrainArgs(algo=algo, residual=residual, seed=0, timesteps=steps, n_envs=2,
+                           out_dir=str(tmp_path / "runs"), models_dir=str(tmp_path / "models"),
+                           hyperparams=str(_small_hyperparams(tmp_path, algo)),
+                           checkpoint_freq=512, eval_freq=512)
+    progress = train.main(args)
+    assert progress["num_timesteps"] >= steps and progress["finished"]
+    if algo == "sac" and residual:
+        assert progress["warmstart_steps"] >= 300
+    dest = tmp_path / "models" / args.name
+    for name in ("model.zip", "config.json", "learning_curve.csv"):
+        assert (dest / name).exists(), name
+    assert (dest / "vecnormalize.pkl").exists() == (algo == "ppo")
+    cfg = json.loads((dest / "config.json").read_text())
+    assert cfg["env_id"] == ("QuadSMC-Residual-v0" if residual else "QuadSMC-v0")
+    assert cfg["provenance"]["seeds"] == [0] and cfg["hyperparams"]["n_envs"] == 2
+    curve = pd.read_csv(dest / "learning_curve.csv", comment="#")
+    assert len(curve) >= 1 and np.isfinite(curve["rmse_x"]).all()
+    (entry,) = evaluate.learned_entries(tmp_path / "models")
+    table, ts = evaluate.evaluate_entry(entry, "paper-nominal", [0])
+    assert len(table) == 1 and {"rmse_x", "effort", "chattering", "failed"} <= set(table.columns)
+    assert len(ts) == table["duration"].iloc[0] / 0.01
+
+
+def test_residual_init_starts_at_the_expert(tmp_path):
+    """PPO and SAC residual policies output exactly 0 before training."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO, SAC
+
+    env = gym.make("QuadSMC-Residual-v0")
+    obs, _ = env.reset(seed=0)
+    ppo = PPO("MlpPolicy", env, seed=0, n_steps=64, batch_size=64)
+    sac = SAC("MlpPolicy", env, seed=0, buffer_size=100)
+    for model, algo in ((ppo, "ppo"), (sac, "sac")):
+        a0, _ = model.predict(obs, deterministic=True)
+        assert np.any(a0 != 0)  # a fresh network does not output 0 by itself
+        train.residual_init(model, algo, log_std=-2.0)
+        a1, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(a1, np.zeros(6, np.float32))
+    import torch
+
+    with torch.no_grad():
+        o = torch.as_tensor(obs[None])
+        _, log_std, _ = sac.actor.get_action_dist_params(o)
+    np.testing.assert_allclose(log_std.numpy(), -2.0)
+
+
+def test_kill_and_resume(tmp_path):
+    """A training killed after its first checkpoint continues from it with --resume."""
+    hp = _small_hyperparams(tmp_path, "ppo")
+    total = 16384
+    cmd = [sys.executable, "-m", "experiments.train", "--algo", "ppo", "--seed", "3",
+           "--timesteps", str(total), "--n-envs", "2", "--checkpoint-freq", "1024",
+           "--eval-freq", "4096", "--out-dir", str(tmp_path / "runs"), "--no-publish",
+           "--hyperparams", str(hp)]
+    run = tmp_path / "runs" / "ppo-resid-s3"
+    marker = run / "checkpoints" / "latest.json"
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 90
+        while not marker.exists():
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.time() < deadline, "no checkpoint within 90 s"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (run / "final_model.zip").exists(), "the run finished before it was killed"
+    killed_at = json.loads(marker.read_text())["steps"]
+    assert 0 < killed_at < total
+    out = subprocess.run(cmd + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    progress = json.loads((run / "progress.json").read_text())
+    assert progress["resumes"][0] >= killed_at > 0  # it restarted from the checkpoint, not 0
+    assert progress["num_timesteps"] == total
+    from stable_baselines3 import PPO
+
+    assert PPO.load(run / "final_model.zip", device="cpu").num_timesteps == total
+    curve = np.load(run / "eval" / "evaluations.npz")["timesteps"]
+    assert list(curve) == sorted(curve) and curve[-1] == total  # the curve was continued
+
+
+def test_shipped_policy_matches_its_eval_row():
+    """Re-evaluate one shipped policy on one seed; it must reproduce its row of metrics.csv."""
+    metrics_csv = ROOT / "results" / "eval" / "metrics.csv"
+    shipped = evaluate.learned_entries(ROOT / "results" / "models")
+    if not shipped or not metrics_csv.exists():
+        pytest.skip("no shipped learned policies / evaluation yet")
+    table = pd.read_csv(metrics_csv, comment="#")
+    entry = shipped[0]
+    rows = table[(table["run"] == entry.run) & (table["scenario"] == "paper-abrupt")]
+    assert len(rows) >= 1, f"{entry.run} has no paper-abrupt row in {metrics_csv}"
+    row = rows.iloc[0]
+    fresh, _ = evaluate.evaluate_entry(entry, "paper-abrupt", [int(row["seed"])])
+    cols = [c for c in fresh.columns if c.startswith(("rmse_", "maxabs_", "itae_", "effort"))]
+    np.testing.assert_allclose(fresh[cols].iloc[0].to_numpy(float), row[cols].to_numpy(float),
+                               rtol=2e-6)
+    assert bool(fresh["failed"].iloc[0]) == bool(row["failed"])
