@@ -91,7 +91,7 @@ def info_from_output(out: np.ndarray, time, state: np.ndarray) -> dict[str, Any]
         "input": out[..., O_U : O_U + 6],
         "error": out[..., O_ERR : O_ERR + 6],
         "disturbance": out[..., O_DIST : O_DIST + 6],
-        "saturation_fraction": out[..., O_NSAT] / 6.0,
+        "saturation_fraction": (float(out[O_NSAT]) if out.ndim == 1 else out[..., O_NSAT]) / 6.0,
         "termination_reason": termination_reason(out[..., O_STATUS]),
     }
 
@@ -189,6 +189,7 @@ class QuadSMCEnv(gym.Env):
         self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits)
         self.observation_space, self.action_space = make_spaces(self.sim)
         self._max_steps = self.scenario.max_steps
+        self._control_dt = float(self.scenario.control_dt)
         self._history: list[np.ndarray] = []
         self._last = None
 
@@ -223,7 +224,7 @@ class QuadSMCEnv(gym.Env):
     # ---- helpers for controllers and wrappers ---------------------------------------------------
     @property
     def time(self) -> float:
-        return float(self.sim.k[0] * self.scenario.control_dt)
+        return int(self.sim.k[0]) * self._control_dt
 
     @property
     def state(self) -> np.ndarray:

@@ -237,11 +237,15 @@ class Simulator:
         """Reset row ``i``: draw its disturbance and initial state from ``rng`` (only)."""
         sc = self.scenario
         d = (disturbance if disturbance is not None else sc.disturbance).sample(rng)
-        self.disturbances[i] = d
-        self.cfg[i, C_DIST : C_DIST + N_DIST] = d.to_array()
-        z0 = sc.sample_initial_state(rng) if state is None else np.asarray(state, dtype=float)
-        if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
-            raise ValueError(f"initial state must be 12 finite numbers, got shape {z0.shape}")
+        if d is not self.disturbances[i]:  # deterministic disturbances return themselves
+            self.disturbances[i] = d
+            self.cfg[i, C_DIST : C_DIST + N_DIST] = d.to_array()
+        if state is None:  # the scenario's z(0) was validated by Scenario
+            z0 = sc.sample_initial_state(rng)
+        else:
+            z0 = np.asarray(state, dtype=float)
+            if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
+                raise ValueError(f"initial state must be 12 finite numbers, got shape {z0.shape}")
         self.z[i] = z0
         self.k[i] = 0
         self.integ[i] = 0.0
