@@ -176,7 +176,8 @@ def learned_entries(models_dir: Path) -> list[Entry]:
         kind = "residual" if cfg["env_id"] == "QuadSMC-Residual-v0" else "pure"
         out.append(Entry(name=f"{a['algo']}-{'resid' if kind == 'residual' else 'pure'}",
                          kind=kind, algo=a["algo"], train_seed=int(a["seed"]), run=d.name,
-                         env_id=cfg["env_id"], env_kwargs=json.loads(a["env_kwargs"]),
+                         env_id=cfg["env_id"],
+                         env_kwargs=cfg.get("env_kwargs", json.loads(a["env_kwargs"])),
                          model_dir=d))
     return out
 
@@ -266,9 +267,11 @@ def evaluate_entry(entry: Entry, scenario: str, seeds: Sequence[int]) -> tuple[p
     policy = entry.make_policy(env)
     rows, series = [], []
     for ep, seed in enumerate(seeds):
-        ts = rollout(env, policy, seed, ep)
+        ts = rollout(env, policy, seed)  # episode 0: metrics reads one episode's attrs
         m = metrics(ts).reset_index()
+        m["episode"] = ep
         m["seed"] = seed
+        ts["episode"] = ep
         rows.append(m)
         series.append(ts)
     half = np.asarray(env.unwrapped.sim.u_half, dtype=float).reshape(6)

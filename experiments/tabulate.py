@@ -18,8 +18,9 @@ hand) and writes:
 Aggregates (from the per-axis columns of :func:`baselines.metrics`):
 ``rmse_pos = sqrt(mean_{x,y,z} rmse_a^2)`` (the RMS of the position error over axes and time,
 m), ``rmse_att`` likewise over ``phi, theta, psi`` (rad), ``rmse_all`` over all six;
-``maxabs_window_pos/att`` the max over the axes; ``recovery`` the max over the six axes (the
-time until *every* axis is back inside 0.01 for good; ``inf`` if one never is); ``itae_pos/att``
+``maxabs_window_pos/att`` the max over the axes; ``recovery_pos/att`` the max over the axes
+(the time after 15 s until *every* axis of the group is back inside 0.01 for good; ``inf`` if
+one never is); ``itae_pos/att``
 sums over the axes; ``effort``/``chattering`` sums over the six inputs each divided by its
 half-range (squared for the effort), i.e. in normalised action units, and the thrust's
 ``effort_u_z`` [N^2 s] and ``chattering_u_z`` [N/s] in physical units.
@@ -56,8 +57,9 @@ ORDER = ("expert-sgn", "expert-tanh", "fixed-gain-tanh", "adaptive-tanh", "equiv
 MAIN_COLUMNS = [
     ("rmse_pos", "RMSE pos [m]"), ("rmse_att", "RMSE att [rad]"),
     ("rmse_window_pos", "RMSE pos [10,15)"), ("rmse_window_att", "RMSE att [10,15)"),
-    ("maxabs_window_pos", "max|E| pos [10,15)"), ("maxabs_window_att", "max|E| att [10,15)"),
-    ("recovery", "recovery [s]"), ("itae_pos", "ITAE pos"), ("itae_att", "ITAE att"),
+    ("maxabs_window_pos", "max abs E pos [10,15)"),
+    ("maxabs_window_att", "max abs E att [10,15)"),
+    ("recovery_pos", "recovery pos [s]"), ("recovery_att", "recovery att [s]"), ("itae_pos", "ITAE pos"), ("itae_att", "ITAE att"),
     ("effort", "effort (norm.)"), ("chattering", "chattering (norm./s)"),
     ("saturation", "saturation"), ("failed", "failure rate"),
 ]
@@ -86,7 +88,7 @@ def aggregate(table: pd.DataFrame) -> pd.DataFrame:
         t[f"rmse_window_{name}"] = np.sqrt((t[[f"rmse_window_{a}" for a in axes]] ** 2).mean(axis=1))
         t[f"maxabs_window_{name}"] = t[[f"maxabs_window_{a}" for a in axes]].max(axis=1)
         t[f"itae_{name}"] = t[[f"itae_{a}" for a in axes]].sum(axis=1)
-    t["recovery"] = t[[f"recovery_{a}" for a in AXES]].max(axis=1)
+        t[f"recovery_{name}"] = t[[f"recovery_{a}" for a in axes]].max(axis=1)
     t["failed"] = t["failed"].astype(float)
     return t
 
@@ -252,7 +254,11 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
     table = aggregate(pd.read_csv(src, comment="#"))
     header = read_csv_header(src)
     prov = provenance(command_line(MODULE, args), header.get("seeds", []))
-    prov["source"] = f"{src.relative_to(resolve_out('.'))} (commit {header.get('commit', '?')})"
+    try:
+        shown = src.relative_to(resolve_out("."))
+    except ValueError:
+        shown = src
+    prov["source"] = f"{shown} (commit {header.get('commit', '?')})"
     cols = sorted({c for c, _ in MAIN_COLUMNS + AXIS_COLUMNS} | {"rmse_all", "excursions",
                   "effort_u_z", "chattering_u_z"} | {f"{m}_{a}" for m in ("rmse_window", "maxabs_window", "recovery", "itae") for a in AXES})
     kinds = table.groupby("controller")["kind"].first()

@@ -49,7 +49,6 @@ from experiments._provenance import (
     command_line,
     parse_dataclass_args,
     provenance,
-    repo_root,
     resolve_out,
     write_csv_atomic,
     write_text_atomic,
@@ -178,18 +177,18 @@ def _wrapper_factory(spec):
 
 
 # ---- environments -----------------------------------------------------------------------------
-def make_venv(args: TrainArgs, hp: dict[str, Any], n_envs: int, seed: int,
+def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int, seed: int,
               monitor_dir: Path | None, append_monitor: bool = False):
+    """``n_envs`` ``gym.make(env_id, **env_kwargs)`` in a ``DummyVecEnv``, each wrapped by the
+    rl-zoo3 ``env_wrapper`` spec and a ``Monitor``, seeded ``seed, seed + 1, ...``."""
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import quadsmc_gym  # noqa: F401
 
-    env_kwargs = json.loads(args.env_kwargs)
-    wrap = _wrapper_factory(hp.get("env_wrapper"))
-    return make_vec_env(lambda **kw: gym.make(args.env, **kw), n_envs=n_envs, seed=seed,
-                        env_kwargs=env_kwargs, wrapper_class=wrap,
+    return make_vec_env(lambda **kw: gym.make(env_id, **kw), n_envs=n_envs, seed=seed,
+                        env_kwargs=dict(env_kwargs), wrapper_class=_wrapper_factory(wrapper_spec),
                         monitor_dir=None if monitor_dir is None else str(monitor_dir),
                         monitor_kwargs={"override_existing": not append_monitor},
                         vec_env_cls=DummyVecEnv)
@@ -229,18 +228,28 @@ def residual_init(model, algo: str, log_std: float | None = None) -> None:
                 model.actor.log_std.bias.fill_(float(log_std))
 
 
-def warmstart_replay(model, venv, steps: int) -> int:
-    """Fill SAC's replay buffer with ``steps`` zero-residual (expert) transitions.
+def warmstart_replay(model, venv, steps: int, noise: float = 0.0, seed: int = 0) -> int:
+    """Fill SAC's replay buffer with ``steps`` expert transitions.
 
-    Returns the number of env steps taken.  Terminal observations of ended episodes are
-    stored as ``next_obs`` and time-limit truncations are flagged (SB3's own
-    ``_store_transition`` rules, without VecNormalize).
+    The residual action is 0 (the expert alone) and, if ``noise > 0``, on every other step
+    ``clip(N(0, noise^2))`` instead, so that the critics see how
+    the return depends on the residual around 0 (with only zero actions in the buffer the
+    action-gradient of Q is pure extrapolation, which the actor then follows).  Returns the
+    number of env steps taken.  Terminal observations of ended episodes are stored as
+    ``next_obs`` and time-limit truncations are flagged (SB3's own ``_store_transition`` rules,
+    without VecNormalize).
     """
     n = venv.num_envs
     obs = venv.reset()
     taken = 0
-    zero = np.zeros((n,) + venv.action_space.shape, dtype=np.float32)
+    rng = np.random.default_rng(seed)
+    shape = (n,) + venv.action_space.shape
+    k = 0
     while taken < steps:
+        zero = np.zeros(shape, dtype=np.float32)
+        if noise > 0 and k % 2 == 1:
+            zero = np.clip(rng.normal(0.0, noise, shape), -1, 1).astype(np.float32)
+        k += 1
         new_obs, rewards, dones, infos = venv.step(zero)
         next_obs = new_obs.copy()
         for i, done in enumerate(dones):
@@ -387,7 +396,8 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     hp.pop("n_envs", None)
     timesteps = args.timesteps or int(float(hp.pop("n_timesteps")))
     hp.pop("n_timesteps", None)
-    hp.pop("env_wrapper", None)
+    wrapper_spec = hp.pop("env_wrapper", None)
+    env_kwargs = {**dict(hp.pop("env_kwargs", None) or {}), **json.loads(args.env_kwargs)}
     policy = hp.pop("policy", "MlpPolicy")
     norm_kw = _normalize_kwargs(hp)
     hp.pop("normalize", None)
@@ -395,6 +405,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     res_log_std = hp.pop("residual_log_std", None)
     warm_steps = int(hp.pop("warmstart_steps", 0))
     actor_delay = int(hp.pop("actor_delay", 0))
+    warm_noise = float(hp.pop("warmstart_noise", 0.0))
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
         hp["policy_kwargs"] = _eval_expr(hp["policy_kwargs"])
     hp_used.update(n_envs=n_envs, n_timesteps=timesteps)
@@ -411,12 +422,14 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     progress = json.loads(prog_path.read_text()) if args.resume and prog_path.exists() else {
         "resumes": [], "wall_time_s": 0.0, "warmstart_steps": 0}
     prov = provenance(command_line(MODULE, args), [args.seed])
-    config = {"args": dataclasses.asdict(args), "env_id": args.env, "run": args.name,
+    config = {"args": dataclasses.asdict(args), "env_id": args.env, "env_kwargs": env_kwargs,
+              "run": args.name,
               "hyperparams": hp_used, "provenance": prov}
     write_text_atomic(run_dir / "config.json", json.dumps(config, indent=2, default=str) + "\n")
 
-    venv = make_venv(args, hp, n_envs, args.seed, run_dir / "monitor", append_monitor=args.resume)
-    eval_env = make_venv(args, hp, 1, args.seed + 10_000, None)
+    venv = make_venv(args.env, env_kwargs, wrapper_spec, n_envs, args.seed, run_dir / "monitor",
+                     append_monitor=args.resume)
+    eval_env = make_venv(args.env, env_kwargs, wrapper_spec, 1, args.seed + 10_000, None)
     algo_cls = PPO if args.algo == "ppo" else SAC
     t_start = time.perf_counter()
     if latest is not None:
@@ -437,7 +450,8 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
         if do_residual_init:
             residual_init(model, args.algo, res_log_std)
         if args.algo == "sac" and warm_steps > 0:
-            progress["warmstart_steps"] = warmstart_replay(model, venv, warm_steps)
+            progress["warmstart_steps"] = warmstart_replay(model, venv, warm_steps, warm_noise,
+                                                           args.seed)
     if norm_kw is not None:
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                                 **{k: v for k, v in norm_kw.items() if k not in ("norm_reward", "training")})
@@ -471,6 +485,8 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
                 _prune_checkpoints(ckpt_dir)
             return True
 
+    if latest is not None:  # keep the eval / checkpoint grid of the killed run
+        eval_cb.n_calls = ckpt_cb.n_calls = int(model.num_timesteps) // n_envs
     callbacks = [eval_cb, ckpt_cb, _SaveRmse()]
     if actor_delay > 0 and args.algo == "sac":
         callbacks.append(_ActorDelay(actor_delay))

@@ -14,7 +14,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import quadsmc_gym  # noqa: F401
-from baselines import BarrierAdaptiveNTSMC, ControllerPolicy, NTSMCGains, PID
+from baselines import PID, BarrierAdaptiveNTSMC, ControllerPolicy, NTSMCGains
 from quadsmc_gym.wrappers import ResidualWrapper, SurvivalBonus, make_residual_env
 
 ID = "QuadSMC-Residual-v0"

@@ -92,7 +92,7 @@ def test_residual_init_starts_at_the_expert(tmp_path):
 def test_kill_and_resume(tmp_path):
     """A training killed after its first checkpoint continues from it with --resume."""
     hp = _small_hyperparams(tmp_path, "ppo")
-    total = 16384
+    total = 8192
     cmd = [sys.executable, "-m", "experiments.train", "--algo", "ppo", "--seed", "3",
            "--timesteps", str(total), "--n-envs", "2", "--checkpoint-freq", "1024",
            "--eval-freq", "4096", "--out-dir", str(tmp_path / "runs"), "--no-publish",

@@ -13,13 +13,17 @@ QuadSMC-Residual-v0:
   # ~ -0.02 per step, so unnormalised value targets are tiny.  The zero-initialised mean
   # makes the initial policy independent of the normalisation (it outputs 0 for any input).
   normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
-  n_steps: 512
-  batch_size: 256
+  # tuned on seed 0 (runs/logs/tune-ppo-resid-*.log): lr 3e-4, n_steps 512, clip 0.2 learned
+  # fast but unstably (eval reward -30 at 260k, then -1190 at 420k); this setting improves
+  # monotonically
+  n_steps: 1024
+  batch_size: 512
   n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: !!float 3e-4
-  clip_range: 0.2
+  learning_rate: !!float 1e-4
+  clip_range: 0.1
+  target_kl: 0.02
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5

@@ -3,16 +3,30 @@
 #   residual_init: zero the actor's mean layer and set its log-std layer to a constant
 #                  (residual_log_std) so the policy starts at the expert with small noise;
 #   actor_delay: env steps with the actor frozen (critic burn-in on the expert's data);
+#   warmstart_noise: std of the Gaussian residual on every other warm-start step (0: expert only);
+#   env_kwargs: gym.make keyword arguments (the command line's --env-kwargs override them);
 #   warmstart_steps: env steps of expert (zero-residual) transitions put in the replay
 #                  buffer before learning (counted separately from n_timesteps).
 
 QuadSMC-Residual-v0:
-  env_wrapper: null
+  # Tuned briefly on seed 0 (runs/logs/tune-sac-resid-*.log).  Without a termination penalty
+  # SAC learns to crash: the tracking reward is negative, so a terminal state (value 0) is
+  # worth more than flying on (value ~ -2), and the actor found it within 20k steps.  The
+  # survival bonus makes every alive step positive and termination costly.  A residual
+  # penalty of 0.02 |a_R|^2 (vs the PPO default 1e-3) gives the critics a clear bowl around
+  # the expert's action; lr 3e-5 (1e-4 crashed within 10k steps), a noisy warm start and a 5k-step critic burn-in keep the
+  # actor from following the critics' early extrapolation.
+  env_wrapper:
+    - quadsmc_gym.wrappers:SurvivalBonus:
+        alive_bonus: 0.1
+        termination_penalty: 10.0
+  env_kwargs:
+    residual_weight: 0.02
   n_envs: 1
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: false
-  learning_rate: !!float 3e-4
+  learning_rate: !!float 3e-5
   buffer_size: 200000
   batch_size: 256
   learning_starts: 0
@@ -25,9 +39,10 @@ QuadSMC-Residual-v0:
   ent_coef: 'auto_0.0001'
   policy_kwargs: "dict(net_arch=[64, 64])"
   residual_init: true
+  residual_log_std: -1.5
   actor_delay: 5000
-  residual_log_std: -2.0
   warmstart_steps: 10000
+  warmstart_noise: 0.3
 
 QuadSMC-v0:
   env_wrapper:
