@@ -28,7 +28,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from quadsmc_gym._layout import AXES, INPUT_NAMES, O_STATUS, O_U, STATE_NAMES, TERMINATION_REASONS
+from quadsmc_gym._layout import (
+    AXES,
+    INPUT_NAMES,
+    O_STATUS,
+    O_U,
+    POS,
+    STATE_NAMES,
+    TERMINATION_REASONS,
+)
 from quadsmc_gym.scenarios import Scenario, get_scenario
 from quadsmc_gym.simulator import ActionBounds, Limits, Simulator
 
@@ -160,91 +168,126 @@ def run_closed_loop(
     q_d, dq_d, ddq_d = sc.reference.evaluate(t_grid)
     signals = [s for s in getattr(ctrl, "signals", ()) if record or s in ("excursions", "Qhat")]
 
-    zbuf = np.empty((steps, n, 12))
-    ubuf = np.empty((steps, n, 6))
-    sbuf = {s: np.empty((steps, n, 6), dtype=np.asarray(getattr(ctrl, s)).dtype) for s in signals}
+    # episode-major buffers (row i, step k): an episode's rows are one contiguous block, so
+    # the frame is a gather, not n concatenations.  Without ``record`` only the errors are
+    # kept (``z[:, POS] - q_d``, the same subtraction the full record does afterwards).
+    zbuf = np.empty((n, steps, 12)) if record else None
+    ebuf = None if record else np.empty((n, steps, 6))
+    ubuf = np.empty((n, steps, 6))
+    sbuf = {s: np.empty((n, steps, 6), dtype=np.asarray(getattr(ctrl, s)).dtype) for s in signals}
     status = np.zeros(n, dtype=np.int64)
     last = np.full(n, steps, dtype=np.int64)  # recorded rows per episode
     alive = np.ones(n, dtype=bool)
+    all_alive = True
 
     for k in range(steps):
         z = sim.z
-        zbuf[k] = z
+        if record:
+            zbuf[:, k] = z
+        else:
+            np.subtract(z[:, POS], q_d[k], out=ebuf[:, k])
         u = ctrl(t_grid[k], z, (q_d[k], dq_d[k], ddq_d[k]))
         for s in signals:
-            sbuf[s][k] = getattr(ctrl, s)
-        bad = alive & ~np.all(np.isfinite(u), axis=1)
-        if bad.any():
-            status[bad] = STATUS_BAD_INPUT
-            last[bad] = k + 1
-            alive &= ~bad
-        u_apply = np.where(alive[:, None], u, trim)
-        out = sim.step(u_apply, normalized=False)
-        ubuf[k] = np.where(bad[:, None], u, out[:, O_U : O_U + 6])
-        code = out[:, O_STATUS].astype(np.int64)
-        stop = alive & (code != 0)
-        if stop.any():
-            status[stop] = code[stop]
-            last[stop] = k + 1
-            alive &= ~stop
+            sbuf[s][:, k] = getattr(ctrl, s)
+        finite = np.isfinite(u).all(axis=1)
+        if all_alive and finite.all():  # the common case: nothing to mask
+            out = sim.step(u, normalized=False)
+            ubuf[:, k] = out[:, O_U : O_U + 6]
+        else:
+            bad = alive & ~finite
+            if bad.any():
+                status[bad] = STATUS_BAD_INPUT
+                last[bad] = k + 1
+                alive &= ~bad
+            u_apply = np.where(alive[:, None], u, trim)
+            out = sim.step(u_apply, normalized=False)
+            ubuf[:, k] = np.where(bad[:, None], u, out[:, O_U : O_U + 6])
+        code = out[:, O_STATUS]
+        if code.any():
+            stop = alive & (code != 0)
+            if stop.any():
+                status[stop] = code[stop].astype(np.int64)
+                last[stop] = k + 1
+                alive &= ~stop
         if not alive.all():
+            all_alive = False
             if not alive.any():
                 break
             sim.z[~alive] = z_park
             ctrl.reset_rows(~alive)
 
-    return _frame(sc, sim, ctrl, seeds, t_grid, (q_d, dq_d, ddq_d), zbuf, ubuf, sbuf, last,
-                  status, record, saturate)
+    return _frame(sc, sim, ctrl, seeds, t_grid, (q_d, dq_d, ddq_d), zbuf, ebuf, ubuf, sbuf,
+                  last, status, record, saturate)
 
 
-def _frame(sc, sim, ctrl, seeds, t_grid, ref, zbuf, ubuf, sbuf, last, status, record, saturate):
+def _frame(sc, sim, ctrl, seeds, t_grid, ref, zbuf, ebuf, ubuf, sbuf, last, status, record,
+           saturate):
     n = len(seeds)
+    steps = t_grid.shape[0]
     q_d, dq_d, ddq_d = ref
-    cols: dict[str, list[np.ndarray]] = {}
+    # rows kept: episode i's first last[i] steps, episode-major (the order of the frame)
+    full = bool(np.all(last == steps))
+    keep = None if full else np.arange(steps)[None, :] < last[:, None]
 
-    def add(name: str, values: np.ndarray) -> None:
-        cols.setdefault(name, []).append(values)
+    def rows(buf: np.ndarray) -> np.ndarray:
+        """``(n, steps, ...)`` -> the kept rows ``(total, ...)``, episode-major."""
+        return buf.reshape(n * steps, *buf.shape[2:]) if full else buf[keep]
 
-    for i in range(n):
-        m = int(last[i])
-        add("episode", np.full(m, i, dtype=np.int64))
-        add("seed", np.full(m, seeds[i], dtype=np.int64))
-        add("t", t_grid[:m])
-        z = zbuf[:m, i]
-        u = ubuf[:m, i]
-        err = z[:, 0::2] - q_d[:m]
-        derr = z[:, 1::2] - dq_d[:m]
-        if record:
-            for j, name in enumerate(STATE_NAMES):
-                add(name, z[:, j])
-            for j, a in enumerate(AXES):
-                add(f"{a}_d", q_d[:m, j])
-            for j, a in enumerate(AXES):
-                add(f"d{a}_d", dq_d[:m, j])
-            for j, a in enumerate(AXES):
-                add(f"dd{a}_d", ddq_d[:m, j])
-        for j, name in enumerate(columns("e")):
-            add(name, err[:, j])
-        if record:
-            for j, name in enumerate(columns("de")):
-                add(name, derr[:, j])
-        for j, name in enumerate(INPUT_NAMES):
-            add(name, u[:, j])
-        if record:
-            dist = sim.disturbances[i].evaluate(t_grid[:m])
-            for j, name in enumerate(columns("disturbance")):
-                add(name, dist[:, j])
-        for s, buf in sbuf.items():
-            for j, name in enumerate(columns(s)):
-                add(name, buf[:m, i, j])
-        sat = (u <= sim.u_lo) | (u >= sim.u_hi)
-        add("n_saturated", sat.sum(axis=1).astype(np.int64))
-        st = np.zeros(m, dtype=np.int64)
-        if m:
-            st[-1] = status[i]
-        add("status", st)
+    def per_step(a: np.ndarray) -> np.ndarray:
+        """A per-step array ``(steps, ...)`` (the same for every episode) at the kept rows."""
+        return rows(np.broadcast_to(a, (n, *a.shape)))
 
-    df = pd.DataFrame({k: np.concatenate(v) for k, v in cols.items()})
+    cols: dict[str, np.ndarray] = {}
+    cols["episode"] = np.repeat(np.arange(n, dtype=np.int64), last)
+    cols["seed"] = np.repeat(np.asarray(seeds, dtype=np.int64), last)
+    cols["t"] = per_step(t_grid)
+    if record:
+        qd = per_step(q_d)
+        z = rows(zbuf)
+        dqd = per_step(dq_d)
+        for j, name in enumerate(STATE_NAMES):
+            cols[name] = z[:, j]
+        for j, a in enumerate(AXES):
+            cols[f"{a}_d"] = qd[:, j]
+        for j, a in enumerate(AXES):
+            cols[f"d{a}_d"] = dqd[:, j]
+        ddqd = per_step(ddq_d)
+        for j, a in enumerate(AXES):
+            cols[f"dd{a}_d"] = ddqd[:, j]
+        err = z[:, 0::2] - qd
+    else:
+        err = rows(ebuf)
+    for j, name in enumerate(columns("e")):
+        cols[name] = err[:, j]
+    if record:
+        derr = z[:, 1::2] - dqd
+        for j, name in enumerate(columns("de")):
+            cols[name] = derr[:, j]
+    u = rows(ubuf)
+    for j, name in enumerate(INPUT_NAMES):
+        cols[name] = u[:, j]
+    if record:
+        dist = np.empty((n, steps, 6))
+        series: dict[int, np.ndarray] = {}  # deterministic disturbances are shared by all rows
+        for i, d in enumerate(sim.disturbances):
+            m = int(last[i])
+            if id(d) not in series:
+                series[id(d)] = d.evaluate(t_grid)  # elementwise in t: [:m] is evaluate(t[:m])
+            dist[i, :m] = series[id(d)][:m]
+        dist = rows(dist)
+        for j, name in enumerate(columns("disturbance")):
+            cols[name] = dist[:, j]
+    for s, buf in sbuf.items():
+        sig = rows(buf)
+        for j, name in enumerate(columns(s)):
+            cols[name] = sig[:, j]
+    sat = (u <= sim.u_lo) | (u >= sim.u_hi)
+    cols["n_saturated"] = sat.sum(axis=1).astype(np.int64)
+    st = np.zeros(cols["episode"].shape[0], dtype=np.int64)
+    st[np.cumsum(last) - 1] = status  # each episode's last row (every episode has >= 1 row)
+    cols["status"] = st
+
+    df = pd.DataFrame(cols)
     onset = [float(getattr(d, "t_on", math.inf)) for d in sim.disturbances]
     offset = [float(getattr(d, "t_off", math.inf)) for d in sim.disturbances]
     df.attrs.update(

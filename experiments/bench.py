@@ -1,70 +1,172 @@
-"""Throughput benchmarks: ``python -m experiments.bench``.
+"""Speed and accuracy benchmarks: ``python -m experiments.bench``.
 
 Every section is a benchmark function ``f(args) -> list[Row]`` registered in
 :data:`BENCHMARKS`; :func:`main` runs the selected sections, prints a table per section with
-each row's ratio to its section's reference row (measured in the same run, with the same
-loop), and writes them with the machine description to ``args.output`` (atomically).
+each row's ratio to another row measured in the same run (the section's reference row unless
+the row names another, e.g. the native vector env against the ``sync`` one at the same
+``N``), and writes all tables with the machine description, its load before and after, and the
+provenance to ``args.output`` (default ``results/bench.md``, atomically; it replaces the former
+``results/bench_single.md``).  Machines are noisy, above all when shared: only the same-run
+ratios mean much, absolute rates are what this machine gave at that moment.
 
-Section ``single`` (DESIGN.md section 8): steps/s of one ``gym.make("QuadSMC-v0")`` against
-``gym.make("Pendulum-v1")``.  Both go through the same loop (:func:`_timed_run`): the
-actions are drawn before the timed loop, the env is reset on termination or truncation inside
-it (resets are part of the cost), the repeats of all cases are interleaved
-(:func:`time_cases`), and the median over ``repeats`` runs is reported.  QuadSMC is
-timed with a zero (hover) action stream and with uniform random actions (which end episodes
-far more often: every reset is in the timing).
+Sections (DESIGN.md section 8):
 
-Section ``layers``: the same hover step timed at each layer (compiled kernel,
-``Simulator.step``, ``QuadSMCEnv.step``, ``gym.make`` wrappers), and Pendulum-v1 without and
-with its wrappers: where a step's time goes.
+``single``
+    steps/s of one ``gym.make("QuadSMC-v0")`` against ``gym.make("Pendulum-v1")``, the same
+    loop (:func:`_timed_run`: actions drawn before the timed loop, reset on termination or
+    truncation inside it, repeats of all cases interleaved, median reported).
+``layers``
+    the same hover step timed at each layer (compiled kernel, ``Simulator.step``,
+    ``QuadSMCEnv.step``, ``gym.make`` wrappers), and Pendulum-v1 without and with its wrappers.
+``vector``
+    env-steps/s of the native vector env against Gymnasium's ``sync`` vector env at each
+    ``N`` of ``vector_sizes``, and the compiled kernel alone (one thread and threaded).
+``expert``
+    wall time of ``expert_episodes`` batched closed-loop episodes of the tanh expert, where it
+    goes (profiled), and the same run unbatched (extrapolated).
+``coldstart``
+    import + ``gym.make`` + ``reset`` + first ``step`` in a fresh interpreter, numba cache
+    warm and cold, against the same for Pendulum-v1.
+``accuracy``
+    RK4 at 1 ms against ``scipy.integrate.solve_ivp`` (DOP853, ``rtol = 1e-11``) on
+    ``paper-nominal`` with the expert's input held over each 10 ms interval.
+``sb3``
+    Stable-Baselines3 PPO training throughput on :class:`~quadsmc_gym.sb3.QuadSMCSB3VecEnv`
+    against ``DummyVecEnv`` of single envs.
 
-To add a section (vector env, expert, ...): write ``def bench_x(args) -> list[Row]`` and add it
-to :data:`BENCHMARKS`; the table, ratios and machine header come for free.
+To add a section: write ``def bench_x(args) -> list[Row]`` and add it to :data:`BENCHMARKS`;
+the table, ratios, machine header and the smoke test (``tests/test_bench.py``) come for free.
 """
 
 from __future__ import annotations
 
-import argparse
+import cProfile
 import dataclasses
+import functools
 import inspect
+import json
+import math
 import os
-import platform
-import re
+import pstats
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import quadsmc_gym  # noqa: F401  (registers QuadSMC-v0)
 
-ROOT = Path(__file__).resolve().parents[1]
+from ._provenance import (
+    command_line,
+    parse_dataclass_args,
+    provenance,
+    provenance_markdown,
+    repo_root,
+    resolve_out,
+    write_text_atomic,
+)
+
+MODULE = "experiments.bench"
+ROOT = repo_root()
 """Repository root: every path of this module is relative to it, never to the cwd."""
+
+EXPERT_TARGET_S = 10.0
+"""Issue 5 target: 1,000 batched expert episodes of ``paper-abrupt`` within this wall time [s]."""
+VECTOR_TARGET = 1_000_000.0
+"""Issue 5 target: native vector env env-steps/s at ``N = 4096``."""
+VECTOR_TARGET_RATIO = 20.0
+"""Issue 5 target: native vector env over ``sync`` at the same ``N``."""
+COLDSTART_TARGET_S = 2.0
+"""Issue 5 target: warm-cache cold start (fresh interpreter) [s]."""
 
 
 @dataclass
 class BenchArgs:
     """Arguments of ``python -m experiments.bench``."""
 
-    sections: tuple[str, ...] = ("single", "layers")
+    sections: tuple[str, ...] = ("single", "layers", "vector", "expert", "coldstart",
+                                 "accuracy", "sb3")
     """Benchmark sections to run, in order (keys of :data:`BENCHMARKS`)."""
     steps: int = 20_000
-    """Timed env steps per repeat (per row)."""
+    """single/layers: timed env steps per repeat (per row)."""
     repeats: int = 7
-    """Timed repeats per row; the median is reported (min and max alongside)."""
+    """single/layers: timed repeats per row; the median is reported (min and max alongside)."""
     warmup: int = 2_000
-    """Untimed steps before the first repeat (JIT cache load, allocator, branch predictors)."""
+    """single/layers: untimed steps before the first repeat (JIT cache load, allocator)."""
     seed: int = 0
-    """Seed of the action streams and of the first reset of each repeat."""
+    """Seed of the action streams, the resets and the PPO runs."""
     scenario: str = "paper-abrupt"
-    """QuadSMC scenario of the single-env section."""
-    output: str = "results/bench_single.md"
-    """Markdown report, relative to the repository root."""
+    """QuadSMC scenario of the single, layers, vector and sb3 sections."""
+    vector_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
+    """vector: the batch sizes ``N``."""
+    vector_env_steps: int = 50_000
+    """vector: env-steps per repeat of the native vector env (``ceil(this / N)`` vector steps,
+    at least ``vector_min_steps``; the kernel alone gets four times as many)."""
+    sync_env_steps: int = 10_000
+    """vector: env-steps per repeat of the ``sync`` vector env (it is a rate: fewer steps)."""
+    vector_min_steps: int = 50
+    """vector: fewest vector steps per repeat of the native vector env and the kernel."""
+    sync_min_steps: int = 5
+    """vector: fewest vector steps per repeat of the ``sync`` vector env."""
+    vector_repeats: int = 3
+    """vector: timed repeats per row (interleaved native / sync / kernel), median reported."""
+    expert_episodes: int = 1000
+    """expert: batched episodes (rows of one simulator and one controller)."""
+    expert_scenario: str = "paper-abrupt"
+    """expert: scenario (20 s, 100 Hz control, 1 kHz RK4 for the registered ones)."""
+    expert_repeats: int = 2
+    """expert: timed batched runs (median reported), plus one profiled run."""
+    threading_variants: bool = True
+    """vector, expert: also measure in fresh interpreters with ``OMP_WAIT_POLICY=PASSIVE`` and
+    (expert) ``NUMBA_NUM_THREADS=1``: how much of the threaded kernel's time is spin-waiting
+    for a core when the machine is busy."""
+    coldstart_repeats: int = 3
+    """coldstart: fresh interpreters per warm-cache row (median reported)."""
+    cold_repeats: int = 1
+    """coldstart: fresh interpreters with an empty numba cache (each compiles everything)."""
+    accuracy_duration: float = 20.0
+    """accuracy: episode length [s] of ``paper-nominal``."""
+    sb3_timesteps: int = 8192
+    """sb3: PPO ``total_timesteps`` per run."""
+    sb3_n_steps: int = 512
+    """sb3: PPO ``n_steps`` (rollout length per env)."""
+    sb3_envs: int = 8
+    """sb3: number of envs of each ``VecEnv``."""
+    output: str = "results/bench.md"
+    """Markdown report, relative to the repository root (or absolute)."""
+
+    def __post_init__(self) -> None:
+        unknown = [s for s in self.sections if s not in BENCHMARKS]
+        if unknown or not self.sections:
+            raise ValueError(f"BenchArgs.sections must be a non-empty subset of "
+                             f"{sorted(BENCHMARKS)}, got {list(self.sections)}")
+        positive = ("steps", "repeats", "vector_env_steps", "sync_env_steps", "vector_min_steps",
+                    "sync_min_steps",
+                    "vector_repeats", "expert_episodes", "expert_repeats", "coldstart_repeats",
+                    "sb3_timesteps", "sb3_n_steps", "sb3_envs")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"BenchArgs.{name} must be an integer >= 1, got "
+                                 f"{getattr(self, name)!r}")
+        for name in ("warmup", "cold_repeats"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"BenchArgs.{name} must be an integer >= 0, got "
+                                 f"{getattr(self, name)!r}")
+        if not self.vector_sizes or min(self.vector_sizes) < 1:
+            raise ValueError(f"BenchArgs.vector_sizes must be integers >= 1, got "
+                             f"{list(self.vector_sizes)}")
+        if not (math.isfinite(self.accuracy_duration) and self.accuracy_duration >= 0.02):
+            raise ValueError(f"BenchArgs.accuracy_duration must be in [0.02, inf) s, got "
+                             f"{self.accuracy_duration!r}")
 
 
 @dataclass
@@ -73,15 +175,22 @@ class Row:
 
     section: str
     case: str
-    steps_per_s: float
-    """Median over the repeats."""
+    value: float
+    """Median over the repeats (or the single measurement)."""
     low: float
     high: float
-    episodes: float
-    """Episodes ended (terminated or truncated) per repeat, median."""
+    unit: str = "steps/s"
     reference: bool = False
-    """The row the section's ratios are taken against."""
+    """The row the section's ratios are taken against (by default)."""
+    vs: str = ""
+    """``case`` of the row this row's ratio is taken against; empty: the reference row."""
     note: str = ""
+
+
+def measured(section: str, case: str, values: Sequence[float], unit: str, **kw) -> Row:
+    """A :class:`Row` of the median, min and max of ``values``."""
+    v = [float(x) for x in values]
+    return Row(section, case, statistics.median(v), min(v), max(v), unit, **kw)
 
 
 @dataclass
@@ -90,33 +199,18 @@ class Timing:
     episodes: list[int] = field(default_factory=list)
 
     def row(self, section: str, case: str, *, reference: bool = False, note: str = "") -> Row:
-        return Row(section, case, statistics.median(self.rates), min(self.rates),
-                   max(self.rates), statistics.median(self.episodes), reference, note)
+        ended = f"{statistics.median(self.episodes):g} episodes ended / repeat"
+        return measured(section, case, self.rates, "steps/s", reference=reference,
+                        note=f"{note}; {ended}" if note else ended)
 
 
 def parse_args(argv: Sequence[str] | None = None) -> BenchArgs:
     """Parse ``argv`` into :class:`BenchArgs` (one ``--flag`` per field, same names)."""
-    parser = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    defaults = BenchArgs()
-    for f in dataclasses.fields(BenchArgs):
-        default = getattr(defaults, f.name)
-        flag = "--" + f.name.replace("_", "-")
-        if isinstance(default, tuple):
-            parser.add_argument(flag, nargs="+", default=list(default), choices=sorted(BENCHMARKS))
-        else:
-            parser.add_argument(flag, type=type(default), default=default)
-    ns = parser.parse_args(argv)
-    kw = {f.name: getattr(ns, f.name) for f in dataclasses.fields(BenchArgs)}
-    kw["sections"] = tuple(kw["sections"])
-    args = BenchArgs(**kw)
-    if args.steps < 1 or args.repeats < 1 or args.warmup < 0:
-        parser.error("--steps and --repeats must be >= 1 and --warmup >= 0")
-    return args
+    return parse_dataclass_args(BenchArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
 
 
 # =============================================================================================
-# The timing loop (the same for every env)
+# The timing loop of single envs (the same for every env)
 # =============================================================================================
 def action_stream(space: gym.spaces.Box, n: int, kind: str, seed: int) -> np.ndarray:
     """``n`` actions drawn before timing: ``"zero"`` (hover for QuadSMC) or ``"random"``
@@ -181,10 +275,14 @@ def time_cases(section: str, cases: list[Case], args: BenchArgs) -> list[Row]:
 
 
 # =============================================================================================
-# Sections
+# Section single
 # =============================================================================================
 def bench_single(args: BenchArgs) -> list[Row]:
-    """One env, ``gym.make`` with its default wrappers, vs Pendulum-v1 (same loop)."""
+    """One env, ``gym.make`` with its default wrappers, vs Pendulum-v1 (same loop:
+    ``repeats`` interleaved runs of ``steps`` steps after ``warmup`` untimed ones; actions
+    drawn before the timed loop; reset on termination or truncation inside it, so resets are
+    part of the cost).  QuadSMC is timed with a zero (hover) action stream and with uniform
+    random actions (which end episodes far more often)."""
     quad = lambda: gym.make("QuadSMC-v0", scenario=args.scenario)  # noqa: E731
     pend = lambda: gym.make("Pendulum-v1")  # noqa: E731
     sc = quad().unwrapped.scenario
@@ -199,6 +297,9 @@ def bench_single(args: BenchArgs) -> list[Row]:
     ], args)
 
 
+# =============================================================================================
+# Section layers
+# =============================================================================================
 def _layer_run(fn: Callable[[], object], restore: Callable[[], object], n: int) -> float:
     """Calls/s of ``n`` calls of ``fn``; ``restore()`` every 100 calls (in the timing; < 1 %
     of it) keeps the state away from the limits so that no layer ever resets."""
@@ -252,42 +353,601 @@ def bench_layers(args: BenchArgs) -> list[Row]:
         ("Pendulum-v1 `gym.make` env.reset() (unseeded; calls/s)", lambda: pend.reset(),
          lambda: None),
     ]
-    timings = [Timing() for _ in layers]
+    rates: list[list[float]] = [[] for _ in layers]
     for _, fn, restore_fn in layers:  # warm-up
         _layer_run(fn, restore_fn, max(args.warmup, 1))
     for _ in range(args.repeats):
-        for (_, fn, restore_fn), tm in zip(layers, timings, strict=True):
-            tm.rates.append(_layer_run(fn, restore_fn, args.steps))
-            tm.episodes.append(0)
-    rows = [tm.row("layers", label, reference=(i == 0))
-            for i, ((label, _, _), tm) in enumerate(zip(layers, timings, strict=True))]
-    for r in rows:
-        r.note = f"{1e6 / r.steps_per_s:.2f} us/call"
+        for (_, fn, restore_fn), r in zip(layers, rates, strict=True):
+            r.append(_layer_run(fn, restore_fn, args.steps))
+    rows = []
+    for i, ((label, _, _), r) in enumerate(zip(layers, rates, strict=True)):
+        row = measured("layers", label, r, "calls/s", reference=(i == 0))
+        row.note = f"{1e6 / row.value:.2f} us/call"
+        rows.append(row)
+    return rows
+
+
+# =============================================================================================
+# Section vector
+# =============================================================================================
+def _vector_steps(env_steps: int, n: int, min_steps: int) -> int:
+    return max(min_steps, -(-env_steps // n))
+
+
+def _vector_run(env, action: np.ndarray, steps: int) -> tuple[float, int]:
+    """``steps`` vector steps with the one pre-drawn ``action`` batch (autoreset inside);
+    returns the elapsed time and the number of episodes ended."""
+    step = env.step
+    ended = 0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = step(action)
+        ended += int(np.count_nonzero(terminated | truncated))
+    return time.perf_counter() - t0, ended
+
+
+def _kernel_rates(n: int, scenario: str, calls: int, repeats: int, seed: int,
+                  threaded: bool) -> list[float]:
+    """Env-steps/s of the compiled kernel alone on ``n`` rows (hover action; the states are
+    restored every 100 calls so that no row leaves the limits)."""
+    from quadsmc_gym import _kernel
+    from quadsmc_gym.scenarios import get_scenario
+    from quadsmc_gym.simulator import Simulator
+
+    sim = Simulator(get_scenario(scenario), n)
+    for i in range(n):
+        sim.reset_env(i, np.random.default_rng(seed + i))
+    z0, i0 = sim.z.copy(), sim.integ.copy()
+    a = np.zeros((n, 6))
+    fn = _kernel.step_batch_parallel if threaded else _kernel.step_batch
+
+    def restore():
+        sim.z[:] = z0
+        sim.k[:] = 0
+        sim.integ[:] = i0
+
+    call = lambda: fn(sim.z, sim.k, sim.integ, a, sim.cfg, True)  # noqa: E731
+    _layer_run(call, restore, 2)
+    return [n * _layer_run(call, restore, calls) for _ in range(repeats)]
+
+
+def _native_rates(n: int, scenario: str, steps: int, repeats: int, seed: int) -> list[float]:
+    """Env-steps/s of the native vector env (used in this process and in fresh ones)."""
+    env = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                       scenario=scenario)
+    env.reset(seed=seed)
+    a = np.zeros((n, 6), np.float32)
+    _vector_run(env, a, 2)
+    out = [n * steps / _vector_run(env, a, steps)[0] for _ in range(repeats)]
+    env.close()
+    return out
+
+
+def bench_vector(args: BenchArgs) -> list[Row]:
+    """Env-steps/s of the native vector env (``gym.make_vec("QuadSMC-v0", N,
+    vectorization_mode="vector_entry_point")``) against Gymnasium's ``sync`` vector env of ``N``
+    single envs, at each ``N``: hover actions (a = 0, one batch drawn before the loop),
+    autoreset inside the loop (the ended episodes are counted), ``vector_repeats`` interleaved
+    repeats, median reported; the ``sync`` env is timed on fewer env-steps (it is a rate).
+    Each native row's ratio is against the ``sync`` row of the same ``N``.  Then the compiled
+    kernel alone at the largest ``N`` (the rate the env can at most reach): one thread
+    (``_kernel.step_batch``) and threaded (``step_batch_parallel``, what ``Simulator`` uses for
+    ``N >= 256``; numba's threading layer and thread count are in the header), and, with
+    ``threading_variants``, the threaded kernel and the native env in a fresh interpreter with
+    ``OMP_WAIT_POLICY=PASSIVE`` (the OpenMP threads sleep instead of spinning while they wait)."""
+    rows: list[Row] = []
+    reps = args.vector_repeats
+    n_max = max(args.vector_sizes)
+    for n in args.vector_sizes:
+        native = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                              scenario=args.scenario)
+        sync = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="sync",
+                            scenario=args.scenario)
+        steps_n = _vector_steps(args.vector_env_steps, n, args.vector_min_steps)
+        steps_s = _vector_steps(args.sync_env_steps, n, args.sync_min_steps)
+        a = np.zeros((n, 6), np.float32)
+        rates: dict[str, list[float]] = {"native": [], "sync": []}
+        ended: dict[str, list[int]] = {"native": [], "sync": []}
+        for env in (native, sync):
+            env.reset(seed=args.seed)
+            _vector_run(env, a, 2)  # warm-up
+        for _ in range(reps):
+            for key, env, steps in (("native", native, steps_n), ("sync", sync, steps_s)):
+                elapsed, e = _vector_run(env, a, steps)
+                rates[key].append(n * steps / elapsed)
+                ended[key].append(e)
+        native.close()
+        sync.close()
+        sync_label = f"sync, N = {n}"
+        native_row = measured("vector", f"native, N = {n}", rates["native"], "env-steps/s",
+                              vs=sync_label)
+        sync_row = measured("vector", sync_label, rates["sync"], "env-steps/s",
+                            reference=(n == args.vector_sizes[0]))
+        ratio = native_row.value / sync_row.value
+        targets = ""
+        if n == 4096:
+            targets = (f"; targets >= {VECTOR_TARGET:,.0f} env-steps/s: "
+                       f"{'met' if native_row.value >= VECTOR_TARGET else 'NOT met'}, >= "
+                       f"{VECTOR_TARGET_RATIO:g}x sync: "
+                       f"{'met' if ratio >= VECTOR_TARGET_RATIO else 'NOT met'}")
+        native_row.note = (f"{steps_n} steps x {reps}; {statistics.median(ended['native']):g} "
+                           f"episodes ended / repeat; {1e6 / native_row.value:.2f} us/env-step"
+                           f"{targets}")
+        sync_row.note = (f"{steps_s} steps x {reps}; {statistics.median(ended['sync']):g} "
+                         f"episodes ended / repeat; {1e6 / sync_row.value:.2f} us/env-step")
+        rows += [native_row, sync_row]
+    calls = _vector_steps(4 * args.vector_env_steps, n_max, args.vector_min_steps)
+    native_max = f"native, N = {n_max}"
+    for threaded, label in ((False, "1 thread (`step_batch`)"),
+                            (True, "threaded (`step_batch_parallel`)")):
+        r = _kernel_rates(n_max, args.scenario, calls, reps, args.seed, threaded)
+        row = measured("vector", f"kernel alone, N = {n_max}, {label}", r, "env-steps/s",
+                       vs=native_max)
+        row.note = f"{calls} calls x {reps}; {1e6 / row.value:.2f} us/env-step"
+        rows.append(row)
+    if args.threading_variants:
+        env = {"OMP_WAIT_POLICY": "PASSIVE"}
+        spec = {"what": "kernel", "n": n_max, "scenario": args.scenario, "calls": calls,
+                "repeats": reps, "seed": args.seed, "threaded": True}
+        r = _child(spec, env)
+        rows.append(measured("vector", f"kernel alone, N = {n_max}, threaded, fresh "
+                             "interpreter with OMP_WAIT_POLICY=PASSIVE", r, "env-steps/s",
+                             vs=native_max, note=f"{calls} calls x {reps}"))
+        spec = {"what": "native", "n": n_max, "scenario": args.scenario, "steps": calls,
+                "repeats": reps, "seed": args.seed}
+        r = _child(spec, env)
+        ratio_sync = f"sync, N = {n_max}"
+        rows.append(measured("vector", f"native, N = {n_max}, fresh interpreter with "
+                             "OMP_WAIT_POLICY=PASSIVE", r, "env-steps/s", vs=ratio_sync,
+                             note=f"{calls} steps x {reps}"))
+    return rows
+
+
+# =============================================================================================
+# Fresh interpreters (threading variants)
+# =============================================================================================
+def _child(spec: dict[str, Any], env: dict[str, str], timeout: float = 600.0) -> list[float]:
+    """Run :func:`_child_main` on ``spec`` in a fresh interpreter with ``env`` added to the
+    environment; return its list of measurements."""
+    code = f"import json, experiments.bench as b; print(json.dumps(b._child_main({spec!r})))"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, **env},
+                          capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark subprocess {spec} failed:\n{proc.stderr[-2000:]}")
+    return [float(v) for v in json.loads(proc.stdout.strip().splitlines()[-1])]
+
+
+def _child_main(spec: dict[str, Any]) -> list[float]:
+    """The measurement a fresh interpreter makes for :func:`_child`."""
+    what = spec["what"]
+    if what == "kernel":
+        return _kernel_rates(spec["n"], spec["scenario"], spec["calls"], spec["repeats"],
+                             spec["seed"], spec["threaded"])
+    if what == "native":
+        return _native_rates(spec["n"], spec["scenario"], spec["steps"], spec["repeats"],
+                             spec["seed"])
+    if what == "expert":
+        fac = expert_factory()
+        run_expert(fac, spec["scenario"], 2, duration=0.1)  # JIT cache load
+        return [run_expert(fac, spec["scenario"], spec["episodes"])[0]
+                for _ in range(spec["repeats"])]
+    raise ValueError(f"unknown child measurement {what!r}")
+
+
+# =============================================================================================
+# Section expert
+# =============================================================================================
+def expert_factory():
+    """The tanh expert of the env's default rate: ``NTSMCGains(switching="tanh", h=0.01)``."""
+    from baselines import BarrierAdaptiveNTSMC, NTSMCGains
+
+    return functools.partial(BarrierAdaptiveNTSMC, gains=NTSMCGains(switching="tanh", h=0.01))
+
+
+def run_expert(factory, scenario: str, n: int, duration: float | None = None):
+    """Wall time [s] and frame of ``n`` batched episodes (``record=False``)."""
+    from baselines import run_closed_loop
+
+    t0 = time.perf_counter()
+    df = run_closed_loop(factory, scenario, n=n, duration=duration, record=False)
+    return time.perf_counter() - t0, df
+
+
+def _profile_parts(stats: pstats.Stats) -> dict[str, float]:
+    """Cumulative times of the runner's parts from a profile of one ``run_closed_loop``."""
+    wanted = {
+        ("simulator.py", "step"): "kernel (`Simulator.step`: RK4 + observation, compiled)",
+        ("base.py", "__call__"): "controller (`BarrierAdaptiveNTSMC.__call__`, numpy)",
+        ("runner.py", "_frame"): "frame (gather + `pandas.DataFrame`)",
+        ("runner.py", "run_closed_loop"): "total",
+    }
+    parts = {v: 0.0 for v in wanted.values()}
+    for (filename, _, name), (_, _, _, cumtime, _) in stats.stats.items():  # type: ignore[attr-defined]
+        key = (Path(filename).name, name)
+        if key in wanted and (key[0] != "base.py" or "baselines" in filename):
+            parts[wanted[key]] += cumtime
+    return parts
+
+
+def bench_expert(args: BenchArgs) -> list[Row]:
+    """Batched expert closed loop: ``expert_episodes`` episodes of ``expert_scenario`` (20 s,
+    100 Hz control, 1 kHz RK4) with the tanh expert (``NTSMCGains(switching="tanh",
+    h=0.01)``) through :func:`baselines.run_closed_loop` (``record=False``: the columns
+    :func:`baselines.metrics` needs), wall time including building the result frame.  Then one
+    profiled run (``cProfile``) split into the compiled kernel, the numpy controller, the
+    result frame and the runner's own loop (buffers, masks); ratios of those rows are fractions
+    of the profiled run.  One episode alone times ``expert_episodes`` is the unbatched cost.
+    With ``threading_variants`` the batched run is repeated in fresh interpreters: as is, with
+    ``OMP_WAIT_POLICY=PASSIVE`` and with ``NUMBA_NUM_THREADS=1``.  In a fresh process the
+    first touch of the result's memory is part of the time (large on a VM)."""
+    fac = expert_factory()
+    sc, n = args.expert_scenario, args.expert_episodes
+    run_expert(fac, sc, 2, duration=0.1)  # JIT cache load, untimed
+    t_one, one = run_expert(fac, sc, 1)
+    steps = len(one)
+    walls = [run_expert(fac, sc, n)[0] for _ in range(args.expert_repeats)]
+    ref_label = f"{n} episodes, batched (one simulator, one controller)"
+    ref = measured("expert", ref_label, walls, "s", reference=True)
+    ref.note = (f"{n * steps:,} control steps, {n * steps * 10:,} RK4 steps: "
+                f"{n * steps / ref.value:,.0f} env-steps/s; target <= {EXPERT_TARGET_S:g} s: "
+                f"{'met' if ref.value <= EXPERT_TARGET_S else 'NOT met'}")
+    rows = [ref, Row("expert", f"1 episode alone x {n} (extrapolated)", t_one * n, t_one * n,
+                     t_one * n, "s", note=f"one episode: {t_one:.3f} s, {steps} control steps")]
+    prof = cProfile.Profile()
+    prof.enable()
+    run_expert(fac, sc, n)
+    prof.disable()
+    parts = _profile_parts(pstats.Stats(prof))
+    total = parts.pop("total")
+    prof_label = f"{n} episodes, batched, under cProfile"
+    rows.append(Row("expert", prof_label, total, total, total, "s",
+                    note="the breakdown below is of this run"))
+    for label, sec in parts.items():
+        rows.append(Row("expert", f"of which {label}", sec, sec, sec, "s", vs=prof_label,
+                        note=f"{1e3 * sec / steps:.3f} ms per control step"))
+    rest = total - sum(parts.values())
+    rows.append(Row("expert", "of which the runner loop itself (buffers, masks)", rest, rest,
+                    rest, "s", vs=prof_label))
+    if args.threading_variants:
+        for env, label in (({}, "the default threading"),
+                           ({"OMP_WAIT_POLICY": "PASSIVE"}, "OMP_WAIT_POLICY=PASSIVE"),
+                           ({"NUMBA_NUM_THREADS": "1"}, "NUMBA_NUM_THREADS=1 (one thread)")):
+            spec = {"what": "expert", "scenario": sc, "episodes": n, "repeats": 1}
+            r = _child(spec, env)
+            rows.append(measured("expert", f"{n} episodes, batched, fresh interpreter with "
+                                 f"{label}", r, "s",
+                                 note=f"target <= {EXPERT_TARGET_S:g} s: "
+                                      f"{'met' if min(r) <= EXPERT_TARGET_S else 'NOT met'}"))
+    return rows
+
+
+# =============================================================================================
+# Section coldstart
+# =============================================================================================
+_COLD_SCRIPT = """
+import json, time
+t0 = time.perf_counter()
+import gymnasium as gym
+{extra_import}
+t1 = time.perf_counter()
+env = gym.make({env_id!r})
+t2 = time.perf_counter()
+env.reset(seed=0)
+t3 = time.perf_counter()
+env.step(env.action_space.sample())
+t4 = time.perf_counter()
+print(json.dumps({{"import": t1 - t0, "make": t2 - t1, "reset": t3 - t2, "step": t4 - t3}}))
+"""
+
+
+def _coldstart(env_id: str, extra_import: str, env: dict[str, str]) -> tuple[float, dict]:
+    """Wall time of a fresh interpreter running :data:`_COLD_SCRIPT`, and its own split."""
+    code = _COLD_SCRIPT.format(env_id=env_id, extra_import=extra_import)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, **env},
+                          capture_output=True, text=True, timeout=600)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"cold-start subprocess failed:\n{proc.stderr[-2000:]}")
+    return wall, json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_coldstart(args: BenchArgs) -> list[Row]:
+    """Cold start: a fresh interpreter (``python -c``) that imports gymnasium (and
+    ``quadsmc_gym``), calls ``gym.make``, ``reset(seed=0)`` and one ``step``; the value is the
+    wall time of the whole subprocess (interpreter start-up included), the note splits the
+    in-process part.  Warm: numba's cache as this process has it (one untimed run first fills
+    it if needed); cold: ``NUMBA_CACHE_DIR`` set to a new empty folder, so every kernel
+    function is compiled.  Pendulum-v1 through the same script is the reference."""
+
+    def split(parts: dict[str, float]) -> str:
+        return ", ".join(f"{k} {v:.3f}" for k, v in parts.items()) + " s in-process"
+
+    rows: list[Row] = []
+    quad_import = "import quadsmc_gym"
+    _coldstart("QuadSMC-v0", quad_import, {})  # fills the cache if it is empty
+    for env_id, imp, label, ref in (("Pendulum-v1", "", "Pendulum-v1", True),
+                                    ("QuadSMC-v0", quad_import, "QuadSMC-v0, numba cache warm",
+                                     False)):
+        runs = [_coldstart(env_id, imp, {}) for _ in range(args.coldstart_repeats)]
+        row = measured("coldstart", label, [w for w, _ in runs], "s", reference=ref)
+        best = min(runs, key=lambda r: r[0])
+        row.note = f"fastest: {split(best[1])}"
+        if not ref:
+            row.note += (f"; target <= {COLDSTART_TARGET_S:g} s: "
+                         f"{'met' if row.value <= COLDSTART_TARGET_S else 'NOT met'}")
+        rows.append(row)
+    cold = []
+    for _ in range(args.cold_repeats):
+        cache = tempfile.mkdtemp(prefix="quadsmc-numba-cold-")
+        try:
+            cold.append(_coldstart("QuadSMC-v0", quad_import, {"NUMBA_CACHE_DIR": cache}))
+        finally:
+            shutil.rmtree(cache, ignore_errors=True)
+    if cold:
+        row = measured("coldstart", "QuadSMC-v0, numba cache cold (empty NUMBA_CACHE_DIR)",
+                       [w for w, _ in cold], "s")
+        row.note = f"fastest: {split(min(cold, key=lambda r: r[0])[1])}"
+        rows.append(row)
+    return rows
+
+
+# =============================================================================================
+# Section accuracy
+# =============================================================================================
+def bench_accuracy(args: BenchArgs) -> list[Row]:
+    """Integration accuracy on ``paper-nominal`` (``accuracy_duration`` s), unsaturated, driven
+    by the tanh expert at 100 Hz: its recorded input ``u_k`` is held over each 10 ms interval
+    ``[t_k, t_{k+1})`` by RK4 and by ``solve_ivp(method="DOP853", rtol=1e-11, atol=1e-12)``,
+    both on the kernel's own right-hand side (eq. (6) and the disturbance).  Values are the
+    max abs state error over the run and all 12 states (units of the worst state).
+
+    * *per interval*: each 10 ms interval starts from the RK4 state at ``t_k`` (so the errors
+      do not compound); RK4 at 0.5 to 10 ms against DOP853; the ratio of consecutive step
+      sizes gives the observed order (4 for RK4).  This is the integrator's error per control
+      step, what a controller that re-measures the state every step sees.
+    * *closed loop*: the expert run again with DOP853 as the plant, against the RK4 run.
+    * *open-loop replay*: the recorded inputs replayed through DOP853 from ``z(0)``.  On
+      ``paper`` parameters the attitude drag ``-K_fa phi'^2 / I_xx`` (``K_fa / I_xx = 14.5``)
+      amplifies a difference at ``phi' < 0`` by ``exp(29 |phi'| t)``: open loop, any two
+      integrators (RK4 at 0.5 ms too) separate from ~1e-11 to O(1) within 2-3 s, so the 20 s
+      figure measures that amplification, not the integrator."""
+    from scipy.integrate import solve_ivp
+
+    from baselines import run_closed_loop
+    from quadsmc_gym import _kernel
+    from quadsmc_gym._layout import C_DIST, C_OMEGA_BAR, C_PARAMS, INPUT_NAMES, STATE_NAMES
+    from quadsmc_gym.scenarios import get_scenario
+    from quadsmc_gym.simulator import Simulator
+
+    fac = expert_factory()
+    sc = get_scenario("paper-nominal", duration=args.accuracy_duration)
+    ts = run_closed_loop(fac, sc, record=True)
+    z_rk = ts[list(STATE_NAMES)].to_numpy()
+    u_rec = ts[list(INPUT_NAMES)].to_numpy()
+    t = ts["t"].to_numpy()
+    m = len(t)
+    sim = Simulator(sc, 1, saturate=False)
+    sim.reset_env(0, np.random.default_rng(0))
+    cfg = sim.cfg
+    p, d, ob = cfg[0, C_PARAMS:], cfg[0, C_DIST:], cfg[0, C_OMEGA_BAR]
+    dt_ctrl = sc.control_dt
+
+    def rhs(tt, z, uk):
+        delta = np.empty(6)
+        out = np.empty(12)
+        _kernel.disturbance(tt, d, delta)
+        _kernel.derivative(z, uk, delta, ob, p, out)
+        return out
+
+    def dop(z0, k, uk):
+        sol = solve_ivp(rhs, (t[k], t[k] + dt_ctrl), z0, method="DOP853", rtol=1e-11,
+                        atol=1e-12, args=(uk,))
+        return sol.y[:, -1]
+
+    def rk4(z0, k, n_sub):
+        return _kernel.integrate(z0[None], u_rec[k][None], t[k:k + 1], cfg, n_sub,
+                                 dt_ctrl / n_sub)[0]
+
+    def worst(err: np.ndarray) -> tuple[float, str]:
+        per_state = err.max(axis=0)
+        j = int(np.argmax(per_state))
+        return float(per_state[j]), STATE_NAMES[j]
+
+    # the RK4 replay at the env's 1 ms reproduces the runner's states (same kernel, same input)
+    replay = np.empty_like(z_rk)
+    replay[0] = z_rk[0]
+    for k in range(m - 1):
+        replay[k + 1] = rk4(replay[k], k, sc.n_substeps)
+    same = np.array_equal(replay, z_rk)
+
+    ref_next = np.array([dop(z_rk[k], k, u_rec[k]) for k in range(m - 1)])
+    rows: list[Row] = []
+    prev: tuple[float, float] | None = None
+    ref_label = ""
+    for n_sub in (20, 10, 5, 2, 1):
+        h = dt_ctrl / n_sub
+        err = np.abs(np.array([rk4(z_rk[k], k, n_sub) for k in range(m - 1)]) - ref_next)
+        value, state = worst(err)
+        label = f"per interval: RK4 h = {1e3 * h:g} ms vs DOP853"
+        note = f"worst state {state}"
+        if n_sub == sc.n_substeps:
+            ref_label = label
+            note += ("; the runner's RK4 states replayed bit for bit" if same else
+                     "; WARNING: the replay differs from the runner's states")
+        if prev is not None and prev[1] > 0 and value > 0:
+            note += f"; observed order log(e/e_prev)/log(h/h_prev) = " \
+                    f"{math.log(value / prev[1]) / math.log(h / prev[0]):.2f}"
+        prev = (h, value)
+        rows.append(Row("accuracy", label, value, value, value, "max abs",
+                        reference=(n_sub == sc.n_substeps), note=note))
+
+    # closed loop with DOP853 as the plant
+    ctrl = fac(sc.params, dt=dt_ctrl)
+    ctrl.reset(1)
+    q_d, dq_d, ddq_d = sc.reference.evaluate(t)
+    z = z_rk[0].copy()
+    z_cl = np.empty_like(z_rk)
+    for k in range(m):
+        z_cl[k] = z
+        uk = ctrl(t[k], z[None], (q_d[k], dq_d[k], ddq_d[k]))[0]
+        if k < m - 1:
+            z = dop(z, k, uk)
+    value, state = worst(np.abs(z_cl - z_rk))
+    rows.append(Row("accuracy", f"closed loop: expert with a DOP853 plant vs with RK4 1 ms, "
+                    f"{sc.duration:g} s", value, value, value, "max abs", vs=ref_label,
+                    note=f"worst state {state}"))
+
+    # open-loop replay of the recorded inputs (as asked; ill-conditioned, see the docstring)
+    z = z_rk[0].copy()
+    z_ol = np.empty_like(z_rk)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        for k in range(m):
+            z_ol[k] = z
+            if k < m - 1:
+                z = dop(z, k, u_rec[k]) if np.all(np.isfinite(z)) else z
+    err = np.abs(z_ol - z_rk)
+    err = np.where(np.isfinite(err), err, np.inf)
+    for horizon in sorted({min(1.0, sc.duration), sc.duration}):
+        kmax = min(m, int(round(horizon / dt_ctrl)) + 1)
+        value, state = worst(err[:kmax])
+        rows.append(Row("accuracy", f"open-loop replay of the recorded inputs, DOP853 vs RK4 "
+                        f"1 ms, over [0, {horizon:g} s]", value, value, value, "max abs",
+                        vs=ref_label, note=f"worst state {state}; amplified open-loop "
+                                           "difference (docstring), not integration error"))
+    return rows
+
+
+# =============================================================================================
+# Section sb3
+# =============================================================================================
+def bench_sb3(args: BenchArgs) -> list[Row]:
+    """Stable-Baselines3 PPO training throughput (``model.learn(sb3_timesteps)`` env-steps per
+    wall second: rollouts and gradient updates; ``MlpPolicy``, ``n_steps = sb3_n_steps``,
+    ``batch_size = min(64, n_steps * envs)``, 10 epochs, CPU, ``torch.set_num_threads(1)``)
+    with ``sb3_envs`` envs: ``DummyVecEnv`` of ``gym.make("QuadSMC-v0")`` (the reference)
+    against :class:`~quadsmc_gym.sb3.QuadSMCSB3VecEnv` (all info keys, as ``DummyVecEnv``;
+    and with ``info_keys=()``).  Then the same ``VecEnv`` s stepped alone with uniform random
+    actions drawn before the loop (``sb3_timesteps / envs`` steps): the env side of the
+    training loop."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
+
+    n_envs = args.sb3_envs
+    make_single = functools.partial(gym.make, "QuadSMC-v0", scenario=args.scenario)
+    makers = [
+        ("`DummyVecEnv` of single envs", lambda: DummyVecEnv([make_single] * n_envs)),
+        ("`QuadSMCSB3VecEnv`", lambda: QuadSMCSB3VecEnv(num_envs=n_envs,
+                                                        scenario=args.scenario)),
+        ("`QuadSMCSB3VecEnv(info_keys=())`",
+         lambda: QuadSMCSB3VecEnv(num_envs=n_envs, scenario=args.scenario, info_keys=())),
+    ]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rows: list[Row] = []
+    try:
+        batch = min(64, args.sb3_n_steps * n_envs)
+        for i, (label, make) in enumerate(makers):
+            venv = make()
+            venv.seed(args.seed)
+            model = PPO("MlpPolicy", venv, n_steps=args.sb3_n_steps, batch_size=batch,
+                        seed=args.seed, device="cpu", verbose=0)
+            t0 = time.perf_counter()
+            model.learn(total_timesteps=args.sb3_timesteps)
+            wall = time.perf_counter() - t0
+            rate = model.num_timesteps / wall
+            rows.append(Row("sb3", f"PPO.learn on {label}", rate, rate, rate, "env-steps/s",
+                            reference=(i == 0),
+                            note=f"{model.num_timesteps} steps in {wall:.2f} s"))
+            venv.close()
+        steps = max(1, args.sb3_timesteps // n_envs)
+        for label, make in makers:
+            venv = make()
+            venv.seed(args.seed)
+            venv.reset()
+            acts = np.random.default_rng(args.seed).uniform(
+                -1, 1, size=(steps, n_envs, 6)).astype(np.float32)
+            t0 = time.perf_counter()
+            for a in acts:
+                venv.step(a)
+            rate = steps * n_envs / (time.perf_counter() - t0)
+            rows.append(Row("sb3", f"VecEnv.step alone on {label}", rate, rate, rate,
+                            "env-steps/s", vs=f"VecEnv.step alone on {makers[0][0]}",
+                            note=f"{steps} steps x {n_envs} envs, random actions"))
+            venv.close()
+    finally:
+        torch.set_num_threads(threads)
     return rows
 
 
 BENCHMARKS: dict[str, Callable[[BenchArgs], list[Row]]] = {
     "single": bench_single,
     "layers": bench_layers,
+    "vector": bench_vector,
+    "expert": bench_expert,
+    "coldstart": bench_coldstart,
+    "accuracy": bench_accuracy,
+    "sb3": bench_sb3,
 }
-"""Section name -> benchmark function; later sections (vector env, expert) are added here."""
+"""Section name -> benchmark function."""
 
 
 # =============================================================================================
 # Report
 # =============================================================================================
-def _run(cmd: list[str]) -> str:
+def _proc_times() -> tuple[dict[int, tuple[str, int]], list[int]]:
+    """CPU ticks (user + system) of every process by pid with its name, and the ``cpu`` line
+    of ``/proc/stat``."""
+    procs: dict[int, tuple[str, int]] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                text = fh.read()
+        except OSError:
+            continue
+        close = text.rindex(")")
+        fields = text[close + 2:].split()  # fields 3.. of proc(5): utime, stime are 14, 15
+        procs[int(d)] = (text[text.index("(") + 1 : close], int(fields[11]) + int(fields[12]))
+    with open("/proc/stat") as fh:
+        cpu = [int(v) for v in fh.readline().split()[1:]]
+    return procs, cpu
+
+
+def machine_state(interval: float = 1.0, k: int = 3) -> str:
+    """The machine's load now: load averages, the CPU busy over ``interval`` seconds (in
+    cores) and the ``k`` busiest other processes (name, % of one core), from ``/proc``."""
     try:
-        return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+        load = "load average " + " / ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        load = "load average unknown"
+    try:
+        p0, c0 = _proc_times()
+        time.sleep(interval)
+        p1, c1 = _proc_times()
+    except (OSError, ValueError, IndexError):
+        return load
+    total = sum(c1) - sum(c0)
+    idle = (c1[3] + c1[4]) - (c0[3] + c0[4])  # idle + iowait
+    cores = os.cpu_count() or 1
+    busy = cores * (total - idle) / total if total > 0 else float("nan")
+    tick = os.sysconf("SC_CLK_TCK")
+    use = sorted(((p1[pid][1] - p0[pid][1]) / tick / interval, p1[pid][0])
+                 for pid in p1 if pid in p0 and pid != os.getpid())[::-1][:k]
+    top = ", ".join(f"{name} {100 * u:.0f}%" for u, name in use if u >= 0.05) or "none >= 5%"
+    return f"{load}; CPU busy {busy:.2f} of {cores} cores over {interval:g} s; busiest: {top}"
 
 
-def machine_info(argv: Sequence[str]) -> dict[str, str]:
-    """CPU, cores, versions, commit and the command, for the report header."""
+def machine_info() -> dict[str, str]:
+    """CPU, cores, numba's threading set-up, for the report header."""
     import numba
 
-    cpu = platform.processor() or "unknown"
+    cpu = "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -299,81 +959,91 @@ def machine_info(argv: Sequence[str]) -> dict[str, str]:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count() or 0
-    commit = _run(["git", "rev-parse", "HEAD"])
-    dirty = _run(["git", "status", "--porcelain", "--untracked-files=no"])
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel function has run yet
+        layer = "not initialised"
     return {
         "CPU": cpu,
         "cores": f"{os.cpu_count()} logical, {usable} usable by this process",
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "gymnasium": gym.__version__,
-        "quadsmc_gym": quadsmc_gym.__version__,
-        "git commit": commit + (" (with uncommitted changes)" if dirty not in ("", "unknown") else ""),
-        "command": " ".join(["python -m experiments.bench", *argv]),
+        "numba threads": f"{numba.get_num_threads()}, threading layer {layer}, "
+                         f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}",
     }
 
 
+def _fmt(value: float, unit: str) -> str:
+    if not math.isfinite(value):
+        return str(value)
+    if unit.endswith("/s"):
+        return f"{value:,.0f}"
+    if unit == "s":
+        return f"{value:.3f}"
+    return f"{value:.3g}" if 1e-3 <= abs(value) < 1e4 or value == 0 else f"{value:.2e}"
+
+
+def _ratio(a: float, b: float) -> str:
+    if b == 0 or not (math.isfinite(a) and math.isfinite(b)):
+        return "n/a"
+    r = a / b
+    return f"{r:.2f}" if 0.01 <= abs(r) < 1e4 else f"{r:.3g}"
+
+
 def section_table(rows: list[Row]) -> list[str]:
+    """Markdown table of one section: each row's value, spread and ratio against its ``vs``
+    row (or the section's reference row)."""
     ref = next((r for r in rows if r.reference), rows[0])
-    lines = [
-        f"| case | steps/s (median) | min - max | episodes ended / repeat | "
-        f"x {re.split(r'[,(]', ref.case)[0].strip()} | note |",
-        "|---|---:|---:|---:|---:|---|",
-    ]
+    by_case = {r.case: r for r in rows}
+    lines = ["| case | value | unit | min - max | ratio | against | note |",
+             "|---|---:|---|---:|---:|---|---|"]
     for r in rows:
-        lines.append(f"| {r.case} | {r.steps_per_s:,.0f} | {r.low:,.0f} - {r.high:,.0f} | "
-                     f"{r.episodes:g} | {r.steps_per_s / ref.steps_per_s:.2f} | {r.note} |")
+        other = by_case.get(r.vs, ref) if r.vs else ref
+        spread = (f"{_fmt(r.low, r.unit)} - {_fmt(r.high, r.unit)}" if r.low != r.high else "")
+        lines.append(f"| {r.case} | {_fmt(r.value, r.unit)} | {r.unit} | {spread} | "
+                     f"{_ratio(r.value, other.value)} | {other.case} | {r.note} |")
     return lines
 
 
-def render_report(results: dict[str, list[Row]], info: dict[str, str], args: BenchArgs) -> str:
+def render_report(results: dict[str, list[Row]], info: dict[str, str], prov: dict[str, Any],
+                  args: BenchArgs, before: str, after: str, wall: float) -> str:
     out = ["# Benchmarks", "",
-           f"Regenerate with `{info['command']}` (paths relative to the repository root).", ""]
+           f"Regenerate with `{prov['command']}` (from the repository root; paths are "
+           "relative to it).  Ratios are against another row of the same run (column "
+           "*against*); only they are comparable across machines and loads.", ""]
     out += [f"- {k}: {v}" for k, v in info.items()]
-    out += ["", f"Each row: {args.repeats} repeats of {args.steps} `env.step` calls "
-            f"(after {args.warmup} warm-up steps); actions drawn before the timed loop; reset "
-            "on termination or truncation inside it.", ""]
+    out += [f"- machine load before the run: {before}",
+            f"- machine load after the run: {after}",
+            f"- wall time of the whole run: {wall:.0f} s",
+            "- arguments: " + ", ".join(f"{f.name}={getattr(args, f.name)!r}"
+                                        for f in dataclasses.fields(args)), ""]
     for name, rows in results.items():
         out += [f"## {name}", "", inspect.cleandoc(BENCHMARKS[name].__doc__ or ""), ""]
         out += section_table(rows)
         out.append("")
+    out.append(provenance_markdown(prov))
     return "\n".join(out)
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def main(args: BenchArgs, argv: Sequence[str] = ()) -> dict[str, list[Row]]:
+def main(args: BenchArgs | Sequence[str] | None = None) -> dict[str, list[Row]]:
     """Run ``args.sections``, print each table, write ``args.output``; return the rows."""
+    if not isinstance(args, BenchArgs):
+        args = parse_args(args)
+    before = machine_state()
+    t0 = time.perf_counter()
     results: dict[str, list[Row]] = {}
     for name in args.sections:
+        ts = time.perf_counter()
         results[name] = BENCHMARKS[name](args)
-        print(f"## {name}")
+        print(f"## {name} ({time.perf_counter() - ts:.1f} s)")
         print("\n".join(section_table(results[name])), flush=True)
-    single = results.get("single")
-    if single:
-        ref = next(r for r in single if r.reference)
-        for r in single:
-            if r.case.startswith("QuadSMC"):
-                print(f"ratio {r.case} / {ref.case}: {r.steps_per_s / ref.steps_per_s:.2f}")
-    info = machine_info(list(argv))
-    out = ROOT / args.output
-    write_atomic(out, render_report(results, info, args))
-    print(f"wrote {out}")
+    wall = time.perf_counter() - t0
+    after = machine_state()
+    prov = provenance(command_line(MODULE, args), [args.seed])
+    out = write_text_atomic(resolve_out(args.output),
+                            render_report(results, machine_info(), prov, args, before, after,
+                                          wall))
+    print(f"wrote {out} ({wall:.0f} s)")
     return results
 
 
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]), sys.argv[1:])
+    main(parse_args(sys.argv[1:]))

@@ -131,13 +131,55 @@ class Entry:
         return LearnedPolicy.load(self.model_dir, self.algo)
 
 
+def _numpy_layers(modules) -> list[tuple[str, Any, Any]]:
+    """``(kind, W, b)`` of a torch ``Sequential`` of ``Linear`` / ``Tanh`` / ``ReLU`` layers."""
+    import torch.nn as nn
+
+    layers = []
+    for mod in modules:
+        if isinstance(mod, nn.Linear):
+            layers.append(("linear", mod.weight.detach().numpy().astype(np.float64).T.copy(),
+                           mod.bias.detach().numpy().astype(np.float64).copy()))
+        elif isinstance(mod, nn.Tanh):
+            layers.append(("tanh", None, None))
+        elif isinstance(mod, nn.ReLU):
+            layers.append(("relu", None, None))
+        elif isinstance(mod, (nn.Flatten, nn.Identity)):
+            continue
+        else:
+            raise ValueError(f"unsupported layer {type(mod).__name__} in the actor")
+    return layers
+
+
+def _forward(layers, x: np.ndarray) -> np.ndarray:
+    for kind, w, b in layers:
+        if kind == "linear":
+            x = x @ w + b
+        elif kind == "tanh":
+            x = np.tanh(x)
+        else:
+            x = np.maximum(x, 0.0)
+    return x
+
+
 class LearnedPolicy:
-    """A saved SB3 model with its (frozen) ``VecNormalize`` observation statistics as an
-    SB3-style ``predict`` (deterministic actions)."""
+    """A saved SB3 model's *deterministic* actor as an SB3-style ``predict``, evaluated in
+    numpy (float64) for speed: PPO ``clip(action_net(policy_net(obs)), -1, 1)``, SAC
+    ``tanh(mu(latent_pi(obs)))`` -- exactly what ``model.predict(obs, deterministic=True)``
+    computes (``tests/test_training.py`` checks the two agree to float32 rounding) -- with
+    the run's frozen ``VecNormalize`` observation statistics applied first."""
 
     def __init__(self, model, obs_norm=None) -> None:
         self.model = model
         self.obs_norm = obs_norm
+        pol = model.policy
+        if hasattr(pol, "action_net"):  # PPO ActorCriticPolicy
+            self._layers = (_numpy_layers(pol.mlp_extractor.policy_net)
+                            + _numpy_layers([pol.action_net]))
+            self._squash = False
+        else:  # SAC policy
+            self._layers = _numpy_layers(pol.actor.latent_pi) + _numpy_layers([pol.actor.mu])
+            self._squash = True
 
     @classmethod
     @functools.lru_cache(maxsize=64)
@@ -159,11 +201,20 @@ class LearnedPolicy:
     def reset(self) -> None:
         """Stateless (MLP) policy: nothing to reset."""
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+    def normalize(self, observation) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float32)
         if self.obs_norm is not None:
             obs = self.obs_norm.normalize_obs(obs)
-        return self.model.predict(obs, deterministic=deterministic)
+        return np.asarray(obs, dtype=np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """Deterministic action (float32) for one observation or a batch."""
+        if not deterministic:
+            raise ValueError("LearnedPolicy evaluates the deterministic (mean) action only")
+        obs = self.normalize(observation).astype(np.float64)
+        out = _forward(self._layers, obs)
+        out = np.tanh(out) if self._squash else np.clip(out, -1.0, 1.0)
+        return out.astype(np.float32), None
 
 
 def learned_entries(models_dir: Path) -> list[Entry]:

@@ -226,8 +226,8 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
                                        "episode); rmse_all = RMS over the six axes and time; "
                                        "expert_tanh_rmse_all from results/eval/metrics.csv"})
     names = [c for c in ORDER if c in set(curves["controller"])]
-    fig = Figure(figsize=(5 * len(names), 4), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(1, len(names), sharey=True))
+    fig = Figure(figsize=(max(5.0 * len(names), 8.0), 4.2), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(names), sharey=False))
     for ax, name in zip(axes, names, strict=True):
         c = curves[curves["controller"] == name]
         for _, d in c.groupby("train_seed"):
@@ -237,6 +237,7 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
         ax.axhline(expert_rmse, color="k", ls="--", lw=1, label="tanh expert")
         ax.set_title(f"{name} ({c['train_seed'].nunique()} seeds)")
         ax.set_xlabel("training env steps")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("eval RMSE over 6 axes (paper-abrupt)")
     axes[0].legend(fontsize=8)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from . import disturbances, references
+from . import disturbances, references, rotor
 from ._layout import AXES, INPUT_NAMES, POS, STATE_NAMES, VEL
 from .env import QuadSMCEnv
 from .params import PAPER, PRESETS, REFERENCE, QuadParams, get_preset
@@ -25,7 +25,7 @@ __all__ = [
     "AXES", "INPUT_NAMES", "POS", "STATE_NAMES", "VEL", "QuadSMCEnv", "PAPER", "PRESETS",
     "REFERENCE", "QuadParams", "get_preset", "Scenario", "get_scenario", "register_scenario",
     "scenario_names", "ActionBounds", "Limits", "RewardConfig", "Simulator", "disturbances",
-    "references", "__version__",
+    "references", "rotor", "__version__",
 ]
 
 if "QuadSMC-v0" not in registry:

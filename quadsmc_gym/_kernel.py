@@ -22,11 +22,14 @@ from ._layout import (
     C_LIM_RATE,
     C_LIM_TILT,
     C_LIM_VEL,
+    C_AHOVER,
+    C_LIFT,
     C_NSUB,
     C_OBS_HIGH,
     C_OMEGA_BAR,
     C_PARAMS,
     C_REF,
+    C_ROTOR_MODE,
     C_SATURATE,
     C_SIM_DT,
     C_UHALF,
@@ -34,6 +37,8 @@ from ._layout import (
     C_ULO,
     C_UTRIM,
     C_WERR,
+    C_WMAX,
+    C_WMIN,
     C_WU,
     D_BASE,
     D_BURST,
@@ -41,6 +46,7 @@ from ._layout import (
     D_T_ON,
     N_OBS,
     N_OUT,
+    N_ROTORS,
     N_STATE,
     O_DDREF,
     O_DIST,
@@ -50,6 +56,7 @@ from ._layout import (
     O_OBS,
     O_REF,
     O_REWARD,
+    O_ROTOR,
     O_STATUS,
     O_U,
     P_ARM,
@@ -231,22 +238,64 @@ def reference_series(t, r):
 
 
 # =============================================================================================
+# Rotor mode: the mixer eq. (2) and the thrust direction (docs/derivation.md, "Rotor mode")
+# =============================================================================================
+@njit(**_JIT)
+def mix_rotor(w, kp, u):
+    """Eq. (2) with ``K_p = kp``: fill ``u[2:6]`` from the rotor speeds ``w`` (4); return
+    ``Omega_bar = w1 - w2 + w3 - w4``.
+
+    ``u_z = K_p sum w_i^2``, ``u_phi = K_p (w3^2 - w1^2)``, ``u_theta = K_p (w4^2 - w2^2)``,
+    ``u_psi = w1^2 - w2^2 + w3^2 - w4^2`` (the yaw drag factor ``d`` is the ``C_D`` of
+    eq. (1), erratum M7).  ``u[0:2]`` (the thrust direction) depend on the state and are set
+    by :func:`thrust_direction`.
+    """
+    w1 = w[0] * w[0]
+    w2 = w[1] * w[1]
+    w3 = w[2] * w[2]
+    w4 = w[3] * w[3]
+    u[2] = kp * (w1 + w2 + w3 + w4)
+    u[3] = kp * (w3 - w1)
+    u[4] = kp * (w4 - w2)
+    u[5] = w1 - w2 + w3 - w4
+    return w[0] - w[1] + w[2] - w[3]
+
+
+@njit(**_JIT)
+def thrust_direction(z, u):
+    """``u_x = cos phi sin theta cos psi + sin phi sin psi``,
+    ``u_y = cos phi sin theta sin psi - sin phi cos psi`` of the state ``z`` into ``u[0:2]``."""
+    cphi = math.cos(z[6])
+    sphi = math.sin(z[6])
+    sth = math.sin(z[8])
+    cpsi = math.cos(z[10])
+    spsi = math.sin(z[10])
+    u[0] = cphi * sth * cpsi + sphi * spsi
+    u[1] = cphi * sth * spsi - sphi * cpsi
+
+
+# =============================================================================================
 # RK4 over one control interval with zero-order hold of the input
 # =============================================================================================
 @njit(**_JIT)
-def rk4_hold(z, u, t0, cfg, n_sub, dt, work):
+def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     """Advance ``z`` in place by ``n_sub`` RK4 steps of ``dt`` with ``u`` held constant.
 
     The disturbance is evaluated once per distinct time: at the nodes ``t_j = t0 + j dt``
     (``j = 0..n_sub``; the end node of one substep is the start node of the next) and at the
     midpoints ``t_j + dt/2`` (shared by the stages k2 and k3), i.e. ``2 n_sub + 1``
     evaluations instead of ``3 n_sub``.  Node times are computed from ``j``, never
-    accumulated.  ``work`` is a ``(6, 12)`` scratch array (k1..k4, stage state, and the
-    node and midpoint disturbances in its last row).
+    accumulated.  ``work`` is a ``(7, 12)`` scratch array (k1..k4, stage state, the node and
+    midpoint disturbances in row 5, the stage input in row 6).
+
+    Rotor mode (``cfg`` flag): the held quantities are the rotor speeds, i.e. ``u_z .. u_psi``
+    and ``omega_bar``; the thrust direction ``u_x, u_y`` is re-evaluated from each stage's
+    state (:func:`thrust_direction`).  In virtual mode all six inputs are held.
     """
     p = cfg[C_PARAMS:]
     d = cfg[C_DIST:]
-    ob = cfg[C_OMEGA_BAR]
+    ob = omega_bar
+    rotor = cfg[C_ROTOR_MODE] != 0.0
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
@@ -254,37 +303,54 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work):
     zs = work[4]
     dn = work[5, 0:6]  # Delta at the current node t_j (overwritten by Delta(t_{j+1}) for k4)
     dm = work[5, 6:12]  # Delta at the midpoint t_j + dt/2
+    us = work[6, 0:6]  # the input of the stage
+    for i in range(6):
+        us[i] = u[i]
     half = 0.5 * dt
     disturbance(t0, d, dn)
     for j in range(n_sub):
         t = t0 + j * dt
-        derivative(z, u, dn, ob, p, k1)
+        if rotor:
+            thrust_direction(z, us)
+        derivative(z, us, dn, ob, p, k1)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k1[i]
         disturbance(t + half, d, dm)
-        derivative(zs, u, dm, ob, p, k2)
+        if rotor:
+            thrust_direction(zs, us)
+        derivative(zs, us, dm, ob, p, k2)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k2[i]
-        derivative(zs, u, dm, ob, p, k3)
+        if rotor:
+            thrust_direction(zs, us)
+        derivative(zs, us, dm, ob, p, k3)
         for i in range(N_STATE):
             zs[i] = z[i] + dt * k3[i]
         disturbance(t0 + (j + 1) * dt, d, dn)
-        derivative(zs, u, dn, ob, p, k4)
+        if rotor:
+            thrust_direction(zs, us)
+        derivative(zs, us, dn, ob, p, k4)
         for i in range(N_STATE):
             z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 @njit(**_JIT)
 def integrate(z0, u, t0, cfg, n_sub, dt):
-    """Pure function: ``(N, 12)`` states after ``n_sub`` RK4 steps with ``u`` ``(N, 6)`` held.
+    """Pure function: ``(N, 12)`` states after ``n_sub`` RK4 steps with ``u`` held.
 
-    ``cfg`` is ``(N, n_cfg)``.  Used by the simulator's physical-input path and by tests.
+    ``cfg`` is ``(N, n_cfg)``.  ``u`` is ``(N, 6)`` virtual inputs, or in rotor mode
+    ``(N, 4)`` rotor speeds [rad/s] (mixed by eq. (2), unclipped).  Used by tests.
     """
     n = z0.shape[0]
     z = z0.copy()
-    work = np.empty((6, N_STATE))
+    work = np.empty((7, N_STATE))
+    ub = np.zeros(6)
     for i in range(n):
-        rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work)
+        if cfg[i, C_ROTOR_MODE] != 0.0:
+            ob = mix_rotor(u[i], cfg[i, C_LIFT], ub)
+            rk4_hold(z[i], ub, t0[i], cfg[i], n_sub, dt, work, ob)
+        else:
+            rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work, cfg[i, C_OMEGA_BAR])
     return z
 
 
@@ -388,6 +454,38 @@ def map_input(a, cfg, normalized, u, a_used):
 
 
 @njit(**_JIT)
+def map_rotor(a, cfg, normalized, w, a_used):
+    """Rotor mode: map an action to the rotor speeds ``w`` (4) and ``a_used`` (normalised).
+
+    ``normalized``: ``a`` in [-1, 1] (clipped), ``w = (w_min + w_max)/2 + a (w_max - w_min)/2``;
+    otherwise ``a`` is already rotor speeds [rad/s].  If the saturate flag is set ``w`` is
+    clipped to ``[w_min, w_max]``.  Returns the number of rotors at a bound.
+    """
+    nsat = 0
+    saturate = cfg[C_SATURATE] != 0.0
+    lo = cfg[C_WMIN]
+    hi = cfg[C_WMAX]
+    trim = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    for i in range(N_ROTORS):
+        if normalized:
+            ai = min(max(a[i], -1.0), 1.0)
+            wi = trim + half * ai
+        else:
+            wi = a[i]
+        if saturate:
+            if wi <= lo:
+                wi = lo
+                nsat += 1
+            elif wi >= hi:
+                wi = hi
+                nsat += 1
+        w[i] = wi
+        a_used[i] = (wi - trim) / half
+    return nsat
+
+
+@njit(**_JIT)
 def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
     """One control step ``t_k -> t_{k+1}`` of one env: map, integrate, observe.
 
@@ -398,9 +496,19 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
     dt = cfg[C_SIM_DT]
     ctrl_dt = cfg[C_CTRL_DT]
     u = out[O_U : O_U + 6]
-    nsat = map_input(a, cfg, normalized, u, abuf)
+    w = out[O_ROTOR : O_ROTOR + N_ROTORS]
+    rotor = cfg[C_ROTOR_MODE] != 0.0
+    if rotor:
+        nsat = map_rotor(a, cfg, normalized, w, abuf)
+        ob = mix_rotor(w, cfg[C_LIFT], u)
+        thrust_direction(z, u)  # reported input: the thrust direction at t_k
+    else:
+        nsat = map_input(a, cfg, normalized, u, abuf)
+        ob = cfg[C_OMEGA_BAR]
+        for i in range(N_ROTORS):
+            w[i] = 0.0
     t0 = step_index * ctrl_dt
-    rk4_hold(z, u, t0, cfg, n_sub, dt, work)
+    rk4_hold(z, u, t0, cfg, n_sub, dt, work, ob)
     t1 = (step_index + 1) * ctrl_dt
     # integral of the error at the new time (rectangle rule), clipped (anti wind-up)
     lim = cfg[C_LIM_INT]
@@ -415,8 +523,13 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
         integ[i] = min(max(v, -lim), lim)
     err_cost = observe_row(z, t1, integ, cfg, out)
     a_cost = 0.0
-    for i in range(6):
-        a_cost += abuf[i] * abuf[i]
+    if rotor:  # deviation of the normalised rotor speeds from hover
+        ah = cfg[C_AHOVER]
+        for i in range(N_ROTORS):
+            a_cost += (abuf[i] - ah) * (abuf[i] - ah)
+    else:
+        for i in range(6):
+            a_cost += abuf[i] * abuf[i]
     out[O_REWARD] = -(err_cost + cfg[C_WU] * a_cost)
     out[O_NSAT] = nsat
 
@@ -442,7 +555,7 @@ def step_batch(z, k, integ, a, cfg, normalized):
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    work = np.empty((6, N_STATE))
+    work = np.empty((7, N_STATE))
     abuf = np.empty(6)
     for i in range(n):
         step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
@@ -465,7 +578,7 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized):
     # row would serialise the threads on the allocator)
     n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
     for c in prange(n_chunks):
-        work = np.empty((6, N_STATE))
+        work = np.empty((7, N_STATE))
         abuf = np.empty(6)
         for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
@@ -481,5 +594,5 @@ def observe_batch(z, k, integ, cfg):
     for i in range(n):
         t = k[i] * cfg[i, C_CTRL_DT]
         observe_row(z[i], t, integ[i], cfg[i], out[i])
-        out[i, O_NSAT] = 0.0
+        out[i, O_NSAT] = 0.0  # (rotor speeds, like u, are 0 before the first step)
     return out

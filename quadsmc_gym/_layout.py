@@ -79,6 +79,7 @@ CFG_FIELDS = [
     ("limits", 5),  # pos error, speed, tilt, angular rate, integral
     ("omega_bar", 1),  # rotor speed sum of eq. (1) (0 in virtual mode)
     ("obs_high", N_OBS),
+    ("rotor", 5),  # action mode flag (0 virtual, 1 rotor), K_p, w_min, w_max, hover action
 ]
 CFG, N_CFG = _offsets(CFG_FIELDS)
 C_PARAMS = CFG["params"].start
@@ -101,6 +102,13 @@ C_LIM_RATE = C_LIM_POS + 3
 C_LIM_INT = C_LIM_POS + 4
 C_OMEGA_BAR = CFG["omega_bar"].start
 C_OBS_HIGH = CFG["obs_high"].start
+C_ROTOR_MODE = CFG["rotor"].start
+"""Action mode flag: 0 virtual (six inputs, the paper's), 1 rotor (four rotor speeds, eq. (2))."""
+C_LIFT = C_ROTOR_MODE + 1
+C_WMIN = C_ROTOR_MODE + 2
+C_WMAX = C_ROTOR_MODE + 3
+C_AHOVER = C_ROTOR_MODE + 4
+N_ROTORS = 4
 
 # ---- per-env output row of one step ---------------------------------------------------------
 OUT_FIELDS = [
@@ -114,6 +122,7 @@ OUT_FIELDS = [
     ("error", 6),  # unclipped E at the new time
     ("disturbance", 6),  # Delta at the new time
     ("n_saturated", 1),  # number of inputs at a bound
+    ("rotor_speeds", 4),  # applied w_1..w_4 [rad/s] (rotor mode; 0 in virtual mode)
 ]
 OUT, N_OUT = _offsets(OUT_FIELDS)
 O_OBS = OUT["obs"].start
@@ -126,6 +135,7 @@ O_DDREF = OUT["ref_acceleration"].start
 O_ERR = OUT["error"].start
 O_DIST = OUT["disturbance"].start
 O_NSAT = OUT["n_saturated"].start
+O_ROTOR = OUT["rotor_speeds"].start
 
 TERMINATION_REASONS = {
     0: None,

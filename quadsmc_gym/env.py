@@ -18,17 +18,16 @@ from ._layout import (
     O_DREF,
     O_DDREF,
     O_REWARD,
+    O_ROTOR,
     O_STATUS,
     O_U,
     TERMINATION_REASONS,
 )
 from .params import QuadParams, get_preset
 from .scenarios import Scenario, get_scenario
-from .simulator import ActionBounds, Limits, RewardConfig, Simulator
+from .simulator import ACTION_MODES, ActionBounds, Limits, RewardConfig, Simulator
 
 __all__ = ["QuadSMCEnv", "ACTION_MODES"]
-
-ACTION_MODES = ("virtual",)
 RENDER_MODES = ("rgb_array",)
 
 _REASONS = np.array([TERMINATION_REASONS[s] for s in range(len(TERMINATION_REASONS))], dtype=object)
@@ -62,7 +61,7 @@ def make_spaces(sim: Simulator) -> tuple[spaces.Box, spaces.Box]:
     """The (single-env) observation and action spaces of ``sim``'s limits."""
     high = sim.limits.observation_high().astype(np.float32)
     return (spaces.Box(-high, high, dtype=np.float32),
-            spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32))
+            spaces.Box(-1.0, 1.0, shape=(sim.n_actions,), dtype=np.float32))
 
 
 def observation(out: np.ndarray) -> np.ndarray:
@@ -78,11 +77,14 @@ def termination_reason(status):
     return _REASONS[np.asarray(status).astype(np.intp)]
 
 
-def info_from_output(out: np.ndarray, time, state: np.ndarray) -> dict[str, Any]:
+def info_from_output(out: np.ndarray, time, state: np.ndarray,
+                     rotor: bool = False) -> dict[str, Any]:
     """The ``info`` dict of kernel output rows ``out`` ``(..., N_OUT)`` at ``time`` ``(...)``
     with true state ``state`` ``(..., 12)``: one row gives the single env's info, ``N`` rows
-    the vector env's batched arrays."""
-    return {
+    the vector env's batched arrays.  ``rotor``: rotor mode (adds ``rotor_speeds``; the
+    saturation fraction is over the four rotors)."""
+    n_act = 4.0 if rotor else 6.0
+    info = {
         "time": time,
         "state": state,
         "reference": out[..., O_REF : O_REF + 6],
@@ -91,9 +93,35 @@ def info_from_output(out: np.ndarray, time, state: np.ndarray) -> dict[str, Any]
         "input": out[..., O_U : O_U + 6],
         "error": out[..., O_ERR : O_ERR + 6],
         "disturbance": out[..., O_DIST : O_DIST + 6],
-        "saturation_fraction": (float(out[O_NSAT]) if out.ndim == 1 else out[..., O_NSAT]) / 6.0,
+        "saturation_fraction": (float(out[O_NSAT]) if out.ndim == 1 else out[..., O_NSAT]) / n_act,
         "termination_reason": termination_reason(out[..., O_STATUS]),
     }
+    if rotor:
+        info["rotor_speeds"] = out[..., O_ROTOR : O_ROTOR + 4]
+    return info
+
+
+def check_obs_noise(std) -> np.ndarray:
+    """``obs_noise_std`` as a ``(33,)`` array (a scalar or 33 values, finite, ``>= 0``)."""
+    try:
+        arr = np.broadcast_to(np.asarray(std, dtype=float), (N_OBS,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(f"obs_noise_std must be a number or {N_OBS} numbers in [0, inf), "
+                         f"got {std!r}") from None
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"obs_noise_std must be in [0, inf), got {std!r}")
+    return arr
+
+
+def hover_input(sim: Simulator) -> np.ndarray:
+    """The physical hover input of ``sim``'s nominal parameters: ``u = (0, 0, M g, 0, 0, 0)``,
+    or in rotor mode ``w_i = sqrt(M g / (4 K_p))``."""
+    params = sim.scenario.params
+    if sim.action_mode == "rotor":
+        from .rotor import hover_rotor_speed
+
+        return np.full(sim.n_actions, hover_rotor_speed(params))
+    return np.array([0.0, 0.0, params.hover_thrust, 0.0, 0.0, 0.0])
 
 
 def render_record(time, state: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -127,6 +155,15 @@ class QuadSMCEnv(gym.Env):
     | 3, 4  | u_phi,u_theta | +-50 I/D (angular acceleration authority 50 rad/s^2)    |
     | 5     | u_psi   | +-50 I_zz/C_D                                                 |
 
+    ``action_mode="rotor"``: ``Box(-1, 1, (4,), float32)``, the rotor speeds mapped affinely
+    onto the preset's ``rotor_speed_limits``: ``w_i = (w_min + w_max)/2 + a_i (w_max -
+    w_min)/2`` (``reference``: [20, 283] rad/s; hover ``w_h = sqrt(M g / (4 K_p))`` = 199.85
+    rad/s is ``a = 0.368``).  Eq. (2) with ``K_p = lift_factor`` gives ``u_z, u_phi, u_theta,
+    u_psi`` and ``Omega_bar`` (gyroscopic terms active); ``u_x, u_y`` are the thrust direction
+    of the attitude, re-evaluated at every RK4 stage (:mod:`quadsmc_gym.rotor`,
+    docs/derivation.md "Rotor mode").  It needs ``params.lift_factor`` and
+    ``params.rotor_speed_limits`` (``ValueError`` for the ``paper`` preset).
+
     ## Observation Space
     ``Box(-high, high, (33,), float32)``, each entry clipped to its bound
     (:meth:`Limits.observation_high`); all six-vectors in axis order (x, y, z, phi, theta, psi).
@@ -144,7 +181,9 @@ class QuadSMCEnv(gym.Env):
 
     ## Rewards
     ``r = -sum_i w_i E_i^2 - c |a|^2`` at the end of each control step
-    (:class:`~quadsmc_gym.simulator.RewardConfig`; default ``w = 1``, ``c = 0.01``).
+    (:class:`~quadsmc_gym.simulator.RewardConfig`; default ``w = 1``, ``c = 0.01``).  In rotor
+    mode the action term is ``c |a - a_h|^2``, ``a_h`` the normalised hover speed, so that in
+    both modes it penalises the deviation from hover.
 
     ## Starting State
     The scenario's ``z(0)`` (``paper-abrupt``: ``[0.5, 0.1] x 6``), plus Gaussian noise of the
@@ -160,18 +199,37 @@ class QuadSMCEnv(gym.Env):
     ## Arguments
     ``gym.make("QuadSMC-v0", scenario="paper-abrupt", params=None, sim_dt=1e-3,
     control_dt=1e-2, duration=None, bounds=ActionBounds(), reward=RewardConfig(),
-    limits=Limits(), action_mode="virtual", render_mode=None)``.
+    limits=Limits(), action_mode="virtual", randomize=None, obs_noise_std=0.0,
+    input_delay=0, render_mode=None)``.
     ``scenario`` is a registered name (:func:`~quadsmc_gym.scenarios.scenario_names`) or a
     :class:`~quadsmc_gym.scenarios.Scenario`; ``params`` a preset name or
-    :class:`~quadsmc_gym.params.QuadParams` replacing the plant.
+    :class:`~quadsmc_gym.params.QuadParams` replacing the model (plant and action map).
+    ``action_mode``: ``"virtual"`` (six inputs, the paper's) or ``"rotor"`` (see Action Space).
+
+    Beyond the paper (robustness studies; the defaults leave the env exactly as without them):
+
+    * ``randomize``: domain randomisation of the plant, relative uniform half-widths in
+      ``[0, 1)``, e.g. ``{"mass": 0.1, "inertia": 0.2, "drag": 0.5}``, drawn at each reset
+      from ``self.np_random`` (:mod:`quadsmc_gym.randomization`).  ``reset(options={"params":
+      QuadParams(...)})`` sets the plant of one episode instead.  Only the plant changes: the
+      action map and bounds stay nominal, and a controller keeps its own nominal model.
+      :attr:`plant_params` is the current plant.
+    * ``obs_noise_std``: Gaussian noise of this standard deviation (a scalar or 33 values, in
+      the observation's units) added to every observation (reset and step), drawn from
+      ``self.np_random``, then clipped to the observation bounds.  ``info`` stays true.
+    * ``input_delay``: 0 or 1 control steps.  With 1 the action given at step ``k`` is applied
+      over ``[t_{k+1}, t_{k+2})``; over the first interval the hover action is applied
+      (``u_z = M g``, or ``w_h`` in rotor mode).  ``info["input"]`` is the applied input.
 
     ``info`` (every step): ``time``, ``state`` (true, 12), ``reference``,
     ``reference_velocity``, ``reference_acceleration``, ``input`` (applied physical u),
     ``error``, ``disturbance`` (at ``time``), ``saturation_fraction``,
-    ``termination_reason``.
+    ``termination_reason``; in rotor mode also ``rotor_speeds`` (applied ``w_1..w_4``
+    [rad/s]), and ``input`` holds eq. (2)'s inputs with the thrust direction at the start of
+    the step.
 
     ## Version History
-    * v0: initial version.
+    * v0: initial version; ``action_mode="rotor"`` added.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
@@ -181,13 +239,25 @@ class QuadSMCEnv(gym.Env):
                  control_dt: float | None = None, duration: float | None = None,
                  bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
                  limits: Limits | None = None, action_mode: str = "virtual",
+                 randomize: dict[str, float] | None = None,
+                 obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
                  render_mode: str | None = None) -> None:
         check_modes(action_mode, render_mode)
         self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
         self.action_mode = action_mode
         self.render_mode = render_mode
-        self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits)
+        self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits,
+                             action_mode=action_mode, randomize=randomize)
+        self._rotor = action_mode == "rotor"
         self.observation_space, self.action_space = make_spaces(self.sim)
+        self.obs_noise_std = check_obs_noise(obs_noise_std)
+        self._noisy = bool(np.any(self.obs_noise_std > 0))
+        self._obs_high = self.observation_space.high
+        if isinstance(input_delay, bool) or input_delay not in (0, 1):
+            raise ValueError(f"input_delay must be 0 or 1 (control steps), got {input_delay!r}")
+        self.input_delay = int(input_delay)
+        self._hover_action = self.physical_to_action(hover_input(self.sim))
+        self._pending = self._hover_action.copy()
         self._max_steps = self.scenario.max_steps
         self._control_dt = float(self.scenario.control_dt)
         self._history: list[np.ndarray] = []
@@ -198,28 +268,42 @@ class QuadSMCEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         self.sim.reset_env(0, self.np_random, state=options.get("state"),
-                           disturbance=options.get("disturbance"))
+                           disturbance=options.get("disturbance"), params=options.get("params"))
         out = self.sim.observe()[0]
         self._last = out
+        self._pending = self._hover_action.copy()
         if self.render_mode is not None:
             self._history = [self._record(out)]
-        return observation(out), self._info(out)
+        return self._observation(out), self._info(out)
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (6,):
-            raise ValueError(f"action must have shape (6,), got {a.shape}")
-        out = self.sim.step(a.reshape(1, 6))[0]
+        n_act = self.sim.n_actions
+        if a.shape != (n_act,):
+            raise ValueError(f"action must have shape ({n_act},), got {a.shape}")
+        if self.input_delay:
+            if not np.all(np.isfinite(a)):
+                raise ValueError("action contains NaN or inf; the state was not changed")
+            a, self._pending = self._pending, a.copy()
+        out = self.sim.step(a.reshape(1, n_act))[0]
         self._last = out
         status = int(out[O_STATUS])
         terminated = status != 0
         truncated = (not terminated) and int(self.sim.k[0]) >= self._max_steps
         if self.render_mode is not None:
             self._history.append(self._record(out))
-        return observation(out), float(out[O_REWARD]), terminated, truncated, self._info(out)
+        return (self._observation(out), float(out[O_REWARD]), terminated, truncated,
+                self._info(out))
+
+    def _observation(self, out: np.ndarray) -> np.ndarray:
+        obs = observation(out)
+        if self._noisy:
+            noise = self.obs_noise_std * self.np_random.standard_normal(obs.shape)
+            obs = np.clip(obs + noise, -self._obs_high, self._obs_high).astype(np.float32)
+        return obs
 
     def _info(self, out: np.ndarray) -> dict[str, Any]:
-        return info_from_output(out, self.time, self.sim.z[0].copy())
+        return info_from_output(out, self.time, self.sim.z[0].copy(), self._rotor)
 
     # ---- helpers for controllers and wrappers ---------------------------------------------------
     @property
@@ -227,16 +311,23 @@ class QuadSMCEnv(gym.Env):
         return int(self.sim.k[0]) * self._control_dt
 
     @property
+    def plant_params(self) -> QuadParams:
+        """The plant parameters of the current episode (``reset`` option or randomised)."""
+        return self.sim.plant_params[0]
+
+    @property
     def state(self) -> np.ndarray:
         """Copy of the true state (12, paper order)."""
         return self.sim.z[0].copy()
 
     def physical_to_action(self, u: np.ndarray) -> np.ndarray:
-        """Inverse of the action map (unclipped): ``a = (u - trim) / half``."""
-        return (np.asarray(u, dtype=float) - self.sim.u_trim) / self.sim.u_half
+        """Inverse of the action map (unclipped): ``a = (u - trim) / half``; ``u`` the six
+        inputs, or in rotor mode the four rotor speeds [rad/s]."""
+        return (np.asarray(u, dtype=float) - self.sim.action_trim) / self.sim.action_half
 
     def action_to_physical(self, a: np.ndarray) -> np.ndarray:
-        return self.sim.u_trim + self.sim.u_half * np.clip(np.asarray(a, dtype=float), -1, 1)
+        """The action map ``trim + half * clip(a, -1, 1)`` (rotor speeds in rotor mode)."""
+        return self.sim.action_trim + self.sim.action_half * np.clip(np.asarray(a, dtype=float), -1, 1)
 
     # ---- rendering ------------------------------------------------------------------------------
     def _record(self, out: np.ndarray) -> np.ndarray:

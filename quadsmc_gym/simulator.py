@@ -22,11 +22,14 @@ from ._layout import (
     C_LIM_RATE,
     C_LIM_TILT,
     C_LIM_VEL,
+    C_AHOVER,
+    C_LIFT,
     C_NSUB,
     C_OBS_HIGH,
     C_OMEGA_BAR,
     C_PARAMS,
     C_REF,
+    C_ROTOR_MODE,
     C_SATURATE,
     C_SIM_DT,
     C_UHALF,
@@ -34,19 +37,27 @@ from ._layout import (
     C_ULO,
     C_UTRIM,
     C_WERR,
+    C_WMAX,
+    C_WMIN,
     C_WU,
     N_CFG,
     N_DIST,
     N_OBS,
     N_PARAMS,
     N_REF,
+    N_ROTORS,
     N_STATE,
     OBS,
 )
 from .params import QuadParams
+from .randomization import check_randomize, sample_params
+from .rotor import hover_rotor_speed, rotor_limits
 from .scenarios import Scenario, check_rates
 
-__all__ = ["ActionBounds", "RewardConfig", "Limits", "Simulator"]
+__all__ = ["ActionBounds", "RewardConfig", "Limits", "Simulator", "ACTION_MODES"]
+
+ACTION_MODES = ("virtual", "rotor")
+"""``virtual``: the paper's six inputs (Remark 1); ``rotor``: four rotor speeds, eq. (2)."""
 
 
 def _positive(owner: str, name: str, value, *, upper: float = math.inf) -> None:
@@ -174,13 +185,29 @@ class Simulator:
     saturate : bool
         Clip physical inputs to the bounds (the env always does; the paper reproduction
         runs unsaturated, as the paper does).
+    action_mode : {"virtual", "rotor"}
+        ``virtual``: actions are the six inputs of eq. (1) (``bounds`` apply).  ``rotor``:
+        actions are the four rotor speeds, normalised affinely onto the preset's
+        ``rotor_speed_limits`` (``w = (w_min + w_max)/2 + a (w_max - w_min)/2``) or in rad/s
+        (``normalized=False``), mixed by eq. (2) in the kernel (docs/derivation.md, "Rotor
+        mode"); the params must have ``lift_factor`` and ``rotor_speed_limits``.
+    randomize : mapping, optional
+        Relative half-widths of the plant's domain randomisation, e.g. ``{"mass": 0.1,
+        "inertia": 0.2, "drag": 0.5}`` (:mod:`quadsmc_gym.randomization`), drawn in
+        :meth:`reset_env` from its generator.  ``None``: the scenario's parameters.
     """
 
     def __init__(self, scenario: Scenario, num: int = 1, *, bounds: ActionBounds | None = None,
                  reward: RewardConfig | None = None, limits: Limits | None = None,
-                 saturate: bool = True) -> None:
+                 saturate: bool = True, action_mode: str = "virtual",
+                 randomize: dict[str, float] | None = None) -> None:
         if not (isinstance(num, (int, np.integer)) and num >= 1):
             raise ValueError(f"num must be an integer >= 1, got {num!r}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        self.action_mode = action_mode
+        self.n_actions = N_ROTORS if action_mode == "rotor" else 6
+        self.randomize = check_randomize(randomize)
         self.scenario = scenario
         self.num = int(num)
         self.bounds = bounds or ActionBounds()
@@ -208,11 +235,26 @@ class Simulator:
         row[C_LIM_INT] = self.limits.error_integral
         row[C_OMEGA_BAR] = 0.0  # virtual mode: no rotor speeds (DESIGN.md section 4)
         row[C_OBS_HIGH : C_OBS_HIGH + N_OBS] = self.limits.observation_high()
+        if action_mode == "rotor":
+            kp, w_lo, w_hi = rotor_limits(scenario.params)
+            w_h = hover_rotor_speed(scenario.params)
+            row[C_ROTOR_MODE] = 1.0
+            row[C_LIFT] = kp
+            row[C_WMIN] = w_lo
+            row[C_WMAX] = w_hi
+            row[C_AHOVER] = (w_h - 0.5 * (w_lo + w_hi)) / (0.5 * (w_hi - w_lo))
+            self.action_trim = np.full(N_ROTORS, 0.5 * (w_lo + w_hi))
+            self.action_half = np.full(N_ROTORS, 0.5 * (w_hi - w_lo))
+        else:
+            self.action_trim = row[C_UTRIM : C_UTRIM + 6].copy()
+            self.action_half = row[C_UHALF : C_UHALF + 6].copy()
         self.cfg = np.tile(row, (self.num, 1))
         self.z = np.zeros((self.num, N_STATE))
         self.k = np.zeros(self.num, dtype=np.int64)
         self.integ = np.zeros((self.num, 6))
         self.disturbances: list = [None] * self.num
+        self.plant_params: list[QuadParams] = [scenario.params] * self.num
+        """The plant parameters of each row (the scenario's unless set at reset)."""
         self._parallel = self.num >= 256
 
     # ---- time -------------------------------------------------------------------------------
@@ -233,22 +275,47 @@ class Simulator:
         return self.cfg[0, C_UHALF : C_UHALF + 6].copy()
 
     # ---- reset ------------------------------------------------------------------------------
-    def reset_env(self, i: int, rng: np.random.Generator, state=None, disturbance=None) -> None:
-        """Reset row ``i``: draw its disturbance and initial state from ``rng`` (only)."""
+    def reset_env(self, i: int, rng: np.random.Generator, state=None, disturbance=None,
+                  params: QuadParams | None = None) -> None:
+        """Reset row ``i``: set its plant, draw its disturbance and initial state from ``rng``
+        (only).
+
+        The plant is ``params`` if given, else the scenario's parameters randomised by
+        :attr:`randomize` (drawn first, from ``rng``), else the scenario's parameters.
+        """
         sc = self.scenario
+        if state is not None:
+            z0 = np.asarray(state, dtype=float)
+            if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
+                raise ValueError(f"initial state must be 12 finite numbers, got shape {z0.shape}")
+        if params is None:
+            params = sample_params(sc.params, self.randomize, rng)
+        self.set_params(i, params)
         d = (disturbance if disturbance is not None else sc.disturbance).sample(rng)
         if d is not self.disturbances[i]:  # deterministic disturbances return themselves
             self.disturbances[i] = d
             self.cfg[i, C_DIST : C_DIST + N_DIST] = d.to_array()
         if state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
-        else:
-            z0 = np.asarray(state, dtype=float)
-            if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
-                raise ValueError(f"initial state must be 12 finite numbers, got shape {z0.shape}")
         self.z[i] = z0
         self.k[i] = 0
         self.integ[i] = 0.0
+
+    def set_params(self, i: int, params: QuadParams) -> None:
+        """Set the plant parameters of row ``i`` (model mismatch; controllers keep theirs).
+
+        The action map and the input / rotor-speed bounds stay those of the scenario's
+        parameters; in rotor mode the lift factor is the plant's.
+        """
+        if params is self.plant_params[i]:
+            return
+        if not isinstance(params, QuadParams):
+            raise ValueError(f"params must be a QuadParams, got {type(params).__name__}")
+        if self.action_mode == "rotor":
+            kp, _, _ = rotor_limits(params)
+            self.cfg[i, C_LIFT] = kp
+        self.cfg[i, C_PARAMS : C_PARAMS + N_PARAMS] = params.to_array()
+        self.plant_params[i] = params
 
     def reset(self, rngs) -> np.ndarray:
         """Reset every row, row ``i`` from ``rngs[i]``; return the output rows at ``t = 0``."""
@@ -261,14 +328,16 @@ class Simulator:
 
     # ---- step -------------------------------------------------------------------------------
     def step(self, action: np.ndarray, normalized: bool = True) -> np.ndarray:
-        """Advance every row by one control interval; ``action`` is ``(N, 6)``.
+        """Advance every row by one control interval; ``action`` is ``(N, n_actions)``.
 
-        ``normalized``: ``action`` in ``[-1, 1]`` (clipped); else physical inputs.  A
-        non-finite action raises ``ValueError`` and changes nothing.
+        ``normalized``: ``action`` in ``[-1, 1]`` (clipped); else physical inputs (rotor
+        speeds [rad/s] in rotor mode).  A non-finite action raises ``ValueError`` and changes
+        nothing.
         """
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.num, 6):
-            raise ValueError(f"action must have shape ({self.num}, 6), got {a.shape}")
+        if a.shape != (self.num, self.n_actions):
+            raise ValueError(f"action must have shape ({self.num}, {self.n_actions}), "
+                             f"got {a.shape}")
         fn = _kernel.step_batch_parallel if self._parallel else _kernel.step_batch
         out = fn(self.z, self.k, self.integ, a, self.cfg, normalized)
         if out.shape[0] == 0:

@@ -32,6 +32,7 @@ from .env import (
     render_record,
 )
 from .params import QuadParams
+from .rotor import rotor_limits
 from .scenarios import Scenario
 from .simulator import ActionBounds, Limits, RewardConfig, Simulator
 
@@ -82,10 +83,12 @@ class QuadSMCVectorEnv(VectorEnv):
         ``"state"``: an initial state ``(12,)`` for all envs or ``(N, 12)`` (row ``i`` for env
         ``i``); ``"disturbance"``: a disturbance (or random family) for all envs or a sequence
         of ``N``; ``"reset_mask"``: a boolean ``(N,)`` array, reset only those envs (the others
-        keep their state and return their last observation).
+        keep their state and return their last observation); ``"params"``: the plant
+        :class:`~quadsmc_gym.params.QuadParams` for all envs or a sequence of ``N`` (this reset
+        only; autoresets use the scenario's, randomised by ``randomize``).
 
     Actions
-        ``(N, 6)``, clipped to ``[-1, 1]`` as in the single env.  A NaN or inf anywhere in the
+        ``(N, 6)`` (``(N, 4)`` in rotor mode), clipped to ``[-1, 1]`` as in the single env.  A NaN or inf anywhere in the
         batch (even in a row whose action would be ignored by the autoreset) raises
         ``ValueError`` and changes nothing.
 
@@ -94,8 +97,9 @@ class QuadSMCVectorEnv(VectorEnv):
     num_envs : int
         Batch size ``N >= 1``.
     scenario, params, sim_dt, control_dt, duration, bounds, reward, limits, action_mode,
-    render_mode
-        As :class:`~quadsmc_gym.env.QuadSMCEnv`.
+    randomize, render_mode
+        As :class:`~quadsmc_gym.env.QuadSMCEnv` (``obs_noise_std`` and ``input_delay`` are
+        single-env only).
     autoreset_mode : AutoresetMode or str
         See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
     """
@@ -108,6 +112,7 @@ class QuadSMCVectorEnv(VectorEnv):
                  control_dt: float | None = None, duration: float | None = None,
                  bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
                  limits: Limits | None = None, action_mode: str = "virtual",
+                 randomize: dict[str, float] | None = None,
                  render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP) -> None:
         if isinstance(num_envs, bool) or not (isinstance(num_envs, (int, np.integer))
@@ -122,7 +127,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.sim = Simulator(self.scenario, self.num_envs, bounds=bounds, reward=reward,
-                             limits=limits)
+                             limits=limits, action_mode=action_mode, randomize=randomize)
+        self._rotor = action_mode == "rotor"
         self.single_observation_space, self.single_action_space = make_spaces(self.sim)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -175,18 +181,26 @@ class QuadSMCVectorEnv(VectorEnv):
         state = _per_env(options.get("state"), n, "state", None)
         dist = _per_env(options.get("disturbance"), n, "disturbance",
                         lambda v: isinstance(v, (list, tuple)))
+        plant = _per_env(options.get("params"), n, "params",
+                         lambda v: isinstance(v, (list, tuple)))
+        for p in plant:
+            if p is not None and not isinstance(p, QuadParams):
+                raise ValueError(f"options['params'] must be QuadParams, got {type(p).__name__}")
+            if p is not None and self._rotor:
+                rotor_limits(p)
         rows = np.flatnonzero(mask)
         # everything that can raise (a bad seed or state) before anything changes
         seeded = {i: seeding.np_random(seeds[i]) for i in rows if seeds[i] is not None}
         for i, (rng, s) in seeded.items():
             self._rngs[i], self._seeds[i] = rng, s
         for i in rows:
-            self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i])
+            self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i],
+                               params=plant[i])
         self._ready[rows] = True
         self._ended[rows] = False
         out = self._observe(rows)
         self._obs[rows] = observation(out)
-        info = info_from_output(out, self.sim.time[rows], self.sim.z[rows])
+        info = info_from_output(out, self.sim.time[rows], self.sim.z[rows], self._rotor)
         if self.render_mode is not None:
             self._record(rows, out, reset=True)
         return self._obs.copy(), _scatter(info, rows, n)
@@ -201,8 +215,9 @@ class QuadSMCVectorEnv(VectorEnv):
                 "reset them with reset(options={'reset_mask': mask}) before stepping")
         a = np.asarray(actions, dtype=np.float64)
         n = self.num_envs
-        if a.shape != (n, 6):
-            raise ValueError(f"actions must have shape ({n}, 6), got {a.shape}")
+        if a.shape != (n, self.sim.n_actions):
+            raise ValueError(f"actions must have shape ({n}, {self.sim.n_actions}), "
+                             f"got {a.shape}")
         # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
         # are autoreset now are then overwritten by their reset
         out = self.sim.step(a)
@@ -220,7 +235,7 @@ class QuadSMCVectorEnv(VectorEnv):
             if rows.size:
                 last = out[rows]
                 extra = _final(observation(last), info_from_output(
-                    last, self.sim.time[rows], self.sim.z[rows]), rows, n)
+                    last, self.sim.time[rows], self.sim.z[rows], self._rotor), rows, n)
         else:
             rows = np.zeros(0, dtype=np.intp)
         if self.render_mode is not None:
@@ -233,7 +248,7 @@ class QuadSMCVectorEnv(VectorEnv):
                 self._record(rows, out[rows], reset=True)
         self._ended = terminated | truncated
         self._obs = observation(out)
-        info = info_from_output(out, self.sim.time, self.sim.z.copy())
+        info = info_from_output(out, self.sim.time, self.sim.z.copy(), self._rotor)
         vinfo = _scatter(info, np.arange(n), n)
         vinfo.update(extra)
         return self._obs.copy(), reward, terminated, truncated, vinfo
@@ -254,12 +269,13 @@ class QuadSMCVectorEnv(VectorEnv):
         return self.sim.z.copy()
 
     def physical_to_action(self, u: np.ndarray) -> np.ndarray:
-        """Inverse of the action map (unclipped), batch-first: ``a = (u - trim) / half``."""
-        return (np.asarray(u, dtype=float) - self.sim.u_trim) / self.sim.u_half
+        """Inverse of the action map (unclipped), batch-first: ``a = (u - trim) / half``
+        (rotor speeds in rotor mode)."""
+        return (np.asarray(u, dtype=float) - self.sim.action_trim) / self.sim.action_half
 
     def action_to_physical(self, a: np.ndarray) -> np.ndarray:
         """The action map, batch-first: ``u = trim + half * clip(a, -1, 1)``."""
-        return self.sim.u_trim + self.sim.u_half * np.clip(np.asarray(a, dtype=float), -1, 1)
+        return self.sim.action_trim + self.sim.action_half * np.clip(np.asarray(a, dtype=float), -1, 1)
 
     # ---- rendering ----------------------------------------------------------------------------
     def _record(self, rows: np.ndarray, out: np.ndarray, reset: bool = False) -> None:

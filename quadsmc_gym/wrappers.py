@@ -161,6 +161,9 @@ class ResidualWrapper(gym.Wrapper):
         if not (isinstance(signal_bound, (int, float)) and math.isfinite(signal_bound)
                 and signal_bound > 0.0):
             raise ValueError(f"signal_bound must be in (0, inf), got {signal_bound!r}")
+        if getattr(env.unwrapped, "action_mode", "virtual") != "virtual" or env.action_space.shape != (6,):
+            raise ValueError("ResidualWrapper needs the six virtual inputs (action_mode='virtual'), "
+                             f"got action_mode={getattr(env.unwrapped, 'action_mode', None)!r}")
         base_space = env.observation_space
         if not (isinstance(base_space, spaces.Box) and base_space.shape == (N_OBS,)):
             raise ValueError(f"env must have the ({N_OBS},) QuadSMC-v0 observation, got {base_space}")

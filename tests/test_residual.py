@@ -183,3 +183,9 @@ def test_survival_bonus():
     assert r == pytest.approx(1.0 - np.sum(e * e), rel=1e-9)
     with pytest.raises(ValueError, match="alive_bonus"):
         SurvivalBonus(gym.make("QuadSMC-v0"), alive_bonus=-1.0)
+
+
+def test_rotor_mode_is_rejected():
+    """The residual is added to the six virtual inputs; rotor mode has four rotor speeds."""
+    with pytest.raises(ValueError, match="virtual"):
+        make_residual_env(scenario="paper-abrupt-reference", action_mode="rotor")

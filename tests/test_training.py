@@ -61,6 +61,16 @@ def test_train_smoke_then_evaluate(tmp_path, algo, residual):
     curve = pd.read_csv(dest / "learning_curve.csv", comment="#")
     assert len(curve) >= 1 and np.isfinite(curve["rmse_x"]).all()
     (entry,) = evaluate.learned_entries(tmp_path / "models")
+    # the numpy actor of the evaluation path is the SB3 model's deterministic predict
+    policy = evaluate.LearnedPolicy.load(entry.model_dir, algo)
+    env = entry.make_env("paper-abrupt")
+    obs = [env.reset(seed=0)[0]]
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        obs.append(env.step(rng.uniform(-1, 1, 6).astype(np.float32))[0])
+    obs = np.array(obs)
+    sb3, _ = policy.model.predict(policy.normalize(obs), deterministic=True)
+    np.testing.assert_allclose(policy.predict(obs)[0], sb3, atol=1e-5)
     table, ts = evaluate.evaluate_entry(entry, "paper-nominal", [0])
     assert len(table) == 1 and {"rmse_x", "effort", "chattering", "failed"} <= set(table.columns)
     assert len(ts) == table["duration"].iloc[0] / 0.01

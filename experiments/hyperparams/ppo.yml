@@ -6,7 +6,7 @@
 QuadSMC-Residual-v0:
   env_wrapper: null
   n_envs: 8
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 7e5
   policy: 'MlpPolicy'
   # obs normalised: the 57 entries range from ~1e-3 (sigma inside the barrier band) to ~1
   # (reference acceleration, expert action); reward normalised: the tracking reward is
@@ -37,7 +37,7 @@ QuadSMC-v0:
         alive_bonus: 1.0
         termination_penalty: 100.0
   n_envs: 8
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
   n_steps: 512

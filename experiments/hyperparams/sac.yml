@@ -12,18 +12,22 @@ QuadSMC-Residual-v0:
   # Tuned briefly on seed 0 (runs/logs/tune-sac-resid-*.log).  Without a termination penalty
   # SAC learns to crash: the tracking reward is negative, so a terminal state (value 0) is
   # worth more than flying on (value ~ -2), and the actor found it within 20k steps.  The
-  # survival bonus makes every alive step positive and termination costly.  A residual
-  # penalty of 0.02 |a_R|^2 (vs the PPO default 1e-3) gives the critics a clear bowl around
-  # the expert's action; lr 3e-5 (1e-4 crashed within 10k steps), a noisy warm start and a 5k-step critic burn-in keep the
-  # actor from following the critics' early extrapolation.
+  # survival bonus makes every alive step positive and termination costly.  Even so, with a
+  # residual penalty of 1e-3 or 0.02 |a_R|^2 the actor drifted to a saturated residual and
+  # crashed the vehicle within 5k actor updates (lr 1e-4 and 3e-5 alike): the critics'
+  # action-gradient around the expert is extrapolation, and Adam follows its sign.  A penalty
+  # of 0.2 |a_R|^2 (vs 1e-3 for PPO, whose clipped on-policy updates need none) gives the
+  # critics a bowl around the expert's action they learn from the immediate reward; with it
+  # the residual improved the expert within 15k steps on seed 0.  A noisy warm start and a
+  # 5k-step critic burn-in (actor frozen) keep the first actor updates informed.
   env_wrapper:
     - quadsmc_gym.wrappers:SurvivalBonus:
         alive_bonus: 0.1
         termination_penalty: 10.0
   env_kwargs:
-    residual_weight: 0.02
+    residual_weight: 0.2
   n_envs: 1
-  n_timesteps: !!float 1e5
+  n_timesteps: !!float 4e4
   policy: 'MlpPolicy'
   normalize: false
   learning_rate: !!float 3e-5
@@ -50,7 +54,7 @@ QuadSMC-v0:
         alive_bonus: 1.0
         termination_penalty: 100.0
   n_envs: 1
-  n_timesteps: !!float 1e5
+  n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
   normalize: false
   learning_rate: !!float 3e-4

@@ -1,0 +1,132 @@
+"""Smoke test of ``python -m experiments.bench``: every section with tiny sizes, into a
+temporary file; the report must hold every section's table with its ratios, and the few
+numbers that are not timings (integration errors, their order) must be right."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+
+from experiments import bench
+
+SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes", "1", "4",
+         "--vector-env-steps", "200", "--sync-env-steps", "40", "--vector-repeats", "1",
+         "--vector-min-steps", "5",
+         "--expert-episodes", "4", "--no-threading-variants", "--coldstart-repeats", "1",
+         "--cold-repeats", "1", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
+         "--sb3-n-steps", "16", "--sb3-envs", "2"]
+
+
+def _tables(text: str) -> dict[str, list[dict[str, str]]]:
+    """``## section`` -> the rows of its table (``case, value, unit, ratio, against, note``)."""
+    out: dict[str, list[dict[str, str]]] = {}
+    for block in re.split(r"^## ", text, flags=re.M)[1:]:
+        name, _, body = block.partition("\n")
+        rows = []
+        for line in body.splitlines():
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if len(cells) == 7 and cells[0] not in ("case", "---"):
+                rows.append(dict(zip(("case", "value", "unit", "spread", "ratio", "against",
+                                      "note"), cells, strict=True)))
+        out[name.strip()] = rows
+    return out
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "bench.md"
+    results = bench.main([*SMOKE, "--output", str(out)])
+    return results, out.read_text()
+
+
+def test_report_has_every_section_with_ratios(smoke):
+    results, text = smoke
+    tables = _tables(text)
+    assert list(results) == list(bench.BENCHMARKS)
+    assert [n for n in tables if n != "Provenance"] == list(bench.BENCHMARKS)
+    assert "python -m experiments.bench --steps 200" in text  # the regenerating command
+    assert "machine load before the run" in text and "commit:" in text
+    for name, rows in results.items():
+        lines = tables[name]
+        assert len(lines) == len(rows) >= 3, name
+        by_case = {r.case: r for r in rows}
+        ref = [r for r in rows if r.reference]
+        assert len(ref) == 1, name
+        for r, line in zip(rows, lines, strict=True):
+            assert line["case"] == r.case
+            other = by_case[r.vs] if r.vs else ref[0]
+            assert line["against"] == other.case
+            assert math.isfinite(r.value) and r.value > 0, (name, r.case, r.value)
+            ratio = float(line["ratio"])
+            assert ratio == pytest.approx(r.value / other.value, rel=0.01, abs=0.006)
+        assert float(lines[rows.index(ref[0])]["ratio"]) == 1.0
+
+
+def test_native_vector_env_rows_compare_with_sync_at_the_same_n(smoke):
+    rows = {r.case: r for r in smoke[0]["vector"]}
+    for n in (1, 4):
+        assert rows[f"native, N = {n}"].vs == f"sync, N = {n}"
+        assert rows[f"native, N = {n}"].unit == "env-steps/s"
+    assert any(c.startswith("kernel alone, N = 4, 1 thread") for c in rows)
+
+
+def test_accuracy_rk4_is_fourth_order_and_tiny_at_1_ms(smoke):
+    rows = {r.case: r for r in smoke[0]["accuracy"]}
+    one = rows["per interval: RK4 h = 1 ms vs DOP853"]
+    assert one.reference and one.value < 1e-9
+    assert "replayed bit for bit" in one.note  # the benchmark integrates the runner's inputs
+    for h in ("2", "5", "10"):
+        order = float(re.search(r"observed order .* = ([-\d.]+)",
+                                rows[f"per interval: RK4 h = {h} ms vs DOP853"].note).group(1))
+        assert 3.5 < order < 4.6, (h, order)
+    closed = next(r for c, r in rows.items() if c.startswith("closed loop"))
+    assert closed.value < 1e-7
+
+
+def test_expert_breakdown_is_a_split_of_the_profiled_run(smoke):
+    rows = smoke[0]["expert"]
+    prof = next(r for r in rows if r.case.endswith("under cProfile"))
+    parts = [r for r in rows if r.case.startswith("of which")]
+    assert len(parts) == 4 and all(r.vs == prof.case for r in parts)
+    named = [r for r in parts if "runner loop" not in r.case]  # kernel, controller, frame
+    assert all(r.value > 0 for r in named)
+    assert sum(r.value for r in named) <= prof.value * (1 + 1e-9)  # nothing counted twice
+
+
+def test_coldstart_cold_cache_costs_more_than_warm(smoke):
+    rows = {r.case.split(",")[-1].strip(): r for r in smoke[0]["coldstart"]}
+    cold = rows["numba cache cold (empty NUMBA_CACHE_DIR)"]
+    warm = rows["numba cache warm"]
+    assert cold.value > warm.value  # cold compiles every kernel function (seconds)
+    assert "reset" in warm.note and "import" in cold.note
+
+
+def test_child_measurement_runs_in_a_fresh_interpreter():
+    spec = {"what": "kernel", "n": 2, "scenario": "paper-abrupt", "calls": 5, "repeats": 2,
+            "seed": 0, "threaded": False}
+    rates = bench._child(spec, {"OMP_WAIT_POLICY": "PASSIVE"})
+    assert len(rates) == 2 and all(r > 0 for r in rates)
+    with pytest.raises(RuntimeError, match="unknown child measurement"):
+        bench._child({"what": "nope"}, {})
+
+
+def test_section_table_takes_each_ratio_against_its_row():
+    rows = [bench.Row("s", "a", 10.0, 10.0, 10.0, "s", reference=True),
+            bench.Row("s", "b", 4.0, 3.0, 5.0, "s", vs="c"),
+            bench.Row("s", "c", 2.0, 2.0, 2.0, "s")]
+    lines = bench.section_table(rows)[2:]
+    assert [line.split("|")[5].strip() for line in lines] == ["1.00", "2.00", "0.20"]
+    assert [line.split("|")[6].strip() for line in lines] == ["a", "c", "a"]
+
+
+def test_bad_arguments_are_rejected():
+    with pytest.raises(ValueError, match="sections"):
+        bench.BenchArgs(sections=("nope",))
+    with pytest.raises(ValueError, match="vector_sizes"):
+        bench.BenchArgs(vector_sizes=(0,))
+    with pytest.raises(ValueError, match="expert_episodes"):
+        bench.BenchArgs(expert_episodes=0)
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--sections", "nope"])
