@@ -3,6 +3,7 @@
 * :class:`BarrierAdaptiveNTSMC` -- the paper's expert (eq. (7)-(30));
 * ablations :class:`FixedGainNTSMC` (Theorem 1), :class:`AdaptiveNTSMC` (eq. (29) forever),
   :class:`EquivalentControl` (eq. (14), no robust term), and :class:`PID`;
+* :class:`CascadeNTSMC` -- the expert as a position/attitude cascade for rotor mode;
 * :class:`ControllerPolicy` -- a ``predict`` adapter so SB3's ``evaluate_policy`` scores them;
 * :func:`run_closed_loop` and :func:`metrics` -- the one evaluation code path of every table.
 """
@@ -17,6 +18,7 @@ from .base import (
     NominalModel,
     sig_power,
 )
+from .cascade import CascadeGains, CascadeNTSMC
 from .gains import FixedGainNTSMCGains, NTSMCGains, PIDGains
 from .metrics import metrics, summarize
 from .ntsmc import AdaptiveNTSMC, BarrierAdaptiveNTSMC, EquivalentControl, FixedGainNTSMC
@@ -37,6 +39,6 @@ __all__ = [
     "Controller", "NominalModel", "sig_power", "SIGNALS", "MODE_FIXED", "MODE_ADAPTIVE",
     "MODE_BARRIER", "MODE_REVERTED", "NTSMCGains", "FixedGainNTSMCGains", "PIDGains",
     "BarrierAdaptiveNTSMC", "FixedGainNTSMC", "AdaptiveNTSMC", "EquivalentControl", "PID",
-    "ControllerPolicy", "run_closed_loop", "STATUS_REASONS", "metrics", "summarize",
+    "CascadeGains", "CascadeNTSMC", "ControllerPolicy", "run_closed_loop", "STATUS_REASONS", "metrics", "summarize",
     "CONTROLLERS",
 ]

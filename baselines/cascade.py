@@ -55,8 +55,8 @@ from .ntsmc import BarrierAdaptiveNTSMC
 
 __all__ = ["CascadeGains", "CascadeNTSMC", "desired_attitude"]
 
-_TANH = NTSMCGains(switching="tanh")
-_FAST_TANH = NTSMCGains(switching="tanh", c1=15.0, c2=1.0, alpha=3.0, mu=15.0)
+_POSITION = NTSMCGains(switching="tanh", h=0.05)
+_ATTITUDE_GAINS = NTSMCGains(switching="tanh", c1=15.0, c2=1.0, alpha=3.0, mu=15.0, h=0.1)
 _YAW_SIGN = np.array([1.0, -1.0, 1.0, -1.0])  # d s_i / d u_psi = _YAW_SIGN / 4
 _TRANSLATION = np.array([IX, IY, IZ])
 _ATTITUDE = np.array([IPHI, ITHETA, IPSI])
@@ -82,13 +82,16 @@ class CascadeGains:
     position : NTSMCGains
         NTSMC gains of the position loop (only the ``x, y, z`` entries are used).  Default
         Table 3 with ``tanh`` switching (Remark 3; the sgn law chatters at 100 Hz, and the
-        chattering would be the attitude command).
+        chattering would be the attitude command) and boundary layer ``h = 0.05``.
     attitude : NTSMCGains
         NTSMC gains of the attitude loop (``phi, theta, psi`` entries).  Default ``tanh`` with
-        ``lambda = c1/c2 = 15`` rad/s, ``alpha = 3``, ``mu = 15`` rad/s^2: the inner loop must
-        be faster than the position loop (Table 3's ``lambda = 1`` and ``mu = 1.5`` are not;
-        measured on ``paper-abrupt-reference`` in rotor mode at 100 Hz, Table 3 gains in
-        both loops give a position RMSE of 2.3 m, these 0.10 m).
+        ``lambda = c1/c2 = 15`` rad/s, ``alpha = 3``, ``mu = 15`` rad/s^2, ``h = 0.1``: the
+        inner loop must be faster than the position loop (Table 3's ``lambda = 1`` and
+        ``mu = 1.5`` are not), and its boundary-layer gain ``mu / h`` small enough for 100 Hz.
+        Measured on ``paper-abrupt-reference`` in rotor mode at 100 Hz (position RMSE over
+        x, y, z / mean fraction of rotors at a limit): Table 3 in both loops 2.3 m; the
+        attitude gains above with ``h = 0.01`` in both loops 0.103 m / 0.25 (the rotors
+        chatter between their limits); the defaults 0.112 m / 0.01.
     tilt_max : float
         Bound of the desired roll and pitch [rad], in ``(0, pi/2)``.  Default 0.6.
     filter_bandwidth : float
@@ -97,8 +100,8 @@ class CascadeGains:
         ``zeta`` of the command filter, > 0.  Default 1 (critical damping).
     """
 
-    position: NTSMCGains = field(default_factory=lambda: _TANH)
-    attitude: NTSMCGains = field(default_factory=lambda: _FAST_TANH)
+    position: NTSMCGains = field(default_factory=lambda: _POSITION)
+    attitude: NTSMCGains = field(default_factory=lambda: _ATTITUDE_GAINS)
     tilt_max: float = 0.6
     filter_bandwidth: float = 20.0
     filter_damping: float = 1.0
@@ -206,7 +209,7 @@ class CascadeNTSMC:
         e_out, de_out = np.zeros_like(err), np.zeros_like(derr)
         e_out[:, _TRANSLATION], de_out[:, _TRANSLATION] = err[:, _TRANSLATION], derr[:, _TRANSLATION]
         u_out = self.outer.compute(e_out, de_out, dq, phi, theta, ddq_d, t=t)
-        u_x, u_y, u_z = u_out[:, IX], u_out[:, IY], u_out[:, IZ]
+        u_x, u_y = u_out[:, IX], u_out[:, IY]
 
         # 2. desired roll and pitch for the reference yaw
         cmd = desired_attitude(u_x, u_y, q_d[:, IPSI], self.gains.tilt_max)

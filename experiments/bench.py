@@ -141,6 +141,8 @@ class BenchArgs:
     """sb3: PPO ``n_steps`` (rollout length per env)."""
     sb3_envs: int = 8
     """sb3: number of envs of each ``VecEnv``."""
+    sb3_repeats: int = 2
+    """sb3: PPO runs per ``VecEnv`` (interleaved, seeds ``seed + r``), median reported."""
     output: str = "results/bench.md"
     """Markdown report, relative to the repository root (or absolute)."""
 
@@ -152,7 +154,7 @@ class BenchArgs:
         positive = ("steps", "repeats", "vector_env_steps", "sync_env_steps", "vector_min_steps",
                     "sync_min_steps",
                     "vector_repeats", "expert_episodes", "expert_repeats", "coldstart_repeats",
-                    "sb3_timesteps", "sb3_n_steps", "sb3_envs")
+                    "sb3_timesteps", "sb3_n_steps", "sb3_envs", "sb3_repeats")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"BenchArgs.{name} must be an integer >= 1, got "
@@ -434,7 +436,10 @@ def bench_vector(args: BenchArgs) -> list[Row]:
     (``_kernel.step_batch``) and threaded (``step_batch_parallel``, what ``Simulator`` uses for
     ``N >= 256``; numba's threading layer and thread count are in the header), and, with
     ``threading_variants``, the threaded kernel and the native env in a fresh interpreter with
-    ``OMP_WAIT_POLICY=PASSIVE`` (the OpenMP threads sleep instead of spinning while they wait)."""
+    ``OMP_WAIT_POLICY=PASSIVE`` (the OpenMP threads sleep instead of spinning while they wait;
+    the native env in a fresh interpreter as is, for comparison).  On a busy machine the spinning
+    threads compete with the other processes for the cores: the threaded kernel can then be
+    slower than one thread, which shows at ``N = 1024`` against ``N = 64``."""
     rows: list[Row] = []
     reps = args.vector_repeats
     n_max = max(args.vector_sizes)
@@ -486,20 +491,19 @@ def bench_vector(args: BenchArgs) -> list[Row]:
         row.note = f"{calls} calls x {reps}; {1e6 / row.value:.2f} us/env-step"
         rows.append(row)
     if args.threading_variants:
-        env = {"OMP_WAIT_POLICY": "PASSIVE"}
+        passive = {"OMP_WAIT_POLICY": "PASSIVE"}
         spec = {"what": "kernel", "n": n_max, "scenario": args.scenario, "calls": calls,
                 "repeats": reps, "seed": args.seed, "threaded": True}
-        r = _child(spec, env)
         rows.append(measured("vector", f"kernel alone, N = {n_max}, threaded, fresh "
-                             "interpreter with OMP_WAIT_POLICY=PASSIVE", r, "env-steps/s",
-                             vs=native_max, note=f"{calls} calls x {reps}"))
-        spec = {"what": "native", "n": n_max, "scenario": args.scenario, "steps": calls,
+                             "interpreter with OMP_WAIT_POLICY=PASSIVE", _child(spec, passive),
+                             "env-steps/s", vs=native_max, note=f"{calls} calls x {reps}"))
+        steps = _vector_steps(args.vector_env_steps, n_max, args.vector_min_steps)
+        spec = {"what": "native", "n": n_max, "scenario": args.scenario, "steps": steps,
                 "repeats": reps, "seed": args.seed}
-        r = _child(spec, env)
-        ratio_sync = f"sync, N = {n_max}"
-        rows.append(measured("vector", f"native, N = {n_max}, fresh interpreter with "
-                             "OMP_WAIT_POLICY=PASSIVE", r, "env-steps/s", vs=ratio_sync,
-                             note=f"{calls} steps x {reps}"))
+        for env, label in (({}, "the default threading"), (passive, "OMP_WAIT_POLICY=PASSIVE")):
+            rows.append(measured("vector", f"native, N = {n_max}, fresh interpreter with {label}",
+                                 _child(spec, env), "env-steps/s", vs=f"sync, N = {n_max}",
+                                 note=f"{steps} steps x {reps}"))
     return rows
 
 
@@ -830,7 +834,8 @@ def bench_sb3(args: BenchArgs) -> list[Row]:
     against :class:`~quadsmc_gym.sb3.QuadSMCSB3VecEnv` (all info keys, as ``DummyVecEnv``;
     and with ``info_keys=()``).  Then the same ``VecEnv`` s stepped alone with uniform random
     actions drawn before the loop (``sb3_timesteps / envs`` steps): the env side of the
-    training loop."""
+    training loop.  PPO learns from scratch in each run; its gradient updates, not the env,
+    dominate the wall time."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -851,19 +856,25 @@ def bench_sb3(args: BenchArgs) -> list[Row]:
     rows: list[Row] = []
     try:
         batch = min(64, args.sb3_n_steps * n_envs)
-        for i, (label, make) in enumerate(makers):
-            venv = make()
-            venv.seed(args.seed)
-            model = PPO("MlpPolicy", venv, n_steps=args.sb3_n_steps, batch_size=batch,
-                        seed=args.seed, device="cpu", verbose=0)
-            t0 = time.perf_counter()
-            model.learn(total_timesteps=args.sb3_timesteps)
-            wall = time.perf_counter() - t0
-            rate = model.num_timesteps / wall
-            rows.append(Row("sb3", f"PPO.learn on {label}", rate, rate, rate, "env-steps/s",
-                            reference=(i == 0),
-                            note=f"{model.num_timesteps} steps in {wall:.2f} s"))
-            venv.close()
+        rates: list[list[float]] = [[] for _ in makers]
+        walls: list[list[float]] = [[] for _ in makers]
+        for rep in range(args.sb3_repeats):  # interleaved: a load change hits every case
+            for (_, make), rate, wall_list in zip(makers, rates, walls, strict=True):
+                venv = make()
+                venv.seed(args.seed + rep)
+                model = PPO("MlpPolicy", venv, n_steps=args.sb3_n_steps, batch_size=batch,
+                            seed=args.seed + rep, device="cpu", verbose=0)
+                t0 = time.perf_counter()
+                model.learn(total_timesteps=args.sb3_timesteps)
+                wall = time.perf_counter() - t0
+                rate.append(model.num_timesteps / wall)
+                wall_list.append(wall)
+                venv.close()
+        for i, ((label, _), rate, wall_list) in enumerate(zip(makers, rates, walls, strict=True)):
+            rows.append(measured("sb3", f"PPO.learn on {label}", rate, "env-steps/s",
+                                 reference=(i == 0),
+                                 note=f"{args.sb3_repeats} x {args.sb3_timesteps} steps, "
+                                      f"median {statistics.median(wall_list):.2f} s each"))
         steps = max(1, args.sb3_timesteps // n_envs)
         for label, make in makers:
             venv = make()

@@ -15,15 +15,15 @@ import numpy as np
 from numba import njit, prange
 
 from ._layout import (
+    C_AHOVER,
     C_CTRL_DT,
     C_DIST,
+    C_LIFT,
     C_LIM_INT,
     C_LIM_POS,
     C_LIM_RATE,
     C_LIM_TILT,
     C_LIM_VEL,
-    C_AHOVER,
-    C_LIFT,
     C_NSUB,
     C_OBS_HIGH,
     C_OMEGA_BAR,

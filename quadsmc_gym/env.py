@@ -10,13 +10,13 @@ from gymnasium import spaces
 
 from ._layout import (
     N_OBS,
+    O_DDREF,
     O_DIST,
+    O_DREF,
     O_ERR,
     O_NSAT,
     O_OBS,
     O_REF,
-    O_DREF,
-    O_DDREF,
     O_REWARD,
     O_ROTOR,
     O_STATUS,
@@ -111,6 +111,14 @@ def check_obs_noise(std) -> np.ndarray:
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ValueError(f"obs_noise_std must be in [0, inf), got {std!r}")
     return arr
+
+
+def add_obs_noise(obs: np.ndarray, std: np.ndarray, high: np.ndarray,
+                  rng: np.random.Generator) -> np.ndarray:
+    """``clip(obs + std * N(0, 1), -high, high)`` as float32, one draw of ``obs.shape`` from
+    ``rng`` (the observation noise of ``obs_noise_std``)."""
+    noise = std * rng.standard_normal(obs.shape)
+    return np.clip(obs + noise, -high, high).astype(np.float32)
 
 
 def hover_input(sim: Simulator) -> np.ndarray:
@@ -298,8 +306,7 @@ class QuadSMCEnv(gym.Env):
     def _observation(self, out: np.ndarray) -> np.ndarray:
         obs = observation(out)
         if self._noisy:
-            noise = self.obs_noise_std * self.np_random.standard_normal(obs.shape)
-            obs = np.clip(obs + noise, -self._obs_high, self._obs_high).astype(np.float32)
+            obs = add_obs_noise(obs, self.obs_noise_std, self._obs_high, self.np_random)
         return obs
 
     def _info(self, out: np.ndarray) -> dict[str, Any]:

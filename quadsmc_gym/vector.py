@@ -24,8 +24,11 @@ from . import _kernel
 from ._layout import N_STATE, O_REWARD, O_STATUS
 from .env import (
     RENDER_MODES,
+    add_obs_noise,
     build_scenario,
     check_modes,
+    check_obs_noise,
+    hover_input,
     info_from_output,
     make_spaces,
     observation,
@@ -98,8 +101,9 @@ class QuadSMCVectorEnv(VectorEnv):
         Batch size ``N >= 1``.
     scenario, params, sim_dt, control_dt, duration, bounds, reward, limits, action_mode,
     randomize, render_mode
-        As :class:`~quadsmc_gym.env.QuadSMCEnv` (``obs_noise_std`` and ``input_delay`` are
-        single-env only).
+        As :class:`~quadsmc_gym.env.QuadSMCEnv`; ``randomize``, ``obs_noise_std`` and
+        ``input_delay`` act per env as in the single env (each env's generator; an autoreset
+        env starts again from the hover action).
     autoreset_mode : AutoresetMode or str
         See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
     """
@@ -113,6 +117,7 @@ class QuadSMCVectorEnv(VectorEnv):
                  bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
                  limits: Limits | None = None, action_mode: str = "virtual",
                  randomize: dict[str, float] | None = None,
+                 obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
                  render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP) -> None:
         if isinstance(num_envs, bool) or not (isinstance(num_envs, (int, np.integer))
@@ -139,6 +144,14 @@ class QuadSMCVectorEnv(VectorEnv):
         self._ready = np.zeros(n, dtype=np.bool_)  # reset at least once
         self._ended = np.zeros(n, dtype=np.bool_)  # terminated or truncated at the last step
         self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+        self.obs_noise_std = check_obs_noise(obs_noise_std)
+        self._noisy = bool(np.any(self.obs_noise_std > 0))
+        self._obs_high = self.single_observation_space.high
+        if isinstance(input_delay, bool) or input_delay not in (0, 1):
+            raise ValueError(f"input_delay must be 0 or 1 (control steps), got {input_delay!r}")
+        self.input_delay = int(input_delay)
+        self._hover_action = self.physical_to_action(hover_input(self.sim))
+        self._pending = np.tile(self._hover_action, (n, 1))
         self._history: list[list[np.ndarray]] = [[] for _ in range(n)]
 
     # ---- generators (one per sub-env) -----------------------------------------------------------
@@ -198,8 +211,9 @@ class QuadSMCVectorEnv(VectorEnv):
                                params=plant[i])
         self._ready[rows] = True
         self._ended[rows] = False
+        self._pending[rows] = self._hover_action
         out = self._observe(rows)
-        self._obs[rows] = observation(out)
+        self._obs[rows] = self._noisy_obs(observation(out), rows)
         info = info_from_output(out, self.sim.time[rows], self.sim.z[rows], self._rotor)
         if self.render_mode is not None:
             self._record(rows, out, reset=True)
@@ -218,6 +232,10 @@ class QuadSMCVectorEnv(VectorEnv):
         if a.shape != (n, self.sim.n_actions):
             raise ValueError(f"actions must have shape ({n}, {self.sim.n_actions}), "
                              f"got {a.shape}")
+        if self.input_delay:  # apply the previous actions, keep these for the next step
+            if not np.all(np.isfinite(a)):
+                raise ValueError("actions contain NaN or inf; the state was not changed")
+            a, self._pending = self._pending, a.copy()
         # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
         # are autoreset now are then overwritten by their reset
         out = self.sim.step(a)
@@ -234,7 +252,7 @@ class QuadSMCVectorEnv(VectorEnv):
             rows = np.flatnonzero(terminated | truncated)
             if rows.size:
                 last = out[rows]
-                extra = _final(observation(last), info_from_output(
+                extra = _final(self._noisy_obs(observation(last), rows), info_from_output(
                     last, self.sim.time[rows], self.sim.z[rows], self._rotor), rows, n)
         else:
             rows = np.zeros(0, dtype=np.intp)
@@ -244,14 +262,22 @@ class QuadSMCVectorEnv(VectorEnv):
             self.sim.reset_env(i, self._rng(i))
         if rows.size:
             out[rows] = self._observe(rows)
+            self._pending[rows] = self._hover_action
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
         self._ended = terminated | truncated
-        self._obs = observation(out)
+        self._obs = self._noisy_obs(observation(out), np.arange(n))
         info = info_from_output(out, self.sim.time, self.sim.z.copy(), self._rotor)
         vinfo = _scatter(info, np.arange(n), n)
         vinfo.update(extra)
         return self._obs.copy(), reward, terminated, truncated, vinfo
+
+    def _noisy_obs(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``obs`` of envs ``rows`` with each env's observation noise (from its generator)."""
+        if self._noisy:
+            for j, i in enumerate(rows):
+                obs[j] = add_obs_noise(obs[j], self.obs_noise_std, self._obs_high, self._rng(i))
+        return obs
 
     def _observe(self, rows: np.ndarray) -> np.ndarray:
         s = self.sim

@@ -16,7 +16,7 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--vector-min-steps", "5",
          "--expert-episodes", "4", "--no-threading-variants", "--coldstart-repeats", "1",
          "--cold-repeats", "1", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
-         "--sb3-n-steps", "16", "--sb3-envs", "2"]
+         "--sb3-n-steps", "16", "--sb3-envs", "2", "--sb3-repeats", "1"]
 
 
 def _tables(text: str) -> dict[str, list[dict[str, str]]]:
@@ -110,6 +110,12 @@ def test_child_measurement_runs_in_a_fresh_interpreter():
     assert len(rates) == 2 and all(r > 0 for r in rates)
     with pytest.raises(RuntimeError, match="unknown child measurement"):
         bench._child({"what": "nope"}, {})
+    # the other measurements a fresh interpreter makes, here in-process
+    native = bench._child_main({"what": "native", "n": 2, "scenario": "paper-abrupt",
+                                "steps": 5, "repeats": 1, "seed": 0})
+    expert = bench._child_main({"what": "expert", "scenario": "paper-abrupt", "episodes": 2,
+                                "repeats": 1})
+    assert len(native) == len(expert) == 1 and native[0] > 0 and 0 < expert[0] < 60
 
 
 def test_section_table_takes_each_ratio_against_its_row():

@@ -69,30 +69,33 @@ def run_rotor_episode(ctrl, scenario="paper-abrupt-reference"):
     e = env.unwrapped
     _, info = env.reset(seed=0)
     ctrl.reset(1)
-    errors, speeds = [], []
+    errors, speeds, saturated = [], [], []
     while True:
         w = ctrl(info["time"], info["state"], (info["reference"], info["reference_velocity"],
                                                 info["reference_acceleration"]))
         speeds.append(w)
         _, _, terminated, truncated, info = env.step(e.physical_to_action(w).astype(np.float32))
         errors.append(info["error"])
+        saturated.append(info["saturation_fraction"])
         assert np.allclose(info["rotor_speeds"], w, rtol=1e-6)  # the env applied them
         if terminated or truncated:
-            return np.array(errors), np.array(speeds), terminated
+            return np.array(errors), np.array(speeds), np.array(saturated), terminated
 
 
 def test_cascade_tracks_the_paper_position_reference_in_rotor_mode():
     """``paper-abrupt-reference`` in rotor mode at 100 Hz (z(0) = [0.5, 0.1] x 6, the abrupt
-    ``2.5 sin 2t`` on every axis on [10, 15) s).  Measured: position RMSE (x, y, z together)
-    0.103 m over the 20 s (0.14 / 0.11 / 0.006 m per axis), largest error after 5 s 0.27 m
-    (in the disturbance window), yaw RMSE 0.012 rad.  Bounds 1.5x these."""
-    errors, speeds, terminated = run_rotor_episode(CascadeNTSMC("reference", dt=0.01))
+    ``2.5 sin 2t`` on every axis on [10, 15) s).  Measured with the default gains: position
+    RMSE (x, y, z together) 0.112 m over the 20 s, largest position error after 5 s 0.32 m (in
+    the disturbance window), yaw RMSE 0.011 rad, mean fraction of rotors at a limit 0.010.
+    Bounds 1.5x these (saturation: 0.03)."""
+    errors, speeds, saturated, terminated = run_rotor_episode(CascadeNTSMC("reference", dt=0.01))
     assert not terminated and len(errors) == 2000
     assert np.all((speeds >= W_MIN) & (speeds <= W_MAX))
     rmse = math.sqrt(np.mean(errors[:, :3] ** 2))
-    assert rmse < 0.15
-    assert np.abs(errors[500:, :3]).max() < 0.4
-    assert math.sqrt(np.mean(errors[:, 5] ** 2)) < 0.02
+    assert rmse < 0.17
+    assert np.abs(errors[500:, :3]).max() < 0.48
+    assert math.sqrt(np.mean(errors[:, 5] ** 2)) < 0.017
+    assert saturated.mean() < 0.03
 
 
 def test_cascade_batch_rows_equal_single_rows():

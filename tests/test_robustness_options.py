@@ -38,7 +38,7 @@ def rollout(env, seed, steps=60, options=None):
 
 
 def assert_same(a, b):
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         assert np.array_equal(x, y, equal_nan=True)
 
 
@@ -183,7 +183,7 @@ def test_input_delay_applies_the_previous_action(mode):
     acts = rng.uniform(-0.3, 0.3, (20,) + plain.action_space.shape).astype(np.float32)
     hover = delayed.unwrapped.physical_to_action(quadsmc_gym.env.hover_input(plain.unwrapped.sim))
     applied = [hover] + list(acts[:-1])  # the initial hover action is float64
-    for a_new, a_old in zip(acts, applied):
+    for a_new, a_old in zip(acts, applied, strict=True):
         o1, r1, _, _, i1 = delayed.step(a_new)
         o2, r2, _, _, i2 = plain.step(a_old)
         assert np.array_equal(o1, o2) and r1 == r2
@@ -193,3 +193,32 @@ def test_input_delay_applies_the_previous_action(mode):
     for bad in (2, -1, True, 0.5):
         with pytest.raises(ValueError, match="input_delay"):
             gym.make("QuadSMC-v0", scenario=SCEN, input_delay=bad)
+
+
+# ---------------------------------------------------------------------------------------------
+# The vector env: the same options, per env, bit for bit as the sync vector env
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
+@pytest.mark.parametrize("kwargs", [
+    dict(obs_noise_std=0.01, input_delay=1, randomize={"mass": 0.1, "drag": 0.5}),
+    dict(obs_noise_std=0.02, action_mode="rotor", scenario=SCEN, input_delay=1)])
+def test_vector_options_equal_sync_vector_env(mode, kwargs):
+    from gymnasium.vector import AutoresetMode
+    from test_vector import N, actions, assert_same, make_native, make_sync
+
+    mode = AutoresetMode.NEXT_STEP if mode == "next_step" else AutoresetMode.SAME_STEP
+    kw = {"scenario": "heldout-random-sinusoid", "duration": 0.3, **kwargs}
+    native = make_native(autoreset_mode=mode, **kw)
+    sync = make_sync(autoreset_mode=mode, **kw)
+    assert_same(native.reset(seed=3), sync.reset(seed=3))
+    rng = np.random.default_rng(0)
+    ended = 0
+    n_act = native.single_action_space.shape[0]
+    for _ in range(70):
+        a = actions(rng)[:, :n_act]
+        out_native, out_sync = native.step(a), sync.step(a)
+        assert_same(out_native, out_sync)
+        ended += int(np.sum(out_native[2] | out_native[3]))
+    assert ended >= N  # autoresets happened
+    with pytest.raises(ValueError, match="NaN"):
+        native.step(np.full((N, n_act), np.nan, np.float32))
