@@ -826,6 +826,29 @@ def bench_accuracy(args: BenchArgs) -> list[Row]:
 # =============================================================================================
 # Section sb3
 # =============================================================================================
+def _rollout_timer():
+    """An SB3 callback summing the wall time of ``collect_rollouts`` (``seconds``): between
+    its rollout-start and rollout-end hooks; the rest of ``learn`` is the gradient updates."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class RolloutTimer(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.seconds = 0.0
+            self._t0 = 0.0
+
+        def _on_rollout_start(self) -> None:
+            self._t0 = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            self.seconds += time.perf_counter() - self._t0
+
+        def _on_step(self) -> bool:
+            return True
+
+    return RolloutTimer()
+
+
 def bench_sb3(args: BenchArgs) -> list[Row]:
     """Stable-Baselines3 PPO training throughput (``model.learn(sb3_timesteps)`` env-steps per
     wall second: rollouts and gradient updates; ``MlpPolicy``, ``n_steps = sb3_n_steps``,
@@ -835,7 +858,9 @@ def bench_sb3(args: BenchArgs) -> list[Row]:
     and with ``info_keys=()``).  Then the same ``VecEnv`` s stepped alone with uniform random
     actions drawn before the loop (``sb3_timesteps / envs`` steps): the env side of the
     training loop.  PPO learns from scratch in each run; its gradient updates, not the env,
-    dominate the wall time."""
+    dominate the wall time, so the ``learn`` ratios are mostly noise: the rollout rows (the
+    ``collect_rollouts`` part of the same runs: policy forward passes + env steps) and the
+    ``VecEnv.step`` rows show what the env changes."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -857,24 +882,32 @@ def bench_sb3(args: BenchArgs) -> list[Row]:
     try:
         batch = min(64, args.sb3_n_steps * n_envs)
         rates: list[list[float]] = [[] for _ in makers]
+        rollout_rates: list[list[float]] = [[] for _ in makers]
         walls: list[list[float]] = [[] for _ in makers]
         for rep in range(args.sb3_repeats):  # interleaved: a load change hits every case
-            for (_, make), rate, wall_list in zip(makers, rates, walls, strict=True):
+            for i, (_, make) in enumerate(makers):
                 venv = make()
                 venv.seed(args.seed + rep)
                 model = PPO("MlpPolicy", venv, n_steps=args.sb3_n_steps, batch_size=batch,
                             seed=args.seed + rep, device="cpu", verbose=0)
+                timer = _rollout_timer()
                 t0 = time.perf_counter()
-                model.learn(total_timesteps=args.sb3_timesteps)
+                model.learn(total_timesteps=args.sb3_timesteps, callback=timer)
                 wall = time.perf_counter() - t0
-                rate.append(model.num_timesteps / wall)
-                wall_list.append(wall)
+                rates[i].append(model.num_timesteps / wall)
+                rollout_rates[i].append(model.num_timesteps / timer.seconds)
+                walls[i].append(wall)
                 venv.close()
-        for i, ((label, _), rate, wall_list) in enumerate(zip(makers, rates, walls, strict=True)):
-            rows.append(measured("sb3", f"PPO.learn on {label}", rate, "env-steps/s",
+        for i, (label, _) in enumerate(makers):
+            rows.append(measured("sb3", f"PPO.learn on {label}", rates[i], "env-steps/s",
                                  reference=(i == 0),
                                  note=f"{args.sb3_repeats} x {args.sb3_timesteps} steps, "
-                                      f"median {statistics.median(wall_list):.2f} s each"))
+                                      f"median {statistics.median(walls[i]):.2f} s each"))
+        for i, (label, _) in enumerate(makers):
+            rows.append(measured("sb3", f"PPO rollouts alone (policy + env) on {label}",
+                                 rollout_rates[i], "env-steps/s",
+                                 vs=f"PPO rollouts alone (policy + env) on {makers[0][0]}",
+                                 note="`collect_rollouts` time, from the rollout callbacks"))
         steps = max(1, args.sb3_timesteps // n_envs)
         for label, make in makers:
             venv = make()

@@ -21,7 +21,8 @@ m), ``rmse_att`` likewise over ``phi, theta, psi`` (rad), ``rmse_all`` over all 
 ``maxabs_window_pos/att`` the max over the axes; ``recovery_pos/att`` the max over the axes
 (the time after 15 s until *every* axis of the group is back inside 0.01 for good; ``inf`` if
 one never is); ``itae_pos/att``
-sums over the axes; ``effort``/``chattering`` sums over the six inputs each divided by its
+sums over the axes (NaN for a failed episode, whose sum stops at the failure);
+``effort``/``chattering`` sums over the six inputs each divided by its
 half-range (squared for the effort), i.e. in normalised action units, and the thrust's
 ``effort_u_z`` [N^2 s] and ``chattering_u_z`` [N/s] in physical units.
 """
@@ -89,7 +90,10 @@ def aggregate(table: pd.DataFrame) -> pd.DataFrame:
         t[f"maxabs_window_{name}"] = t[[f"maxabs_window_{a}" for a in axes]].max(axis=1)
         t[f"itae_{name}"] = t[[f"itae_{a}" for a in axes]].sum(axis=1)
         t[f"recovery_{name}"] = t[[f"recovery_{a}" for a in axes]].max(axis=1)
-    t["failed"] = t["failed"].astype(float)
+    failed = t["failed"].astype(bool)
+    for name in ("pos", "att", "all"):  # a failed episode's ITAE stops at the failure: not comparable
+        t.loc[failed, f"itae_{name}"] = np.nan
+    t["failed"] = failed.astype(float)
     return t
 
 
@@ -158,7 +162,9 @@ def markdown(tab: pd.DataFrame, scenario: str, prov: dict) -> str:
         "definitions in `baselines/metrics.py` and `experiments/tabulate.py`. Learned rows: "
         "mean ± std over training seeds (one deterministic episode each); classical rows: one "
         "deterministic episode. Budget = training env steps and wall-clock minutes per seed "
-        "(2 shared CPU cores).", "",
+        "(2 shared CPU cores). A failed episode (failure rate > 0) contributes its metrics up "
+        "to the failure; its ITAE is left out (n/a if every seed failed); `inf` recovery: "
+        "some axis never returns inside 0.01 for good.", "",
         "## Summary", "", render(MAIN_COLUMNS), "",
         "## RMSE per axis (whole run, m or rad)", "", render(AXIS_COLUMNS), "",
         provenance_markdown(prov)])
