@@ -327,7 +327,7 @@ def _make_trial(point: dict[str, Any], ev: dict[str, Any]) -> Trial:
 
     point = copy.deepcopy(point)
     kwargs = dict(point.pop("env_kwargs", {}) or {})
-    residual = bool(point.get("residual", TrainArgs.residual))
+    residual = bool(point.pop("residual", TrainArgs.residual))
     if "scenario" in point:
         kwargs["scenario"] = str(point.pop("scenario"))
     lam = point.pop("residual_scale", None)
@@ -339,7 +339,7 @@ def _make_trial(point: dict[str, Any], ev: dict[str, Any]) -> Trial:
         kwargs.pop("residual_scale", None)  # the pure env has no residual
     config = {"algo": str(point.pop("algo", TrainArgs.algo)), "residual": residual,
               "seed": int(point.pop("seed", TrainArgs.seed)),
-              "timesteps": int(point.pop("timesteps", TrainArgs.timesteps)),
+              "timesteps": int(float(point.pop("timesteps", TrainArgs.timesteps))),  # "7e5"
               "env_kwargs": kwargs}
     config.update(point)
     TrainArgs(**{**config, "env_kwargs": json.dumps(kwargs)})  # validation
