@@ -31,17 +31,23 @@ QuadSMC-Residual-v0:
   residual_init: true
 
 QuadSMC-v0:
-  # pure RL: the survival bonus keeps "crash early" from being the best policy
+  # pure RL.  The tracking reward -sum E^2 grows without bound as the vehicle drifts (about
+  # -260 per step just before the position limit), so with the survival bonus alone (+1 per
+  # step) crashing fast still paid: the first 300k-step runs learned to terminate after ~0.6 s.
+  # The error cost is therefore clipped at -1 per step (ClipReward, applied first) before the
+  # bonus: every alive step is worth >= 0 and termination costs 100.
   env_wrapper:
+    - gymnasium.wrappers:ClipReward:
+        min_reward: -1.0
     - quadsmc_gym.wrappers:SurvivalBonus:
         alive_bonus: 1.0
         termination_penalty: 100.0
   n_envs: 8
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
-  n_steps: 512
-  batch_size: 256
+  n_steps: 1024
+  batch_size: 512
   n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
