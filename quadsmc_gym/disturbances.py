@@ -10,7 +10,8 @@ another harmonic on a window ``[t_on, t_off)``,
 
 (paper nominal: ``b = 1, a = -0.1, omega = 2``; paper abrupt: the same with
 ``b' = 0, a' = 2.5, omega' = 2`` on ``[10, 15)``; a step or an impulse is a window with a
-different offset).  The maths lives once, in :func:`quadsmc_gym._kernel.disturbance`.
+different offset; a 1-cosine gust, :func:`gust`, is a window whose harmonic is the base's plus
+the gust's, exact when both share one frequency).  The maths lives once, in :func:`quadsmc_gym._kernel.disturbance`.
 
 Random families (:class:`RandomSinusoid`, :class:`RandomStep`) draw a :class:`Disturbance`
 with :meth:`sample`, from the generator they are given (the env's ``np_random``) and from
@@ -38,6 +39,7 @@ __all__ = [
     "paper_abrupt",
     "step",
     "impulse",
+    "gust",
 ]
 
 
@@ -146,6 +148,55 @@ def impulse(magnitude=5.0, t_on: float = 5.0, width: float = 0.1,
     b = base or Harmonic()
     burst = Harmonic(np.add(b.offset, magnitude), b.amplitude, b.omega, b.phase)
     return Disturbance(base=b, burst=burst, t_on=t_on, t_off=t_on + width, name="impulse")
+
+
+def gust(amplitude=2.5, t_on: float = 10.0, duration: float = math.pi,
+         base: Harmonic | None = None) -> Disturbance:
+    r"""``base`` (default zero) plus a 1-cosine gust on ``[t_on, t_on + T)``, ``T = duration``:
+
+    .. math::
+
+        \Delta_i(t) = \text{base}_i(t) + \frac{A_i}{2}\Bigl(1 - \cos\frac{2\pi (t - t_{on})}{T}\Bigr)
+        \quad (t_{on} \le t < t_{on} + T), \qquad \text{base}_i(t) \text{ otherwise.}
+
+    The window holds one harmonic, so the gust is written as one: with ``w = 2 pi / T``,
+    ``-A/2 cos(w (t - t_on)) = (A/2) sin(w t + phi_g)``, ``phi_g = -w t_on - pi/2``; on the
+    window the offset is ``b_i + A_i/2`` and the sine is the phasor sum of the base's
+    ``a_i sin(omega_i t + phi_i)`` and the gust's.  That sum is one sinusoid -- so the value is
+    *exact* -- only when ``omega_i = w`` or ``a_i = 0``; any other base raises ``ValueError``
+    instead of silently dropping the base's sine inside the window.  With the paper's nominal
+    base (``omega = 2``) use ``duration = pi`` (the default).  ``Delta`` is continuous at both
+    ends of the window.
+
+    Parameters
+    ----------
+    amplitude : float or 6 floats
+        Peak ``A_i`` of the gust (reached at ``t_on + T/2``) [m/s^2 or rad/s^2].
+    t_on : float
+        Start of the gust [s], finite.
+    duration : float
+        Length ``T`` of the gust [s], in ``(0, inf)``.
+    base : Harmonic, optional
+        The disturbance outside (and under) the gust; default zero.
+    """
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"gust duration must be in (0, inf) seconds, got {duration!r}")
+    if not (isinstance(t_on, (int, float)) and math.isfinite(t_on)):
+        raise ValueError(f"gust t_on must be a finite time [s], got {t_on!r}")
+    b = base or Harmonic()
+    amp = np.array(_vec6("gust", "amplitude", amplitude))
+    w = 2.0 * math.pi / duration
+    a, om, ph = (np.array(getattr(b, n)) for n in ("amplitude", "omega", "phase"))
+    same = np.isclose(om, w, rtol=1e-12, atol=0.0) | (a == 0.0)
+    if not same.all():
+        raise ValueError(
+            f"gust base.omega must equal 2 pi / duration = {w!r} on every axis with a nonzero "
+            f"base.amplitude (or the sum is not one harmonic), got omega={b.omega!r}, "
+            f"amplitude={b.amplitude!r}")
+    phasor = a * np.exp(1j * ph) + 0.5 * amp * np.exp(1j * (-w * t_on - 0.5 * math.pi))
+    burst = Harmonic(np.add(b.offset, 0.5 * amp), np.abs(phasor), w, np.angle(phasor))
+    return Disturbance(base=b, burst=burst, t_on=float(t_on), t_off=float(t_on + duration),
+                       name="gust")
 
 
 def _check_range(owner: str, name: str, lo_hi) -> tuple[float, float]:

@@ -162,6 +162,10 @@ register_scenario("heldout-random-step", lambda: _paper(
 register_scenario("heldout-impulse", lambda: _paper(
     "heldout-impulse", dist.impulse(magnitude=8.0, t_on=10.0, width=0.2, base=dist._PAPER_BASE),
     _Z0_ABRUPT, "paper reference; nominal plus an 8 m/s^2 (rad/s^2) pulse on [10, 10.2)"))
+register_scenario("heldout-gust", lambda: _paper(
+    "heldout-gust", dist.gust(2.5, t_on=10.0, duration=math.pi, base=dist._PAPER_BASE),
+    _Z0_ABRUPT, "paper reference; nominal plus a 1-cosine gust 1.25 (1 - cos 2(t - 10)) on "
+    "[10, 10 + pi) (peak 2.5), exact (same frequency as the nominal sine)"))
 register_scenario("hover-nominal", lambda: Scenario(
     name="hover-nominal", params="paper", reference=refs.hover((0.0, 0.0, 1.0)),
     disturbance=dist.paper_nominal(), initial_state=(0.0,) * 12, initial_noise=0.05,
