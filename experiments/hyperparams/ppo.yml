@@ -32,18 +32,26 @@ QuadSMC-Residual-v0:
 
 QuadSMC-v0:
   # pure RL.  The tracking reward -sum E^2 grows without bound as the vehicle drifts (about
-  # -260 per step just before the position limit), so with the survival bonus alone (+1 per
-  # step) crashing fast still paid: the first 300k-step runs learned to terminate after ~0.6 s.
-  # The error cost is therefore clipped at -1 per step (ClipReward, applied first) before the
-  # bonus: every alive step is worth >= 0 and termination costs 100.
+  # -260 per step just before the position limit), so with a survival bonus alone (+1 per
+  # step, the first configuration) crashing fast still paid: those 300k-step runs learned to
+  # terminate after ~0.6 s.  The error cost is therefore clipped at -10 per step (ClipReward,
+  # applied first), then the bonus makes every alive step worth >= 0 and termination costly.
+  # The vehicle is very stiff (one action unit is ~50 rad/s^2 on an attitude axis, ~10 m/s^2
+  # on a position axis; the expert's mean |a| is ~0.1), so the initial action noise is small.
+  # Tuned briefly on seed 0 (runs/logs/tune-ppo-pure-*.log, 500-800k steps each): clip -1 /
+  # -10 / -100, log_std_init -1 / -2 / -3 / -4, gamma 0.99 / 0.995, paper-abrupt or
+  # paper-nominal training; none tracked a full episode within that budget (eval episodes end
+  # after 3-6 s); this setting had the longest eval episodes.  With 2.4M steps (~6 min/seed)
+  # the five shipped seeds still FAIL: paper-abrupt diverges at 8-10 s, paper-nominal at
+  # 0.5-5.8 s (results/eval/metrics.csv); pure PPO does not meet the acceptance yet.
   env_wrapper:
     - gymnasium.wrappers:ClipReward:
-        min_reward: -1.0
+        min_reward: -10.0
     - quadsmc_gym.wrappers:SurvivalBonus:
-        alive_bonus: 1.0
-        termination_penalty: 100.0
+        alive_bonus: 10.0
+        termination_penalty: 1000.0
   n_envs: 8
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 2.4e6
   policy: 'MlpPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
   n_steps: 1024
@@ -56,5 +64,5 @@ QuadSMC-v0:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(log_std_init=-1.0, ortho_init=True, activation_fn=nn.Tanh, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+  policy_kwargs: "dict(log_std_init=-2.0, ortho_init=True, activation_fn=nn.Tanh, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
   residual_init: false
