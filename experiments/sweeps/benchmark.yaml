@@ -8,9 +8,9 @@
 #       --models-dir runs/sweeps/benchmark/models --out-dir runs/sweeps/benchmark
 #
 # Cost, from the shipped configs' training wall times (one trial at a time on this 2-core
-# machine shared with other jobs): ppo-resid 5 x 4.4 min = 21.8 min, ppo-pure 5 x 0.9 = 4.4,
-# sac-resid 5 x 5.3 = 26.3, sac-pure 5 x 2.6 = 12.9; 65 CPU-minutes of training in total,
-# about 35 min wall with the default 2 parallel trials, plus the evaluation of each policy
+# machine shared with other jobs): ppo-resid 5 x 4.4 min = 21.8 min, ppo-pure 5 x 5.9 = 29.6,
+# sac-resid 5 x 5.3 = 26.3, sac-pure 5 x 2.6 = 12.9; 91 CPU-minutes of training in total,
+# about 50 min wall with the default 2 parallel trials, plus the evaluation of each policy
 # (13 episodes of 20 s on 5 scenarios, well under a minute per trial).
 # The hyperparameters are experiments/hyperparams/{ppo,sac}.yml (their blocks are hashed into
 # the trial ids, so editing them makes new trials instead of mixing results).
@@ -36,11 +36,11 @@ grid:
     timesteps: 700000
     checkpoint_freq: 50000
     eval_freq: 20000
-  # python -m experiments.train --no-residual --seed S --timesteps 300000
+  # python -m experiments.train --algo ppo --no-residual --seed S  (timesteps 0: the YAML's 2.4e6)
   - algo: ppo
     residual: false
     seed: [0, 1, 2, 3, 4]
-    timesteps: 300000
+    timesteps: 0
     checkpoint_freq: 50000
     eval_freq: 20000
   # python -m experiments.train --algo sac --seed S --timesteps 40000 --checkpoint-freq 20000 --eval-freq 5000
