@@ -1,7 +1,22 @@
 r"""Residual RL on top of a classical controller: ``QuadSMC-Residual-v0`` (DESIGN.md section 10).
 
-The residual env is a :class:`gymnasium.Wrapper` around :class:`~quadsmc_gym.env.QuadSMCEnv`
-(a wrapper, not a fork, STYLE.md 8).  At every control step the *expert* (by default the
+The residual env :class:`ResidualEnv` (also importable as ``ResidualWrapper``, its former name)
+is a :class:`gymnasium.Env` that *composes* a :class:`~quadsmc_gym.env.QuadSMCEnv`: it owns the
+base env as :attr:`ResidualEnv.base_env` and drives it through its public API, re-implementing
+none of its dynamics, reward or termination (a wrapper in the sense of STYLE.md 8, not a fork).
+It is not a :class:`gymnasium.Wrapper` because the residual problem is an MDP of its own (its
+own observation and action spaces and reward): ``env.unwrapped`` of a residual env is the
+residual env itself, so :func:`gymnasium.utils.env_checker.check_env` checks the residual MDP
+(with no "different from the unwrapped version" warning) and ``gym.make`` sets its ``spec``.
+The attributes that code reads through ``env.unwrapped`` of a QuadSMC env -- ``scenario``,
+``sim``, ``plant_params``, ``action_mode``, ``control_dt``, ``time``, ``state``,
+``physical_to_action`` and ``action_to_physical`` -- are read-only delegations to the base env
+(the action maps are the base env's, i.e. between physical inputs and the *applied* action
+``a``, not the residual ``a_R``); ``reset(seed=..., options=...)``, ``render()``, ``close()``,
+``render_mode``, ``metadata`` and the random generator ``np_random`` are the base env's too
+(the residual env draws no random numbers of its own).
+
+At every control step the *expert* (by default the
 paper's barrier-function adaptive NTSMC with ``tanh(sigma / h)`` switching, ``h = 0.01``,
 Remark 3) computes its input ``u_E`` from the observation -- exactly what a real controller
 sees: the tracking error, its rate, the reference derivatives and the attitude, never the
@@ -16,7 +31,7 @@ action space:
 
 i.e. ``u = clip(u_E + lambda a_R u_half)``: ``lambda`` (``residual_scale``, in ``(0, 1]``) is
 the fraction of each input's half-range (``ActionBounds``) the residual can add or remove.
-With ``a_R = 0`` the wrapper applies exactly the action that
+With ``a_R = 0`` the residual env applies exactly the action that
 :class:`baselines.ControllerPolicy` would (same float32 action), so the trajectory is the
 expert's, bit for bit (``tests/test_residual.py``).
 
@@ -66,8 +81,8 @@ from gymnasium import spaces
 from ._layout import N_OBS, OBS
 from .simulator import RewardConfig
 
-__all__ = ["ResidualWrapper", "SurvivalBonus", "make_residual_env", "load_entry_point",
-           "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
+__all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "make_residual_env",
+           "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
 
 DEFAULT_EXPERT = "baselines.ntsmc:BarrierAdaptiveNTSMC"
 """Entry point of the default expert (imported lazily: ``quadsmc_gym`` never imports
@@ -125,13 +140,17 @@ def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> 
     return ctrl
 
 
-class ResidualWrapper(gym.Wrapper):
+class ResidualEnv(gym.Env):
     """Residual policy on top of a classical expert (module docstring for the full contract).
+
+    A :class:`gymnasium.Env` composing the base env (not a :class:`gymnasium.Wrapper`):
+    ``env.unwrapped is env``, and the base env is :attr:`base_env`.
 
     Parameters
     ----------
     env : gymnasium.Env
-        A ``QuadSMC-v0`` env (possibly wrapped) with a 33-dim observation.
+        A ``QuadSMC-v0`` env (possibly wrapped) with a 33-dim observation and the six virtual
+        inputs; it becomes :attr:`base_env` (owned: :meth:`close` closes it).
     expert : str, factory or controller
         ``"module:attribute"`` entry point or a factory ``f(params, dt=..., **expert_kwargs)``
         (e.g. a :mod:`baselines` controller class), or a controller instance with
@@ -152,7 +171,8 @@ class ResidualWrapper(gym.Wrapper):
                  expert_kwargs: Mapping[str, Any] | None = None, *, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
                  signal_bound: float = 100.0) -> None:
-        super().__init__(env)
+        if not isinstance(env, gym.Env):
+            raise ValueError(f"env must be a gymnasium.Env (QuadSMC-v0), got {type(env).__name__}")
         if not (isinstance(residual_scale, (int, float)) and 0.0 < residual_scale <= 1.0):
             raise ValueError(f"residual_scale must be in (0, 1], got {residual_scale!r}")
         if not (isinstance(residual_weight, (int, float)) and math.isfinite(residual_weight)
@@ -162,13 +182,15 @@ class ResidualWrapper(gym.Wrapper):
                 and signal_bound > 0.0):
             raise ValueError(f"signal_bound must be in (0, inf), got {signal_bound!r}")
         if getattr(env.unwrapped, "action_mode", "virtual") != "virtual" or env.action_space.shape != (6,):
-            raise ValueError("ResidualWrapper needs the six virtual inputs (action_mode='virtual'), "
+            raise ValueError("ResidualEnv needs the six virtual inputs (action_mode='virtual'), "
                              f"got action_mode={getattr(env.unwrapped, 'action_mode', None)!r}")
         base_space = env.observation_space
         if not (isinstance(base_space, spaces.Box) and base_space.shape == (N_OBS,)):
             raise ValueError(f"env must have the ({N_OBS},) QuadSMC-v0 observation, got {base_space}")
         if isinstance(expert, str) and expert == DEFAULT_EXPERT and expert_kwargs is None:
             expert_kwargs = DEFAULT_EXPERT_KWARGS
+        self.base_env = env
+        """The composed ``QuadSMC-v0`` env (as passed, possibly wrapped)."""
         self.expert = _build_expert(expert, expert_kwargs, env.unwrapped.scenario)
         self.residual_scale = float(residual_scale)
         self.residual_weight = float(residual_weight)
@@ -185,6 +207,86 @@ class ResidualWrapper(gym.Wrapper):
         self._a_expert = np.zeros(6, dtype=np.float32)
         self._signals: dict[str, np.ndarray] = {}
 
+    # ---- the base env, read-only (what callers read through ``env.unwrapped``) -------------------
+    @property
+    def _base(self) -> Any:
+        """The unwrapped base env (a :class:`~quadsmc_gym.env.QuadSMCEnv`)."""
+        return self.base_env.unwrapped
+
+    @property
+    def scenario(self) -> Any:
+        """The base env's :class:`~quadsmc_gym.scenarios.Scenario`."""
+        return self._base.scenario
+
+    @property
+    def sim(self) -> Any:
+        """The base env's :class:`~quadsmc_gym.simulator.Simulator`."""
+        return self._base.sim
+
+    @property
+    def plant_params(self) -> Any:
+        """The base env's plant parameters of the current episode."""
+        return self._base.plant_params
+
+    @property
+    def action_mode(self) -> str:
+        """The base env's action mode (always ``"virtual"``)."""
+        return self._base.action_mode
+
+    @property
+    def control_dt(self) -> float:
+        """The base env's control period [s] (``scenario.control_dt``)."""
+        return float(self._base.scenario.control_dt)
+
+    @property
+    def time(self) -> float:
+        """The base env's time [s]."""
+        return self._base.time
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the base env's true state (12, paper order)."""
+        return self._base.state
+
+    def physical_to_action(self, u: np.ndarray) -> np.ndarray:
+        """The base env's inverse action map (physical inputs to the *applied* action ``a``)."""
+        return self._base.physical_to_action(u)
+
+    def action_to_physical(self, a: np.ndarray) -> np.ndarray:
+        """The base env's action map (the *applied* action ``a`` to physical inputs)."""
+        return self._base.action_to_physical(a)
+
+    @property
+    def render_mode(self) -> str | None:
+        """The base env's render mode."""
+        return self.base_env.render_mode
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """The base env's metadata (render modes and fps)."""
+        return self.base_env.metadata
+
+    # The residual env draws no random numbers: its generator is the base env's, seeded by
+    # ``reset(seed=...)`` there (so ``env.unwrapped.np_random`` is the generator in use, as
+    # the checker and DESIGN.md 7 expect).
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The base env's generator."""
+        return self.base_env.np_random
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self.base_env.np_random = value
+
+    @property
+    def np_random_seed(self) -> int | None:
+        """The base env's seed."""
+        return self.base_env.np_random_seed
+
+    @property
+    def _np_random(self) -> np.random.Generator | None:  # read by gymnasium's env checker
+        return self._base._np_random
+
     # ---- expert -------------------------------------------------------------------------------
     def _expert_step(self, obs: np.ndarray) -> np.ndarray:
         """Call the expert on ``obs`` (as :class:`baselines.ControllerPolicy` does), store its
@@ -195,7 +297,7 @@ class ResidualWrapper(gym.Wrapper):
         att = o[:, OBS["attitude"]]
         u = self.expert.compute(err, derr, derr + o[:, OBS["ref_velocity"]], att[:, 0],
                                 att[:, 1], o[:, OBS["ref_acceleration"]])
-        a = np.asarray(self.env.unwrapped.physical_to_action(np.asarray(u).reshape(6)))
+        a = np.asarray(self._base.physical_to_action(np.asarray(u).reshape(6)))
         a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0)  # non-finite u: hover action
         self._a_expert = np.clip(a, -1.0, 1.0).astype(np.float32)
         sig = {name: np.asarray(getattr(self.expert, name, np.zeros((1, 6))), dtype=float).reshape(6)
@@ -211,7 +313,9 @@ class ResidualWrapper(gym.Wrapper):
 
     # ---- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = self.env.reset(seed=seed, options=options)
+        """Reset the base env with ``seed`` and ``options`` (its own, e.g. ``state``,
+        ``params``) and the expert; return the augmented observation and the base ``info``."""
+        obs, info = self.base_env.reset(seed=seed, options=options)
         self.expert.reset(1)
         return self._expert_step(obs), info
 
@@ -225,7 +329,7 @@ class ResidualWrapper(gym.Wrapper):
         a_e = self._a_expert
         a_env = np.clip(a_e + self.residual_scale * a_r, -1.0, 1.0).astype(np.float32)
         sig = self._signals
-        obs, reward, terminated, truncated, info = self.env.step(a_env)
+        obs, reward, terminated, truncated, info = self.base_env.step(a_env)
         reward = float(reward) - self.residual_weight * float(np.dot(a_r, a_r))
         info = dict(info)
         info["expert_action"] = a_e.copy()
@@ -238,23 +342,35 @@ class ResidualWrapper(gym.Wrapper):
             info["expert_excursions"] = np.asarray(exc).reshape(6).copy()
         return self._expert_step(obs), reward, terminated, truncated, info
 
+    def render(self):
+        """The base env's :meth:`render` (the quadrotor's trajectory)."""
+        return self.base_env.render()
+
+    def close(self) -> None:
+        """Close the base env (idempotent, as the base env's)."""
+        self.base_env.close()
+
+
+ResidualWrapper = ResidualEnv
+"""Former name of :class:`ResidualEnv` (it was a :class:`gymnasium.Wrapper`), kept as an alias."""
+
 
 def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
                       expert_kwargs: Mapping[str, Any] | None = None,
                       residual_scale: float = 0.2, residual_weight: float = 1e-3,
                       include_qhat: bool = True, signal_bound: float = 100.0,
-                      reward: RewardConfig | None = None, **env_kwargs: Any) -> ResidualWrapper:
+                      reward: RewardConfig | None = None, **env_kwargs: Any) -> ResidualEnv:
     """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
     with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
-    docstring) wrapped in :class:`ResidualWrapper`."""
+    docstring) composed into a :class:`ResidualEnv`."""
     from .env import QuadSMCEnv
 
     if reward is None:
         reward = RewardConfig(action_weight=0.0)
     env = QuadSMCEnv(scenario, reward=reward, **env_kwargs)
-    return ResidualWrapper(env, expert, expert_kwargs, residual_scale=residual_scale,
-                           residual_weight=residual_weight, include_qhat=include_qhat,
-                           signal_bound=signal_bound)
+    return ResidualEnv(env, expert, expert_kwargs, residual_scale=residual_scale,
+                       residual_weight=residual_weight, include_qhat=include_qhat,
+                       signal_bound=signal_bound)
 
 
 class SurvivalBonus(gym.RewardWrapper):

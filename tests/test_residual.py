@@ -12,10 +12,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import quadsmc_gym  # noqa: F401
 from baselines import PID, BarrierAdaptiveNTSMC, ControllerPolicy, NTSMCGains
-from quadsmc_gym.wrappers import ResidualWrapper, SurvivalBonus, make_residual_env
+from quadsmc_gym import QuadSMCEnv
+from quadsmc_gym.wrappers import ResidualEnv, ResidualWrapper, SurvivalBonus, make_residual_env
 
 ID = "QuadSMC-Residual-v0"
 TANH = NTSMCGains(switching="tanh", h=0.01)
@@ -98,34 +101,100 @@ def test_observation_layout_and_space():
     obs, _ = env.reset(seed=0)
     assert env.observation_space.shape == (57,) and env.observation_space.dtype == np.float32
     assert env.observation_space.contains(obs)
-    expert = env.unwrapped  # base env
-    w = env.env.env  # the ResidualWrapper under PassiveEnvChecker / OrderEnforcing
-    assert isinstance(w, ResidualWrapper)
+    w = env.unwrapped  # the residual env under OrderEnforcing / PassiveEnvChecker
+    assert isinstance(w, ResidualEnv) and isinstance(w.base_env, QuadSMCEnv)
+    np.testing.assert_array_equal(obs[:33], w.base_env._observation(w.base_env._last))
     np.testing.assert_array_equal(obs[33:39], w._a_expert)
     np.testing.assert_allclose(obs[39:45], w.expert.s.reshape(6), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(obs[45:51], w.expert.sigma.reshape(6), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(obs[51:57], w.expert.Qhat.reshape(6), rtol=1e-6)
-    assert expert.scenario.name == "paper-abrupt"
+    assert w.scenario.name == "paper-abrupt"
     env2 = gym.make(ID, include_qhat=False)
     assert env2.observation_space.shape == (51,)
 
 
-def test_checkers_zero_warnings():
-    """SB3's check_env: no warning at all.  Gymnasium's check_env: no warning except the
-    notice that the checked env is a wrapper (``env.unwrapped is not env``), which any
-    ``gymnasium.Wrapper`` triggers by construction; every other check runs on the wrapper."""
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+def _messages(caught) -> list[str]:
+    return [f"{w.category.__name__}: {w.message}" for w in caught]
 
+
+def test_checkers_zero_warnings():
+    """Both checkers, not a single warning: the residual env is a ``gymnasium.Env`` of its own
+    (``unwrapped`` is the residual MDP), so gymnasium's checker runs every check on it,
+    including the render-mode and close checks through the ``spec`` gym.make set on it."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        gym_check_env(make_residual_env(), skip_render_check=True)
-    others = [str(w.message) for w in caught
-              if "is different from the unwrapped version" not in str(w.message)]
-    assert others == []
-    assert len(caught) <= 1
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        sb3_check_env(make_residual_env(), warn=True)
+        env = gym.make(ID)
+        assert isinstance(env.unwrapped, ResidualEnv) and env.unwrapped.unwrapped is env.unwrapped
+        assert env.unwrapped.spec is not None and env.unwrapped.spec.id == ID
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env, warn=True)
+        sb3_check_env(env.unwrapped, warn=True)
+        env.close()
+        raw = make_residual_env()  # no spec: gymnasium cannot re-make it for the render check
+        gym_check_env(raw, skip_render_check=True)
+        sb3_check_env(raw, warn=True)
+    assert _messages(caught) == []
+
+
+def test_checker_with_rendering_zero_warnings():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = gym.make(ID, render_mode="rgb_array", duration=0.05)
+        gym_check_env(env.unwrapped)
+        env.close()
+    assert _messages(caught) == []
+
+
+def test_residual_env_delegates_to_the_base_env():
+    """``unwrapped`` is the residual env; what callers read through it is the base env's
+    (read-only); reset, seeding, options, render and close reach the base env."""
+    assert ResidualWrapper is ResidualEnv
+    env = gym.make(ID, scenario="heldout-random-step", render_mode="rgb_array")
+    res = env.unwrapped
+    base = res.base_env
+    assert res is not base and res.unwrapped is res and base.unwrapped is base
+    assert res.spec.id == ID and res.spec.kwargs["scenario"] == "heldout-random-step"
+    assert base.spec is None  # gym.make specs the residual env, not the composed one
+    assert res.scenario is base.scenario and res.sim is base.sim
+    assert res.action_mode == base.action_mode == "virtual"
+    assert res.control_dt == base.scenario.control_dt == 0.01
+    assert res.render_mode == base.render_mode == "rgb_array"
+    assert res.metadata is base.metadata
+    for name in ("scenario", "sim", "plant_params", "action_mode", "control_dt", "time",
+                 "state", "render_mode", "metadata"):
+        with pytest.raises(AttributeError):
+            setattr(res, name, None)
+    a = np.array([0.1, -0.2, 0.3, -0.4, 0.5, -0.6])
+    np.testing.assert_array_equal(res.action_to_physical(a), base.action_to_physical(a))
+    u = base.action_to_physical(a)
+    np.testing.assert_array_equal(res.physical_to_action(u), base.physical_to_action(u))
+    # seed and options reach the base env; its generator is the one in use
+    twin = QuadSMCEnv("heldout-random-step")
+    obs, info = env.reset(seed=11)
+    tobs, tinfo = twin.reset(seed=11)
+    np.testing.assert_array_equal(obs[:33], tobs)
+    np.testing.assert_array_equal(info["disturbance"], tinfo["disturbance"])
+    assert res.np_random is base.np_random and res.np_random_seed == base.np_random_seed == 11
+    assert res.plant_params is base.plant_params
+    z0 = np.full(12, 0.05)
+    _, info = env.reset(options={"state": z0})
+    np.testing.assert_array_equal(info["state"], z0)
+    np.testing.assert_array_equal(res.state, z0)
+    env.step(np.zeros(6, np.float32))
+    assert res.time == base.time == pytest.approx(0.01)
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.ndim == 3
+    assert len(base._history) == 2
+    env.close()
+    assert base._history == []
+    env.close()  # closing twice is allowed
+    # a wrapped base env (gym.make("QuadSMC-v0")) is composed the same way
+    wrapped = ResidualWrapper(gym.make("QuadSMC-v0", scenario="paper-nominal"))
+    assert wrapped.scenario.name == "paper-nominal" and wrapped.render_mode is None
+    obs, _ = wrapped.reset(seed=2)
+    assert obs.shape == (57,) and wrapped.np_random is wrapped.base_env.unwrapped.np_random
+    with pytest.raises(ValueError, match="gymnasium.Env"):
+        ResidualEnv(object())
 
 
 def test_same_seed_same_trajectory_and_pickle():
@@ -147,6 +216,38 @@ def test_same_seed_same_trajectory_and_pickle():
         ob, rb, *_ = clone.step(a)
         np.testing.assert_array_equal(oa, ob)
         assert ra == rb
+
+
+def _make_residual():
+    return gym.make(ID, scenario="heldout-random-step", residual_scale=0.3, duration=0.1)
+
+
+def test_subproc_vec_env_matches_in_process_envs():
+    """The residual env pickles into SB3's worker processes; ``get_attr`` / ``env_method``
+    (what :class:`baselines.ControllerPolicy` uses on a VecEnv) reach the delegated API."""
+    vec = SubprocVecEnv([_make_residual, _make_residual])
+    try:
+        vec.seed(5)
+        obs = vec.reset()
+        singles = [_make_residual() for _ in range(2)]
+        want = np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(singles)])
+        np.testing.assert_array_equal(obs, want)
+        assert [sc.name for sc in vec.get_attr("scenario")] == ["heldout-random-step"] * 2
+        assert vec.get_attr("control_dt") == [0.01, 0.01]
+        assert vec.get_attr("residual_scale") == [0.3, 0.3]
+        u = singles[0].unwrapped.action_to_physical(np.full(6, 0.25))
+        for a in vec.env_method("physical_to_action", u):
+            np.testing.assert_allclose(a, np.full(6, 0.25), rtol=1e-12)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            acts = rng.uniform(-1, 1, (2, 6)).astype(np.float32)
+            obs, rew, done, _ = vec.step(acts)
+            for i, e in enumerate(singles):
+                o, r, *_ = e.step(acts[i])
+                np.testing.assert_array_equal(obs[i], o)
+                assert rew[i] == r
+    finally:
+        vec.close()
 
 
 def test_any_controller_factory_and_instance():
