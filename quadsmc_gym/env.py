@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -212,6 +213,9 @@ class QuadSMCEnv(gym.Env):
     ``scenario`` is a registered name (:func:`~quadsmc_gym.scenarios.scenario_names`) or a
     :class:`~quadsmc_gym.scenarios.Scenario`; ``params`` a preset name or
     :class:`~quadsmc_gym.params.QuadParams` replacing the model (plant and action map).
+    ``bounds``, ``reward`` and ``limits`` also accept a dict of their fields (e.g.
+    ``limits={"angular_rate": 10.0}``, so they can be set from YAML/JSON ``env_kwargs``); an
+    unknown field raises ``ValueError``.
     ``action_mode``: ``"virtual"`` (six inputs, the paper's) or ``"rotor"`` (see Action Space).
 
     Beyond the paper (robustness studies; the defaults leave the env exactly as without them):
@@ -245,8 +249,9 @@ class QuadSMCEnv(gym.Env):
     def __init__(self, scenario: str | Scenario = "paper-abrupt", *,
                  params: str | QuadParams | None = None, sim_dt: float | None = None,
                  control_dt: float | None = None, duration: float | None = None,
-                 bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
-                 limits: Limits | None = None, action_mode: str = "virtual",
+                 bounds: ActionBounds | Mapping | None = None,
+                 reward: RewardConfig | Mapping | None = None,
+                 limits: Limits | Mapping | None = None, action_mode: str = "virtual",
                  randomize: dict[str, float] | None = None,
                  obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
                  render_mode: str | None = None) -> None:

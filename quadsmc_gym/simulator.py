@@ -8,7 +8,9 @@ limits).  The env (one row) and the vector env (``N`` rows) are thin shells over
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +60,25 @@ __all__ = ["ActionBounds", "RewardConfig", "Limits", "Simulator", "ACTION_MODES"
 
 ACTION_MODES = ("virtual", "rotor")
 """``virtual``: the paper's six inputs (Remark 1); ``rotor``: four rotor speeds, eq. (2)."""
+
+
+def coerce_config(cls, value, name: str):
+    """``value`` as a ``cls`` (one of the frozen config dataclasses): ``None`` gives the
+    defaults, a mapping its fields (so ``gym.make(..., limits={"angular_rate": 10})`` and
+    YAML/JSON ``env_kwargs`` work), an instance is returned as is.  Unknown fields or another
+    type raise ``ValueError`` naming ``name`` and the allowed fields."""
+    if value is None:
+        return cls()
+    if isinstance(value, cls):
+        return value
+    allowed = sorted(f.name for f in dataclasses.fields(cls))
+    if isinstance(value, Mapping):
+        unknown = sorted(set(value) - set(allowed))
+        if unknown:
+            raise ValueError(f"{name} has unknown field(s) {unknown}; allowed: {allowed}")
+        return cls(**dict(value))
+    raise ValueError(f"{name} must be a {cls.__name__}, a mapping of its fields {allowed} or "
+                     f"None, got {type(value).__name__}")
 
 
 def _positive(owner: str, name: str, value, *, upper: float = math.inf) -> None:
@@ -210,9 +231,9 @@ class Simulator:
         self.randomize = check_randomize(randomize)
         self.scenario = scenario
         self.num = int(num)
-        self.bounds = bounds or ActionBounds()
-        self.reward = reward or RewardConfig()
-        self.limits = limits or Limits()
+        self.bounds = coerce_config(ActionBounds, bounds, "bounds")
+        self.reward = coerce_config(RewardConfig, reward, "reward")
+        self.limits = coerce_config(Limits, limits, "limits")
         self.n_substeps = check_rates(scenario.sim_dt, scenario.control_dt)
         self.u_lo, self.u_hi = self.bounds.physical(scenario.params)
         row = np.zeros(N_CFG)

@@ -359,7 +359,7 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
                       expert_kwargs: Mapping[str, Any] | None = None,
                       residual_scale: float = 0.2, residual_weight: float = 1e-3,
                       include_qhat: bool = True, signal_bound: float = 100.0,
-                      reward: RewardConfig | None = None, **env_kwargs: Any) -> ResidualEnv:
+                      reward: RewardConfig | Mapping | None = None, **env_kwargs: Any) -> ResidualEnv:
     """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
     with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
     docstring) composed into a :class:`ResidualEnv`."""
@@ -367,6 +367,8 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
 
     if reward is None:
         reward = RewardConfig(action_weight=0.0)
+    elif isinstance(reward, Mapping):  # a dict of fields: action_weight still defaults to 0
+        reward = {"action_weight": 0.0, **reward}
     env = QuadSMCEnv(scenario, reward=reward, **env_kwargs)
     return ResidualEnv(env, expert, expert_kwargs, residual_scale=residual_scale,
                        residual_weight=residual_weight, include_qhat=include_qhat,

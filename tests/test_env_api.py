@@ -434,3 +434,36 @@ def test_custom_params_and_components_are_used():
     assert info["input"][2] == pytest.approx(3.0 * 1.0 * 9.81)
     assert reward == pytest.approx(-np.sum(info["error"] ** 2) - 0.5, rel=1e-12)
     assert env.observation_space.high[OBS["attitude"]][0] == np.float32(1.0)
+
+
+def test_components_given_as_dicts_equal_the_dataclasses():
+    """``bounds``/``reward``/``limits`` from plain data (YAML/JSON env_kwargs) build the same env."""
+    as_objects = gym.make(ENV_ID, bounds=ActionBounds(thrust_to_weight=3.0),
+                          limits=Limits(tilt=1.0), reward=RewardConfig(action_weight=0.5))
+    as_dicts = gym.make(ENV_ID, bounds={"thrust_to_weight": 3.0}, limits={"tilt": 1.0},
+                        reward={"action_weight": 0.5})
+    assert as_dicts.unwrapped.sim.limits == Limits(tilt=1.0)
+    assert as_dicts.unwrapped.sim.reward == RewardConfig(action_weight=0.5)
+    a = np.array([0.1, -0.2, 0.9, 0.3, 0.0, -0.1], np.float32)
+    for env in (as_objects, as_dicts):
+        env.reset(seed=3)
+    for _ in range(5):
+        r1 = as_objects.step(a)
+        r2 = as_dicts.step(a)
+        np.testing.assert_array_equal(r1[0], r2[0])
+        assert r1[1] == r2[1]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"limits": {"tilt_max": 1.0}}, r"limits has unknown field.*tilt_max.*angular_rate"),
+    ({"reward": {"action_weight": -1.0}}, "action_weight"),
+    ({"bounds": [2.0]}, "bounds must be a ActionBounds"),
+])
+def test_component_dicts_with_bad_fields_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(ENV_ID, **kwargs)
+
+
+def test_residual_reward_dict_keeps_the_expert_action_unpenalised():
+    env = gym.make("QuadSMC-Residual-v0", reward={"error_weights": (2.0,) * 6})
+    assert env.unwrapped.sim.reward == RewardConfig(error_weights=(2.0,) * 6, action_weight=0.0)
