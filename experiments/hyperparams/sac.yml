@@ -20,12 +20,19 @@ QuadSMC-Residual-v0:
   # critics a bowl around the expert's action they learn from the immediate reward; with it
   # the residual improved the expert within 15k steps on seed 0.  A noisy warm start and a
   # 5k-step critic burn-in (actor frozen) keep the first actor updates informed.
+  # Session 2: with lambda = residual_scale = 0.2 (PPO's) seed 2 of 5 still drifted to a
+  # saturated residual and crashed after 25k steps (sac-resid 0.107 +- 0.14 vs the expert's
+  # 0.058).  SAC's squashed policy reaches the box edge easily, so its residual gets half
+  # PPO's authority: lambda = 0.1 (5 rad/s^2 per attitude axis, 1 m/s^2 per position axis at
+  # hover); seed 2 then flew every eval episode and ended at RMSE(all 6) 0.039
+  # (/tmp probe, same recipe otherwise).
   env_wrapper:
     - quadsmc_gym.wrappers:SurvivalBonus:
         alive_bonus: 0.1
         termination_penalty: 10.0
   env_kwargs:
     residual_weight: 0.2
+    residual_scale: 0.1
   n_envs: 1
   n_timesteps: !!float 4e4
   policy: 'MlpPolicy'
