@@ -81,7 +81,8 @@ from gymnasium import spaces
 from ._layout import N_OBS, OBS
 from .simulator import RewardConfig
 
-__all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "make_residual_env",
+__all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "TrackingReward", "EarlyTermination",
+           "make_residual_env",
            "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
 
 DEFAULT_EXPERT = "baselines.ntsmc:BarrierAdaptiveNTSMC"
@@ -412,3 +413,118 @@ class SurvivalBonus(gym.RewardWrapper):
 
     def reward(self, reward):  # required by RewardWrapper; step() above does the work
         return reward
+
+
+def _check_scale(owner: str, name: str, value) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (6,)).copy() if np.ndim(value) == 0 \
+        else np.asarray(value, dtype=float)
+    if arr.shape != (6,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{owner}.{name} must be a number or 6 numbers in (0, inf), got {value!r}")
+    return arr
+
+
+def _check_nonneg(owner: str, name: str, value) -> float:
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
+                                       and value >= 0):
+        raise ValueError(f"{owner}.{name} must be in [0, inf), got {value!r}")
+    return float(value)
+
+
+class TrackingReward(gym.Wrapper):
+    r"""Bounded tracking reward for *pure* RL (training only; the benchmark never scores it).
+
+    .. math::
+
+        r = \max\Big(r_{floor},\; 1 - \sum_i (E_i / s_i)^2 - w_r \sum_i \dot E_i^2\Big)
+            - P\,[\text{terminated}]
+
+    with the true error ``E = q - q_d`` and its rate ``E' = q' - q_d'`` from ``info``
+    (``state``, ``reference_velocity``), ``s`` = ``error_scale`` (one number or six: the error
+    worth one unit of reward), ``w_r`` = ``rate_weight``.  Every alive step earns at most 1 and
+    at least ``floor`` (> -P), so flying on is always better than terminating, the reward has
+    a gradient toward the reference at every distance (no plateau, unlike ``exp(-E^2)``), and
+    a diverged step is worth ``floor - P`` (never NaN).  The rate term damps the motion: on
+    the ``paper`` preset a negative angular rate below about -1.9 rad/s cannot be recovered
+    (the printed friction ``-K_fa phi'^2``, docs/derivation.md M15).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``QuadSMC-v0`` env (its ``info`` has ``error``, ``state``, ``reference_velocity``).
+    error_scale : float or 6 floats > 0
+    rate_weight : float >= 0
+    floor : float <= 1
+        Lower bound of an alive step's reward.
+    termination_penalty : float >= 0
+        Subtracted on a terminating step.
+    """
+
+    def __init__(self, env: gym.Env, error_scale=1.0, rate_weight: float = 0.0,
+                 floor: float = -1.0, termination_penalty: float = 50.0) -> None:
+        super().__init__(env)
+        self.error_scale = _check_scale("TrackingReward", "error_scale", error_scale)
+        self.rate_weight = _check_nonneg("TrackingReward", "rate_weight", rate_weight)
+        self.termination_penalty = _check_nonneg("TrackingReward", "termination_penalty",
+                                                 termination_penalty)
+        if isinstance(floor, bool) or not (isinstance(floor, (int, float)) and math.isfinite(floor)
+                                           and floor <= 1.0):
+            raise ValueError(f"TrackingReward.floor must be in (-inf, 1], got {floor!r}")
+        self.floor = float(floor)
+
+    def tracking_reward(self, info: Mapping[str, Any]) -> float:
+        """The alive part of the reward for one step's ``info``."""
+        with np.errstate(all="ignore"):
+            e = np.asarray(info["error"], dtype=float) / self.error_scale
+            cost = float(np.sum(e * e))
+            if self.rate_weight:
+                rate = (np.asarray(info["state"], dtype=float)[1::2]
+                        - np.asarray(info["reference_velocity"], dtype=float))
+                cost += self.rate_weight * float(np.sum(rate * rate))
+        if not math.isfinite(cost):
+            return self.floor
+        return max(self.floor, 1.0 - cost)
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        r = self.tracking_reward(info) - (self.termination_penalty if terminated else 0.0)
+        return obs, r, terminated, truncated, info
+
+
+class EarlyTermination(gym.Wrapper):
+    """Terminate a *training* episode well inside the env's :class:`Limits` (curriculum by
+    termination: a policy learns from many short failures instead of long drifts).
+
+    ``terminated`` becomes true when any ``|E_x|, |E_y|, |E_z|`` exceeds ``position_error``
+    [m] or any ``|phi'|, |theta'|, |psi'|`` exceeds ``angular_rate`` [rad/s];
+    ``info["termination_reason"]`` then names the bound.  ``None`` disables a bound.  The
+    benchmark evaluates on the plain env (``experiments.evaluate`` applies no training
+    wrapper), so this changes training only.
+    """
+
+    def __init__(self, env: gym.Env, position_error: float | None = None,
+                 angular_rate: float | None = None) -> None:
+        super().__init__(env)
+        for name, v in (("position_error", position_error), ("angular_rate", angular_rate)):
+            if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float))
+                                                              and math.isfinite(v) and v > 0)):
+                raise ValueError(f"EarlyTermination.{name} must be None or in (0, inf), got {v!r}")
+        self.position_error = None if position_error is None else float(position_error)
+        self.angular_rate = None if angular_rate is None else float(angular_rate)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if not terminated:
+            reason = None
+            with np.errstate(invalid="ignore"):
+                if self.position_error is not None and not np.all(
+                        np.abs(np.asarray(info["error"], dtype=float)[:3]) <= self.position_error):
+                    reason = f"early termination: position error > {self.position_error:g} m"
+                elif self.angular_rate is not None and not np.all(
+                        np.abs(np.asarray(info["state"], dtype=float)[7::2]) <= self.angular_rate):
+                    reason = f"early termination: angular rate > {self.angular_rate:g} rad/s"
+            if reason is not None:
+                terminated = True
+                truncated = False
+                info = dict(info)
+                info["termination_reason"] = reason
+        return obs, reward, terminated, truncated, info
