@@ -180,15 +180,24 @@ def _wrapper_factory(spec):
 def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int, seed: int,
               monitor_dir: Path | None, append_monitor: bool = False):
     """``n_envs`` ``gym.make(env_id, **env_kwargs)`` in a ``DummyVecEnv``, each wrapped by the
-    rl-zoo3 ``env_wrapper`` spec and a ``Monitor``, seeded ``seed, seed + 1, ...``."""
+    rl-zoo3 ``env_wrapper`` spec and then a ``Monitor`` (outermost: it records the episodes and
+    rewards the agent sees), seeded ``seed, seed + 1, ...``."""
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import quadsmc_gym  # noqa: F401
 
-    return make_vec_env(lambda **kw: gym.make(env_id, **kw), n_envs=n_envs, seed=seed,
-                        env_kwargs=dict(env_kwargs), wrapper_class=_wrapper_factory(wrapper_spec),
+    wrap = _wrapper_factory(wrapper_spec)
+
+    def make(**kw):
+        env = gym.make(env_id, **kw)
+        return env if wrap is None else wrap(env)
+
+    # the wrappers go *inside* the Monitor (make_vec_env would put its Monitor innermost): a
+    # wrapper that ends episodes (EarlyTermination) must end the Monitor's episode too, or
+    # EvalCallback (which counts the Monitor's episodes) never finishes an evaluation
+    return make_vec_env(make, n_envs=n_envs, seed=seed, env_kwargs=dict(env_kwargs),
                         monitor_dir=None if monitor_dir is None else str(monitor_dir),
                         monitor_kwargs={"override_existing": not append_monitor},
                         vec_env_cls=DummyVecEnv)

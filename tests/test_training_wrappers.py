@@ -121,3 +121,24 @@ def test_early_termination_rate_bound_and_disabled_bounds():
 def test_early_termination_bad_arguments_raise(kwargs, field):
     with pytest.raises(ValueError, match=f"EarlyTermination.{field}"):
         EarlyTermination(gym.make(ENV_ID), **kwargs)
+
+
+def test_training_venv_monitor_sees_wrapper_terminations():
+    """experiments.train puts its Monitor outside the YAML wrappers: an episode ended by
+    EarlyTermination is an episode for the Monitor (and so for EvalCallback)."""
+    from experiments.train import make_venv
+
+    spec = [{"quadsmc_gym.wrappers:EarlyTermination": {"angular_rate": 0.3}},
+            {"quadsmc_gym.wrappers:TrackingReward": {"termination_penalty": 5.0}}]
+    venv = make_venv(ENV_ID, {"scenario": "paper-nominal"}, spec, 1, 0, None)
+    venv.reset()
+    total = 0.0
+    for k in range(300):
+        _, rew, done, infos = venv.step(np.array([[0, 0, 0, 1, 0, 0]], np.float32))
+        total += float(rew[0])
+        if done[0]:
+            break
+    assert done[0] and k < 20
+    assert infos[0]["termination_reason"] == "early termination: angular rate > 0.3 rad/s"
+    assert infos[0]["episode"]["l"] == k + 1
+    assert infos[0]["episode"]["r"] == pytest.approx(total, rel=1e-5)  # the shaped reward
