@@ -406,6 +406,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     timesteps = args.timesteps or int(float(hp.pop("n_timesteps")))
     hp.pop("n_timesteps", None)
     wrapper_spec = hp.pop("env_wrapper", None)
+    eval_wrapper_spec = hp.pop("eval_env_wrapper", wrapper_spec)
     env_kwargs = {**dict(hp.pop("env_kwargs", None) or {}), **json.loads(args.env_kwargs)}
     policy = hp.pop("policy", "MlpPolicy")
     norm_kw = _normalize_kwargs(hp)
@@ -438,7 +439,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
 
     venv = make_venv(args.env, env_kwargs, wrapper_spec, n_envs, args.seed, run_dir / "monitor",
                      append_monitor=args.resume)
-    eval_env = make_venv(args.env, env_kwargs, wrapper_spec, 1, args.seed + 10_000, None)
+    eval_env = make_venv(args.env, env_kwargs, eval_wrapper_spec, 1, args.seed + 10_000, None)
     algo_cls = PPO if args.algo == "ppo" else SAC
     t_start = time.perf_counter()
     if latest is not None:

@@ -198,6 +198,10 @@ class QuadSMCEnv(gym.Env):
     The scenario's ``z(0)`` (``paper-abrupt``: ``[0.5, 0.1] x 6``), plus Gaussian noise of the
     scenario's ``initial_noise`` drawn from ``self.np_random`` (0 for the paper scenarios).
     Random disturbance families are drawn at reset from ``self.np_random`` as well.
+    ``reset(options=...)`` may set ``state`` (12 values, the paper's order), ``disturbance``,
+    ``params`` (the plant) and ``start_step`` (an int in ``[0, max_steps)``: the episode starts
+    at ``t = start_step * control_dt`` and still ends at the scenario's duration; used by
+    :class:`~quadsmc_gym.wrappers.ReferenceStateInit`).
 
     ## Episode End
     * ``terminated``: the state is non-finite or leaves :class:`Limits` (position error,
@@ -281,7 +285,8 @@ class QuadSMCEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         self.sim.reset_env(0, self.np_random, state=options.get("state"),
-                           disturbance=options.get("disturbance"), params=options.get("params"))
+                           disturbance=options.get("disturbance"), params=options.get("params"),
+                           start_step=options.get("start_step", 0))
         out = self.sim.observe()[0]
         self._last = out
         self._pending = self._hover_action.copy()

@@ -62,6 +62,15 @@ ACTION_MODES = ("virtual", "rotor")
 """``virtual``: the paper's six inputs (Remark 1); ``rotor``: four rotor speeds, eq. (2)."""
 
 
+def check_start_step(start_step, max_steps: int) -> int:
+    """``start_step`` as an int in ``[0, max_steps)`` or ``ValueError`` naming it."""
+    if isinstance(start_step, bool) or not isinstance(start_step, (int, np.integer)) \
+            or not 0 <= int(start_step) < max_steps:
+        raise ValueError(f"start_step must be an integer in [0, {max_steps}) (control steps), "
+                         f"got {start_step!r}")
+    return int(start_step)
+
+
 def coerce_config(cls, value, name: str):
     """``value`` as a ``cls`` (one of the frozen config dataclasses): ``None`` gives the
     defaults, a mapping its fields (so ``gym.make(..., limits={"angular_rate": 10})`` and
@@ -297,14 +306,18 @@ class Simulator:
 
     # ---- reset ------------------------------------------------------------------------------
     def reset_env(self, i: int, rng: np.random.Generator, state=None, disturbance=None,
-                  params: QuadParams | None = None) -> None:
+                  params: QuadParams | None = None, start_step: int = 0) -> None:
         """Reset row ``i``: set its plant, draw its disturbance and initial state from ``rng``
         (only).
 
         The plant is ``params`` if given, else the scenario's parameters randomised by
         :attr:`randomize` (drawn first, from ``rng``), else the scenario's parameters.
+        ``start_step`` (``0 <= start_step < scenario.max_steps``) starts the episode at
+        ``t = start_step * control_dt`` (reference and disturbance at that time); the episode
+        still ends at the scenario's duration.
         """
         sc = self.scenario
+        start_step = check_start_step(start_step, sc.max_steps)
         if state is not None:
             z0 = np.asarray(state, dtype=float)
             if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
@@ -319,7 +332,7 @@ class Simulator:
         if state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
         self.z[i] = z0
-        self.k[i] = 0
+        self.k[i] = start_step
         self.integ[i] = 0.0
 
     def set_params(self, i: int, params: QuadParams) -> None:

@@ -37,7 +37,7 @@ from .env import (
 from .params import QuadParams
 from .rotor import rotor_limits
 from .scenarios import Scenario
-from .simulator import ActionBounds, Limits, RewardConfig, Simulator
+from .simulator import ActionBounds, Limits, RewardConfig, Simulator, check_start_step
 
 __all__ = ["QuadSMCVectorEnv"]
 
@@ -192,6 +192,10 @@ class QuadSMCVectorEnv(VectorEnv):
         else:
             _check_reset_mask(mask, n)
         state = _per_env(options.get("state"), n, "state", None)
+        start = _per_env(options.get("start_step"), n, "start_step",
+                         lambda v: isinstance(v, (list, tuple, np.ndarray)))
+        start = [0 if k is None else check_start_step(k, self.sim.scenario.max_steps)
+                 for k in start]
         dist = _per_env(options.get("disturbance"), n, "disturbance",
                         lambda v: isinstance(v, (list, tuple)))
         plant = _per_env(options.get("params"), n, "params",
@@ -208,7 +212,7 @@ class QuadSMCVectorEnv(VectorEnv):
             self._rngs[i], self._seeds[i] = rng, s
         for i in rows:
             self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i],
-                               params=plant[i])
+                               params=plant[i], start_step=start[i])
         self._ready[rows] = True
         self._ended[rows] = False
         self._pending[rows] = self._hover_action

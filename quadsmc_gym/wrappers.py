@@ -82,6 +82,7 @@ from ._layout import N_OBS, OBS
 from .simulator import RewardConfig
 
 __all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "TrackingReward", "EarlyTermination",
+           "ReferenceStateInit",
            "make_residual_env",
            "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
 
@@ -528,3 +529,52 @@ class EarlyTermination(gym.Wrapper):
                 info = dict(info)
                 info["termination_reason"] = reason
         return obs, reward, terminated, truncated, info
+
+
+class ReferenceStateInit(gym.Wrapper):
+    """Reference state initialisation (RSI, Peng et al., DeepMimic 2018) for *training*.
+
+    With probability ``1 - default_probability`` a reset starts the episode at a random time
+    ``t0 = k0 * control_dt``, ``k0`` uniform in ``[0, max_start_fraction * max_steps)``, in a
+    state on the reference: ``q = q_d(t0) + N(0, position_std^2 | angle_std^2)`` and
+    ``q' = q_d'(t0) + N(0, rate_std^2)`` (env ``reset(options={"start_step", "state"})``);
+    otherwise it is the scenario's own reset (``t = 0``, its ``z(0)``).  The agent then meets
+    every phase of the reference from the first iterations instead of only the phases it
+    has learned to survive to; with :class:`EarlyTermination` this is DeepMimic's pair of
+    tricks for tracking tasks.  Uses only the reference (no controller).  Draws from the
+    env's ``np_random`` after seeding, so a seeded reset is reproducible.  Explicit
+    ``options`` given to :meth:`reset` are passed through unchanged (no RSI).
+    """
+
+    def __init__(self, env: gym.Env, max_start_fraction: float = 1.0,
+                 default_probability: float = 0.2, position_std: float = 0.05,
+                 angle_std: float = 0.05, rate_std: float = 0.05) -> None:
+        super().__init__(env)
+        if not (isinstance(max_start_fraction, (int, float)) and 0 < max_start_fraction <= 1):
+            raise ValueError("ReferenceStateInit.max_start_fraction must be in (0, 1], got "
+                             f"{max_start_fraction!r}")
+        if not (isinstance(default_probability, (int, float)) and 0 <= default_probability <= 1):
+            raise ValueError("ReferenceStateInit.default_probability must be in [0, 1], got "
+                             f"{default_probability!r}")
+        self.max_start_fraction = float(max_start_fraction)
+        self.default_probability = float(default_probability)
+        self.position_std = _check_nonneg("ReferenceStateInit", "position_std", position_std)
+        self.angle_std = _check_nonneg("ReferenceStateInit", "angle_std", angle_std)
+        self.rate_std = _check_nonneg("ReferenceStateInit", "rate_std", rate_std)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options:
+            return self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self.env.reset(seed=seed)  # seeds the env's generator, which the draws below use
+        rng = self.env.unwrapped.np_random
+        if rng.random() < self.default_probability:
+            return self.env.reset()
+        sc = self.env.unwrapped.scenario
+        k0 = int(rng.integers(0, max(1, int(self.max_start_fraction * sc.max_steps))))
+        q, dq, _ = sc.reference.evaluate(k0 * sc.control_dt)
+        std = np.array([self.position_std] * 3 + [self.angle_std] * 3)
+        z = np.empty(12)
+        z[0::2] = q + rng.normal(0.0, 1.0, 6) * std
+        z[1::2] = dq + rng.normal(0.0, self.rate_std, 6)
+        return self.env.reset(options={"start_step": k0, "state": z})

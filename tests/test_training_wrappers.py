@@ -142,3 +142,94 @@ def test_training_venv_monitor_sees_wrapper_terminations():
     assert infos[0]["termination_reason"] == "early termination: angular rate > 0.3 rad/s"
     assert infos[0]["episode"]["l"] == k + 1
     assert infos[0]["episode"]["r"] == pytest.approx(total, rel=1e-5)  # the shaped reward
+
+
+# ---- reset(options={"start_step"}) and ReferenceStateInit -------------------------------------
+def test_start_step_continues_the_trajectory_bit_for_bit():
+    a = np.array([0.02, -0.03, 0.05, 0.01, -0.01, 0.02], np.float32)
+    env = gym.make(ENV_ID, scenario="paper-abrupt")
+    env.reset(seed=0)
+    for _ in range(700):
+        *_, info = env.step(a)
+    z, k = info["state"].copy(), 700
+    later = [env.step(a)[4]["state"] for _ in range(400)]  # crosses the burst at t = 10 s
+    restart = gym.make(ENV_ID, scenario="paper-abrupt")
+    _, info0 = restart.reset(seed=0, options={"start_step": k, "state": z})
+    assert info0["time"] == pytest.approx(7.0, abs=1e-12)
+    for want in later:
+        np.testing.assert_array_equal(restart.step(a)[4]["state"], want)
+
+
+def test_start_step_episode_still_ends_at_the_duration():
+    env = gym.make(ENV_ID, scenario="paper-nominal")
+    env.reset(seed=0, options={"start_step": 1997})
+    flags = [env.step(np.zeros(6, np.float32))[3] for _ in range(3)]
+    assert flags == [False, False, True]
+
+
+@pytest.mark.parametrize("bad", [-1, 2000, 1.5, True, "3"])
+def test_bad_start_step_raises(bad):
+    env = gym.make(ENV_ID, scenario="paper-nominal")
+    with pytest.raises(ValueError, match=r"start_step must be an integer in \[0, 2000\)"):
+        env.reset(seed=0, options={"start_step": bad})
+
+
+def test_vector_env_start_steps_match_single_envs():
+    vec = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
+                       scenario="paper-abrupt")
+    obs, info = vec.reset(seed=5, options={"start_step": [0, 999, 1500]})
+    np.testing.assert_allclose(info["time"], [0.0, 9.99, 15.0], atol=1e-12)
+    for i, k in enumerate([0, 999, 1500]):
+        single = gym.make(ENV_ID, scenario="paper-abrupt")
+        o, _ = single.reset(seed=5 + i, options={"start_step": k})
+        np.testing.assert_array_equal(o, obs[i])
+    with pytest.raises(ValueError, match="start_step"):
+        vec.reset(seed=5, options={"start_step": [0, 1, 2000]})
+
+
+def _rsi(**kw):
+    from quadsmc_gym.wrappers import ReferenceStateInit
+
+    return ReferenceStateInit(gym.make(ENV_ID, scenario="paper-abrupt"), **kw)
+
+
+def test_reference_state_init_starts_near_the_reference_at_random_times():
+    env = _rsi(default_probability=0.0, max_start_fraction=0.5, position_std=0.01,
+               angle_std=0.02, rate_std=0.03)
+    times, errors = [], []
+    for s in range(60):
+        _, info = env.reset(seed=s)
+        times.append(info["time"])
+        errors.append(info["error"])
+        k = round(info["time"] / 1e-2)
+        assert info["time"] == pytest.approx(k * 1e-2, abs=1e-12) and 0 <= k < 1000
+        rate_err = info["state"][1::2] - info["reference_velocity"]
+        assert np.all(np.abs(rate_err) < 5 * 0.03)
+    errors = np.abs(np.array(errors))
+    assert np.all(errors[:, :3] < 5 * 0.01) and np.all(errors[:, 3:] < 5 * 0.02)
+    assert errors[:, :3].std() > 0 and len(set(times)) > 40 and max(times) > 7.0
+    # seeded resets are reproducible
+    o1, i1 = env.reset(seed=11)
+    o2, i2 = env.reset(seed=11)
+    np.testing.assert_array_equal(o1, o2)
+    assert i1["time"] == i2["time"]
+
+
+def test_reference_state_init_default_and_explicit_options_are_the_plain_reset():
+    plain = gym.make(ENV_ID, scenario="paper-abrupt")
+    o_plain, i_plain = plain.reset(seed=3)
+    o, i = _rsi(default_probability=1.0).reset(seed=3)
+    np.testing.assert_array_equal(o, o_plain)
+    assert i["time"] == 0.0
+    o, i = _rsi(default_probability=0.0).reset(seed=3, options={"start_step": 0})
+    np.testing.assert_array_equal(o, o_plain)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"max_start_fraction": 0.0}, "max_start_fraction"),
+    ({"default_probability": 1.5}, "default_probability"),
+    ({"rate_std": -0.1}, "rate_std"),
+])
+def test_reference_state_init_bad_arguments_raise(kwargs, field):
+    with pytest.raises(ValueError, match=f"ReferenceStateInit.{field}"):
+        _rsi(**kwargs)
