@@ -1,6 +1,8 @@
 # PPO hyperparameters in rl-zoo3's format (keyed by env id); read by experiments/train.py.
 # Project extension keys (not in rl-zoo3), popped before the model is built:
-#   residual_init: zero the last layer of the actor mean (the policy starts at the expert).
+#   residual_init: zero the last layer of the actor mean (the policy starts at the expert);
+#   env_kwargs: gym.make keyword arguments (the command line's --env-kwargs override them);
+#   eval_env_wrapper: the env_wrapper list of the EvalCallback env (default: env_wrapper).
 # `normalize` follows rl-zoo3: true/false or a string dict of VecNormalize kwargs.
 
 QuadSMC-Residual-v0:
@@ -31,38 +33,49 @@ QuadSMC-Residual-v0:
   residual_init: true
 
 QuadSMC-v0:
-  # pure RL.  The tracking reward -sum E^2 grows without bound as the vehicle drifts (about
-  # -260 per step just before the position limit), so with a survival bonus alone (+1 per
-  # step, the first configuration) crashing fast still paid: those 300k-step runs learned to
-  # terminate after ~0.6 s.  The error cost is therefore clipped at -10 per step (ClipReward,
-  # applied first), then the bonus makes every alive step worth >= 0 and termination costly.
-  # The vehicle is very stiff (one action unit is ~50 rad/s^2 on an attitude axis, ~10 m/s^2
-  # on a position axis; the expert's mean |a| is ~0.1), so the initial action noise is small.
-  # Tuned briefly on seed 0 (runs/logs/tune-ppo-pure-*.log, 500-800k steps each): clip -1 /
-  # -10 / -100, log_std_init -1 / -2 / -3 / -4, gamma 0.99 / 0.995, paper-abrupt or
-  # paper-nominal training; none tracked a full episode within that budget (eval episodes end
-  # after 3-6 s); this setting had the longest eval episodes.  With 2.4M steps (~6 min/seed)
-  # the five shipped seeds still FAIL: paper-abrupt diverges at 8-10 s, paper-nominal at
-  # 0.5-5.8 s (results/eval/metrics.csv); pure PPO does not meet the acceptance yet.
+  # pure RL (docs/training.md section 2).  Session 1 (plain resets, -sum E^2 clipped at -10 plus
+  # a survival bonus, 2.4M steps, ~6 min/seed): every seed failed every episode, paper-nominal
+  # at 0.5-5.8 s.  Session 2 probes on seed 0 (/tmp, eval = plain env from the scenario start):
+  #   exp(-(E/0.5)^2) reward, +-0.2 or +-1 action scale, 0.7-0.8M steps: episodes 2-5 s;
+  #   exp(-|E|/0.3), gSDE: 0.6M steps, 4.3 s;  same on the `reference` preset: yaw spins freely;
+  #   TrackingReward + EarlyTermination (1 m, 1.5 rad/s), gamma 0.995: 1.1M steps, 2.4 s;
+  #   + ReferenceStateInit: 20 s (no failure) from 1.64M steps on, RMSE pos 0.069 / att 0.11.
+  # Trained on paper-nominal: the same recipe trained on paper-abrupt tracked paper-abrupt at
+  # 2.1M steps but failed paper-nominal (its z(0) = 0.1 start is never seen there), while the
+  # nominal-trained policy tracked paper-nominal, paper-abrupt and heldout-random-sinusoid.
+  env_kwargs:
+    scenario: paper-nominal
   env_wrapper:
-    - gymnasium.wrappers:ClipReward:
-        min_reward: -10.0
-    - quadsmc_gym.wrappers:SurvivalBonus:
-        alive_bonus: 10.0
-        termination_penalty: 1000.0
+    - quadsmc_gym.wrappers:ReferenceStateInit:
+        default_probability: 0.2
+    - quadsmc_gym.wrappers:EarlyTermination:
+        position_error: 1.0
+        angular_rate: 1.5
+    - quadsmc_gym.wrappers:TrackingReward:
+        error_scale: 1.0
+        rate_weight: 0.05
+        floor: -1.0
+        termination_penalty: 50.0
+  # the learning curve is measured on the plain env from the scenario's start
+  eval_env_wrapper:
+    - quadsmc_gym.wrappers:TrackingReward:
+        error_scale: 1.0
+        rate_weight: 0.05
+        floor: -1.0
+        termination_penalty: 50.0
   n_envs: 8
-  n_timesteps: !!float 2.4e6
+  n_timesteps: !!float 2.5e6
   policy: 'MlpPolicy'
-  normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
+  normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.995}"
   n_steps: 1024
-  batch_size: 512
-  n_epochs: 10
-  gamma: 0.99
+  batch_size: 1024
+  n_epochs: 5
+  gamma: 0.995
   gae_lambda: 0.95
   learning_rate: !!float 3e-4
   clip_range: 0.2
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(log_std_init=-2.0, ortho_init=True, activation_fn=nn.Tanh, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+  policy_kwargs: "dict(log_std_init=-2.5, ortho_init=True, activation_fn=nn.Tanh, net_arch=dict(pi=[128, 128], vf=[128, 128]))"
   residual_init: false

@@ -5,6 +5,7 @@
 #   actor_delay: env steps with the actor frozen (critic burn-in on the expert's data);
 #   warmstart_noise: std of the Gaussian residual on every other warm-start step (0: expert only);
 #   env_kwargs: gym.make keyword arguments (the command line's --env-kwargs override them);
+#   eval_env_wrapper: the env_wrapper list of the EvalCallback env (default: env_wrapper);
 #   warmstart_steps: env steps of expert (zero-residual) transitions put in the replay
 #                  buffer before learning (counted separately from n_timesteps).
 
