@@ -82,7 +82,7 @@ from ._layout import N_OBS, OBS
 from .simulator import RewardConfig
 
 __all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "TrackingReward", "EarlyTermination",
-           "ReferenceStateInit",
+           "ReferenceStateInit", "ScenarioMix",
            "make_residual_env",
            "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
 
@@ -578,3 +578,53 @@ class ReferenceStateInit(gym.Wrapper):
         z[0::2] = q + rng.normal(0.0, 1.0, 6) * std
         z[1::2] = dq + rng.normal(0.0, self.rate_std, 6)
         return self.env.reset(options={"start_step": k0, "state": z})
+
+
+class ScenarioMix(gym.Wrapper):
+    """Train on several scenarios that share the env's plant, reference and timing: each reset
+    draws one of ``scenarios`` (with ``probabilities``, default uniform) from the env's
+    ``np_random`` and starts the episode with that scenario's disturbance and initial state
+    (``reset(options={"disturbance", "state"})``).
+
+    E.g. ``("paper-nominal", "paper-abrupt")``: the two differ only in the disturbance and
+    ``z(0)``.  A scenario whose ``params``, ``reference``, ``duration``, ``sim_dt`` or
+    ``control_dt`` differ from the env's raises ``ValueError`` (those cannot change at reset).
+    Explicit ``options`` given to :meth:`reset` are passed through unchanged.  Works on
+    ``QuadSMC-v0`` and ``QuadSMC-Residual-v0`` (both forward reset options to the plant).
+    """
+
+    _SHARED = ("params", "reference", "duration", "sim_dt", "control_dt")
+
+    def __init__(self, env: gym.Env, scenarios=("paper-nominal", "paper-abrupt"),
+                 probabilities=None) -> None:
+        super().__init__(env)
+        from .scenarios import get_scenario
+
+        if isinstance(scenarios, str) or not scenarios:
+            raise ValueError(f"ScenarioMix.scenarios must be a non-empty list of scenario names, "
+                             f"got {scenarios!r}")
+        base = env.unwrapped.scenario
+        self.scenarios = [get_scenario(s) if isinstance(s, str) else s for s in scenarios]
+        for sc in self.scenarios:
+            for name in self._SHARED:
+                if getattr(sc, name) != getattr(base, name):
+                    raise ValueError(f"ScenarioMix: scenario {sc.name!r} has a different {name} "
+                                     f"from the env's {base.name!r}; only the disturbance and "
+                                     "the initial state may differ")
+        n = len(self.scenarios)
+        p = np.full(n, 1.0 / n) if probabilities is None else np.asarray(probabilities, float)
+        if p.shape != (n,) or not np.all(np.isfinite(p)) or np.any(p < 0) or \
+                not math.isclose(float(p.sum()), 1.0, rel_tol=1e-9):
+            raise ValueError(f"ScenarioMix.probabilities must be {n} numbers >= 0 summing to 1, "
+                             f"got {probabilities!r}")
+        self.probabilities = p
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options:
+            return self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self.env.reset(seed=seed)  # seeds the env's generator, which the draws below use
+        rng = self.env.unwrapped.np_random
+        sc = self.scenarios[int(rng.choice(len(self.scenarios), p=self.probabilities))]
+        return self.env.reset(options={"disturbance": sc.disturbance,
+                                       "state": sc.sample_initial_state(rng)})

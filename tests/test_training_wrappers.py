@@ -233,3 +233,46 @@ def test_reference_state_init_default_and_explicit_options_are_the_plain_reset()
 def test_reference_state_init_bad_arguments_raise(kwargs, field):
     with pytest.raises(ValueError, match=f"ReferenceStateInit.{field}"):
         _rsi(**kwargs)
+
+
+# ---- ScenarioMix ------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", [ENV_ID, "QuadSMC-Residual-v0"])
+def test_scenario_mix_of_one_scenario_is_that_scenario_bit_for_bit(env_id):
+    from quadsmc_gym.wrappers import ScenarioMix
+
+    mixed = ScenarioMix(gym.make(env_id, scenario="paper-abrupt"), scenarios=["paper-nominal"])
+    plain = gym.make(env_id, scenario="paper-nominal")
+    o1, _ = mixed.reset(seed=4)
+    o2, _ = plain.reset(seed=4)
+    np.testing.assert_array_equal(o1, o2)
+    for k in range(1200):  # past t = 10 s, where the abrupt burst would start
+        r1 = mixed.step(_A * 0.1)
+        r2 = plain.step(_A * 0.1)
+        np.testing.assert_array_equal(r1[0], r2[0])
+        assert r1[1] == r2[1]
+
+
+def test_scenario_mix_draws_both_scenarios_reproducibly():
+    from quadsmc_gym.wrappers import ScenarioMix
+
+    env = ScenarioMix(gym.make(ENV_ID), scenarios=["paper-nominal", "paper-abrupt"],
+                      probabilities=[0.25, 0.75])
+    starts = [env.reset(seed=s)[1]["state"][0] for s in range(200)]
+    assert set(np.round(starts, 12)) == {0.1, 0.5}
+    assert 0.6 < np.mean(np.isclose(starts, 0.5)) < 0.9
+    assert starts == [env.reset(seed=s)[1]["state"][0] for s in range(200)]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"scenarios": ["paper-nominal", "circle-abrupt"]}, "different reference"),
+    ({"scenarios": ["paper-abrupt-reference"]}, "different params"),
+    ({"scenarios": []}, "ScenarioMix.scenarios"),
+    ({"scenarios": "paper-nominal"}, "ScenarioMix.scenarios"),
+    ({"probabilities": [0.5, 0.6]}, "ScenarioMix.probabilities"),
+    ({"scenarios": ["no-such"]}, "no-such"),
+])
+def test_scenario_mix_bad_arguments_raise(kwargs, match):
+    from quadsmc_gym.wrappers import ScenarioMix
+
+    with pytest.raises(ValueError, match=match):
+        ScenarioMix(gym.make(ENV_ID), **kwargs)

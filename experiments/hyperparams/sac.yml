@@ -26,8 +26,18 @@ QuadSMC-Residual-v0:
   # 0.058).  SAC's squashed policy reaches the box edge easily, so its residual gets half
   # PPO's authority: lambda = 0.1 (5 rad/s^2 per attitude axis, 1 m/s^2 per position axis at
   # hover); seed 2 then flew every eval episode and ended at RMSE(all 6) 0.039
-  # (/tmp probe, same recipe otherwise).
+  # (/tmp probe, same recipe otherwise).  Trained on paper-abrupt alone, seeds 0-2 beat the
+  # expert there (RMSE all 6: 0.042 / 0.040 / 0.039 vs 0.058) but were slightly worse on
+  # paper-nominal (0.053 / 0.054 / 0.060 vs 0.0527): its z(0) and disturbance are never seen.
+  # ScenarioMix trains on both (half the episodes each; same plant and reference).
   env_wrapper:
+    - quadsmc_gym.wrappers:ScenarioMix:
+        scenarios: [paper-nominal, paper-abrupt]
+    - quadsmc_gym.wrappers:SurvivalBonus:
+        alive_bonus: 0.1
+        termination_penalty: 10.0
+  # the learning curve stays on the training env's own scenario (paper-abrupt)
+  eval_env_wrapper:
     - quadsmc_gym.wrappers:SurvivalBonus:
         alive_bonus: 0.1
         termination_penalty: 10.0

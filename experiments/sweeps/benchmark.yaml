@@ -36,13 +36,14 @@ grid:
     timesteps: 700000
     checkpoint_freq: 50000
     eval_freq: 20000
-  # python -m experiments.train --algo ppo --no-residual --seed S  (timesteps 0: the YAML's 2.4e6)
+  # python -m experiments.train --algo ppo --no-residual --seed S --eval-freq 40000
+  # (timesteps 0: the YAML's 2.5e6)
   - algo: ppo
     residual: false
     seed: [0, 1, 2, 3, 4]
     timesteps: 0
     checkpoint_freq: 50000
-    eval_freq: 20000
+    eval_freq: 40000
   # python -m experiments.train --algo sac --seed S --timesteps 40000 --checkpoint-freq 20000 --eval-freq 5000
   - algo: sac
     residual: true
