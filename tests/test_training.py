@@ -136,10 +136,12 @@ def test_kill_and_resume(tmp_path):
     assert list(curve) == sorted(curve) and curve[-1] == total  # the curve was continued
 
 
-def test_shipped_policy_matches_its_eval_row():
-    """Re-evaluate one shipped policy on one seed; it must reproduce its row of metrics.csv."""
+@pytest.mark.parametrize("kind", ["pure", "residual"])
+def test_shipped_policy_matches_its_eval_row(kind):
+    """Re-evaluate one shipped policy of each kind on one seed; it must reproduce its row of
+    metrics.csv."""
     metrics_csv = ROOT / "results" / "eval" / "metrics.csv"
-    shipped = evaluate.learned_entries(ROOT / "results" / "models")
+    shipped = [e for e in evaluate.learned_entries(ROOT / "results" / "models") if e.kind == kind]
     if not shipped or not metrics_csv.exists():
         pytest.skip("no shipped learned policies / evaluation yet")
     table = pd.read_csv(metrics_csv, comment="#")
