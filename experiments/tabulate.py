@@ -79,6 +79,9 @@ class TabulateArgs:
     """Where ``abrupt_table.*`` and ``figures/`` are written."""
     scenario: str = "paper-abrupt"
     """Scenario of the table and the error figure."""
+    readme: bool = False
+    """Also rewrite the headline table of ``README.md`` (between its ``<!-- headline:start -->``
+    and ``<!-- headline:end -->`` markers) from the same numbers."""
 
 
 def aggregate(table: pd.DataFrame) -> pd.DataFrame:
@@ -139,7 +142,7 @@ def _fmt(mean: float, std: float, digits: int) -> str:
     return f"{mean:.{digits}g} ± {std:.2g}"
 
 
-def markdown(tab: pd.DataFrame, scenario: str, prov: dict) -> str:
+def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "") -> str:
     """The Markdown rendering of :func:`main`'s table."""
 
     def render(columns):
@@ -165,9 +168,48 @@ def markdown(tab: pd.DataFrame, scenario: str, prov: dict) -> str:
         "(2 shared CPU cores). A failed episode (failure rate > 0) contributes its metrics up "
         "to the failure; its ITAE is left out (n/a if every seed failed); `inf` recovery: "
         "some axis never returns inside 0.01 for good.", "",
+        *(["## Headline (also in README.md)", "", head, ""] if head else []),
         "## Summary", "", render(MAIN_COLUMNS), "",
         "## RMSE per axis (whole run, m or rad)", "", render(AXIS_COLUMNS), "",
         provenance_markdown(prov)])
+
+
+HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
+
+
+def headline(summary: pd.DataFrame, tab: pd.DataFrame, scenario: str,
+             nominal: str = "paper-nominal") -> str:
+    """The README's compact table: budget, RMSE over all six axes, the attitude RMSE during the
+    burst and the failure rate on ``scenario``, and RMSE / failure rate on ``nominal``."""
+    nom = summary[summary["scenario"] == nominal]
+    head = ["controller", "seeds", "train steps/seed", "wall min/seed",
+            f"RMSE all 6 ({scenario})", "RMSE att [10,15)", "failure rate",
+            f"RMSE all 6 ({nominal})", f"failure rate ({nominal})"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, r in tab.iterrows():
+        steps = r.get("train_steps", math.nan)
+        wall = r.get("train_wall_min", math.nan)
+        cells = [name, "-" if r["kind"] == "classical" else str(int(r["n_seeds"])),
+                 "-" if not np.isfinite(steps) else f"{steps:,.0f}"
+                 + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else ""),
+                 "-" if not np.isfinite(wall) else f"{wall:.1f}"]
+        cells += [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3)
+                  for c in ("rmse_all", "rmse_window_att", "failed")]
+        if name in nom.index:
+            n = nom.loc[name]
+            cells += [_fmt(n[f"{c}_mean"], n[f"{c}_std"], 3) for c in ("rmse_all", "failed")]
+        else:
+            cells += ["n/a", "n/a"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def replace_headline(text: str, table: str) -> str:
+    """``text`` with the block between the headline markers replaced by ``table``."""
+    i, j = text.find(HEADLINE_START), text.find(HEADLINE_END)
+    if i < 0 or j < i:
+        raise ValueError(f"README.md has no {HEADLINE_START} ... {HEADLINE_END} block")
+    return text[: i + len(HEADLINE_START)] + "\n" + table + "\n" + text[j:]
 
 
 # ---- figures --------------------------------------------------------------------------------
@@ -283,7 +325,11 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
     write_csv_atomic(tab.reset_index(), out_dir / "abrupt_table.csv", prov,
                      notes={"scenario": args.scenario, "control_rate_hz": 100,
                             "definitions": "experiments/tabulate.py module docstring"})
-    write_text_atomic(out_dir / "abrupt_table.md", markdown(tab, args.scenario, prov))
+    head = headline(summary, tab, args.scenario)
+    write_text_atomic(out_dir / "abrupt_table.md", markdown(tab, args.scenario, prov, head))
+    if args.readme:
+        readme = resolve_out("README.md")
+        write_text_atomic(readme, replace_headline(readme.read_text(encoding="utf-8"), head))
     ts_path = eval_dir / "abrupt_timeseries.csv"
     if ts_path.exists():
         error_figure(pd.read_csv(ts_path, comment="#"), out_dir / "figures" / "abrupt_error.png", prov)

@@ -287,3 +287,20 @@ def test_provenance_module_is_shared_by_every_script():
         assert mod.write_csv_atomic is prov_mod.write_csv_atomic
     assert json.loads(json.dumps(provenance("c", [1])))  # JSON-serialisable record
     assert os.path.commonpath([repo_root(), Path(reproduce_paper.__file__)]) == str(ROOT)
+
+
+def test_readme_headline_table_is_the_generated_one():
+    """The README's results table is written by ``experiments.tabulate --readme`` and must equal
+    the headline block of results/abrupt_table.md (same run), so it cannot drift by hand."""
+    from experiments.tabulate import HEADLINE_END, HEADLINE_START, replace_headline
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    table_md = ROOT / "results" / "abrupt_table.md"
+    if "## Headline" not in table_md.read_text(encoding="utf-8"):
+        pytest.skip("results/abrupt_table.md predates the headline block")
+    block = table_md.read_text(encoding="utf-8").split("## Headline (also in README.md)\n\n", 1)[1]
+    block = block.split("\n\n", 1)[0]
+    assert readme.count(HEADLINE_START) == 1 and readme.count(HEADLINE_END) == 1
+    assert replace_headline(readme, block) == readme
+    with pytest.raises(ValueError, match="headline"):
+        replace_headline("no markers", block)
