@@ -587,13 +587,14 @@ class ScenarioMix(gym.Wrapper):
     (``reset(options={"disturbance", "state"})``).
 
     E.g. ``("paper-nominal", "paper-abrupt")``: the two differ only in the disturbance and
-    ``z(0)``.  A scenario whose ``params``, ``reference``, ``duration``, ``sim_dt`` or
-    ``control_dt`` differ from the env's raises ``ValueError`` (those cannot change at reset).
+    ``z(0)``.  Only those two are taken from the drawn scenario: the env keeps its own plant,
+    timing and duration (e.g. a ``duration`` or ``params`` given to ``gym.make``).  A scenario
+    with a different ``reference`` (another task) raises ``ValueError``.
     Explicit ``options`` given to :meth:`reset` are passed through unchanged.  Works on
     ``QuadSMC-v0`` and ``QuadSMC-Residual-v0`` (both forward reset options to the plant).
     """
 
-    _SHARED = ("params", "reference", "duration", "sim_dt", "control_dt")
+    _SHARED = ("reference",)
 
     def __init__(self, env: gym.Env, scenarios=("paper-nominal", "paper-abrupt"),
                  probabilities=None) -> None:

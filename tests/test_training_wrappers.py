@@ -252,6 +252,18 @@ def test_scenario_mix_of_one_scenario_is_that_scenario_bit_for_bit(env_id):
         assert r1[1] == r2[1]
 
 
+def test_scenario_mix_keeps_the_envs_plant_and_duration():
+    from quadsmc_gym.wrappers import ScenarioMix
+
+    env = ScenarioMix(gym.make(ENV_ID, duration=0.05, params="reference"),
+                      scenarios=["paper-nominal", "paper-abrupt-reference"])
+    for s in range(4):
+        env.reset(seed=s)
+        assert env.unwrapped.plant_params.name == "reference"
+        flags = [env.step(np.zeros(6, np.float32))[3] for _ in range(5)]
+        assert flags == [False] * 4 + [True]
+
+
 def test_scenario_mix_draws_both_scenarios_reproducibly():
     from quadsmc_gym.wrappers import ScenarioMix
 
@@ -265,7 +277,6 @@ def test_scenario_mix_draws_both_scenarios_reproducibly():
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"scenarios": ["paper-nominal", "circle-abrupt"]}, "different reference"),
-    ({"scenarios": ["paper-abrupt-reference"]}, "different params"),
     ({"scenarios": []}, "ScenarioMix.scenarios"),
     ({"scenarios": "paper-nominal"}, "ScenarioMix.scenarios"),
     ({"probabilities": [0.5, 0.6]}, "ScenarioMix.probabilities"),
