@@ -67,36 +67,22 @@ QuadSMC-Residual-v0:
   warmstart_noise: 0.3
 
 QuadSMC-v0:
-  # pure RL: the pure PPO recipe (docs/training.md section 2, ppo.yml): reference state
-  # initialisation, early termination and the bounded TrackingReward, on paper-nominal.
-  # Session 1's plain recipe (survival bonus, 20k steps) failed every episode within 1.3 s.
-  # The budget was fixed before training (no SAC probe reached a full episode in the time
-  # this session had): 60k steps.
-  env_kwargs:
-    scenario: paper-nominal
+  # pure RL -- the shipped sac-pure runs (session 1): survival bonus, 20k steps; every episode
+  # fails within ~1.3 s.  Session 2 tried the pure PPO recipe here (ReferenceStateInit +
+  # EarlyTermination + TrackingReward on paper-nominal, net [256, 256], 60k-step budget,
+  # docs/training.md): seed 0 reached 30k steps in 14 min (~36 steps/s with three trainings
+  # on two cores) with eval episodes of 1.4 s, so a budget that could track 20 s (pure PPO
+  # needed ~1.6M steps) did not fit the session; that block was not shipped.
   env_wrapper:
-    - quadsmc_gym.wrappers:ReferenceStateInit:
-        default_probability: 0.2
-    - quadsmc_gym.wrappers:EarlyTermination:
-        position_error: 1.0
-        angular_rate: 1.5
-    - quadsmc_gym.wrappers:TrackingReward:
-        error_scale: 1.0
-        rate_weight: 0.05
-        floor: -1.0
-        termination_penalty: 50.0
-  eval_env_wrapper:
-    - quadsmc_gym.wrappers:TrackingReward:
-        error_scale: 1.0
-        rate_weight: 0.05
-        floor: -1.0
-        termination_penalty: 50.0
+    - quadsmc_gym.wrappers:SurvivalBonus:
+        alive_bonus: 1.0
+        termination_penalty: 100.0
   n_envs: 1
-  n_timesteps: !!float 6e4
+  n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
   normalize: false
   learning_rate: !!float 3e-4
-  buffer_size: 300000
+  buffer_size: 200000
   batch_size: 256
   learning_starts: 5000
   gamma: 0.99
@@ -104,6 +90,6 @@ QuadSMC-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  policy_kwargs: "dict(net_arch=[64, 64])"
   residual_init: false
   warmstart_steps: 0
