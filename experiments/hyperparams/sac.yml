@@ -67,22 +67,39 @@ QuadSMC-Residual-v0:
   warmstart_noise: 0.3
 
 QuadSMC-v0:
-  # pure RL -- the shipped sac-pure runs (session 1): survival bonus, 20k steps; every episode
-  # fails within ~1.3 s.  Session 2 tried the pure PPO recipe here (ReferenceStateInit +
-  # EarlyTermination + TrackingReward on paper-nominal, net [256, 256], 60k-step budget,
-  # docs/training.md): seed 0 reached 30k steps in 14 min (~36 steps/s with three trainings
-  # on two cores) with eval episodes of 1.4 s, so a budget that could track 20 s (pure PPO
-  # needed ~1.6M steps) did not fit the session; that block was not shipped.
+  # pure RL: the pure PPO recipe (docs/training.md section 2): reference state initialisation,
+  # early termination and the bounded TrackingReward, trained on paper-nominal.  Session 1's
+  # plain recipe (survival bonus, 1 env, 20k steps) failed every episode within ~1.3 s.  A
+  # session-2 probe of this recipe with 1 env reached eval episodes of 1.4 s after 30k steps
+  # (one gradient step per env step, ~36 steps/s on a shared machine).  Pure PPO needed ~1.6M
+  # env steps to fly 20 s, so SAC collects with 4 envs and takes one gradient step per 4 env
+  # steps (SB3 train_freq counts vector steps): 200k env steps = 50k updates.  The budget was
+  # fixed before training (the session's remaining time), not tuned.
+  env_kwargs:
+    scenario: paper-nominal
   env_wrapper:
-    - quadsmc_gym.wrappers:SurvivalBonus:
-        alive_bonus: 1.0
-        termination_penalty: 100.0
-  n_envs: 1
-  n_timesteps: !!float 2e4
+    - quadsmc_gym.wrappers:ReferenceStateInit:
+        default_probability: 0.2
+    - quadsmc_gym.wrappers:EarlyTermination:
+        position_error: 1.0
+        angular_rate: 1.5
+    - quadsmc_gym.wrappers:TrackingReward:
+        error_scale: 1.0
+        rate_weight: 0.05
+        floor: -1.0
+        termination_penalty: 50.0
+  eval_env_wrapper:
+    - quadsmc_gym.wrappers:TrackingReward:
+        error_scale: 1.0
+        rate_weight: 0.05
+        floor: -1.0
+        termination_penalty: 50.0
+  n_envs: 4
+  n_timesteps: !!float 2e5
   policy: 'MlpPolicy'
   normalize: false
   learning_rate: !!float 3e-4
-  buffer_size: 200000
+  buffer_size: 300000
   batch_size: 256
   learning_starts: 5000
   gamma: 0.99
@@ -90,6 +107,6 @@ QuadSMC-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
   warmstart_steps: 0
