@@ -67,39 +67,25 @@ QuadSMC-Residual-v0:
   warmstart_noise: 0.3
 
 QuadSMC-v0:
-  # pure RL: the pure PPO recipe (docs/training.md section 2): reference state initialisation,
-  # early termination and the bounded TrackingReward, trained on paper-nominal.  Session 1's
-  # plain recipe (survival bonus, 1 env, 20k steps) failed every episode within ~1.3 s.  A
-  # session-2 probe of this recipe with 1 env reached eval episodes of 1.4 s after 30k steps
-  # (one gradient step per env step, ~36 steps/s on a shared machine).  Pure PPO needed ~1.6M
-  # env steps to fly 20 s, so SAC collects with 4 envs and takes one gradient step per 4 env
-  # steps (SB3 train_freq counts vector steps): 200k env steps = 50k updates.  The budget was
-  # fixed before training (the session's remaining time), not tuned.
-  env_kwargs:
-    scenario: paper-nominal
+  # pure RL -- the shipped sac-pure runs are session 1's: survival bonus, 1 env, 20k steps;
+  # every episode fails within ~1.3 s.  NOT YET A WORKING RECIPE.  Session 2 tried the pure PPO
+  # recipe (ReferenceStateInit + EarlyTermination + TrackingReward on paper-nominal,
+  # docs/training.md) with net [256, 256]:
+  #   1 env, 1 update per step: eval episodes 1.4 s after 30k steps (~36 steps/s, shared cores);
+  #   4 envs, 1 update per 4 env steps, 200k-step budget: seeds 0/1 flew 5.1 s / 7.0 s at 100k
+  #   steps (~13k env steps/min per run), rising ~1 s per 20k steps; stopped there for the
+  #   session's time (20 s would need roughly 0.3-0.5M steps, ~30-40 min per seed), not shipped.
+  # The next step: that recipe (its block is in commit e96d1ff) with n_timesteps 5e5.
   env_wrapper:
-    - quadsmc_gym.wrappers:ReferenceStateInit:
-        default_probability: 0.2
-    - quadsmc_gym.wrappers:EarlyTermination:
-        position_error: 1.0
-        angular_rate: 1.5
-    - quadsmc_gym.wrappers:TrackingReward:
-        error_scale: 1.0
-        rate_weight: 0.05
-        floor: -1.0
-        termination_penalty: 50.0
-  eval_env_wrapper:
-    - quadsmc_gym.wrappers:TrackingReward:
-        error_scale: 1.0
-        rate_weight: 0.05
-        floor: -1.0
-        termination_penalty: 50.0
-  n_envs: 4
-  n_timesteps: !!float 2e5
+    - quadsmc_gym.wrappers:SurvivalBonus:
+        alive_bonus: 1.0
+        termination_penalty: 100.0
+  n_envs: 1
+  n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
   normalize: false
   learning_rate: !!float 3e-4
-  buffer_size: 300000
+  buffer_size: 200000
   batch_size: 256
   learning_starts: 5000
   gamma: 0.99
@@ -107,6 +93,6 @@ QuadSMC-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  policy_kwargs: "dict(net_arch=[64, 64])"
   residual_init: false
   warmstart_steps: 0

@@ -7,10 +7,10 @@
 #   python -m experiments.tabulate --eval-dir runs/sweeps/benchmark \
 #       --models-dir runs/sweeps/benchmark/models --out-dir runs/sweeps/benchmark
 #
-# Cost, from the shipped configs' training wall times (one trial at a time on this 2-core
-# machine shared with other jobs): ppo-resid 5 x 4.4 min = 21.8 min, ppo-pure 5 x 5.9 = 29.6,
-# sac-resid 5 x 5.3 = 26.3, sac-pure 5 x 2.6 = 12.9; 91 CPU-minutes of training in total,
-# about 50 min wall with the default 2 parallel trials, plus the evaluation of each policy
+# Cost, from the shipped configs' training wall times (two or three trials at a time on this
+# 2-core machine): ppo-resid 5 x 4.4 min = 21.8 min, ppo-pure 5 x 13.3 = 66.3, sac-resid
+# 5 x 8.3 = 41.5, sac-pure 5 x 2.6 = 12.9; 142 CPU-minutes of training in total, about 75 min
+# wall with the default 2 parallel trials, plus the evaluation of each policy
 # (13 episodes of 20 s on 5 scenarios, well under a minute per trial).
 # The hyperparameters are experiments/hyperparams/{ppo,sac}.yml (their blocks are hashed into
 # the trial ids, so editing them makes new trials instead of mixing results).
@@ -51,10 +51,10 @@ grid:
     timesteps: 40000
     checkpoint_freq: 20000
     eval_freq: 5000
-  # python -m experiments.train --algo sac --no-residual --seed S --eval-freq 20000 (timesteps 0: the YAML's 2e5)
+  # python -m experiments.train --algo sac --no-residual --seed S --timesteps 20000 --checkpoint-freq 10000 --eval-freq 5000
   - algo: sac
     residual: false
     seed: [0, 1, 2, 3, 4]
-    timesteps: 0
-    checkpoint_freq: 50000
-    eval_freq: 20000
+    timesteps: 20000
+    checkpoint_freq: 10000
+    eval_freq: 5000
