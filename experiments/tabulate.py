@@ -261,34 +261,48 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
         df = pd.read_csv(path, comment="#")
         df["controller"] = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
         df["train_seed"] = int(a["seed"])
+        df["eval_scenario"] = (cfg.get("env_kwargs") or {}).get("scenario", "paper-abrupt")
         frames.append(df)
     if not frames:
         return False
     curves = pd.concat(frames, ignore_index=True)
     curves["rmse_all"] = np.sqrt((curves[[f"rmse_{a}" for a in AXES]] ** 2).mean(axis=1))
     curves["expert_tanh_rmse_all"] = expert_rmse
-    keep = ["controller", "train_seed", "timesteps", "mean_reward", "mean_length", "rmse_all",
-            *[f"rmse_{a}" for a in AXES], "expert_tanh_rmse_all"]
+    keep = ["controller", "train_seed", "eval_scenario", "timesteps", "mean_reward", "mean_length",
+            "rmse_all", *[f"rmse_{a}" for a in AXES], "expert_tanh_rmse_all"]
     write_csv_atomic(curves[keep], out.with_suffix(".csv"), prov,
-                     notes={"columns": "EvalCallback evaluations (one deterministic paper-abrupt "
-                                       "episode); rmse_all = RMS over the six axes and time; "
-                                       "expert_tanh_rmse_all from results/eval/metrics.csv"})
+                     notes={"columns": "EvalCallback evaluations (one deterministic episode of the "
+                                       "training env's scenario, eval_scenario, on the plain env); "
+                                       "mean_length in control steps (2000 = the whole 20 s); "
+                                       "rmse_all = RMS over the six axes and time (a diverged "
+                                       "episode includes its diverging state); "
+                                       "expert_tanh_rmse_all: paper-abrupt, results/eval/metrics.csv"})
     names = [c for c in ORDER if c in set(curves["controller"])]
-    fig = Figure(figsize=(max(5.0 * len(names), 8.0), 4.2), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(1, len(names), sharey=False))
-    for ax, name in zip(axes, names, strict=True):
+    fig = Figure(figsize=(max(5.0 * len(names), 8.0), 7.0), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(2, len(names), squeeze=False))
+    cap = 10.0  # diverged episodes reach 1e100: the RMSE panel is clipped there
+    for k, name in enumerate(names):
+        ax, axl = axes[0, k], axes[1, k]
         c = curves[curves["controller"] == name]
+        sc = ", ".join(sorted(set(c["eval_scenario"])))
         for _, d in c.groupby("train_seed"):
-            ax.semilogy(d["timesteps"], d["rmse_all"], color="C0", alpha=0.3, lw=0.8)
-        g = c.groupby("timesteps")["rmse_all"]
-        ax.semilogy(g.median().index, g.median().values, color="C0", lw=2, label="median over seeds")
-        ax.axhline(expert_rmse, color="k", ls="--", lw=1, label="tanh expert")
-        ax.set_title(f"{name} ({c['train_seed'].nunique()} seeds)")
-        ax.set_xlabel("training env steps")
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("eval RMSE over 6 axes (paper-abrupt)")
-    axes[0].legend(fontsize=8)
+            ax.semilogy(d["timesteps"], d["rmse_all"].clip(upper=cap), color="C0", alpha=0.3, lw=0.8)
+            axl.plot(d["timesteps"], d["mean_length"] / 100.0, color="C1", alpha=0.3, lw=0.8)
+        g = c.groupby("timesteps")
+        med = g["rmse_all"].median().clip(upper=cap)
+        ax.semilogy(med.index, med.values, color="C0", lw=2, label="median over seeds")
+        axl.plot(g["mean_length"].median().index, g["mean_length"].median().values / 100.0,
+                 color="C1", lw=2, label="median over seeds")
+        ax.axhline(expert_rmse, color="k", ls="--", lw=1, label="tanh expert (paper-abrupt)")
+        ax.set_title(f"{name} ({c['train_seed'].nunique()} seeds; eval on {sc})")
+        axl.set_xlabel("training env steps")
+        for a_ in (ax, axl):
+            a_.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+            a_.grid(True, which="both", alpha=0.3)
+        axl.set_ylim(0, 21)
+    axes[0, 0].set_ylabel(f"eval RMSE over 6 axes (clipped at {cap:g})")
+    axes[1, 0].set_ylabel("eval episode flown [s] (20 = no failure)")
+    axes[0, 0].legend(fontsize=8)
     save_figure(fig, out, prov)
     return True
 
