@@ -142,6 +142,16 @@ def _fmt(mean: float, std: float, digits: int) -> str:
     return f"{mean:.{digits}g} ± {std:.2g}"
 
 
+def _lead_cells(name: str, r: pd.Series) -> list[str]:
+    """The first four cells of a table row: controller, seeds, training steps and wall time."""
+    steps = r.get("train_steps", math.nan)
+    wall = r.get("train_wall_min", math.nan)
+    return [name, "-" if r["kind"] == "classical" else str(int(r["n_seeds"])),
+            "-" if not np.isfinite(steps) else f"{steps:,.0f}"
+            + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else ""),
+            "-" if not np.isfinite(wall) else f"{wall:.1f}"]
+
+
 def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "") -> str:
     """The Markdown rendering of :func:`main`'s table."""
 
@@ -149,13 +159,7 @@ def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "") -> st
         head = ["controller", "seeds", "train steps/seed", "wall min/seed"] + [c[1] for c in columns]
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for name, r in tab.iterrows():
-            steps = r.get("train_steps", math.nan)
-            wall = r.get("train_wall_min", math.nan)
-            cells = [name, "-" if r["kind"] == "classical" else str(int(r["n_seeds"])),
-                     "-" if not np.isfinite(steps) else f"{steps:,.0f}"
-                     + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else ""),
-                     "-" if not np.isfinite(wall) else f"{wall:.1f}"]
-            cells += [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3) for c, _ in columns]
+            cells = _lead_cells(name, r) + [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3) for c, _ in columns]
             lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)
 
@@ -187,14 +191,8 @@ def headline(summary: pd.DataFrame, tab: pd.DataFrame, scenario: str,
             f"RMSE all 6 ({nominal})", f"failure rate ({nominal})"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, r in tab.iterrows():
-        steps = r.get("train_steps", math.nan)
-        wall = r.get("train_wall_min", math.nan)
-        cells = [name, "-" if r["kind"] == "classical" else str(int(r["n_seeds"])),
-                 "-" if not np.isfinite(steps) else f"{steps:,.0f}"
-                 + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else ""),
-                 "-" if not np.isfinite(wall) else f"{wall:.1f}"]
-        cells += [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3)
-                  for c in ("rmse_all", "rmse_window_att", "failed")]
+        cells = _lead_cells(name, r) + [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3)
+                                        for c in ("rmse_all", "rmse_window_att", "failed")]
         if name in nom.index:
             n = nom.loc[name]
             cells += [_fmt(n[f"{c}_mean"], n[f"{c}_std"], 3) for c in ("rmse_all", "failed")]

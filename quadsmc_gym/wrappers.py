@@ -531,6 +531,14 @@ class EarlyTermination(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def _seeded_generator(env: gym.Env, seed: int | None) -> np.random.Generator:
+    """The env's ``np_random`` for a reset wrapper's own draws, seeded first (by a plain
+    ``reset(seed=seed)``) when ``seed`` is given, so a seeded reset is reproducible."""
+    if seed is not None:
+        env.reset(seed=seed)
+    return env.unwrapped.np_random
+
+
 class ReferenceStateInit(gym.Wrapper):
     """Reference state initialisation (RSI, Peng et al., DeepMimic 2018) for *training*.
 
@@ -565,9 +573,7 @@ class ReferenceStateInit(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if options:
             return self.env.reset(seed=seed, options=options)
-        if seed is not None:
-            self.env.reset(seed=seed)  # seeds the env's generator, which the draws below use
-        rng = self.env.unwrapped.np_random
+        rng = _seeded_generator(self.env, seed)
         if rng.random() < self.default_probability:
             return self.env.reset()
         sc = self.env.unwrapped.scenario
@@ -623,9 +629,7 @@ class ScenarioMix(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if options:
             return self.env.reset(seed=seed, options=options)
-        if seed is not None:
-            self.env.reset(seed=seed)  # seeds the env's generator, which the draws below use
-        rng = self.env.unwrapped.np_random
+        rng = _seeded_generator(self.env, seed)
         sc = self.scenarios[int(rng.choice(len(self.scenarios), p=self.probabilities))]
         return self.env.reset(options={"disturbance": sc.disturbance,
                                        "state": sc.sample_initial_state(rng)})
