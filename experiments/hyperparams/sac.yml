@@ -67,25 +67,42 @@ QuadSMC-Residual-v0:
   warmstart_noise: 0.3
 
 QuadSMC-v0:
-  # pure RL -- the shipped sac-pure runs are session 1's: survival bonus, 1 env, 20k steps;
-  # every episode fails within ~1.3 s.  NOT YET A WORKING RECIPE.  Session 2 tried the pure PPO
-  # recipe (ReferenceStateInit + EarlyTermination + TrackingReward on paper-nominal,
-  # docs/training.md) with net [256, 256]:
-  #   1 env, 1 update per step: eval episodes 1.4 s after 30k steps (~36 steps/s, shared cores);
-  #   4 envs, 1 update per 4 env steps, 200k-step budget: seeds 0/1 flew 5.1 s / 7.0 s at 100k
-  #   steps (~13k env steps/min per run), rising ~1 s per 20k steps; stopped there for the
-  #   session's time (20 s would need roughly 0.3-0.5M steps, ~30-40 min per seed), not shipped.
-  # The next step: that recipe (its block is in commit e96d1ff) with n_timesteps 5e5.
+  # pure RL: the pure PPO recipe (docs/training.md section 2): reference state initialisation,
+  # early termination and the bounded TrackingReward, trained on paper-nominal.  Session 1's
+  # plain recipe (survival bonus, 1 env, 20k steps) failed every episode within ~1.3 s.  A
+  # session-2 probe of this recipe with 1 env reached eval episodes of 1.4 s after 30k steps
+  # (one gradient step per env step, ~36 steps/s on a shared machine).  Pure PPO needed ~1.6M
+  # env steps to fly 20 s, so SAC collects with 4 envs and takes one gradient step per 4 env
+  # steps (SB3 train_freq counts vector steps).  Session 2 ran this block with a 200k budget:
+  # seeds 0/1 flew 5.1 s / 7.0 s eval episodes at 100k steps, rising ~1 s per 20k steps, and
+  # were stopped for time.  Session 3 fixed the budget before training at 500k env steps
+  # (125k updates), what fits five seeds in the session on two cores; it was not tuned.
+  env_kwargs:
+    scenario: paper-nominal
   env_wrapper:
-    - quadsmc_gym.wrappers:SurvivalBonus:
-        alive_bonus: 1.0
-        termination_penalty: 100.0
-  n_envs: 1
-  n_timesteps: !!float 2e4
+    - quadsmc_gym.wrappers:ReferenceStateInit:
+        default_probability: 0.2
+    - quadsmc_gym.wrappers:EarlyTermination:
+        position_error: 1.0
+        angular_rate: 1.5
+    - quadsmc_gym.wrappers:TrackingReward:
+        error_scale: 1.0
+        rate_weight: 0.05
+        floor: -1.0
+        termination_penalty: 50.0
+  # the learning curve is measured on the plain env from the scenario's start
+  eval_env_wrapper:
+    - quadsmc_gym.wrappers:TrackingReward:
+        error_scale: 1.0
+        rate_weight: 0.05
+        floor: -1.0
+        termination_penalty: 50.0
+  n_envs: 4
+  n_timesteps: !!float 5e5
   policy: 'MlpPolicy'
   normalize: false
   learning_rate: !!float 3e-4
-  buffer_size: 200000
+  buffer_size: 300000
   batch_size: 256
   learning_starts: 5000
   gamma: 0.99
@@ -93,6 +110,6 @@ QuadSMC-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
   warmstart_steps: 0
