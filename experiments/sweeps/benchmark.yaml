@@ -51,10 +51,11 @@ grid:
     timesteps: 40000
     checkpoint_freq: 20000
     eval_freq: 5000
-  # python -m experiments.train --algo sac --no-residual --seed S --timesteps 20000 --checkpoint-freq 10000 --eval-freq 5000
+  # python -m experiments.train --algo sac --no-residual --seed S --eval-freq 20000
+  # (timesteps 0: the YAML's 5e5)
   - algo: sac
     residual: false
     seed: [0, 1, 2, 3, 4]
-    timesteps: 20000
-    checkpoint_freq: 10000
-    eval_freq: 5000
+    timesteps: 0
+    checkpoint_freq: 50000
+    eval_freq: 20000
