@@ -77,6 +77,11 @@ QuadSMC-v0:
   # seeds 0/1 flew 5.1 s / 7.0 s eval episodes at 100k steps, rising ~1 s per 20k steps, and
   # were stopped for time.  Session 3 fixed the budget before training at 500k env steps
   # (125k updates), what fits five seeds in the session on two cores; it was not tuned.
+  # Result (results/eval/metrics.csv): 2 of 5 seeds fly paper-nominal (s1, s3), 3 fail at
+  # 5.6-13 s; the eval episode oscillates (each seed flew 20 s at 3-4 evaluations between 280k
+  # and 500k steps, then fell back).  Untried next steps: gamma 0.995 and
+  # normalize: "{'norm_obs': True, 'norm_reward': False}" (PPO's), a decaying learning rate or
+  # a larger batch late in training, use_sde.
   env_kwargs:
     scenario: paper-nominal
   env_wrapper:
