@@ -596,8 +596,11 @@ class ScenarioMix(gym.Wrapper):
     ``z(0)``.  Only those two are taken from the drawn scenario: the env keeps its own plant,
     timing and duration (e.g. a ``duration`` or ``params`` given to ``gym.make``).  A scenario
     with a different ``reference`` (another task) raises ``ValueError``.
-    Explicit ``options`` given to :meth:`reset` are passed through unchanged.  Works on
-    ``QuadSMC-v0`` and ``QuadSMC-Residual-v0`` (both forward reset options to the plant).
+    ``options`` given to :meth:`reset` win: the drawn scenario fills in only the
+    ``"disturbance"`` / ``"state"`` they lack, so ``ReferenceStateInit(ScenarioMix(env))``
+    starts on the reference at a random time under a drawn disturbance (ScenarioMix outside
+    RSI would hand RSI explicit options and so turn RSI off).  Works on ``QuadSMC-v0`` and
+    ``QuadSMC-Residual-v0`` (both forward reset options to the plant).
     """
 
     _SHARED = ("reference",)
@@ -627,9 +630,12 @@ class ScenarioMix(gym.Wrapper):
         self.probabilities = p
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if options:
+        options = dict(options or {})
+        if "disturbance" in options and "state" in options:
             return self.env.reset(seed=seed, options=options)
         rng = _seeded_generator(self.env, seed)
         sc = self.scenarios[int(rng.choice(len(self.scenarios), p=self.probabilities))]
-        return self.env.reset(options={"disturbance": sc.disturbance,
-                                       "state": sc.sample_initial_state(rng)})
+        options.setdefault("disturbance", sc.disturbance)
+        if "state" not in options:
+            options["state"] = sc.sample_initial_state(rng)
+        return self.env.reset(options=options)

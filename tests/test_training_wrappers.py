@@ -287,3 +287,31 @@ def test_scenario_mix_bad_arguments_raise(kwargs, match):
 
     with pytest.raises(ValueError, match=match):
         ScenarioMix(gym.make(ENV_ID), **kwargs)
+
+
+
+def test_scenario_mix_inside_reference_state_init_composes():
+    """RSI outside ScenarioMix: random start times on the reference, and the disturbance of
+    the drawn scenario (only ``paper-abrupt`` has the 2.5 sin 2t burst on [10, 15) s)."""
+    from quadsmc_gym.scenarios import get_scenario
+    from quadsmc_gym.wrappers import ReferenceStateInit, ScenarioMix
+
+    mix = ScenarioMix(gym.make(ENV_ID, scenario="paper-nominal"),
+                      scenarios=["paper-nominal", "paper-abrupt"])
+    env = ReferenceStateInit(mix, default_probability=0.0)
+    nominal = gym.make(ENV_ID, scenario="paper-nominal")
+    times, burst = [], []
+    for s in range(200):
+        _, info = env.reset(seed=s)
+        times.append(info["time"])
+        if 10.5 < info["time"] < 14.5:
+            _, i_nom = nominal.reset(options={"start_step": round(info["time"] / 1e-2)})
+            burst.append(not np.allclose(info["disturbance"], i_nom["disturbance"]))
+    assert len(set(times)) > 100
+    assert len(burst) > 10 and 0 < np.mean(burst) < 1  # both disturbances were drawn
+    # options that give both keys win over the draw: the plain env's reset
+    sc = get_scenario("paper-abrupt")
+    opts = {"disturbance": sc.disturbance, "state": sc.initial_state}
+    o1, _ = mix.reset(seed=1, options=opts)
+    o2, _ = gym.make(ENV_ID, scenario="paper-nominal").reset(seed=1, options=opts)
+    np.testing.assert_array_equal(o1, o2)
