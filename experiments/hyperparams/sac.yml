@@ -79,9 +79,11 @@ QuadSMC-v0:
   # (125k updates), what fits five seeds in the session on two cores; it was not tuned.
   # Result (results/eval/metrics.csv): 2 of 5 seeds fly paper-nominal (s1, s3), 3 fail at
   # 5.6-13 s; the eval episode oscillates (each seed flew 20 s at 3-4 evaluations between 280k
-  # and 500k steps, then fell back).  Untried next steps: gamma 0.995 and
-  # normalize: "{'norm_obs': True, 'norm_reward': False}" (PPO's), a decaying learning rate or
-  # a larger batch late in training, use_sde.
+  # and 500k steps, then fell back).  Probe (session 3, seeds 0/1, /work/probe, not kept):
+  # gamma 0.995 + normalize "{'norm_obs': True, 'norm_reward': False}" learned slower, eval
+  # episodes 1.4-3.9 s up to 120k steps (this block: 2.3-9.0 s), stopped there for time.
+  # Untried: a decaying learning rate or a larger batch late in training (the oscillation),
+  # use_sde.
   env_kwargs:
     scenario: paper-nominal
   env_wrapper:
