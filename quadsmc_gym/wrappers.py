@@ -635,7 +635,8 @@ class ScenarioMix(gym.Wrapper):
             return self.env.reset(seed=seed, options=options)
         rng = _seeded_generator(self.env, seed)
         sc = self.scenarios[int(rng.choice(len(self.scenarios), p=self.probabilities))]
-        options.setdefault("disturbance", sc.disturbance)
+        if "disturbance" not in options:
+            options["disturbance"] = sc.disturbance
         if "state" not in options:
             options["state"] = sc.sample_initial_state(rng)
         return self.env.reset(options=options)

@@ -295,10 +295,9 @@ def test_readme_headline_table_is_the_generated_one():
     from experiments.tabulate import HEADLINE_END, HEADLINE_START, replace_headline
 
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    table_md = ROOT / "results" / "abrupt_table.md"
-    if "## Headline" not in table_md.read_text(encoding="utf-8"):
-        pytest.skip("results/abrupt_table.md predates the headline block")
-    block = table_md.read_text(encoding="utf-8").split("## Headline (also in README.md)\n\n", 1)[1]
+    table_md = (ROOT / "results" / "abrupt_table.md").read_text(encoding="utf-8")
+    assert "## Headline (also in README.md)\n\n" in table_md
+    block = table_md.split("## Headline (also in README.md)\n\n", 1)[1]
     block = block.split("\n\n", 1)[0]
     assert readme.count(HEADLINE_START) == 1 and readme.count(HEADLINE_END) == 1
     assert replace_headline(readme, block) == readme
