@@ -153,6 +153,38 @@ def _eval_expr(text: str) -> Any:
     return eval(text, {"__builtins__": {}}, {"dict": dict, "nn": nn, "True": True, "False": False})  # noqa: S307
 
 
+class LinearSchedule:
+    """rl-zoo3's ``lin_<value>``: ``value * progress_remaining`` (SB3 passes 1 -> 0 over the run;
+    a resumed run keeps the original total, so the schedule continues where it stopped)."""
+
+    def __init__(self, initial: float) -> None:
+        self.initial = float(initial)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * float(progress_remaining)
+
+    def __repr__(self) -> str:
+        return f"lin_{self.initial:g}"
+
+
+SCHEDULED_KEYS = ("learning_rate", "clip_range")
+
+
+def _schedule(key: str, value: Any) -> Any:
+    """A string ``lin_<float>`` becomes a :class:`LinearSchedule` (rl-zoo3's format)."""
+    if not isinstance(value, str):
+        return value
+    kind, _, number = value.partition("_")
+    try:
+        initial = float(number)
+    except ValueError:
+        initial = None
+    if kind != "lin" or initial is None or not np.isfinite(initial) or initial <= 0:
+        raise ValueError(f"hyperparameter {key} must be a positive number or 'lin_<positive "
+                         f"float>' (rl-zoo3's linear schedule), got {value!r}")
+    return LinearSchedule(initial)
+
+
 def _wrapper_factory(spec):
     """rl-zoo3 ``env_wrapper``: a list of ``{"module:Class": kwargs}`` (or strings)."""
     from quadsmc_gym.wrappers import load_entry_point
@@ -418,6 +450,9 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     warm_noise = float(hp.pop("warmstart_noise", 0.0))
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
         hp["policy_kwargs"] = _eval_expr(hp["policy_kwargs"])
+    for key in SCHEDULED_KEYS:
+        if key in hp:
+            hp[key] = _schedule(key, hp[key])
     hp_used.update(n_envs=n_envs, n_timesteps=timesteps)
 
     run_dir = args.run_dir

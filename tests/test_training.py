@@ -154,3 +154,33 @@ def test_shipped_policy_matches_its_eval_row(kind):
     np.testing.assert_allclose(fresh[cols].iloc[0].to_numpy(float), row[cols].to_numpy(float),
                                rtol=2e-6)
     assert bool(fresh["failed"].iloc[0]) == bool(row["failed"])
+
+
+def test_linear_schedule_is_rl_zoo3s_lin_format():
+    sched = train._schedule("learning_rate", "lin_7.3e-4")
+    assert sched(1.0) == pytest.approx(7.3e-4) and sched(0.25) == pytest.approx(7.3e-4 / 4)
+    assert sched(0.0) == 0.0
+    assert train._schedule("learning_rate", 3e-4) == 3e-4  # numbers pass through
+    for bad in ("lin_", "lin_-1", "exp_3e-4", "lin_nan", "3e-4x"):
+        with pytest.raises(ValueError, match="learning_rate"):
+            train._schedule("learning_rate", bad)
+
+
+def test_scheduled_learning_rate_reaches_the_optimisers(tmp_path):
+    """``learning_rate: lin_<x>`` in the YAML decays every SAC optimiser's rate with progress."""
+    table = yaml.safe_load(_small_hyperparams(tmp_path, "sac").read_text())
+    block = table[train.PURE_ENV]
+    block.update(learning_rate="lin_1e-3", learning_starts=100)
+    hp = tmp_path / "lin.yml"
+    hp.write_text(yaml.safe_dump(table))
+    train.main(["--algo", "sac", "--no-residual", "--seed", "0", "--timesteps", "800",
+                "--n-envs", "2", "--eval-freq", "100000", "--checkpoint-freq", "100000",
+                "--out-dir", str(tmp_path / "runs"), "--no-publish", "--hyperparams", str(hp)])
+    from stable_baselines3 import SAC
+
+    model = SAC.load(tmp_path / "runs" / "sac-pure-s0" / "final_model.zip", device="cpu")
+    assert model.lr_schedule(0.5) == pytest.approx(5e-4)
+    # SB3 sets the rate before each update from the progress so far: the last update of the
+    # run is at progress_remaining <= 2 / 400 vector steps (a constant rate would stay at 1e-3)
+    for opt in (model.actor.optimizer, model.critic.optimizer, model.ent_coef_optimizer):
+        assert 0 <= opt.param_groups[0]["lr"] <= 1e-3 * 2 / 400

@@ -108,7 +108,9 @@ QuadSMC-v0:
   n_timesteps: !!float 5e5
   policy: 'MlpPolicy'
   normalize: false
-  learning_rate: !!float 3e-4
+  # session 4: rl-zoo3's linear schedule (its SAC value for several PyBullet tasks), 7.3e-4
+  # falling to 0 at n_timesteps, against session 3's oscillating final policy at constant 3e-4
+  learning_rate: lin_7.3e-4
   buffer_size: 300000
   batch_size: 256
   learning_starts: 5000
