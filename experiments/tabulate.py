@@ -246,7 +246,9 @@ def error_figure(ts: pd.DataFrame, out, prov) -> None:
     save_figure(fig, out, prov)
 
 
-def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
+def learning_figure(models_dir, expert_rmse: dict[str, float], out, prov) -> bool:
+    """Learning curves of the shipped runs; ``expert_rmse`` maps a scenario to the tanh expert's
+    RMSE (all 6) there, drawn in each panel at the scenario its curves were evaluated on."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -265,7 +267,7 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
         return False
     curves = pd.concat(frames, ignore_index=True)
     curves["rmse_all"] = np.sqrt((curves[[f"rmse_{a}" for a in AXES]] ** 2).mean(axis=1))
-    curves["expert_tanh_rmse_all"] = expert_rmse
+    curves["expert_tanh_rmse_all"] = curves["eval_scenario"].map(expert_rmse)
     keep = ["controller", "train_seed", "eval_scenario", "timesteps", "mean_reward", "mean_length",
             "rmse_all", *[f"rmse_{a}" for a in AXES], "expert_tanh_rmse_all"]
     write_csv_atomic(curves[keep], out.with_suffix(".csv"), prov,
@@ -274,7 +276,8 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
                                        "mean_length in control steps (2000 = the whole 20 s); "
                                        "rmse_all = RMS over the six axes and time (a diverged "
                                        "episode includes its diverging state); "
-                                       "expert_tanh_rmse_all: paper-abrupt, results/eval/metrics.csv"})
+                                       "expert_tanh_rmse_all: the tanh expert on eval_scenario, "
+                                       "results/eval/summary.csv"})
     names = [c for c in ORDER if c in set(curves["controller"])]
     fig = Figure(figsize=(max(5.0 * len(names), 8.0), 7.0), layout="constrained")
     axes = np.atleast_2d(fig.subplots(2, len(names), squeeze=False))
@@ -291,7 +294,10 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
         ax.semilogy(med.index, med.values, color="C0", lw=2, label="median over seeds")
         axl.plot(g["mean_length"].median().index, g["mean_length"].median().values / 100.0,
                  color="C1", lw=2, label="median over seeds")
-        ax.axhline(expert_rmse, color="k", ls="--", lw=1, label="tanh expert (paper-abrupt)")
+        for j, scen in enumerate(sorted(set(c["eval_scenario"]))):
+            if scen in expert_rmse:
+                ax.axhline(expert_rmse[scen], color="k", ls=("--", ":")[j % 2], lw=1,
+                           label=f"tanh expert ({scen})")
         ax.set_title(f"{name} ({c['train_seed'].nunique()} seeds; eval on {sc})")
         axl.set_xlabel("training env steps")
         for a_ in (ax, axl):
@@ -300,7 +306,8 @@ def learning_figure(models_dir, expert_rmse: float, out, prov) -> bool:
         axl.set_ylim(0, 21)
     axes[0, 0].set_ylabel(f"eval RMSE over 6 axes (clipped at {cap:g})")
     axes[1, 0].set_ylabel("eval episode flown [s] (20 = no failure)")
-    axes[0, 0].legend(fontsize=8)
+    for ax in axes[0]:
+        ax.legend(fontsize=8)
     save_figure(fig, out, prov)
     return True
 
@@ -345,8 +352,9 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
     ts_path = eval_dir / "abrupt_timeseries.csv"
     if ts_path.exists():
         error_figure(pd.read_csv(ts_path, comment="#"), out_dir / "figures" / "abrupt_error.png", prov)
-    if "expert-tanh" in tab.index:
-        learning_figure(models_dir, float(tab.loc["expert-tanh", "rmse_all_mean"]),
+    expert = summary[summary.index == "expert-tanh"]
+    if len(expert):
+        learning_figure(models_dir, dict(zip(expert["scenario"], expert["rmse_all_mean"].astype(float))),
                         out_dir / "figures" / "learning_curves.png", prov)
     return tab
 

@@ -184,3 +184,21 @@ def test_scheduled_learning_rate_reaches_the_optimisers(tmp_path):
     # run is at progress_remaining <= 2 / 400 vector steps (a constant rate would stay at 1e-3)
     for opt in (model.actor.optimizer, model.critic.optimizer, model.ent_coef_optimizer):
         assert 0 <= opt.param_groups[0]["lr"] <= 1e-3 * 2 / 400
+
+
+def test_learning_curves_draw_the_expert_on_each_curves_own_scenario(tmp_path):
+    """Pure runs are evaluated on paper-nominal, residual runs on paper-abrupt: the expert's
+    level in the learning-curve CSV is the one of the scenario each curve was measured on."""
+    from experiments import tabulate
+    from experiments._provenance import provenance
+
+    levels = {"paper-nominal": 0.05, "paper-abrupt": 0.06}
+    out = tmp_path / "learning_curves.png"
+    assert tabulate.learning_figure(ROOT / "results" / "models", levels, out, provenance("t", [0]))
+    curves = pd.read_csv(out.with_suffix(".csv"), comment="#")
+    assert set(curves["eval_scenario"]) == set(levels)
+    np.testing.assert_array_equal(curves["expert_tanh_rmse_all"],
+                                  curves["eval_scenario"].map(levels))
+    pure = curves["controller"].str.endswith("-pure")
+    assert (curves.loc[pure, "eval_scenario"] == "paper-nominal").all()
+    assert out.exists()
