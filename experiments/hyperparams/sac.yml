@@ -108,9 +108,10 @@ QuadSMC-v0:
   n_timesteps: !!float 5e5
   policy: 'MlpPolicy'
   normalize: false
-  # session 4: rl-zoo3's linear schedule (its SAC value for several PyBullet tasks), 7.3e-4
-  # falling to 0 at n_timesteps, against session 3's oscillating final policy at constant 3e-4
-  learning_rate: lin_7.3e-4
+  # Session 4 probe (seeds 0-2, /work/probe-lin, not kept): rl-zoo3's linear schedule
+  # lin_7.3e-4 (its SAC value for several PyBullet tasks) learned slower than constant 3e-4:
+  # eval episodes 5.4 / 6.4 / 5.4 s at 300k steps vs 9.4 / 11.6 / 7.9 s; stopped there.
+  learning_rate: !!float 3e-4
   buffer_size: 300000
   batch_size: 256
   learning_starts: 5000
@@ -119,6 +120,10 @@ QuadSMC-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
+  # Session 4: SB3's default target entropy -dim(A) = -6 keeps a per-axis exploration std of
+  # ~0.09 (pre-tanh), as large as the whole control signal the task needs (the expert's actions
+  # on paper-nominal: mean |a| 0.02-0.12, std 0.01-0.12 per axis).  -12 aims at ~0.033.
+  target_entropy: -12.0
   policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
   warmstart_steps: 0
