@@ -120,10 +120,12 @@ def budgets(models_dir) -> pd.DataFrame:
         cfg = json.loads(cfg_path.read_text())
         a, tr = cfg["args"], cfg.get("training", {})
         name = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
+        # total_*: a --trained-agent run counts its parents' steps and wall time too
         rows.append({"controller": name, "train_seed": int(a["seed"]),
-                     "train_steps": tr.get("num_timesteps", math.nan),
-                     "warmstart_steps": tr.get("warmstart_steps", 0),
-                     "train_wall_min": tr.get("wall_time_s", math.nan) / 60.0})
+                     "train_steps": tr.get("total_timesteps", tr.get("num_timesteps", math.nan)),
+                     "warmstart_steps": tr.get("total_warmstart_steps", tr.get("warmstart_steps", 0)),
+                     "train_wall_min": tr.get("total_wall_time_s",
+                                              tr.get("wall_time_s", math.nan)) / 60.0})
     if not rows:
         return pd.DataFrame(columns=["train_steps", "warmstart_steps", "train_wall_min",
                                      "train_wall_min_total"])

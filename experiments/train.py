@@ -93,6 +93,14 @@ class TrainArgs:
     """Env steps between evaluations (``EvalCallback``)."""
     resume: bool = False
     """Continue from the run folder's latest checkpoint (error if there is none)."""
+    trained_agent: str = ""
+    """A published run folder (``results/models/<run>/``) to continue training, as rl-zoo3's
+    ``--trained-agent``: its weights, optimiser states and entropy coefficient (and VecNormalize
+    statistics) are loaded, the hyperparameter file's values replace the saved ones (the
+    network must match), the replay buffer starts empty and this run's timestep counter, eval
+    curve and learning-rate schedule start at 0.  The parent is copied into ``parent/`` of the
+    run folder; the published ``config.json`` counts its steps and wall time, and the published
+    learning curve is the parent's followed by this run's."""
     progress_bar: bool = False
     """Show SB3's progress bar (needs tqdm and rich)."""
     publish: bool = True
@@ -120,6 +128,12 @@ class TrainArgs:
                              f"({exc})") from None
         if not isinstance(kw, dict):
             raise ValueError(f"TrainArgs.env_kwargs must be a JSON dict, got {self.env_kwargs!r}")
+        if self.trained_agent:
+            folder = resolve_out(self.trained_agent)
+            missing = [n for n in ("model.zip", "config.json") if not (folder / n).is_file()]
+            if missing:
+                raise ValueError(f"TrainArgs.trained_agent must be a published run folder with "
+                                 f"model.zip and config.json, {folder} lacks {missing}")
 
     @property
     def env(self) -> str:
@@ -470,6 +484,11 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     config = {"args": dataclasses.asdict(args), "env_id": args.env, "env_kwargs": env_kwargs,
               "run": args.name,
               "hyperparams": hp_used, "provenance": prov}
+    parent_dir = run_dir / "parent"
+    if args.trained_agent:
+        if not args.resume:
+            _copy_parent(resolve_out(args.trained_agent), parent_dir)
+        config["trained_agent"] = _parent_record(args, parent_dir)
     write_text_atomic(run_dir / "config.json", json.dumps(config, indent=2, default=str) + "\n")
 
     venv = make_venv(args.env, env_kwargs, wrapper_spec, n_envs, args.seed, run_dir / "monitor",
@@ -487,6 +506,19 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
         if args.algo == "sac":
             model.load_replay_buffer(str(ckpt_dir / f"rl_model_replay_buffer_{steps0}_steps.pkl"))
         progress["resumes"].append(int(model.num_timesteps))
+    elif args.trained_agent:
+        if norm_kw is not None:
+            stats = parent_dir / "vecnormalize.pkl"
+            venv = (VecNormalize.load(str(stats), venv) if stats.exists()
+                    else VecNormalize(venv, **norm_kw))
+            venv.training = True
+        # rl-zoo3 --trained-agent: the file's hyperparameters replace the saved ones; the
+        # network is the saved one (SB3 raises if policy_kwargs differ)
+        over = {k: v for k, v in hp.items() if k != "policy_kwargs"}
+        model = algo_cls.load(str(parent_dir / "model.zip"), env=venv, device="cpu",
+                              verbose=args.verbose, tensorboard_log=str(run_dir / "tb"), **over)
+        model.set_random_seed(args.seed)
+        model.num_timesteps = 0  # this run's own counter (learn() resets it too)
     else:
         if norm_kw is not None:
             venv = VecNormalize(venv, **norm_kw)
@@ -555,17 +587,70 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     return progress
 
 
+def _copy_parent(src: Path, dest: Path) -> None:
+    """Copy a published run folder (``--trained-agent``) into the run's ``parent/``."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("model.zip", "config.json", "vecnormalize.pkl", "learning_curve.csv"):
+        if (src / name).exists():
+            shutil.copyfile(src / name, dest / name)
+
+
+def _parent_record(args: TrainArgs, parent_dir: Path) -> dict[str, Any]:
+    """What ``config.json`` says of the ``--trained-agent`` parent (its totals include its own
+    parents: chains add up)."""
+    cfg = json.loads((parent_dir / "config.json").read_text())
+    tr = cfg.get("training", {})
+    return {"path": args.trained_agent, "run": cfg.get("run"),
+            "commit": cfg.get("provenance", {}).get("commit"),
+            "command": cfg.get("provenance", {}).get("command"),
+            "hyperparams": cfg.get("hyperparams"),
+            "total_timesteps": int(tr.get("total_timesteps", tr.get("num_timesteps", 0))),
+            "total_wall_time_s": float(tr.get("total_wall_time_s", tr.get("wall_time_s", 0.0))),
+            "total_warmstart_steps": int(tr.get("total_warmstart_steps",
+                                                tr.get("warmstart_steps", 0)))}
+
+
+def _joined_curve(parent_dir: Path, own: Path, offset: int, prov: dict[str, Any]):
+    """The parent's learning curve followed by this run's, shifted by the parent's steps."""
+    import pandas as pd
+
+    parts = []
+    if (parent_dir / "learning_curve.csv").exists():
+        parts.append(pd.read_csv(parent_dir / "learning_curve.csv", comment="#"))
+    if own.exists():
+        df = pd.read_csv(own, comment="#")
+        df["timesteps"] = df["timesteps"] + offset
+        parts.append(df)
+    return pd.concat(parts, ignore_index=True) if parts else None
+
+
 def publish(args: TrainArgs, run_dir: Path, config: dict[str, Any], progress: dict[str, Any]) -> Path:
     """Copy the final artefacts of ``run_dir`` to ``results/models/<run>/`` (atomically per file)."""
     dest = resolve_out(args.models_dir) / args.name
     dest.mkdir(parents=True, exist_ok=True)
+    parent = config.get("trained_agent")
+    curve = run_dir / "eval" / "learning_curve.csv"
     for src, name in ((run_dir / "final_model.zip", "model.zip"),
                       (run_dir / "vecnormalize.pkl", "vecnormalize.pkl"),
-                      (run_dir / "eval" / "learning_curve.csv", "learning_curve.csv")):
-        if src.exists():
+                      (curve, "learning_curve.csv")):
+        if src.exists() and not (parent and name == "learning_curve.csv"):
             tmp = dest / f".{name}.tmp"
             shutil.copyfile(src, tmp)
             os.replace(tmp, dest / name)
+    progress = dict(progress)
+    if parent:
+        joined = _joined_curve(run_dir / "parent", curve, parent["total_timesteps"],
+                               config["provenance"])
+        if joined is not None:
+            write_csv_atomic(joined, dest / "learning_curve.csv", config["provenance"],
+                             notes={"run": args.name, "columns": "EvalCallback on the training "
+                                    "scenario; the --trained-agent parent's rows first, this "
+                                    "run's shifted by the parent's total_timesteps"})
+    progress.update(
+        total_timesteps=int(progress.get("num_timesteps", 0)) + (parent or {}).get("total_timesteps", 0),
+        total_wall_time_s=float(progress.get("wall_time_s", 0.0)) + (parent or {}).get("total_wall_time_s", 0.0),
+        total_warmstart_steps=int(progress.get("warmstart_steps", 0))
+        + (parent or {}).get("total_warmstart_steps", 0))
     cfg = dict(config, training=progress)
     write_text_atomic(dest / "config.json", json.dumps(cfg, indent=2, default=str) + "\n")
     return dest

@@ -202,3 +202,48 @@ def test_learning_curves_draw_the_expert_on_each_curves_own_scenario(tmp_path):
     pure = curves["controller"].str.endswith("-pure")
     assert (curves.loc[pure, "eval_scenario"] == "paper-nominal").all()
     assert out.exists()
+
+
+def test_trained_agent_continues_a_published_run(tmp_path):
+    """``--trained-agent``: the continuation starts from the parent's weights, counts the
+    parent's steps and wall time, and publishes the parent's curve followed by its own."""
+    import torch
+    from stable_baselines3 import SAC
+
+    hp = _small_hyperparams(tmp_path, "sac")
+    common = ["--algo", "sac", "--no-residual", "--n-envs", "2", "--eval-freq", "200",
+              "--checkpoint-freq", "100000", "--out-dir", str(tmp_path / "runs"),
+              "--models-dir", str(tmp_path / "models"), "--hyperparams", str(hp)]
+    train.main(common + ["--seed", "0", "--timesteps", "600"])
+    parent = tmp_path / "models" / "sac-pure-s0"
+    parent_cfg = json.loads((parent / "config.json").read_text())
+    # a continuation with no gradient step (learning_starts beyond its budget) keeps the weights
+    table = yaml.safe_load(hp.read_text())
+    table[train.PURE_ENV].update(learning_starts=10_000, learning_rate="lin_1e-4")
+    hp2 = tmp_path / "continue.yml"
+    hp2.write_text(yaml.safe_dump(table))
+    cont = common[:-1] + [str(hp2), "--seed", "1", "--timesteps", "400",
+                          "--trained-agent", str(parent), "--run-name", "cont"]
+    train.main(cont)
+    a, b = SAC.load(parent / "model.zip", device="cpu"), SAC.load(tmp_path / "models" / "cont" / "model.zip", device="cpu")
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    assert torch.equal(a.log_ent_coef, b.log_ent_coef)
+    assert b.lr_schedule(0.5) == pytest.approx(5e-5)  # the file's schedule, not the saved one
+    cfg = json.loads((tmp_path / "models" / "cont" / "config.json").read_text())
+    tr = cfg["training"]
+    assert tr["num_timesteps"] == 400
+    assert tr["total_timesteps"] == 400 + parent_cfg["training"]["num_timesteps"]
+    assert tr["total_wall_time_s"] > parent_cfg["training"]["wall_time_s"]
+    assert cfg["trained_agent"]["run"] == "sac-pure-s0"
+    curve = pd.read_csv(tmp_path / "models" / "cont" / "learning_curve.csv", comment="#")
+    n_parent = len(pd.read_csv(parent / "learning_curve.csv", comment="#"))
+    assert n_parent >= 1 and len(curve) > n_parent
+    assert curve["timesteps"].is_monotonic_increasing
+    assert curve["timesteps"].iloc[-1] == tr["total_timesteps"]
+    from experiments import tabulate
+
+    bud = tabulate.budgets(tmp_path / "models")
+    assert bud.loc["sac-pure", "train_steps"] == pytest.approx((600 + 1000) / 2)  # s0 and cont
+    with pytest.raises(ValueError, match="trained_agent"):
+        train.TrainArgs(trained_agent=str(tmp_path / "nowhere"))

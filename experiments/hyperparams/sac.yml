@@ -119,11 +119,14 @@ QuadSMC-v0:
   tau: 0.005
   train_freq: 1
   gradient_steps: 1
+  # Session 4 probe (seeds 0-2, /work/probe-ent, not kept): SB3's default target entropy
+  # -dim(A) = -6 keeps a per-axis exploration std of ~0.09 (pre-tanh), as large as the whole
+  # control signal (the expert's actions on paper-nominal: mean |a| 0.02-0.12, std 0.01-0.12
+  # per axis); target_entropy -12 (std ~0.033) learned no better: eval episodes 3.8 / 7.9 /
+  # 6.3 s at 340k steps (best 12.8 / 10.9 / 11.2 s) vs 9.4-16.4 s here; stopped there.
+  # The shipped models continue this block's 500k-step runs: experiments/hyperparams/
+  # sac-continue.yml (200k more steps with a decaying learning rate).
   ent_coef: 'auto'
-  # Session 4: SB3's default target entropy -dim(A) = -6 keeps a per-axis exploration std of
-  # ~0.09 (pre-tanh), as large as the whole control signal the task needs (the expert's actions
-  # on paper-nominal: mean |a| 0.02-0.12, std 0.01-0.12 per axis).  -12 aims at ~0.033.
-  target_entropy: -12.0
   policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
   warmstart_steps: 0
