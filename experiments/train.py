@@ -601,13 +601,11 @@ def _parent_record(args: TrainArgs, parent_dir: Path) -> dict[str, Any]:
     cfg = json.loads((parent_dir / "config.json").read_text())
     tr = cfg.get("training", {})
     return {"path": args.trained_agent, "run": cfg.get("run"),
-            "commit": cfg.get("provenance", {}).get("commit"),
-            "command": cfg.get("provenance", {}).get("command"),
-            "hyperparams": cfg.get("hyperparams"),
             "total_timesteps": int(tr.get("total_timesteps", tr.get("num_timesteps", 0))),
             "total_wall_time_s": float(tr.get("total_wall_time_s", tr.get("wall_time_s", 0.0))),
             "total_warmstart_steps": int(tr.get("total_warmstart_steps",
-                                                tr.get("warmstart_steps", 0)))}
+                                                tr.get("warmstart_steps", 0))),
+            "config": cfg}  # the parent's whole config.json (args, hyperparams, provenance)
 
 
 def _joined_curve(parent_dir: Path, own: Path, offset: int, prov: dict[str, Any]):

@@ -236,6 +236,7 @@ def test_trained_agent_continues_a_published_run(tmp_path):
     assert tr["total_timesteps"] == 400 + parent_cfg["training"]["num_timesteps"]
     assert tr["total_wall_time_s"] > parent_cfg["training"]["wall_time_s"]
     assert cfg["trained_agent"]["run"] == "sac-pure-s0"
+    assert cfg["trained_agent"]["config"]["args"] == parent_cfg["args"]
     curve = pd.read_csv(tmp_path / "models" / "cont" / "learning_curve.csv", comment="#")
     n_parent = len(pd.read_csv(parent / "learning_curve.csv", comment="#"))
     assert n_parent >= 1 and len(curve) > n_parent
