@@ -49,6 +49,14 @@ residual), so ``residual: [true, false] x residual_scale: [0.1, 0.2]`` gives 2 r
 configurations and 1 pure one per seed.  The paths, ``resume`` and ``publish`` are managed by
 the sweep and cannot be set.
 
+A grid mapping may end its trials with a second training stage, ``then:`` (a mapping, not an
+axis, of ``hyperparams, timesteps, n_envs, checkpoint_freq, eval_freq``): after the first
+stage (``train/``) the trial publishes it to ``<trial_id>/stage1/`` and continues it with
+``experiments.train --trained-agent <trial_id>/stage1`` in ``then/``, the ``then:`` fields
+replacing the first stage's; the trial's policy is the second stage's, and its config counts
+both stages' steps and wall time (``training.total_timesteps``).  Both stages' hyperparameter
+blocks are hashed into the trial id.
+
 Layout of ``<out>/``
 --------------------
 * ``<trial_id>/`` -- one folder per trial, ``trial_id = <algo>-<resid|pure>-s<seed>-<hash>``,
@@ -138,12 +146,15 @@ from experiments._provenance import (
 
 MODULE = "experiments.sweep"
 BACKENDS = ("local", "ray")
-AXIS_KEYS = ("algo", "residual", "residual_scale", "seed", "scenario", "timesteps", "env_kwargs")
+AXIS_KEYS = ("algo", "residual", "residual_scale", "seed", "scenario", "timesteps", "env_kwargs",
+             "then")
 """Grid keys of the sweep file that are not TrainArgs fields of the same name or meaning."""
 TRAIN_KEYS = ("algo", "residual", "seed", "timesteps", "env_kwargs", "env_id", "n_envs",
               "hyperparams", "checkpoint_freq", "eval_freq")
 """TrainArgs fields a sweep file may set (under ``train:`` or as grid axes)."""
 GRID_KEYS = tuple(dict.fromkeys(AXIS_KEYS + TRAIN_KEYS))
+THEN_KEYS = ("hyperparams", "timesteps", "n_envs", "checkpoint_freq", "eval_freq")
+"""Keys of a grid's ``then:`` mapping (the second training stage)."""
 EVAL_KEYS = ("scenarios", "episodes", "first_seed")
 """EvalArgs fields a sweep file may set under ``evaluate:``."""
 TOP_KEYS = ("name", "out", "train", "evaluate", "resources", "grid")
@@ -218,9 +229,24 @@ class Trial:
         from experiments.train import TrainArgs
 
         cfg = dict(self.config)
+        cfg.pop("then", None)
         cfg["env_kwargs"] = json.dumps(cfg["env_kwargs"], sort_keys=True)
         return TrainArgs(**cfg, out_dir=str(out / self.trial_id), run_name="train",
                          publish=False, models_dir=str(out / "models"))
+
+    def stage_run_dirs(self, out: Path) -> list[Path]:
+        """The ``experiments.train`` run folders of the trial's stages (``train/``, ``then/``)."""
+        tdir = out / self.trial_id
+        return [tdir / "train"] + ([tdir / "then"] if self.config.get("then") else [])
+
+    def then_args(self, out: Path) -> Any:
+        """The second stage's TrainArgs: ``--trained-agent <trial>/stage1`` (the first stage as
+        published there) with the ``then:`` fields replacing the first stage's."""
+        import dataclasses as dc
+
+        first = self.train_args(out)
+        return dc.replace(first, **self.config["then"], run_name="then",
+                          trained_agent=str(out / self.trial_id / "stage1"))
 
 
 @dataclass(frozen=True)
@@ -236,6 +262,10 @@ class Sweep:
 
 
 def _as_axis(key: str, value: Any) -> list[Any]:
+    if key == "then":
+        if value is None:
+            return [None]
+        return [_check_keys("grid.then", value, THEN_KEYS)]
     if key == "env_kwargs":
         if value is None:
             return [{}]
@@ -341,9 +371,17 @@ def _make_trial(point: dict[str, Any], ev: dict[str, Any]) -> Trial:
               "seed": int(point.pop("seed", TrainArgs.seed)),
               "timesteps": int(float(point.pop("timesteps", TrainArgs.timesteps))),  # "7e5"
               "env_kwargs": kwargs}
+    then = point.pop("then", None)
     config.update(point)
     TrainArgs(**{**config, "env_kwargs": json.dumps(kwargs)})  # validation
     hp = _hyperparams(config)
+    if then:
+        then = dict(then)
+        if "timesteps" in then:
+            then["timesteps"] = int(float(then["timesteps"]))
+        TrainArgs(**{**config, **then, "env_kwargs": json.dumps(kwargs)})  # validation
+        config["then"] = then
+        hp = {"first": hp, "then": _hyperparams({**config, **then})}
     digest = hashlib.sha1(_canonical({"config": config, "hyperparams": hp}).encode()).hexdigest()
     kind = "resid" if residual else "pure"
     return Trial(trial_id=f"{config['algo']}-{kind}-s{config['seed']}-{digest[:8]}",
@@ -398,12 +436,19 @@ def trial_state(out: Path, trial: Trial) -> str:
                 return "done"
         except json.JSONDecodeError:
             pass
-    run = tdir / "train"
+    states = [_stage_state(run) for run in trial.stage_run_dirs(out)]
+    if states[-1] == "finished":
+        return "evaluate"
+    return "new" if set(states) == {"new"} else "resume"
+
+
+def _stage_state(run: Path) -> str:
+    """``finished``, ``resume`` (has a checkpoint) or ``new`` for one run folder."""
     prog = run / "progress.json"
     if prog.exists():
         try:
             if json.loads(prog.read_text()).get("finished"):
-                return "evaluate"
+                return "finished"
         except json.JSONDecodeError:
             pass
     ckpt = run / "checkpoints"
@@ -449,11 +494,23 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
     args = trial.train_args(root)
     _write_trial_json(root, trial, args, command or f"python -m {MODULE}")
     if state in ("new", "resume"):
-        train.main(dataclasses.replace(args, resume=state == "resume"))
+        if _stage_state(args.run_dir) != "finished":
+            train.main(dataclasses.replace(args, resume=_stage_state(args.run_dir) == "resume"))
+        if trial.config.get("then"):
+            run_dir = args.run_dir
+            train.publish(dataclasses.replace(args, models_dir=str(tdir), run_name="stage1"),
+                          run_dir, json.loads((run_dir / "config.json").read_text()),
+                          json.loads((run_dir / "progress.json").read_text()))
+            then = trial.then_args(root)
+            train.main(dataclasses.replace(then, resume=_stage_state(then.run_dir) == "resume"))
+    if trial.config.get("then"):
+        args = trial.then_args(root)
     run_dir = args.run_dir
     config = json.loads((run_dir / "config.json").read_text())
     progress = json.loads((run_dir / "progress.json").read_text())
-    train.publish(dataclasses.replace(args, run_name=trial.trial_id), run_dir, config, progress)
+    dest = train.publish(dataclasses.replace(args, run_name=trial.trial_id), run_dir, config,
+                         progress)
+    progress = json.loads((dest / "config.json").read_text())["training"]  # with the totals
     t_train = time.perf_counter() - t0
 
     (entry,) = [e for e in evaluate.learned_entries(root / "models") if e.run == trial.trial_id]
@@ -470,7 +527,7 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
         table["residual_scale"] = (kw.get("residual_scale", _default_residual_scale())
                                    if trial.config["residual"] else math.nan)
         table["train_scenario"] = kw.get("scenario", "paper-abrupt")
-        table["timesteps"] = int(progress.get("num_timesteps", trial.config["timesteps"]))
+        table["timesteps"] = int(progress.get("total_timesteps", trial.config["timesteps"]))
         table["env_kwargs"] = _canonical(kw)
         tables.append(table)
         if series is None:  # the first scenario, as experiments.evaluate keeps it
@@ -491,8 +548,8 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
     write_csv_atomic(series, tdir / "timeseries.csv", prov,
                      notes={"trial": trial.trial_id, "scenario": ev.scenarios[0]})
     done = {"trial_id": trial.trial_id, "evaluate": trial.evaluate, "state_at_start": state,
-            "num_timesteps": int(progress.get("num_timesteps", 0)),
-            "train_wall_time_s": float(progress.get("wall_time_s", math.nan)),
+            "num_timesteps": int(progress.get("total_timesteps", 0)),
+            "train_wall_time_s": float(progress.get("total_wall_time_s", math.nan)),
             "resumes": progress.get("resumes", []),
             "trial_wall_time_s": time.perf_counter() - t0, "train_and_publish_s": t_train,
             "rows": len(metrics), "commit": prov["commit"], "time_utc": prov["time_utc"]}

@@ -227,3 +227,36 @@ def test_killed_sweep_resumes_without_redoing_finished_trials(tmp_path):
     assert done["num_timesteps"] == total
     table = read_csv(out / "metrics.csv")
     assert set(table["trial"]) == {first.trial_id, second.trial_id} and len(table) == 2 * 3
+
+
+def test_sweep_then_stage_continues_the_first_stage(tmp_path):
+    """A grid ``then:`` trains a second stage with ``--trained-agent`` on the first stage's
+    policy; the trial publishes the second, counting both stages' steps."""
+    tiny = _tiny_hyperparams(tmp_path, "sac")
+    table = yaml.safe_load(Path(tiny).read_text())
+    table["QuadSMC-Residual-v0"]["learning_rate"] = "lin_1e-5"
+    second = tmp_path / "then.yml"
+    second.write_text(yaml.safe_dump(table))
+    spec = {"name": "chain", "train": {"checkpoint_freq": 128, "eval_freq": 64},
+            "evaluate": {"scenarios": ["paper-abrupt"], "episodes": 1},
+            "grid": {"algo": "sac", "residual": True, "seed": 0, "timesteps": 128,
+                     "hyperparams": tiny, "env_kwargs": {"duration": DURATION},
+                     "then": {"hyperparams": str(second), "timesteps": 96}}}
+    cfg = _write_spec(tmp_path / "chain.yaml", spec)
+    (trial,) = sweep.load(cfg).trials
+    assert set(trial.hyperparams) == {"first", "then"}
+    assert trial.hyperparams["then"]["learning_rate"] == "lin_1e-5"
+    out = tmp_path / "out"
+    result = sweep.main(sweep.SweepArgs(config=cfg, out=str(out), max_parallel=1))
+    assert result["failed"] == []
+    published = json.loads((out / "models" / trial.trial_id / "config.json").read_text())
+    assert published["args"]["trained_agent"] == str(out / trial.trial_id / "stage1")
+    assert published["trained_agent"]["config"]["args"]["timesteps"] == 128
+    assert published["training"]["num_timesteps"] == 96
+    assert published["training"]["total_timesteps"] == 128 + 96
+    done = json.loads((out / trial.trial_id / "done.json").read_text())
+    assert done["num_timesteps"] == 128 + 96
+    assert set(read_csv(out / "metrics.csv")["timesteps"]) == {128 + 96}
+    assert sweep.trial_state(out, trial) == "done"
+    with pytest.raises(ValueError, match="grid.then"):
+        sweep.expand({"grid": {"algo": "sac", "then": {"seed": 3}}})
