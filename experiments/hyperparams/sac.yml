@@ -124,8 +124,9 @@ QuadSMC-v0:
   # control signal (the expert's actions on paper-nominal: mean |a| 0.02-0.12, std 0.01-0.12
   # per axis); target_entropy -12 (std ~0.033) learned no better: eval episodes 3.8 / 7.9 /
   # 6.3 s at 340k steps (best 12.8 / 10.9 / 11.2 s) vs 9.4-16.4 s here; stopped there.
-  # The shipped models continue this block's 500k-step runs: experiments/hyperparams/
-  # sac-continue.yml (200k more steps with a decaying learning rate).
+  # Session 4 probe: continuing the shipped 500k-step runs for 200k steps with lin_3e-4
+  # (experiments/hyperparams/sac-continue.yml, result in its header) did not settle them: 0 of
+  # 3 seeds fly at 700k, the eval episode still swings by ~10 s between evaluations.
   ent_coef: 'auto'
   policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
