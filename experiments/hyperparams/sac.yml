@@ -129,10 +129,14 @@ QuadSMC-v0:
   # 3 seeds fly at 700k, the eval episode still swings by ~10 s between evaluations.
   # Session 4 probe, seed 0 only (/work/probe-{rew,gam,both}, not kept), one change each:
   #   TrackingReward error_scale 0.5 (4x the error penalty): eval episodes
-  #     3.6 4.1 3.4 4.8 8.4 5.8 4.4 10.4 11.4 10.3 10.8 20 20 20 6.2 20 9.2 20 20 s (20k..380k);
-  #     flown evaluations track at RMSE(6 axes) 0.10-0.17 vs 0.12-0.47 for this block's;
+  #     3.6 4.1 3.4 4.8 8.4 5.8 4.4 10.4 11.4 10.3 10.8 20 20 20 6.2 20 9.2 20 s (20k..360k),
+  #     then 20 s at every evaluation from 360k to 500k; flown evaluations track at RMSE(6 axes)
+  #     0.08-0.17 vs 0.12-0.47 for this block's.  Its final model through experiments.evaluate
+  #     (3 episodes each): paper-nominal, paper-abrupt, heldout-random-sinusoid all flown, RMSE
+  #     0.102 / 0.116 / 0.12, psi 0.086 on paper-nominal (expert 0.088).  Seed 1 flew 20 s at
+  #     200k and 220k; its and seed 2's runs were stopped at the end of the session;
   #   gamma 0.995: 2.9-6.8 s up to 300k (worse);
-  #   both: 20 s at 280k and 300k (RMSE 0.22 / 0.155), then 7.7-14.2 s up to 380k.
+  #   both: 20 s at 280k and 300k (RMSE 0.22 / 0.155), 7.7-14.2 s to 380k, 20 s 400k-440k.
   # The sharper reward is the lead; it needs 5 seeds x 500k (~85 min wall, three at a time).
   ent_coef: 'auto'
   policy_kwargs: "dict(net_arch=[256, 256])"
