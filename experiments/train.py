@@ -5,6 +5,8 @@ Examples (from anywhere; paths are anchored at the repository)::
     python -m experiments.train --algo ppo --residual --seed 0 --timesteps 400000
     python -m experiments.train --algo sac --no-residual --seed 1
     python -m experiments.train --algo ppo --seed 0 --resume        # continue a killed run
+    python -m experiments.train --algo sac --no-residual --seed 0 \
+        --trained-agent results/models/sac-pure-s0 --hyperparams FILE   # train a policy further
 
 A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` (gitignored):
 
@@ -608,7 +610,7 @@ def _parent_record(args: TrainArgs, parent_dir: Path) -> dict[str, Any]:
             "config": cfg}  # the parent's whole config.json (args, hyperparams, provenance)
 
 
-def _joined_curve(parent_dir: Path, own: Path, offset: int, prov: dict[str, Any]):
+def _joined_curve(parent_dir: Path, own: Path, offset: int):
     """The parent's learning curve followed by this run's, shifted by the parent's steps."""
     import pandas as pd
 
@@ -637,8 +639,7 @@ def publish(args: TrainArgs, run_dir: Path, config: dict[str, Any], progress: di
             os.replace(tmp, dest / name)
     progress = dict(progress)
     if parent:
-        joined = _joined_curve(run_dir / "parent", curve, parent["total_timesteps"],
-                               config["provenance"])
+        joined = _joined_curve(run_dir / "parent", curve, parent["total_timesteps"])
         if joined is not None:
             write_csv_atomic(joined, dest / "learning_curve.csv", config["provenance"],
                              notes={"run": args.name, "columns": "EvalCallback on the training "
