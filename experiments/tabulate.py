@@ -356,8 +356,8 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
         error_figure(pd.read_csv(ts_path, comment="#"), out_dir / "figures" / "abrupt_error.png", prov)
     expert = summary[summary.index == "expert-tanh"]
     if len(expert):
-        learning_figure(models_dir, dict(zip(expert["scenario"], expert["rmse_all_mean"].astype(float))),
-                        out_dir / "figures" / "learning_curves.png", prov)
+        levels = dict(zip(expert["scenario"], expert["rmse_all_mean"].astype(float), strict=True))
+        learning_figure(models_dir, levels, out_dir / "figures" / "learning_curves.png", prov)
     return tab
 
 

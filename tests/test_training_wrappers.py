@@ -133,7 +133,7 @@ def test_training_venv_monitor_sees_wrapper_terminations():
     venv = make_venv(ENV_ID, {"scenario": "paper-nominal"}, spec, 1, 0, None)
     venv.reset()
     total = 0.0
-    for k in range(300):
+    for _ in range(300):
         _, rew, done, infos = venv.step(np.array([[0, 0, 0, 1, 0, 0]], np.float32))
         total += float(rew[0])
         if done[0]:
@@ -245,7 +245,7 @@ def test_scenario_mix_of_one_scenario_is_that_scenario_bit_for_bit(env_id):
     o1, _ = mixed.reset(seed=4)
     o2, _ = plain.reset(seed=4)
     np.testing.assert_array_equal(o1, o2)
-    for k in range(1200):  # past t = 10 s, where the abrupt burst would start
+    for _ in range(1200):  # past t = 10 s, where the abrupt burst would start
         r1 = mixed.step(_A * 0.1)
         r2 = plain.step(_A * 0.1)
         np.testing.assert_array_equal(r1[0], r2[0])
