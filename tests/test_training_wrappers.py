@@ -133,7 +133,7 @@ def test_training_venv_monitor_sees_wrapper_terminations():
     venv = make_venv(ENV_ID, {"scenario": "paper-nominal"}, spec, 1, 0, None)
     venv.reset()
     total = 0.0
-    for _ in range(300):
+    for k in range(300):  # noqa: B007 (k is read after the loop)
         _, rew, done, infos = venv.step(np.array([[0, 0, 0, 1, 0, 0]], np.float32))
         total += float(rew[0])
         if done[0]:
