@@ -133,8 +133,10 @@ QuadSMC-v0:
   #     then 20 s at every evaluation from 360k to 500k; flown evaluations track at RMSE(6 axes)
   #     0.08-0.17 vs 0.12-0.47 for this block's.  Its final model through experiments.evaluate
   #     (3 episodes each): paper-nominal, paper-abrupt, heldout-random-sinusoid all flown, RMSE
-  #     0.102 / 0.116 / 0.12, psi 0.086 on paper-nominal (expert 0.088).  Seed 1 flew 20 s at
-  #     200k and 220k; its and seed 2's runs were stopped at the end of the session;
+  #     0.102 / 0.116 / 0.12, psi 0.086 on paper-nominal (expert 0.088).  Seed 1: 20 s at 14
+  #     of its 17 evaluations from 200k to 500k (one dip to 5.2 s at 380k), final model flies
+  #     paper-nominal / paper-abrupt at RMSE 0.118 / 0.079.  Seed 2 first flew 20 s at 200k and
+  #     was stopped at 220k (end of session);
   #   gamma 0.995: 2.9-6.8 s up to 300k (worse);
   #   both: 20 s at 280k and 300k (RMSE 0.22 / 0.155), 7.7-14.2 s to 380k, 20 s 400k-440k.
   # The sharper reward is the lead; it needs 5 seeds x 500k (~85 min wall, three at a time).
