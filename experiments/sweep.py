@@ -494,8 +494,9 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
     args = trial.train_args(root)
     _write_trial_json(root, trial, args, command or f"python -m {MODULE}")
     if state in ("new", "resume"):
-        if _stage_state(args.run_dir) != "finished":
-            train.main(dataclasses.replace(args, resume=_stage_state(args.run_dir) == "resume"))
+        first = _stage_state(args.run_dir)
+        if first != "finished":
+            train.main(dataclasses.replace(args, resume=first == "resume"))
         if trial.config.get("then"):
             run_dir = args.run_dir
             train.publish(dataclasses.replace(args, models_dir=str(tdir), run_name="stage1"),
