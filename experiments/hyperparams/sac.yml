@@ -82,8 +82,9 @@ QuadSMC-v0:
   # and 500k steps, then fell back).  Probe (session 3, seeds 0/1, /work/probe, not kept):
   # gamma 0.995 + normalize "{'norm_obs': True, 'norm_reward': False}" learned slower, eval
   # episodes 1.4-3.9 s up to 120k steps (this block: 2.3-9.0 s), stopped there for time.
-  # Untried: a decaying learning rate or a larger batch late in training (the oscillation),
-  # use_sde.
+  # Session 5 ships this block with TrackingReward error_scale 0.5 (4x the error penalty; the
+  # session-4 lead below); everything else is session 3's.  Result: docs/training.md and
+  # results/eval/metrics.csv.  Untried: a larger batch late in training, use_sde.
   env_kwargs:
     scenario: paper-nominal
   env_wrapper:
@@ -93,14 +94,14 @@ QuadSMC-v0:
         position_error: 1.0
         angular_rate: 1.5
     - quadsmc_gym.wrappers:TrackingReward:
-        error_scale: 1.0
+        error_scale: 0.5
         rate_weight: 0.05
         floor: -1.0
         termination_penalty: 50.0
   # the learning curve is measured on the plain env from the scenario's start
   eval_env_wrapper:
     - quadsmc_gym.wrappers:TrackingReward:
-        error_scale: 1.0
+        error_scale: 0.5
         rate_weight: 0.05
         floor: -1.0
         termination_penalty: 50.0
@@ -127,7 +128,8 @@ QuadSMC-v0:
   # Session 4 probe: continuing the shipped 500k-step runs for 200k steps with lin_3e-4
   # (experiments/hyperparams/sac-continue.yml, result in its header) did not settle them: 0 of
   # 3 seeds fly at 700k, the eval episode still swings by ~10 s between evaluations.
-  # Session 4 probe, seed 0 only (/work/probe-{rew,gam,both}, not kept), one change each:
+  # Session 4 probe (/work/probe-{rew,gam,both}, not kept) from session 3's block
+  # (error_scale 1.0), one change each:
   #   TrackingReward error_scale 0.5 (4x the error penalty): eval episodes
   #     3.6 4.1 3.4 4.8 8.4 5.8 4.4 10.4 11.4 10.3 10.8 20 20 20 6.2 20 9.2 20 s (20k..360k),
   #     then 20 s at every evaluation from 360k to 500k; flown evaluations track at RMSE(6 axes)
@@ -139,7 +141,7 @@ QuadSMC-v0:
   #     was stopped at 220k (end of session);
   #   gamma 0.995: 2.9-6.8 s up to 300k (worse);
   #   both: 20 s at 280k and 300k (RMSE 0.22 / 0.155), 7.7-14.2 s to 380k, 20 s 400k-440k.
-  # The sharper reward is the lead; it needs 5 seeds x 500k (~85 min wall, three at a time).
+  # The sharper reward was the lead; session 5 trained it on 5 seeds x 500k (this block).
   ent_coef: 'auto'
   policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
