@@ -248,3 +248,42 @@ def test_trained_agent_continues_a_published_run(tmp_path):
     assert bud.loc["sac-pure", "train_steps"] == pytest.approx((600 + 1000) / 2)  # s0 and cont
     with pytest.raises(ValueError, match="trained_agent"):
         train.TrainArgs(trained_agent=str(tmp_path / "nowhere"))
+
+
+def test_trained_agent_continues_a_ppo_run_with_its_vecnormalize(tmp_path):
+    """PPO ``--trained-agent``: the parent's weights and VecNormalize statistics are the start
+    (the statistics keep counting from the parent's, not from a fresh normaliser)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    hp = _small_hyperparams(tmp_path, "ppo")
+    common = ["--algo", "ppo", "--no-residual", "--n-envs", "2", "--eval-freq", "100000",
+              "--checkpoint-freq", "100000", "--out-dir", str(tmp_path / "runs"),
+              "--models-dir", str(tmp_path / "models")]
+    train.main(common + ["--hyperparams", str(hp), "--seed", "0", "--timesteps", "512"])
+    parent = tmp_path / "models" / "ppo-pure-s0"
+    # a continuation at a vanishing learning rate: the weights stay the parent's
+    table = yaml.safe_load(hp.read_text())
+    table[train.PURE_ENV].update(learning_rate=1e-12)
+    hp2 = tmp_path / "continue.yml"
+    hp2.write_text(yaml.safe_dump(table))
+    train.main(common + ["--hyperparams", str(hp2), "--seed", "1", "--timesteps", "256",
+                         "--trained-agent", str(parent), "--run-name", "cont"])
+    child = tmp_path / "models" / "cont"
+    a, b = PPO.load(parent / "model.zip", device="cpu"), PPO.load(child / "model.zip", device="cpu")
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=1e-6)
+    assert b.learning_rate == pytest.approx(1e-12)
+
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    dummy = DummyVecEnv([lambda: gym.make("QuadSMC-v0")])
+    n_parent = VecNormalize.load(str(parent / "vecnormalize.pkl"), dummy).obs_rms.count
+    n_child = VecNormalize.load(str(child / "vecnormalize.pkl"), dummy).obs_rms.count
+    assert n_parent >= 512
+    assert n_child >= n_parent + 256  # continued the parent's statistics
+    tr = json.loads((child / "config.json").read_text())["training"]
+    parent_steps = json.loads((parent / "config.json").read_text())["training"]["num_timesteps"]
+    assert tr["total_timesteps"] == tr["num_timesteps"] + parent_steps
