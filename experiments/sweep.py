@@ -65,8 +65,10 @@ Layout of ``<out>/``
   edited hyperparameter file makes new trials):
 
   - ``trial.json`` -- the trial's config, its :class:`~experiments.train.TrainArgs`, the
-    evaluation settings, the ``experiments.train`` command that retrains it, and provenance
-    (commit, versions, seeds; :func:`experiments._provenance.provenance`);
+    evaluation settings, the ``experiments.train`` command that retrains it (and, with
+    ``then:``, the second stage's ``then_train_args`` / ``then_train_command``, added when
+    that stage starts), and provenance (commit, versions, seeds;
+    :func:`experiments._provenance.provenance`);
   - ``train/`` -- the ``experiments.train`` run folder (``config.json``, ``checkpoints/``,
     ``eval/``, ``progress.json``, ``final_model.zip``, ...);
   - ``metrics.csv`` -- ``experiments.evaluate``'s per-episode metrics table of this policy on
@@ -475,6 +477,17 @@ def _write_trial_json(out: Path, trial: Trial, args: Any, command: str) -> None:
     write_text_atomic(path, json.dumps(record, indent=2, default=str) + "\n")
 
 
+def _record_then_stage(out: Path, trial: Trial, then: Any) -> None:
+    """Add the second stage's TrainArgs and command to ``trial.json`` (known only once the
+    first stage is published: ``--trained-agent`` checks its folder)."""
+    path = out / trial.trial_id / "trial.json"
+    record = json.loads(path.read_text())
+    if "then_train_command" not in record:
+        record["then_train_args"] = dataclasses.asdict(then)
+        record["then_train_command"] = command_line("experiments.train", then)
+        write_text_atomic(path, json.dumps(record, indent=2, default=str) + "\n")
+
+
 def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
     """Train (or resume) and evaluate one trial in ``out/<trial_id>/``; return its ``done.json``.
 
@@ -503,6 +516,7 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
                           run_dir, json.loads((run_dir / "config.json").read_text()),
                           json.loads((run_dir / "progress.json").read_text()))
             then = trial.then_args(root)
+            _record_then_stage(root, trial, then)
             train.main(dataclasses.replace(then, resume=_stage_state(then.run_dir) == "resume"))
     if trial.config.get("then"):
         args = trial.then_args(root)

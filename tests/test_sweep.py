@@ -258,5 +258,9 @@ def test_sweep_then_stage_continues_the_first_stage(tmp_path):
     assert done["num_timesteps"] == 128 + 96
     assert set(read_csv(out / "metrics.csv")["timesteps"]) == {128 + 96}
     assert sweep.trial_state(out, trial) == "done"
+    record = json.loads((out / trial.trial_id / "trial.json").read_text())
+    assert record["train_args"]["timesteps"] == 128 and record["then_train_args"]["timesteps"] == 96
+    assert "--trained-agent" in record["then_train_command"]
+    assert str(second) in record["then_train_command"]
     with pytest.raises(ValueError, match="grid.then"):
         sweep.expand({"grid": {"algo": "sac", "then": {"seed": 3}}})
