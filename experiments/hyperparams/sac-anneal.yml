@@ -1,3 +1,7 @@
+# NOT SHIPPED (session 5 probe; its result is below): the shipped sac-pure models are the
+# 500k-step runs of sac.yml alone.  Kept as the input of the recorded probe and as a `then:`
+# stage for a sweep (experiments/sweep.py).
+#
 # Pure SAC, annealing stage (session 5): continue each 500k-step run of sac.yml's QuadSMC-v0
 # block (error_scale 0.5; the parent, `--trained-agent results/models/sac-pure-s<seed>`) for
 # 100k more env steps with the learning rate falling linearly from 1e-4 to 0 (rl-zoo3's
@@ -13,7 +17,14 @@
 # Why: after the first stage (session 5) 3 of 5 seeds fly paper-nominal; s3 flew 20 s at its
 # last EvalCallback evaluation and its final model (one gradient step later) fails at 19.6 s,
 # s4 fails at 11.5 s after flying 20 s at 9 evaluations in a row (320k-480k).
-# Result: see docs/training.md.
+# Result (seeds 2-4, run folders not kept; s0/s1 stopped at 60k): worse, not better.
+# The fresh buffer (5k uniform-random steps, then a small buffer) knocks the policies back
+# first: eval episodes over the 100k steps
+#   s2 5.7 16.5 13.2 20.0 20.0 s   final model: flies paper-nominal (RMSE(6) 0.155, was 0.257)
+#   s3 11.8 4.7 8.0 14.4 13.1 s    final model: fails paper-nominal at 13.1 s (was 19.6 s)
+#   s4 3.3 10.0 9.0 11.2 11.6 s    final model: fails paper-nominal at 11.6 s (was 11.5 s)
+# and s3 now also fails paper-abrupt (13.8 s).  Like session 4's sac-continue.yml: continuing
+# from a fresh buffer does not settle these policies.
 QuadSMC-v0:
   env_kwargs:
     scenario: paper-nominal

@@ -83,8 +83,14 @@ QuadSMC-v0:
   # gamma 0.995 + normalize "{'norm_obs': True, 'norm_reward': False}" learned slower, eval
   # episodes 1.4-3.9 s up to 120k steps (this block: 2.3-9.0 s), stopped there for time.
   # Session 5 ships this block with TrackingReward error_scale 0.5 (4x the error penalty; the
-  # session-4 lead below); everything else is session 3's.  Result: docs/training.md and
-  # results/eval/metrics.csv.  Untried: a larger batch late in training, use_sde.
+  # session-4 lead below); everything else is session 3's.  Result (results/eval/metrics.csv):
+  # 3 of 5 seeds fly paper-nominal (s0-s2), s3 fails at 19.6 s and s4 at 11.5 s; paper-abrupt
+  # 4 of 5 (s4 fails at 15.6 s).  The eval episode flew 20 s at 40 of the 50 evaluations from
+  # 320k to 500k (session 3's block: 3-4 of 25 per seed), but s3's last evaluation flew 20 s
+  # and its final model, one gradient step later, does not: the final policy is still a draw.
+  # A 100k-step annealing stage (sac-anneal.yml, result in its header) did not help.
+  # Untried: averaging the actor's weights over the last steps (EMA / SWA), a larger batch
+  # late in training, use_sde, a reward floor above -termination_penalty * (1 - gamma).
   env_kwargs:
     scenario: paper-nominal
   env_wrapper:
@@ -141,7 +147,9 @@ QuadSMC-v0:
   #     was stopped at 220k (end of session);
   #   gamma 0.995: 2.9-6.8 s up to 300k (worse);
   #   both: 20 s at 280k and 300k (RMSE 0.22 / 0.155), 7.7-14.2 s to 380k, 20 s 400k-440k.
-  # The sharper reward was the lead; session 5 trained it on 5 seeds x 500k (this block).
+  # The sharper reward was the lead; session 5 trained it on 5 seeds x 500k (this block;
+  # its seed 0 matches the probe's eval curve to 320k steps and then differs; the probe runs
+  # were not kept to find out why).
   ent_coef: 'auto'
   policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
