@@ -89,8 +89,10 @@ QuadSMC-v0:
   # 320k to 500k (session 3's block: 3-4 of 25 per seed), but s3's last evaluation flew 20 s
   # and its final model, one gradient step later, does not: the final policy is still a draw.
   # A 100k-step annealing stage (sac-anneal.yml, result in its header) did not help.
-  # Untried: averaging the actor's weights over the last steps (EMA / SWA), a larger batch
-  # late in training, use_sde, a reward floor above -termination_penalty * (1 - gamma).
+  # An EMA of the actor's weights from 300k (decay 0.9989, ~900 updates; s3/s4 retrained, bit
+  # for bit the same runs, probe not kept) flies paper-abrupt on both, still fails paper-nominal
+  # (18.3 s, 11.3 s).  Untried: a longer average (decay 0.9999, SWA), a larger batch late in
+  # training, use_sde, a reward floor above -termination_penalty * (1 - gamma).
   env_kwargs:
     scenario: paper-nominal
   env_wrapper:
