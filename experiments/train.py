@@ -5,7 +5,7 @@ Examples (from anywhere; paths are anchored at the repository)::
     python -m experiments.train --algo ppo --residual --seed 0 --timesteps 400000
     python -m experiments.train --algo sac --no-residual --seed 1
     python -m experiments.train --algo ppo --seed 0 --resume        # continue a killed run
-    python -m experiments.train --algo sac --no-residual --seed 0 \
+    python -m experiments.train --algo sac --no-residual --seed 0 \\
         --trained-agent results/models/sac-pure-s0 --hyperparams FILE   # train a policy further
 
 A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` (gitignored):
