@@ -405,6 +405,98 @@ def _ActorDelay(steps: int):
     return ActorDelay()
 
 
+class ActorAverage:
+    """A running average of a module's parameters: SWA (uniform mean) or an EMA.
+
+    ``update(module)`` adds the module's current parameters: with ``decay=None`` the average is
+    the arithmetic mean of every snapshot so far (stochastic weight averaging, Izmailov et al.
+    2018; Nikishin et al. 2018 for RL), else ``avg <- decay * avg + (1 - decay) * p`` starting at
+    the first snapshot.  ``copy_to(module)`` writes the average into the module.  The state
+    (``state_dict``/``load_state_dict``) is what a checkpoint needs to continue exactly.
+    """
+
+    def __init__(self, decay: float | None = None) -> None:
+        if decay is not None and not (0.0 < float(decay) < 1.0):
+            raise ValueError(f"actor_average.decay must be in (0, 1) or null (uniform SWA), "
+                             f"got {decay!r}")
+        self.decay = None if decay is None else float(decay)
+        self.n = 0
+        self.avg: dict[str, Any] = {}
+
+    def update(self, module) -> None:
+        import torch
+
+        with torch.no_grad():
+            for name, p in module.named_parameters():
+                if self.n == 0:
+                    self.avg[name] = p.detach().clone()
+                elif self.decay is None:
+                    self.avg[name] += (p.detach() - self.avg[name]) / (self.n + 1)
+                else:
+                    self.avg[name].mul_(self.decay).add_(p.detach(), alpha=1.0 - self.decay)
+        self.n += 1
+
+    def copy_to(self, module) -> None:
+        import torch
+
+        if self.n == 0:
+            raise RuntimeError("ActorAverage.copy_to: no snapshot was averaged")
+        with torch.no_grad():
+            for name, p in module.named_parameters():
+                p.copy_(self.avg[name])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"decay": self.decay, "n": self.n, "avg": {k: v.clone() for k, v in self.avg.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.decay, self.n = state["decay"], int(state["n"])
+        self.avg = {k: v.clone() for k, v in state["avg"].items()}
+
+
+def actor_average_spec(spec: Any) -> dict[str, Any] | None:
+    """Validate the ``actor_average`` hyperparameter: ``{start: <env steps>, decay: <float|null>}``."""
+    if spec is None or spec is False:
+        return None
+    if not isinstance(spec, dict) or set(spec) - {"start", "decay"} or "start" not in spec:
+        raise ValueError(f"hyperparameter actor_average must be a dict with 'start' (env steps "
+                         f">= 0) and optional 'decay' (in (0, 1); null: uniform SWA), got {spec!r}")
+    start = spec["start"]
+    if isinstance(start, str):
+        start = float(start)
+    if not float(start).is_integer() or start < 0:
+        raise ValueError(f"actor_average.start must be an integer number of env steps >= 0, "
+                         f"got {spec['start']!r}")
+    ActorAverage(spec.get("decay"))  # validates decay
+    return {"start": int(start), "decay": spec.get("decay")}
+
+
+def averaged_module(model, algo: str):
+    """What ``actor_average`` averages: SAC's actor (all ``predict`` uses), PPO's policy."""
+    return model.actor if algo == "sac" else model.policy
+
+
+def _AverageCallback(avg: ActorAverage, start: int, module_of, ckpt_cb, ckpt_dir: Path):
+    """Adds the policy's weights to ``avg`` at every vector step once ``num_timesteps >=
+    start`` (SB3's off-policy loop trains between steps, so with ``train_freq`` 1 that is once
+    per update), and saves the average next to every checkpoint (before ``latest.json``)."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class AverageCallback(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps >= start:
+                avg.update(module_of(self.model))
+            if ckpt_cb.n_calls % ckpt_cb.save_freq == 0:
+                steps = int(self.model.num_timesteps)
+                path = ckpt_dir / f"rl_model_actor_average_{steps}_steps.pt"
+                tmp = path.with_name(f".{path.name}.tmp")
+                torch.save(avg.state_dict(), tmp)
+                os.replace(tmp, path)
+            return True
+
+    return AverageCallback()
+
+
 def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
     """The newest *complete* checkpoint: the one named by ``latest.json`` (written atomically
     after the model, VecNormalize and replay buffer files), else the highest step count."""
@@ -464,6 +556,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     warm_steps = int(hp.pop("warmstart_steps", 0))
     actor_delay = int(hp.pop("actor_delay", 0))
     warm_noise = float(hp.pop("warmstart_noise", 0.0))
+    avg_spec = actor_average_spec(hp.pop("actor_average", None))
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
         hp["policy_kwargs"] = _eval_expr(hp["policy_kwargs"])
     for key in SCHEDULED_KEYS:
@@ -566,7 +659,20 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
 
     if latest is not None:  # keep the eval / checkpoint grid of the killed run
         eval_cb.n_calls = ckpt_cb.n_calls = int(model.num_timesteps) // n_envs
-    callbacks = [eval_cb, ckpt_cb, _SaveRmse()]
+    callbacks = [eval_cb, ckpt_cb]
+    avg = None
+    if avg_spec is not None:
+        import torch
+
+        avg = ActorAverage(avg_spec["decay"])
+        if latest is not None:
+            saved = ckpt_dir / f"rl_model_actor_average_{latest[0]}_steps.pt"
+            if not saved.exists():
+                raise FileNotFoundError(f"--resume: {saved} is missing (actor_average is on)")
+            avg.load_state_dict(torch.load(saved, weights_only=True))
+        callbacks.append(_AverageCallback(avg, avg_spec["start"],
+                                          lambda m: averaged_module(m, args.algo), ckpt_cb, ckpt_dir))
+    callbacks.append(_SaveRmse())  # last: its latest.json marks the checkpoint complete
     if actor_delay > 0 and args.algo == "sac":
         callbacks.append(_ActorDelay(actor_delay))
     remaining = timesteps - int(model.num_timesteps)
@@ -577,6 +683,12 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     wall = time.perf_counter() - t_start
     progress.update(num_timesteps=int(model.num_timesteps), wall_time_s=progress["wall_time_s"] + wall,
                     n_envs=n_envs, timesteps_target=timesteps, finished=True)
+    if avg is not None:
+        # the raw last policy is kept in the run folder; the published model is the average
+        model.save(str(run_dir / "final_model_raw.zip"))
+        progress["actor_average"] = dict(avg_spec, snapshots=avg.n)
+        if avg.n > 0:
+            avg.copy_to(averaged_module(model, args.algo))
     model.save(str(run_dir / "final_model.zip"))
     if norm_kw is not None:
         venv.save(str(run_dir / "vecnormalize.pkl"))

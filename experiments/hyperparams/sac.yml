@@ -8,6 +8,10 @@
 #   eval_env_wrapper: the env_wrapper list of the EvalCallback env (default: env_wrapper);
 #   warmstart_steps: env steps of expert (zero-residual) transitions put in the replay
 #                  buffer before learning (counted separately from n_timesteps).
+#   actor_average: {start: <env steps>, decay: <float or null>}: average the actor's weights
+#                  at every vector step from `start` on (decay null: uniform mean, SWA; else an
+#                  EMA) and publish the average as the final policy (the raw last policy stays
+#                  in the run folder as final_model_raw.zip); saved with every checkpoint.
 
 QuadSMC-Residual-v0:
   # Tuned briefly on seed 0 (runs/logs/tune-sac-resid-*.log).  Without a termination penalty
@@ -156,3 +160,10 @@ QuadSMC-v0:
   policy_kwargs: "dict(net_arch=[256, 256])"
   residual_init: false
   warmstart_steps: 0
+  # Session 6, decided before training: the published policy is the uniform average (SWA) of
+  # the actor's weights over the last 40 % of the budget (300k-500k env steps, ~50k updates),
+  # for every seed.  Training itself is unchanged (the average draws no random numbers), so
+  # the runs repeat session 5's bit for bit and their raw last policies are session 5's models.
+  actor_average:
+    start: 300000
+    decay: null
