@@ -287,3 +287,82 @@ def test_trained_agent_continues_a_ppo_run_with_its_vecnormalize(tmp_path):
     tr = json.loads((child / "config.json").read_text())["training"]
     parent_steps = json.loads((parent / "config.json").read_text())["training"]["num_timesteps"]
     assert tr["total_timesteps"] == tr["num_timesteps"] + parent_steps
+
+
+def test_actor_average_is_the_uniform_mean_or_the_ema():
+    """``ActorAverage``: SWA is the arithmetic mean of the snapshots, an EMA follows its
+    recursion from the first snapshot, and a saved state continues exactly."""
+    import torch
+
+    layer = torch.nn.Linear(3, 2)
+    rng = np.random.default_rng(0)
+    snaps = [rng.normal(size=(2, 3)).astype(np.float32) for _ in range(7)]
+    swa, ema = train.ActorAverage(None), train.ActorAverage(0.9)
+    resumed = train.ActorAverage(0.9)
+    for k, w in enumerate(snaps):
+        with torch.no_grad():
+            layer.weight.copy_(torch.as_tensor(w))
+        swa.update(layer)
+        ema.update(layer)
+        if k == 3:  # a checkpoint: a fresh average loads the state and carries on
+            resumed.load_state_dict(ema.state_dict())
+        elif k > 3:
+            resumed.update(layer)
+    np.testing.assert_allclose(swa.avg["weight"].numpy(), np.mean(snaps, axis=0), rtol=1e-6)
+    expect = snaps[0].astype(np.float64)
+    for w in snaps[1:]:
+        expect = 0.9 * expect + 0.1 * w
+    np.testing.assert_allclose(ema.avg["weight"].numpy(), expect, rtol=1e-5)
+    assert swa.n == ema.n == resumed.n == 7
+    for name in ema.avg:
+        assert torch.equal(ema.avg[name], resumed.avg[name])
+    swa.copy_to(layer)
+    np.testing.assert_allclose(layer.weight.detach().numpy(), np.mean(snaps, axis=0), rtol=1e-6)
+    with pytest.raises(RuntimeError, match="no snapshot"):
+        train.ActorAverage().copy_to(layer)
+    with pytest.raises(ValueError, match=r"actor_average\.decay"):
+        train.ActorAverage(1.0)
+    with pytest.raises(ValueError, match=r"actor_average\.start"):
+        train.actor_average_spec({"start": -5})
+    with pytest.raises(ValueError, match="actor_average"):
+        train.actor_average_spec({"begin": 5})
+    assert train.actor_average_spec(None) is None
+    assert train.actor_average_spec({"start": "3e5"}) == {"start": 300000, "decay": None}
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_actor_average_is_published_and_survives_a_resume(tmp_path, algo):
+    """With ``actor_average`` the published policy is the average (the raw last one stays in
+    the run folder, the critics are untouched), and ``--resume`` continues the average from
+    the checkpoint (the snapshot count of the resumed run is the uninterrupted run's)."""
+    import torch
+    from stable_baselines3 import PPO, SAC
+
+    table = yaml.safe_load(_small_hyperparams(tmp_path, algo).read_text())
+    table[train.PURE_ENV]["actor_average"] = {"start": 256, "decay": None}
+    hp = tmp_path / "avg.yml"
+    hp.write_text(yaml.safe_dump(table))
+    common = ["--algo", algo, "--no-residual", "--n-envs", "2", "--eval-freq", "100000",
+              "--checkpoint-freq", "512", "--out-dir", str(tmp_path / "runs"),
+              "--models-dir", str(tmp_path / "models"), "--hyperparams", str(hp), "--seed", "0"]
+    train.main(common + ["--timesteps", "512"])
+    run = tmp_path / "runs" / f"{algo}-pure-s0"
+    assert (run / "checkpoints" / "rl_model_actor_average_512_steps.pt").exists()
+    progress = train.main(common + ["--timesteps", "1024", "--resume"])
+    assert progress["resumes"] == [512]
+    # vector steps at 256, 258, ..., 1024 env steps
+    assert progress["actor_average"] == {"start": 256, "decay": None, "snapshots": (1024 - 256) // 2 + 1}
+    cls = SAC if algo == "sac" else PPO
+    raw = cls.load(run / "final_model_raw.zip", device="cpu")
+    pub = cls.load(tmp_path / "models" / f"{algo}-pure-s0" / "model.zip", device="cpu")
+    module = train.averaged_module
+    assert any(not torch.equal(a, b) for a, b in zip(module(raw, algo).parameters(),
+                                                     module(pub, algo).parameters(), strict=True))
+    if algo == "sac":
+        for a, b in zip(raw.critic.parameters(), pub.critic.parameters(), strict=True):
+            assert torch.equal(a, b)
+    cfg = json.loads((tmp_path / "models" / f"{algo}-pure-s0" / "config.json").read_text())
+    assert cfg["training"]["actor_average"]["snapshots"] == progress["actor_average"]["snapshots"]
+    (run / "checkpoints" / "rl_model_actor_average_1024_steps.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="actor_average"):
+        train.main(common + ["--timesteps", "1536", "--resume"])
