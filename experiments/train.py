@@ -19,7 +19,10 @@ A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` (gitignored):
   deterministic), with the eval episode's tracking RMSE recorded from ``info["error"]``;
 * ``monitor/`` -- per-env ``Monitor`` CSVs; ``tb/`` -- TensorBoard logs;
 * ``final_model.zip`` (+ ``vecnormalize.pkl``) and ``progress.json`` (timesteps, wall time,
-  resumes).
+  resumes).  With the ``actor_average`` hyperparameter the final model's policy is the average
+  of its weights (SWA or EMA, :class:`ActorAverage`; saved with every checkpoint as
+  ``rl_model_actor_average_<steps>_steps.pt``) and the raw last policy is
+  ``final_model_raw.zip``; the learning curve is always the raw policy's.
 
 With ``--publish`` (default) the final artefacts are copied to ``results/models/<run>/``:
 ``model.zip``, ``vecnormalize.pkl`` (PPO), ``config.json``, ``learning_curve.csv``.
