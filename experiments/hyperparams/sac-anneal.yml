@@ -1,6 +1,7 @@
 # NOT SHIPPED (session 5 probe; its result is below): the shipped sac-pure models are the
-# 500k-step runs of sac.yml alone.  Kept as the input of the recorded probe and as a `then:`
-# stage for a sweep (experiments/sweep.py).
+# 500k-step runs of sac.yml alone (since session 6 their actor averages, sac.yml's
+# actor_average; the probe's parents were the raw last policies).  Kept as the input of the
+# recorded probe and as a `then:` stage for a sweep (experiments/sweep.py).
 #
 # Pure SAC, annealing stage (session 5): continue each 500k-step run of sac.yml's QuadSMC-v0
 # block (error_scale 0.5; the parent, `--trained-agent results/models/sac-pure-s<seed>`) for

@@ -1,6 +1,7 @@
 # NOT SHIPPED (session 4 probe; its result is below): the shipped sac-pure models are the
-# 500k-step runs of sac.yml alone.  Kept as the input of the recorded probe and of a
-# `then:` stage in a sweep (experiments/sweep.py).
+# 500k-step runs of sac.yml alone (since session 6 their actor averages, sac.yml's
+# actor_average; the probe's parents were the raw last policies).  Kept as the input of the
+# recorded probe and of a `then:` stage in a sweep (experiments/sweep.py).
 #
 # Pure SAC, second stage: continue each 500k-step run of sac.yml's QuadSMC-v0 block
 # (the parent, `--trained-agent results/models/sac-pure-s<seed>`) for 200k more env steps with

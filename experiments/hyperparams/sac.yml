@@ -95,8 +95,8 @@ QuadSMC-v0:
   # A 100k-step annealing stage (sac-anneal.yml, result in its header) did not help.
   # An EMA of the actor's weights from 300k (decay 0.9989, ~900 updates; s3/s4 retrained, bit
   # for bit the same runs, probe not kept) flies paper-abrupt on both, still fails paper-nominal
-  # (18.3 s, 11.3 s).  Untried: a longer average (decay 0.9999, SWA), a larger batch late in
-  # training, use_sde, a reward floor above -termination_penalty * (1 - gamma).
+  # (18.3 s, 11.3 s).  Session 6: the long uniform average (SWA, actor_average at the end of
+  # this block) is the shipped policy; with it all five seeds fly.
   env_kwargs:
     scenario: paper-nominal
   env_wrapper:
@@ -164,6 +164,9 @@ QuadSMC-v0:
   # the actor's weights over the last 40 % of the budget (300k-500k env steps, ~50k updates),
   # for every seed.  Training itself is unchanged (the average draws no random numbers), so
   # the runs repeat session 5's bit for bit and their raw last policies are session 5's models.
+  # Result (results/eval/metrics.csv): every seed flies paper-nominal (RMSE all 6 0.075 +- 0.012,
+  # raw last policies: 3 of 5) and paper-abrupt (0.070 +- 0.018), and both held-out scenarios;
+  # circle-abrupt 4 of 5 (s0 fails at 17.4 s).  The eval curve is the raw policy's.
   actor_average:
     start: 300000
     decay: null

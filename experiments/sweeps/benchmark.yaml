@@ -9,7 +9,7 @@
 #
 # Cost, from the shipped configs' training wall times (two to five trainings at a time on this
 # 2-core machine): ppo-resid 5 x 4.4 min = 21.8 min, ppo-pure 5 x 13.3 = 66.3, sac-resid
-# 5 x 8.3 = 41.5, sac-pure 5 x 43 = 215; 345 process-minutes of training in total, roughly
+# 5 x 8.3 = 41.5, sac-pure 5 x 44.6 = 223; 353 process-minutes of training in total, roughly
 # 3 h wall with the default 2 parallel trials, plus the evaluation of each policy
 # (13 episodes of 20 s on 5 scenarios, well under a minute per trial).
 # The hyperparameters are experiments/hyperparams/{ppo,sac}.yml (their blocks are hashed into
