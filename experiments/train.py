@@ -463,14 +463,19 @@ def actor_average_spec(spec: Any) -> dict[str, Any] | None:
     if not isinstance(spec, dict) or set(spec) - {"start", "decay"} or "start" not in spec:
         raise ValueError(f"hyperparameter actor_average must be a dict with 'start' (env steps "
                          f">= 0) and optional 'decay' (in (0, 1); null: uniform SWA), got {spec!r}")
-    start = spec["start"]
-    if isinstance(start, str):
-        start = float(start)
-    if not float(start).is_integer() or start < 0:
+    try:
+        start = float(spec["start"])  # YAML reads 3e5 as a string
+    except (TypeError, ValueError):
+        start = float("nan")
+    if isinstance(spec["start"], bool) or not start.is_integer() or start < 0:
         raise ValueError(f"actor_average.start must be an integer number of env steps >= 0, "
                          f"got {spec['start']!r}")
-    ActorAverage(spec.get("decay"))  # validates decay
-    return {"start": int(start), "decay": spec.get("decay")}
+    try:
+        decay = ActorAverage(spec.get("decay")).decay
+    except (TypeError, ValueError):
+        raise ValueError(f"actor_average.decay must be in (0, 1) or null (uniform SWA), "
+                         f"got {spec.get('decay')!r}") from None
+    return {"start": int(start), "decay": decay}
 
 
 def averaged_module(model, algo: str):

@@ -445,9 +445,9 @@ class TrackingReward(gym.Wrapper):
     at least ``floor``, so an alive step is always worth more than a terminating one (``floor -
     P``); in discounted return flying on at the floor forever (``floor / (1 - gamma)``) beats
     terminating (``-P``) only if ``floor > -P (1 - gamma)`` (the shipped recipes' floor -1 is
-    below -50 * 0.01 = -0.5: far from the reference, crashing can look better).  The reward has a gradient toward
-    the reference at every distance (no plateau, unlike ``exp(-E^2)``), and a diverged step is
-    worth ``floor - P`` (never NaN).  The rate term damps the motion: on
+    below -50 * 0.01 = -0.5: far from the reference, crashing can look better).  The reward
+    has a gradient toward the reference at every distance (no plateau, unlike ``exp(-E^2)``),
+    and a diverged step is worth ``floor - P`` (never NaN).  The rate term damps the motion: on
     the ``paper`` preset a negative angular rate below about -1.9 rad/s cannot be recovered
     (the printed friction ``-K_fa phi'^2``, docs/derivation.md M15).
 

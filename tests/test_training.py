@@ -326,6 +326,12 @@ def test_actor_average_is_the_uniform_mean_or_the_ema():
         train.actor_average_spec({"start": -5})
     with pytest.raises(ValueError, match="actor_average"):
         train.actor_average_spec({"begin": 5})
+    for bad in ("many", True, 2.5):
+        with pytest.raises(ValueError, match=r"actor_average\.start"):
+            train.actor_average_spec({"start": bad})
+    with pytest.raises(ValueError, match=r"actor_average\.decay"):
+        train.actor_average_spec({"start": 0, "decay": "slow"})
+    assert train.actor_average_spec({"start": 0, "decay": "0.999"})["decay"] == 0.999
     assert train.actor_average_spec(None) is None
     assert train.actor_average_spec({"start": "3e5"}) == {"start": 300000, "decay": None}
 
