@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
+from gymnasium import error, spaces
 
 from ._layout import (
     N_OBS,
@@ -24,6 +25,7 @@ from ._layout import (
     O_U,
     TERMINATION_REASONS,
 )
+from ._validate import integer, real_array
 from .params import QuadParams, get_preset
 from .scenarios import Scenario, get_scenario
 from .simulator import ACTION_MODES, ActionBounds, Limits, RewardConfig, Simulator
@@ -104,14 +106,54 @@ def info_from_output(out: np.ndarray, time, state: np.ndarray,
 
 def check_obs_noise(std) -> np.ndarray:
     """``obs_noise_std`` as a ``(33,)`` array (a scalar or 33 values, finite, ``>= 0``)."""
+    return real_array("obs_noise_std", std, (N_OBS,), scalar=True, low=0.0)
+
+
+def check_input_delay(input_delay) -> int:
+    """``input_delay`` as 0 or 1 (control steps)."""
+    return integer("input_delay (control steps)", input_delay, low=0, high=1)
+
+
+def check_action(action, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """``action`` as a float64 array of ``shape``: real numbers only (complex, object, bool
+    and string arrays are refused, never converted).  Finiteness is checked by the simulator,
+    which changes nothing on a NaN or inf."""
     try:
-        arr = np.broadcast_to(np.asarray(std, dtype=float), (N_OBS,)).copy()
+        a = np.asarray(action)
     except (TypeError, ValueError):
-        raise ValueError(f"obs_noise_std must be a number or {N_OBS} numbers in [0, inf), "
-                         f"got {std!r}") from None
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"obs_noise_std must be in [0, inf), got {std!r}")
-    return arr
+        raise ValueError(f"{name} must be an array of real numbers with shape {shape}, got "
+                         f"{action!r}") from None
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be real numbers (a float array) with shape {shape}, got "
+                         f"dtype {a.dtype}: {action!r}")
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    return a.astype(np.float64)
+
+
+RESET_OPTIONS = ("state", "disturbance", "params", "start_step")
+"""Keys of ``reset(options=...)`` of :class:`QuadSMCEnv` (the vector env adds ``reset_mask``)."""
+
+
+def check_reset_options(options, allowed: tuple[str, ...] = RESET_OPTIONS) -> dict[str, Any]:
+    """``options`` as a dict (``{}`` for ``None``); ``ValueError`` unless it is a mapping whose
+    keys are all in ``allowed`` (a misspelt option is an error, not ignored)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a dict with keys in {list(allowed)} (or None), "
+                         f"got {type(options).__name__} {options!r}")
+    unknown = [k for k in options if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; allowed keys: {list(allowed)}")
+    return dict(options)
+
+
+def spec_with_horizon(spec, max_episode_steps: int):
+    """``spec`` with ``max_episode_steps`` filled in (when unset) by the env's own horizon."""
+    if spec is None or spec.max_episode_steps is not None:
+        return spec
+    return dataclasses.replace(spec, max_episode_steps=int(max_episode_steps))
 
 
 def add_obs_noise(obs: np.ndarray, std: np.ndarray, high: np.ndarray,
@@ -155,7 +197,8 @@ class QuadSMCEnv(gym.Env):
     ``Box(-1, 1, (6,), float32)``, mapped affinely onto the physical bounds of
     :class:`~quadsmc_gym.simulator.ActionBounds`: ``u = (lo + hi)/2 + a (hi - lo)/2``, so
     ``a = 0`` is hover (for the default ``thrust_to_weight = 2``).  Out-of-range actions are
-    clipped; NaN/inf raise ``ValueError`` and leave the state unchanged.
+    clipped; NaN/inf raise ``ValueError`` and leave the state unchanged, and so do actions
+    that are not real numbers (complex, object, bool or string arrays: never converted).
 
     | index | input   | default range (``paper`` preset)                              |
     |-------|---------|---------------------------------------------------------------|
@@ -201,13 +244,26 @@ class QuadSMCEnv(gym.Env):
     ``reset(options=...)`` may set ``state`` (12 values, the paper's order), ``disturbance``,
     ``params`` (the plant) and ``start_step`` (an int in ``[0, max_steps)``: the episode starts
     at ``t = start_step * control_dt`` and still ends at the scenario's duration; used by
-    :class:`~quadsmc_gym.wrappers.ReferenceStateInit`).
+    :class:`~quadsmc_gym.wrappers.ReferenceStateInit`).  ``options`` must be a dict (or
+    ``None``); any other key raises ``ValueError`` listing these four, and so does a value of
+    the wrong kind (a ``state`` of another shape or with NaN/inf, a ``disturbance`` without
+    ``sample(rng)``, ``params`` that are not a ``QuadParams``, a ``start_step`` out of range).
 
     ## Episode End
     * ``terminated``: the state is non-finite or leaves :class:`Limits` (position error,
       speed, tilt, angular rate); ``info["termination_reason"]`` says which.
-    * ``truncated``: the scenario's duration is reached (20 s: 2000 steps at 100 Hz).  The env
-      truncates itself so that it is right for every ``control_dt``.
+    * ``truncated``: the scenario's duration is reached, after :attr:`max_episode_steps` =
+      ``duration / control_dt`` control steps (20 s: 2000 steps at 100 Hz).  The env truncates
+      itself, so the limit is right for every ``duration`` and ``control_dt``, and reports it
+      as its ``spec.max_episode_steps`` (``gym.make("QuadSMC-v0").spec.max_episode_steps ==
+      2000``, ``1000`` with ``control_dt=0.02``), which is what
+      :class:`gymnasium.wrappers.TimeAwareObservation` reads.  ``gym.make(...,
+      max_episode_steps=N)`` adds Gymnasium's ``TimeLimit``: episodes end after ``min(N,
+      duration / control_dt)`` steps; an episode never runs past its scenario's duration, so
+      for longer episodes pass ``duration`` (e.g. ``duration=30`` gives 3000 steps).
+    * ``step()`` before the first ``reset()``, or after an episode ended (terminated or
+      truncated), raises :class:`gymnasium.error.ResetNeeded` (also without ``gym.make``'s
+      ``OrderEnforcing``).
 
     ## Arguments
     ``gym.make("QuadSMC-v0", scenario="paper-abrupt", params=None, sim_dt=1e-3,
@@ -219,7 +275,11 @@ class QuadSMCEnv(gym.Env):
     :class:`~quadsmc_gym.params.QuadParams` replacing the model (plant and action map).
     ``bounds``, ``reward`` and ``limits`` also accept a dict of their fields (e.g.
     ``limits={"angular_rate": 10.0}``, so they can be set from YAML/JSON ``env_kwargs``); an
-    unknown field raises ``ValueError``.
+    unknown field raises ``ValueError``.  ``duration`` must be a whole number of control steps
+    (``duration / control_dt`` within a relative ``1e-9``).  Every argument is checked on
+    construction: a value of the wrong type (``duration="20"``, ``True`` for a number, a
+    sequence of the wrong length) or out of range raises ``ValueError`` naming the field and
+    what it expects.
     ``action_mode``: ``"virtual"`` (six inputs, the paper's) or ``"rotor"`` (see Action Space).
 
     Beyond the paper (robustness studies; the defaults leave the env exactly as without them):
@@ -270,23 +330,41 @@ class QuadSMCEnv(gym.Env):
         self.obs_noise_std = check_obs_noise(obs_noise_std)
         self._noisy = bool(np.any(self.obs_noise_std > 0))
         self._obs_high = self.observation_space.high
-        if isinstance(input_delay, bool) or input_delay not in (0, 1):
-            raise ValueError(f"input_delay must be 0 or 1 (control steps), got {input_delay!r}")
-        self.input_delay = int(input_delay)
+        self.input_delay = check_input_delay(input_delay)
         self._hover_action = self.physical_to_action(hover_input(self.sim))
         self._pending = self._hover_action.copy()
         self._max_steps = self.scenario.max_steps
         self._control_dt = float(self.scenario.control_dt)
         self._history: list[np.ndarray] = []
         self._last = None
+        self._needs_reset = True  # before the first reset and after an episode ended
+        self._spec = None
 
     # ---- Gymnasium API ------------------------------------------------------------------------
+    @property
+    def max_episode_steps(self) -> int:
+        """Control steps after which the env truncates itself: ``duration / control_dt`` of
+        its scenario (2000 for the default 20 s at 100 Hz)."""
+        return self._max_steps
+
+    @property
+    def spec(self):
+        """The :class:`~gymnasium.envs.registration.EnvSpec` set by ``gym.make``, with
+        ``max_episode_steps`` = :attr:`max_episode_steps` when ``gym.make`` set none (so
+        ``TimeAwareObservation`` and other readers of the time limit see the env's own)."""
+        return spec_with_horizon(self._spec, self._max_steps)
+
+    @spec.setter
+    def spec(self, value) -> None:
+        self._spec = value
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = check_reset_options(options)
         super().reset(seed=seed)
-        options = options or {}
         self.sim.reset_env(0, self.np_random, state=options.get("state"),
                            disturbance=options.get("disturbance"), params=options.get("params"),
                            start_step=options.get("start_step", 0))
+        self._needs_reset = False
         out = self.sim.observe()[0]
         self._last = out
         self._pending = self._hover_action.copy()
@@ -295,10 +373,12 @@ class QuadSMCEnv(gym.Env):
         return self._observation(out), self._info(out)
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
+        if self._needs_reset:
+            raise error.ResetNeeded(
+                "QuadSMCEnv.step() needs reset(): call reset() before the first step and after "
+                "an episode ended (terminated or truncated)")
         n_act = self.sim.n_actions
-        if a.shape != (n_act,):
-            raise ValueError(f"action must have shape ({n_act},), got {a.shape}")
+        a = check_action(action, (n_act,))
         if self.input_delay:
             if not np.all(np.isfinite(a)):
                 raise ValueError("action contains NaN or inf; the state was not changed")
@@ -308,6 +388,7 @@ class QuadSMCEnv(gym.Env):
         status = int(out[O_STATUS])
         terminated = status != 0
         truncated = (not terminated) and int(self.sim.k[0]) >= self._max_steps
+        self._needs_reset = terminated or truncated
         if self.render_mode is not None:
             self._history.append(self._record(out))
         return (self._observation(out), float(out[O_REWARD]), terminated, truncated,

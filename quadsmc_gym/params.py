@@ -19,24 +19,22 @@ Two presets exist (see ``docs/derivation.md`` section 1 and DESIGN.md section 4)
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._validate import real, reals
+
 __all__ = ["QuadParams", "PAPER", "REFERENCE", "PRESETS", "get_preset"]
 
 
-def _check_positive(name: str, value: float, *, allow_zero: bool = False) -> None:
-    ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
-    if not ok:
-        rng = "[0, inf)" if allow_zero else "(0, inf)"
-        raise ValueError(f"QuadParams.{name} must be finite and in {rng}, got {value!r}")
+def _positive(name: str, value, *, allow_zero: bool = False) -> float:
+    return real(f"QuadParams.{name}", value, low=0.0, low_open=not allow_zero)
 
 
-def _vec3(name: str, value) -> tuple[float, float, float]:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (3,))
-    return tuple(float(v) for v in arr)  # type: ignore[return-value]
+def _vec3(name: str, value, *, allow_zero: bool = False) -> tuple[float, float, float]:
+    return reals(f"QuadParams.{name}", value, 3, low=0.0,  # type: ignore[return-value]
+                 low_open=not allow_zero)
 
 
 @dataclass(frozen=True)
@@ -86,28 +84,29 @@ class QuadParams:
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
-        for vec in ("inertia", "k_fd", "k_fa"):
-            object.__setattr__(self, vec, _vec3(vec, getattr(self, vec)))
-        _check_positive("mass", self.mass)
-        _check_positive("gravity", self.gravity, allow_zero=True)
-        for i, v in enumerate(self.inertia):
-            _check_positive(f"inertia[{i}]", v)
-        for vec in ("k_fd", "k_fa"):
-            for i, v in enumerate(getattr(self, vec)):
-                _check_positive(f"{vec}[{i}]", v, allow_zero=True)
-        _check_positive("arm_length", self.arm_length)
-        _check_positive("rotor_inertia", self.rotor_inertia, allow_zero=True)
-        _check_positive("yaw_coefficient", self.yaw_coefficient)
+        set_ = object.__setattr__
+        set_(self, "mass", _positive("mass", self.mass))
+        set_(self, "gravity", _positive("gravity", self.gravity, allow_zero=True))
+        set_(self, "inertia", _vec3("inertia", self.inertia))
+        set_(self, "k_fd", _vec3("k_fd", self.k_fd, allow_zero=True))
+        set_(self, "k_fa", _vec3("k_fa", self.k_fa, allow_zero=True))
+        set_(self, "arm_length", _positive("arm_length", self.arm_length))
+        set_(self, "rotor_inertia", _positive("rotor_inertia", self.rotor_inertia,
+                                              allow_zero=True))
+        set_(self, "yaw_coefficient", _positive("yaw_coefficient", self.yaw_coefficient))
         if self.lift_factor is not None:
-            _check_positive("lift_factor", self.lift_factor)
+            set_(self, "lift_factor", _positive("lift_factor", self.lift_factor))
         if self.rotor_speed_limits is not None:
-            lo, hi = (float(v) for v in self.rotor_speed_limits)
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+            lo, hi = reals("QuadParams.rotor_speed_limits", self.rotor_speed_limits, 2,
+                           scalar=False, low=0.0)
+            if not lo < hi:
                 raise ValueError(
                     "QuadParams.rotor_speed_limits must satisfy 0 <= w_min < w_max < inf, "
                     f"got {self.rotor_speed_limits!r}"
                 )
-            object.__setattr__(self, "rotor_speed_limits", (lo, hi))
+            set_(self, "rotor_speed_limits", (lo, hi))
+        if not isinstance(self.name, str):
+            raise ValueError(f"QuadParams.name must be a str, got {self.name!r}")
 
     # ---- derived coefficients of eq. (3); never stored twice -----------------------------
     @property

@@ -20,11 +20,11 @@ or all zeros leaves the generator's stream -- and every episode -- exactly as wi
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 
 import numpy as np
 
+from ._validate import real
 from .params import QuadParams
 
 __all__ = ["RANDOMIZABLE", "check_randomize", "sample_params"]
@@ -42,14 +42,10 @@ def check_randomize(randomize: Mapping[str, float] | None) -> dict[str, float]:
                          f"half-widths, got {randomize!r}")
     out: dict[str, float] = {}
     for key, value in randomize.items():
-        if key not in RANDOMIZABLE:
+        if not isinstance(key, str) or key not in RANDOMIZABLE:
             raise ValueError(f"randomize keys must be in {RANDOMIZABLE}, got {key!r}")
-        try:
-            w = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"randomize[{key!r}] must be a number in [0, 1), got {value!r}") from None
-        if not (math.isfinite(w) and 0.0 <= w < 1.0):
-            raise ValueError(f"randomize[{key!r}] must be in [0, 1), got {value!r}")
+        w = real(f"randomize[{key!r}] (relative half-width)", value, low=0.0, high=1.0,
+                 high_open=True)
         if w > 0.0:
             out[key] = w
     return {k: out[k] for k in RANDOMIZABLE if k in out}

@@ -18,16 +18,17 @@ import numpy as np
 from . import disturbances as dist
 from . import references as refs
 from ._layout import N_STATE
+from ._validate import real, real_array
 from .params import QuadParams, get_preset
 
-__all__ = ["Scenario", "get_scenario", "register_scenario", "scenario_names", "check_rates"]
+__all__ = ["Scenario", "get_scenario", "register_scenario", "scenario_names", "check_rates",
+           "whole_steps"]
 
 
 def check_rates(sim_dt: float, control_dt: float) -> int:
     """Validate the two rates; return the number of RK4 substeps per control step."""
-    for name, v in (("sim_dt", sim_dt), ("control_dt", control_dt)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a finite number in (0, inf) seconds, got {v!r}")
+    sim_dt = real("sim_dt", sim_dt, low=0.0, low_open=True, unit="seconds")
+    control_dt = real("control_dt", control_dt, low=0.0, low_open=True, unit="seconds")
     n = round(control_dt / sim_dt)
     if n < 1 or abs(n * sim_dt - control_dt) > 1e-9 * control_dt:
         raise ValueError(
@@ -35,6 +36,20 @@ def check_rates(sim_dt: float, control_dt: float) -> int:
             f"{control_dt!r}, sim_dt={sim_dt!r}"
         )
     return n
+
+
+def whole_steps(duration: float, control_dt: float) -> int:
+    """``duration / control_dt`` as an int, or ``ValueError`` if ``duration`` is not a whole
+    number of control steps (relative tolerance ``1e-9`` for float noise such as
+    ``20.0 / 0.01``)."""
+    steps = duration / control_dt
+    n = round(steps)
+    if n < 1 or abs(steps - n) > 1e-9 * max(1.0, steps):
+        raise ValueError(
+            f"duration must be a whole number (>= 1) of control steps, got duration="
+            f"{duration!r} s with control_dt={control_dt!r} s ({steps:.6g} steps)"
+        )
+    return int(n)
 
 
 @dataclass(frozen=True)
@@ -55,7 +70,8 @@ class Scenario:
         Standard deviation of a Gaussian perturbation of ``z(0)`` drawn at reset from the
         env's ``np_random`` (0: deterministic start, as in the paper).
     duration : float
-        Episode length [s] (the paper gives none; 20 s).
+        Episode length [s] (the paper gives none; 20 s): a whole number of control steps
+        (``duration / control_dt`` within a relative ``1e-9``; else ``ValueError``).
     sim_dt, control_dt : float
         RK4 step and zero-order-hold interval [s]; ``control_dt`` a multiple of ``sim_dt``.
     """
@@ -72,22 +88,23 @@ class Scenario:
     description: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "params", get_preset(self.params))
-        z0 = np.asarray(self.initial_state, dtype=float)
-        if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
-            raise ValueError(
-                f"Scenario.initial_state must be 12 finite numbers, got shape {z0.shape}"
-            )
-        object.__setattr__(self, "initial_state", tuple(float(v) for v in z0))
-        if not (math.isfinite(self.initial_noise) and self.initial_noise >= 0):
-            raise ValueError(
-                f"Scenario.initial_noise must be in [0, inf), got {self.initial_noise!r}"
-            )
-        if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"Scenario.duration must be in (0, inf) seconds, got {self.duration!r}")
+        set_ = object.__setattr__
+        if not isinstance(self.name, str):
+            raise ValueError(f"Scenario.name must be a str, got {self.name!r}")
+        set_(self, "params", get_preset(self.params))
+        z0 = real_array("Scenario.initial_state", self.initial_state, (N_STATE,))
+        set_(self, "initial_state", tuple(float(v) for v in z0))
+        set_(self, "initial_noise", real("Scenario.initial_noise", self.initial_noise, low=0.0))
+        set_(self, "duration", real("Scenario.duration", self.duration, low=0.0, low_open=True,
+                                    unit="seconds"))
+        for name in ("sim_dt", "control_dt"):
+            set_(self, name, real(f"Scenario.{name}", getattr(self, name), low=0.0,
+                                  low_open=True, unit="seconds"))
         check_rates(self.sim_dt, self.control_dt)
+        whole_steps(self.duration, self.control_dt)
         if not callable(getattr(self.disturbance, "sample", None)):
-            raise ValueError("Scenario.disturbance must have a sample(rng) method")
+            raise ValueError("Scenario.disturbance must have a sample(rng) method (a "
+                             f"Disturbance or a random family), got {type(self.disturbance).__name__}")
 
     @property
     def n_substeps(self) -> int:
@@ -95,8 +112,9 @@ class Scenario:
 
     @property
     def max_steps(self) -> int:
-        """Control steps in one episode (``ceil(duration / control_dt)``)."""
-        return int(math.ceil(self.duration / self.control_dt - 1e-9))
+        """Control steps in one episode: ``duration / control_dt`` (a whole number, checked on
+        construction)."""
+        return whole_steps(self.duration, self.control_dt)
 
     def replace(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)

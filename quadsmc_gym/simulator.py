@@ -51,6 +51,7 @@ from ._layout import (
     N_STATE,
     OBS,
 )
+from ._validate import integer, real, real_array, reals
 from .params import QuadParams
 from .randomization import check_randomize, sample_params
 from .rotor import hover_rotor_speed, rotor_limits
@@ -64,11 +65,7 @@ ACTION_MODES = ("virtual", "rotor")
 
 def check_start_step(start_step, max_steps: int) -> int:
     """``start_step`` as an int in ``[0, max_steps)`` or ``ValueError`` naming it."""
-    if isinstance(start_step, bool) or not isinstance(start_step, (int, np.integer)) \
-            or not 0 <= int(start_step) < max_steps:
-        raise ValueError(f"start_step must be an integer in [0, {max_steps}) (control steps), "
-                         f"got {start_step!r}")
-    return int(start_step)
+    return integer("start_step (control steps)", start_step, low=0, high=max_steps - 1)
 
 
 def coerce_config(cls, value, name: str):
@@ -90,11 +87,8 @@ def coerce_config(cls, value, name: str):
                      f"None, got {type(value).__name__}")
 
 
-def _positive(owner: str, name: str, value, *, upper: float = math.inf) -> None:
-    arr = np.atleast_1d(np.asarray(value, dtype=float))
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0) or np.any(arr > upper):
-        rng = f"(0, {upper}]" if math.isfinite(upper) else "(0, inf)"
-        raise ValueError(f"{owner}.{name} must be in {rng}, got {value!r}")
+def _positive(owner: str, name: str, value, *, upper: float = math.inf) -> float:
+    return real(f"{owner}.{name}", value, low=0.0, low_open=True, high=upper)
 
 
 @dataclass(frozen=True)
@@ -125,11 +119,13 @@ class ActionBounds:
     angular_accel_max: tuple[float, float, float] = (50.0, 50.0, 50.0)
 
     def __post_init__(self) -> None:
-        _positive("ActionBounds", "thrust_to_weight", self.thrust_to_weight)
-        _positive("ActionBounds", "direction_max", self.direction_max, upper=1.0)
-        acc = np.broadcast_to(np.asarray(self.angular_accel_max, dtype=float), (3,))
-        _positive("ActionBounds", "angular_accel_max", acc)
-        object.__setattr__(self, "angular_accel_max", tuple(float(v) for v in acc))
+        set_ = object.__setattr__
+        set_(self, "thrust_to_weight",
+             _positive("ActionBounds", "thrust_to_weight", self.thrust_to_weight))
+        set_(self, "direction_max",
+             _positive("ActionBounds", "direction_max", self.direction_max, upper=1.0))
+        set_(self, "angular_accel_max", reals("ActionBounds.angular_accel_max",
+                                              self.angular_accel_max, 3, low=0.0, low_open=True))
 
     def physical(self, params: QuadParams) -> tuple[np.ndarray, np.ndarray]:
         """``(u_lo, u_hi)`` in physical units for ``params``."""
@@ -157,12 +153,10 @@ class RewardConfig:
     action_weight: float = 0.01
 
     def __post_init__(self) -> None:
-        w = np.broadcast_to(np.asarray(self.error_weights, dtype=float), (6,))
-        if not np.all(np.isfinite(w)) or np.any(w < 0):
-            raise ValueError(f"RewardConfig.error_weights must be 6 values in [0, inf), got {self.error_weights!r}")
-        if not (math.isfinite(self.action_weight) and self.action_weight >= 0):
-            raise ValueError(f"RewardConfig.action_weight must be in [0, inf), got {self.action_weight!r}")
-        object.__setattr__(self, "error_weights", tuple(float(v) for v in w))
+        object.__setattr__(self, "error_weights",
+                           reals("RewardConfig.error_weights", self.error_weights, 6, low=0.0))
+        object.__setattr__(self, "action_weight",
+                           real("RewardConfig.action_weight", self.action_weight, low=0.0))
 
 
 @dataclass(frozen=True)
@@ -186,8 +180,8 @@ class Limits:
 
     def __post_init__(self) -> None:
         for name in ("position_error", "speed", "angular_rate", "error_integral"):
-            _positive("Limits", name, getattr(self, name))
-        _positive("Limits", "tilt", self.tilt, upper=math.pi / 2)
+            object.__setattr__(self, name, _positive("Limits", name, getattr(self, name)))
+        object.__setattr__(self, "tilt", _positive("Limits", "tilt", self.tilt, upper=math.pi / 2))
 
     def observation_high(self) -> np.ndarray:
         """Per-component bound of the observation (its ``Box`` high)."""
@@ -319,9 +313,14 @@ class Simulator:
         sc = self.scenario
         start_step = check_start_step(start_step, sc.max_steps)
         if state is not None:
-            z0 = np.asarray(state, dtype=float)
-            if z0.shape != (N_STATE,) or not np.all(np.isfinite(z0)):
-                raise ValueError(f"initial state must be 12 finite numbers, got shape {z0.shape}")
+            z0 = real_array("initial state (reset option 'state')", state, (N_STATE,))
+        if disturbance is not None and not callable(getattr(disturbance, "sample", None)):
+            raise ValueError("reset option 'disturbance' must be a Disturbance or a random family "
+                             "(the protocol: a sample(rng) method returning a Disturbance), got "
+                             f"{type(disturbance).__name__} {disturbance!r}")
+        if params is not None and not isinstance(params, QuadParams):
+            raise ValueError("reset option 'params' must be a QuadParams, got "
+                             f"{type(params).__name__}")
         if params is None:
             params = sample_params(sc.params, self.randomize, rng)
         self.set_params(i, params)
