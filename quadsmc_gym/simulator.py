@@ -51,7 +51,7 @@ from ._layout import (
     N_STATE,
     OBS,
 )
-from ._validate import integer, real, real_array, reals
+from ._validate import real, real_array, reals
 from .params import QuadParams
 from .randomization import check_randomize, sample_params
 from .rotor import hover_rotor_speed, rotor_limits
@@ -65,7 +65,11 @@ ACTION_MODES = ("virtual", "rotor")
 
 def check_start_step(start_step, max_steps: int) -> int:
     """``start_step`` as an int in ``[0, max_steps)`` or ``ValueError`` naming it."""
-    return integer("start_step (control steps)", start_step, low=0, high=max_steps - 1)
+    if isinstance(start_step, (bool, np.bool_)) or not isinstance(start_step, (int, np.integer)) \
+            or not 0 <= int(start_step) < max_steps:
+        raise ValueError(f"start_step must be an integer in [0, {max_steps}) (control steps), "
+                         f"got {start_step!r}")
+    return int(start_step)
 
 
 def coerce_config(cls, value, name: str):

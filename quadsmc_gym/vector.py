@@ -22,17 +22,23 @@ from gymnasium.vector.utils import batch_space
 
 from . import _kernel
 from ._layout import N_STATE, O_REWARD, O_STATUS
+from ._validate import integer
 from .env import (
     RENDER_MODES,
+    RESET_OPTIONS,
     add_obs_noise,
     build_scenario,
+    check_action,
+    check_input_delay,
     check_modes,
     check_obs_noise,
+    check_reset_options,
     hover_input,
     info_from_output,
     make_spaces,
     observation,
     render_record,
+    spec_with_horizon,
 )
 from .params import QuadParams
 from .rotor import rotor_limits
@@ -119,7 +125,8 @@ class QuadSMCVectorEnv(VectorEnv):
                  randomize: dict[str, float] | None = None,
                  obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
                  render_mode: str | None = None,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP) -> None:
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 max_episode_steps: int | None = None) -> None:
         if isinstance(num_envs, bool) or not (isinstance(num_envs, (int, np.integer))
                                               and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
@@ -138,7 +145,11 @@ class QuadSMCVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._max_steps = self.scenario.max_steps
+        self._time_limit = None if max_episode_steps is None else integer(
+            "max_episode_steps", max_episode_steps, low=1)
+        self._spec = None
         n = self.num_envs
+        self._elapsed = np.zeros(n, dtype=np.int64)  # steps since reset (the TimeLimit count)
         self._rngs: list[np.random.Generator | None] = [None] * n
         self._seeds: list[int | None] = [None] * n
         self._ready = np.zeros(n, dtype=np.bool_)  # reset at least once
@@ -147,12 +158,28 @@ class QuadSMCVectorEnv(VectorEnv):
         self.obs_noise_std = check_obs_noise(obs_noise_std)
         self._noisy = bool(np.any(self.obs_noise_std > 0))
         self._obs_high = self.single_observation_space.high
-        if isinstance(input_delay, bool) or input_delay not in (0, 1):
-            raise ValueError(f"input_delay must be 0 or 1 (control steps), got {input_delay!r}")
-        self.input_delay = int(input_delay)
+        self.input_delay = check_input_delay(input_delay)
         self._hover_action = self.physical_to_action(hover_input(self.sim))
         self._pending = np.tile(self._hover_action, (n, 1))
         self._history: list[list[np.ndarray]] = [[] for _ in range(n)]
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Steps after which a sub-env is truncated: ``duration / control_dt`` of the scenario,
+        or ``max_episode_steps`` if given and smaller (as ``gym.make``'s ``TimeLimit``)."""
+        if self._time_limit is None:
+            return self._max_steps
+        return min(self._max_steps, self._time_limit)
+
+    @property
+    def spec(self):
+        """The spec set by ``gym.make_vec``, with ``max_episode_steps`` filled in (when unset)
+        by :attr:`max_episode_steps`, as the single env's."""
+        return spec_with_horizon(self._spec, self.max_episode_steps)
+
+    @spec.setter
+    def spec(self, value) -> None:
+        self._spec = value
 
     # ---- generators (one per sub-env) -----------------------------------------------------------
     def _rng(self, i: int) -> np.random.Generator:
@@ -185,7 +212,7 @@ class QuadSMCVectorEnv(VectorEnv):
         if len(seeds) != n:
             raise ValueError(f"If seeds are passed as a list the length must match "
                              f"num_envs={n} but got length={len(seeds)}.")
-        options = dict(options) if options else {}
+        options = check_reset_options(options, (*RESET_OPTIONS, "reset_mask"))
         mask = options.pop("reset_mask", None)
         if mask is None:
             mask = np.ones(n, dtype=np.bool_)
@@ -215,6 +242,7 @@ class QuadSMCVectorEnv(VectorEnv):
                                params=plant[i], start_step=start[i])
         self._ready[rows] = True
         self._ended[rows] = False
+        self._elapsed[rows] = 0
         self._pending[rows] = self._hover_action
         out = self._observe(rows)
         self._obs[rows] = self._noisy_obs(observation(out), rows)
@@ -231,11 +259,8 @@ class QuadSMCVectorEnv(VectorEnv):
             raise RuntimeError(
                 f"autoreset_mode=DISABLED: envs {np.flatnonzero(self._ended).tolist()} ended; "
                 "reset them with reset(options={'reset_mask': mask}) before stepping")
-        a = np.asarray(actions, dtype=np.float64)
         n = self.num_envs
-        if a.shape != (n, self.sim.n_actions):
-            raise ValueError(f"actions must have shape ({n}, {self.sim.n_actions}), "
-                             f"got {a.shape}")
+        a = check_action(actions, (n, self.sim.n_actions), "actions")
         if self.input_delay:  # apply the previous actions, keep these for the next step
             if not np.all(np.isfinite(a)):
                 raise ValueError("actions contain NaN or inf; the state was not changed")
@@ -246,6 +271,9 @@ class QuadSMCVectorEnv(VectorEnv):
         reward = out[:, O_REWARD].copy()
         terminated = out[:, O_STATUS] != 0
         truncated = ~terminated & (self.sim.k >= self._max_steps)
+        self._elapsed += 1
+        if self._time_limit is not None:  # gym.make's TimeLimit(max_episode_steps), per env
+            truncated |= self._elapsed >= self._time_limit
         extra: dict[str, Any] = {}
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             rows = np.flatnonzero(self._ended)
@@ -267,6 +295,7 @@ class QuadSMCVectorEnv(VectorEnv):
         if rows.size:
             out[rows] = self._observe(rows)
             self._pending[rows] = self._hover_action
+            self._elapsed[rows] = 0
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
         self._ended = terminated | truncated

@@ -79,6 +79,8 @@ import numpy as np
 from gymnasium import spaces
 
 from ._layout import N_OBS, OBS
+from ._validate import boolean, real
+from .env import check_action, spec_with_horizon
 from .simulator import RewardConfig
 
 __all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "TrackingReward", "EarlyTermination",
@@ -175,14 +177,13 @@ class ResidualEnv(gym.Env):
                  signal_bound: float = 100.0) -> None:
         if not isinstance(env, gym.Env):
             raise ValueError(f"env must be a gymnasium.Env (QuadSMC-v0), got {type(env).__name__}")
-        if not (isinstance(residual_scale, (int, float)) and 0.0 < residual_scale <= 1.0):
-            raise ValueError(f"residual_scale must be in (0, 1], got {residual_scale!r}")
-        if not (isinstance(residual_weight, (int, float)) and math.isfinite(residual_weight)
-                and residual_weight >= 0.0):
-            raise ValueError(f"residual_weight must be in [0, inf), got {residual_weight!r}")
-        if not (isinstance(signal_bound, (int, float)) and math.isfinite(signal_bound)
-                and signal_bound > 0.0):
-            raise ValueError(f"signal_bound must be in (0, inf), got {signal_bound!r}")
+        residual_scale = real("residual_scale", residual_scale, low=0.0, low_open=True, high=1.0)
+        residual_weight = real("residual_weight", residual_weight, low=0.0)
+        signal_bound = real("signal_bound", signal_bound, low=0.0, low_open=True)
+        include_qhat = boolean("include_qhat", include_qhat)
+        if expert_kwargs is not None and not isinstance(expert_kwargs, Mapping):
+            raise ValueError(f"expert_kwargs must be a mapping of keyword arguments or None, got "
+                             f"{type(expert_kwargs).__name__} {expert_kwargs!r}")
         if getattr(env.unwrapped, "action_mode", "virtual") != "virtual" or env.action_space.shape != (6,):
             raise ValueError("ResidualEnv needs the six virtual inputs (action_mode='virtual'), "
                              f"got action_mode={getattr(env.unwrapped, 'action_mode', None)!r}")
@@ -208,6 +209,21 @@ class ResidualEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
         self._a_expert = np.zeros(6, dtype=np.float32)
         self._signals: dict[str, np.ndarray] = {}
+        self._spec = None
+
+    @property
+    def spec(self):
+        """The spec set by ``gym.make``, with ``max_episode_steps`` filled in (when unset) by
+        the base env's (its scenario's ``duration / control_dt``)."""
+        base = self.base_env.spec
+        steps = base.max_episode_steps if base is not None else None
+        if steps is None:
+            steps = getattr(self._base, "max_episode_steps", None)
+        return self._spec if steps is None else spec_with_horizon(self._spec, steps)
+
+    @spec.setter
+    def spec(self, value) -> None:
+        self._spec = value
 
     # ---- the base env, read-only (what callers read through ``env.unwrapped``) -------------------
     @property
@@ -322,9 +338,7 @@ class ResidualEnv(gym.Env):
         return self._expert_step(obs), info
 
     def step(self, action):
-        a_r = np.asarray(action, dtype=np.float64)
-        if a_r.shape != (6,):
-            raise ValueError(f"action must have shape (6,), got {a_r.shape}")
+        a_r = check_action(action, (6,))
         if not np.all(np.isfinite(a_r)):
             raise ValueError(f"action must be finite, got {a_r}")
         a_r = np.clip(a_r, -1.0, 1.0)

@@ -271,7 +271,7 @@ def test_render_without_mode_returns_none():
 # Episode end
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("duration, control_dt, sim_dt, steps", [
-    (0.5, 1e-2, 1e-3, 50), (0.3, 2e-2, 2e-3, 15), (0.105, 1e-2, 1e-3, 11), (0.02, 1e-3, 1e-3, 20),
+    (0.5, 1e-2, 1e-3, 50), (0.3, 2e-2, 2e-3, 15), (0.11, 1e-2, 1e-3, 11), (0.02, 1e-3, 1e-3, 20),
 ])
 def test_truncation_exactly_at_duration(duration, control_dt, sim_dt, steps):
     env = gym.make(ENV_ID, scenario="paper-abrupt-reference", duration=duration,

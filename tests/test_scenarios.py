@@ -81,11 +81,18 @@ def test_overrides():
 
 
 @pytest.mark.parametrize("duration, control_dt, steps", [
-    (20.0, 1e-2, 2000), (20.0, 2e-2, 1000), (1.0, 1e-3, 1000), (0.105, 1e-2, 11), (0.1, 3e-2, 4),
+    (20.0, 1e-2, 2000), (20.0, 2e-2, 1000), (1.0, 1e-3, 1000), (0.11, 1e-2, 11), (0.12, 3e-2, 4),
+    (20.0, 5e-3, 4000), (0.3, 1e-1, 3),  # 0.3 / 0.1 = 2.9999999999999996 in binary
 ])
-def test_max_steps_is_ceil_of_duration_over_control_dt(duration, control_dt, steps):
+def test_max_steps_is_duration_over_control_dt(duration, control_dt, steps):
     sc = get_scenario("paper-nominal", duration=duration, control_dt=control_dt, sim_dt=1e-3)
     assert sc.max_steps == steps
+
+
+@pytest.mark.parametrize("duration, control_dt", [(0.105, 1e-2), (0.1, 3e-2), (20.005, 1e-2)])
+def test_duration_not_a_whole_number_of_control_steps_raises(duration, control_dt):
+    with pytest.raises(ValueError, match=r"duration.*whole number.*control_dt"):
+        get_scenario("paper-nominal", duration=duration, control_dt=control_dt, sim_dt=1e-3)
 
 
 @pytest.mark.parametrize("sim_dt, control_dt, field", [

@@ -146,18 +146,24 @@ def test_training_venv_monitor_sees_wrapper_terminations():
 
 # ---- reset(options={"start_step"}) and ReferenceStateInit -------------------------------------
 def test_start_step_continues_the_trajectory_bit_for_bit():
-    a = np.array([0.02, -0.03, 0.05, 0.01, -0.01, 0.02], np.float32)
+    # the expert's applied actions (it flies through the burst; an open-loop action would
+    # leave the limits long before t = 10 s), replayed on the plain env
+    expert = gym.make("QuadSMC-Residual-v0", scenario="paper-abrupt")
+    expert.reset(seed=0)
+    actions = [expert.step(np.zeros(6, np.float32))[4]["applied_action"] for _ in range(1100)]
     env = gym.make(ENV_ID, scenario="paper-abrupt")
     env.reset(seed=0)
-    for _ in range(700):
+    for a in actions[:700]:
         *_, info = env.step(a)
     z, k = info["state"].copy(), 700
-    later = [env.step(a)[4]["state"] for _ in range(400)]  # crosses the burst at t = 10 s
+    later = [env.step(a)[4]["state"] for a in actions[700:]]  # crosses the burst at t = 10 s
     restart = gym.make(ENV_ID, scenario="paper-abrupt")
     _, info0 = restart.reset(seed=0, options={"start_step": k, "state": z})
     assert info0["time"] == pytest.approx(7.0, abs=1e-12)
-    for want in later:
-        np.testing.assert_array_equal(restart.step(a)[4]["state"], want)
+    for a, want in zip(actions[700:], later, strict=True):
+        obs, _, terminated, truncated, info = restart.step(a)
+        assert not (terminated or truncated)
+        np.testing.assert_array_equal(info["state"], want)
 
 
 def test_start_step_episode_still_ends_at_the_duration():
@@ -242,14 +248,20 @@ def test_scenario_mix_of_one_scenario_is_that_scenario_bit_for_bit(env_id):
 
     mixed = ScenarioMix(gym.make(env_id, scenario="paper-abrupt"), scenarios=["paper-nominal"])
     plain = gym.make(env_id, scenario="paper-nominal")
+    actions = [_A * 0.1] * 1200
+    if env_id == ENV_ID:  # the expert's applied actions keep the plain env alive to t = 12 s
+        expert = gym.make("QuadSMC-Residual-v0", scenario="paper-nominal")
+        expert.reset(seed=4)
+        actions = [expert.step(np.zeros(6, np.float32))[4]["applied_action"] for _ in actions]
     o1, _ = mixed.reset(seed=4)
     o2, _ = plain.reset(seed=4)
     np.testing.assert_array_equal(o1, o2)
-    for _ in range(1200):  # past t = 10 s, where the abrupt burst would start
-        r1 = mixed.step(_A * 0.1)
-        r2 = plain.step(_A * 0.1)
+    for a in actions:  # past t = 10 s, where the abrupt burst would start
+        r1 = mixed.step(a)
+        r2 = plain.step(a)
         np.testing.assert_array_equal(r1[0], r2[0])
         assert r1[1] == r2[1]
+        assert not (r1[2] or r1[3] or r2[2] or r2[3])
 
 
 def test_scenario_mix_keeps_the_envs_plant_and_duration():
