@@ -42,6 +42,19 @@ def is_real(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
+def _non_real_item(value: Any) -> Any:
+    """The first item of a (nested) list/tuple that is not a real number, else ``None``."""
+    if isinstance(value, (list, tuple)):
+        for item in value:
+            if isinstance(item, (list, tuple)):
+                bad = _non_real_item(item)
+                if bad is not None:
+                    return bad
+            elif not is_real(item) and not (isinstance(item, np.ndarray) and item.dtype.kind in "iuf"):
+                return item
+    return None
+
+
 def real(name: str, value: Any, *, low: float = -math.inf, high: float = math.inf,
          low_open: bool = False, high_open: bool = False, unit: str = "") -> float:
     """``value`` as a finite ``float`` in the interval, else ``ValueError`` naming ``name``."""
@@ -99,6 +112,9 @@ def real_array(name: str, value: Any, shape: tuple[int, ...] | tuple[tuple[int, 
             arr = np.asarray(value)
         except (TypeError, ValueError):  # ragged nested sequences
             raise ValueError(f"{name} must be {what}, got {value!r}") from None
+        bad = _non_real_item(value)
+        if bad is not None:  # numpy would turn True or "1" inside a list into a number
+            raise ValueError(f"{name} must be {what}, got an item {_describe(bad)}: {value!r}")
         if arr.dtype.kind not in "iuf":
             kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes",
                     "O": "objects"}.get(arr.dtype.kind, f"dtype {arr.dtype}")
