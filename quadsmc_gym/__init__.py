@@ -6,6 +6,12 @@ Importing the package registers ``QuadSMC-v0``::
     import gymnasium as gym
     import quadsmc_gym  # noqa: F401
     env = gym.make("QuadSMC-v0", scenario="paper-abrupt")
+
+and ``QuadSMC-Residual-v0``.  An episode lasts its scenario's ``duration / control_dt``
+control steps (2000 by default); the env truncates itself there and reports the number as
+``env.spec.max_episode_steps``, so no ``max_episode_steps`` is registered (a fixed one would
+cut longer scenarios).  ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit``
+(episodes of ``min(N, duration / control_dt)`` steps).
 """
 
 from __future__ import annotations

@@ -33,8 +33,13 @@ def _in_range(v: float, low: float, high: float, low_open: bool, high_open: bool
     return not (v > high or (high_open and v == high))
 
 
+def _short(value: Any, limit: int = 160) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _describe(value: Any) -> str:
-    return f"{value!r} ({type(value).__name__})"
+    return f"{_short(value)} ({type(value).__name__})"
 
 
 def is_real(value: Any) -> bool:
@@ -111,28 +116,28 @@ def real_array(name: str, value: Any, shape: tuple[int, ...] | tuple[tuple[int, 
         try:
             arr = np.asarray(value)
         except (TypeError, ValueError):  # ragged nested sequences
-            raise ValueError(f"{name} must be {what}, got {value!r}") from None
+            raise ValueError(f"{name} must be {what}, got {_short(value)}") from None
         bad = _non_real_item(value)
         if bad is not None:  # numpy would turn True or "1" inside a list into a number
-            raise ValueError(f"{name} must be {what}, got an item {_describe(bad)}: {value!r}")
+            raise ValueError(f"{name} must be {what}, got an item {_describe(bad)}: {_short(value)}")
         if arr.dtype.kind not in "iuf":
             kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes",
                     "O": "objects"}.get(arr.dtype.kind, f"dtype {arr.dtype}")
-            raise ValueError(f"{name} must be {what}, got {kind}: {value!r}")
+            raise ValueError(f"{name} must be {what}, got {kind}: {_short(value)}")
         if arr.shape not in shapes:
             raise ValueError(f"{name} must have shape {want} (real numbers in {rng}), got "
-                             f"shape {arr.shape}: {value!r}")
+                             f"shape {arr.shape}: {_short(value)}")
         arr = arr.astype(np.float64)
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains non-finite values (NaN or inf); it must be "
-                         f"finite, got {value!r}")
+                         f"finite, got {_short(value)}")
     ok = (arr >= low) & (arr <= high)
     if low_open:
         ok &= arr > low
     if high_open:
         ok &= arr < high
     if not np.all(ok):
-        raise ValueError(f"{name} must be in {rng}, got {value!r}")
+        raise ValueError(f"{name} must be in {rng}, got {_short(value)}")
     return arr
 
 
@@ -146,7 +151,7 @@ def reals(name: str, value: Any, n: int, *, scalar: bool = True, low: float = -m
     if not (scalar and np.ndim(value) == 0) and not isinstance(value, (str, bytes)) \
             and value is not None and np.ndim(value) == 1 and len(value) != n:
         raise ValueError(f"{name} must be {what}: expected length {n}, got length "
-                         f"{len(value)}: {value!r}")
+                         f"{len(value)}: {_short(value)}")
     arr = real_array(name, value, (n,), scalar=scalar, low=low, high=high, low_open=low_open,
                      high_open=high_open, what=what)
     return tuple(float(v) for v in arr)

@@ -22,7 +22,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import _kernel
 from ._layout import N_STATE, O_REWARD, O_STATUS
-from ._validate import integer
+from ._validate import integer, real_array
 from .env import (
     RENDER_MODES,
     RESET_OPTIONS,
@@ -91,13 +91,15 @@ class QuadSMCVectorEnv(VectorEnv):
     Reset options
         ``"state"``: an initial state ``(12,)`` for all envs or ``(N, 12)`` (row ``i`` for env
         ``i``); ``"disturbance"``: a disturbance (or random family) for all envs or a sequence
-        of ``N``; ``"reset_mask"``: a boolean ``(N,)`` array, reset only those envs (the others
+        of ``N``; ``"start_step"`` as the single env's (one for all or ``N``); ``"reset_mask"``: a boolean ``(N,)`` array, reset only those envs (the others
         keep their state and return their last observation); ``"params"``: the plant
         :class:`~quadsmc_gym.params.QuadParams` for all envs or a sequence of ``N`` (this reset
-        only; autoresets use the scenario's, randomised by ``randomize``).
+        only; autoresets use the scenario's, randomised by ``randomize``).  Another key, or a
+        value of the wrong kind, raises ``ValueError`` as in the single env.
 
     Actions
-        ``(N, 6)`` (``(N, 4)`` in rotor mode), clipped to ``[-1, 1]`` as in the single env.  A NaN or inf anywhere in the
+        ``(N, 6)`` (``(N, 4)`` in rotor mode) real numbers (complex or object arrays raise
+        ``ValueError``), clipped to ``[-1, 1]`` as in the single env.  A NaN or inf anywhere in the
         batch (even in a row whose action would be ignored by the autoreset) raises
         ``ValueError`` and changes nothing.
 
@@ -112,6 +114,12 @@ class QuadSMCVectorEnv(VectorEnv):
         env starts again from the hover action).
     autoreset_mode : AutoresetMode or str
         See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
+    max_episode_steps : int >= 1, optional
+        What ``gym.make_vec(..., max_episode_steps=N)`` passes: each sub-env is truncated
+        ``N`` steps after its reset, exactly as ``gym.make``'s ``TimeLimit`` does to each env
+        of ``vectorization_mode="sync"``; its scenario still truncates it after ``duration /
+        control_dt`` steps, so episodes last ``min(N, duration / control_dt)`` steps
+        (:attr:`max_episode_steps`, also ``spec.max_episode_steps``).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25,
@@ -388,10 +396,7 @@ def _per_env(value, n: int, name: str, is_batch) -> list:
     """``value`` for each env: a per-env batch (``is_batch(value)``; for ``"state"`` an
     ``(n, 12)`` array) of length ``n``, or one value (or ``None``) shared by all."""
     if name == "state" and value is not None:
-        arr = np.asarray(value, dtype=float)
-        if arr.shape not in ((N_STATE,), (n, N_STATE)) or not np.all(np.isfinite(arr)):
-            raise ValueError(f"options['state'] must be finite with shape (12,) or ({n}, 12), "
-                             f"got shape {arr.shape}")
+        arr = real_array("options['state']", value, ((N_STATE,), (n, N_STATE)))
         return list(arr) if arr.ndim == 2 else [arr] * n
     if value is None or not is_batch(value):
         return [value] * n
