@@ -1,8 +1,18 @@
-"""Shared helpers of the experiment scripts: repository paths, provenance, atomic writes, and
-the ``argv -> dataclass`` parser.
+"""Shared helpers of the experiment scripts: output paths, provenance, atomic writes, the
+report of the files a script wrote, and the ``argv -> dataclass`` parser.
+
+Paths: a relative output or input path given to a script (``--out results``, a sweep file)
+is relative to the current working directory (:func:`resolve_out`), as for any command-line
+tool; the defaults (``results/...``, ``runs/...``) therefore land in the repository when the
+script is run from the repository root, as the README's commands are.  :func:`repo_root` only
+locates the code (its git commit), never an output.
+
+Reporting: wrap a script's writes in :func:`record_written` and pass the collected paths to
+:func:`report_written`, which prints one ``wrote <path>`` line per file unless the script's
+shared ``--quiet`` flag is set (``quiet: bool = False`` in its argument dataclass).
 
 Every file an experiment writes under ``results/`` says which command, commit, package
-versions and seeds produced it (DESIGN.md section 2, STYLE.md 10):
+versions and seeds produced it (see ``docs/``):
 
 * CSV files start with a ``# key: value`` comment header (:func:`write_csv_atomic`); read the
   data back with :func:`read_csv` (or ``pandas.read_csv(path, comment="#")``) and the header
@@ -41,6 +51,8 @@ from typing import Any, TypeVar
 __all__ = [
     "repo_root",
     "resolve_out",
+    "record_written",
+    "report_written",
     "git_state",
     "package_versions",
     "provenance",
@@ -64,18 +76,79 @@ T = TypeVar("T")
 
 
 def repo_root() -> Path:
-    """The repository root (the folder holding ``pyproject.toml``), from this file's location.
+    """The folder holding the code (the parent of the ``experiments`` package).
 
-    Never the current working directory: ``python -m experiments.X`` run from anywhere writes
-    to the same place.
+    Used only to ask git which commit the code is (:func:`git_state`); never to place an
+    output (in a non-editable install it is inside site-packages).
     """
     return Path(__file__).resolve().parents[1]
 
 
 def resolve_out(path: str | os.PathLike) -> Path:
-    """``path`` if absolute, else relative to :func:`repo_root` (never to the cwd)."""
+    """``path`` as an absolute path: ``~`` expanded, a relative path taken against the current
+    working directory (as every command-line tool does)."""
     p = Path(path).expanduser()
-    return p if p.is_absolute() else repo_root() / p
+    return p if p.is_absolute() else Path.cwd() / p
+
+
+# ---- report of the written files ------------------------------------------------------------
+_RECORDERS: list[list[Path]] = []
+
+
+class record_written:  # noqa: N801 (used as a function: ``with record_written() as paths``)
+    """Collect the path of every file the atomic writers of this module write inside the block.
+
+    ::
+
+        with record_written() as written:
+            write_csv_atomic(df, out / "table.csv", prov)
+            save_figure(fig, out / "table.png", prov)
+        report_written(written, quiet=args.quiet)
+
+    Blocks nest (an inner block's files are also the outer block's); a file written twice is
+    listed once.
+    """
+
+    def __enter__(self) -> list[Path]:
+        self.paths: list[Path] = []
+        _RECORDERS.append(self.paths)
+        return self.paths
+
+    def __exit__(self, *exc: object) -> None:
+        _RECORDERS.remove(self.paths)
+
+
+def _note_written(path: Path) -> None:
+    for paths in _RECORDERS:
+        if path not in paths:
+            paths.append(path)
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the working directory when it is below it, else absolute."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def report_written(paths: Iterable[str | os.PathLike], *, quiet: bool = False,
+                   wall_s: float | None = None, file: Any = None) -> list[Path]:
+    """Print ``wrote <path>`` for every path (relative to the working directory when below it).
+
+    The one way the experiment scripts tell the user what they wrote; ``quiet`` (the scripts'
+    shared ``--quiet`` flag) prints nothing.  ``wall_s`` adds a closing line with the count and
+    the wall time.  Prints to ``file`` (default ``sys.stdout``), flushed.  Returns the paths.
+    """
+    out = [Path(p) for p in paths]
+    if not quiet:
+        stream = sys.stdout if file is None else file
+        for p in out:
+            print(f"wrote {_shown(p)}", file=stream)
+        if wall_s is not None:
+            print(f"{len(out)} file(s) in {wall_s:.1f} s", file=stream)
+        stream.flush()
+    return out
 
 
 # ---- provenance -----------------------------------------------------------------------------
@@ -194,6 +267,7 @@ def _atomic(path: Path, write: Callable[[str], None]) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _note_written(path)
     return path
 
 

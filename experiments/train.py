@@ -1,14 +1,16 @@
 """Train a pure or residual PPO / SAC policy: ``python -m experiments.train``.
 
-Examples (from anywhere; paths are anchored at the repository)::
+Examples (relative paths are relative to the working directory)::
 
     python -m experiments.train --algo ppo --residual --seed 0 --timesteps 400000
     python -m experiments.train --algo sac --no-residual --seed 1
     python -m experiments.train --algo ppo --seed 0 --resume        # continue a killed run
     python -m experiments.train --algo sac --no-residual --seed 0 \\
         --trained-agent results/models/sac-pure-s0 --hyperparams FILE   # train a policy further
+    python -m experiments.train --algo ppo --seed 0 --publish        # ship into results/models
 
-A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` (gitignored):
+A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` under the working directory (``--out-dir``
+and ``--run-name`` change it; ``runs/`` is gitignored), and training writes nothing else:
 
 * ``config.json`` -- the arguments, the hyperparameters actually used, provenance;
 * ``checkpoints/`` -- ``CheckpointCallback`` every ``checkpoint_freq`` env steps: model,
@@ -24,8 +26,22 @@ A run lives in ``runs/<algo>-<resid|pure>-s<seed>/`` (gitignored):
   ``rl_model_actor_average_<steps>_steps.pt``) and the raw last policy is
   ``final_model_raw.zip``; the learning curve is always the raw policy's.
 
-With ``--publish`` (default) the final artefacts are copied to ``results/models/<run>/``:
-``model.zip``, ``vecnormalize.pkl`` (PPO), ``config.json``, ``learning_curve.csv``.
+With ``--publish`` the final artefacts are also copied to ``results/models/<run>/``
+(``--models-dir``): ``model.zip``, ``vecnormalize.pkl`` (PPO), ``config.json``,
+``learning_curve.csv``.  If that folder already holds a run, training refuses to start unless
+``--overwrite`` is given too; likewise a fresh (not ``--resume``) run refuses to replace a run
+folder holding a checkpoint or a final model without ``--overwrite``.
+
+``--resume`` and ``--trained-agent`` load a run whole or not at all: the saved ``config.json``
+must name the same algorithm, env id and residual setting, and every file the continuation
+needs (checkpoint or ``model.zip``, ``VecNormalize`` statistics when normalisation is on, SAC's
+replay buffer, ``latest.json``, ``progress.json``) must be present and readable; otherwise a
+:class:`~baselines.runfiles.RunFileError` names the file and what is wrong before anything is
+trained.
+
+Progress: one line on stderr when training starts, at every evaluation and checkpoint (and at
+least every ``progress_interval`` seconds) with the steps done, the elapsed time and an ETA,
+and a list of the files written at the end; ``--quiet`` silences all of it.
 
 Hyperparameters come from ``experiments/hyperparams/<algo>.yml`` (rl-zoo3's format, keyed by
 env id; see the comments there for the project's extension keys).  Residual policies start at
@@ -48,12 +64,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from baselines.runfiles import (
+    RunFileError,
+    check_model_algo,
+    load_replay_buffer,
+    load_sb3_model,
+    load_vecnormalize,
+    read_json,
+    read_yaml,
+    require_file,
+    require_keys,
+)
 from experiments._provenance import (
     command_line,
     parse_dataclass_args,
     provenance,
+    report_written,
     resolve_out,
     write_csv_atomic,
     write_text_atomic,
@@ -87,7 +114,7 @@ class TrainArgs:
     n_envs: int = 0
     """Parallel envs (``DummyVecEnv``); 0: ``n_envs`` of the hyperparameter file."""
     out_dir: str = "runs"
-    """Folder of the run folders (relative to the repository root)."""
+    """Folder of the run folders (a relative path is relative to the working directory)."""
     run_name: str = ""
     """Run folder name; empty: ``<algo>-<resid|pure>-s<seed>``."""
     hyperparams: str = ""
@@ -107,11 +134,19 @@ class TrainArgs:
     run folder; the published ``config.json`` counts its steps and wall time, and the published
     learning curve is the parent's followed by this run's."""
     progress_bar: bool = False
-    """Show SB3's progress bar (needs tqdm and rich)."""
-    publish: bool = True
-    """Copy the final artefacts to ``results/models/<run>/``."""
+    """Show SB3's progress bar (needs tqdm and rich) instead of the progress lines."""
+    quiet: bool = False
+    """Print nothing while training (no progress lines, no list of written files)."""
+    progress_interval: float = 60.0
+    """Longest wait in seconds between two progress lines (besides one per evaluation and
+    checkpoint)."""
+    publish: bool = False
+    """Also copy the final artefacts to ``<models_dir>/<run>/`` (the shipped models)."""
+    overwrite: bool = False
+    """Allow replacing an existing published run (``publish``) or a run folder that holds a
+    checkpoint or a final model (a fresh run without ``resume``)."""
     models_dir: str = "results/models"
-    """Where ``publish`` copies to (relative to the repository root)."""
+    """Where ``publish`` copies to (a relative path is relative to the working directory)."""
     torch_threads: int = 1
     """``torch.set_num_threads`` (the machine is shared)."""
     verbose: int = 0
@@ -126,6 +161,9 @@ class TrainArgs:
         for name in ("checkpoint_freq", "eval_freq", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainArgs.{name} must be >= 1, got {getattr(self, name)!r}")
+        if not float(self.progress_interval) > 0:
+            raise ValueError(f"TrainArgs.progress_interval must be > 0 seconds, got "
+                             f"{self.progress_interval!r}")
         try:
             kw = json.loads(self.env_kwargs)
         except json.JSONDecodeError as exc:
@@ -152,16 +190,26 @@ class TrainArgs:
     def run_dir(self) -> Path:
         return resolve_out(self.out_dir) / self.name
 
+    @property
+    def publish_dir(self) -> Path:
+        """Where ``publish`` copies the final artefacts: ``<models_dir>/<run>/``."""
+        return resolve_out(self.models_dir) / self.name
+
 
 # ---- hyperparameters (rl-zoo3 format) --------------------------------------------------------
 def load_hyperparams(args: TrainArgs) -> dict[str, Any]:
     """The hyperparameter block of ``args.env`` from the algo's YAML file (a copy)."""
-    path = Path(args.hyperparams) if args.hyperparams else HYPERPARAMS_DIR / f"{args.algo}.yml"
-    path = path if path.is_absolute() else resolve_out(path)
-    with open(path, encoding="utf-8") as fh:
-        table = yaml.safe_load(fh)
+    path = resolve_out(args.hyperparams) if args.hyperparams else HYPERPARAMS_DIR / f"{args.algo}.yml"
+    table = read_yaml(path, "hyperparameter file")
+    if not isinstance(table, dict):
+        raise RunFileError(path, f"hyperparameter file must map env ids to blocks, got "
+                                 f"{type(table).__name__}")
     if args.env not in table:
-        raise ValueError(f"{path} has no entry for env id {args.env!r} (has {sorted(table)})")
+        raise RunFileError(path, f"hyperparameter file has no entry for env id {args.env!r} "
+                                 f"(has {sorted(table)})")
+    if not isinstance(table[args.env], dict):
+        raise RunFileError(path, f"hyperparameter block {args.env!r} must be a mapping, got "
+                                 f"{type(table[args.env]).__name__}")
     return dict(table[args.env])
 
 
@@ -505,24 +553,173 @@ def _AverageCallback(avg: ActorAverage, start: int, module_of, ckpt_cb, ckpt_dir
     return AverageCallback()
 
 
-def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
-    """The newest *complete* checkpoint: the one named by ``latest.json`` (written atomically
-    after the model, VecNormalize and replay buffer files), else the highest step count."""
+def _checkpoint_needs(algo: str, normalize: bool, average: bool) -> tuple[str, ...]:
+    """File name patterns (``{}``: the step count) a checkpoint must have beside its model."""
+    needs = []
+    if normalize:
+        needs.append("rl_model_vecnormalize_{}_steps.pkl")
+    if algo == "sac":
+        needs.append("rl_model_replay_buffer_{}_steps.pkl")
+    if average:
+        needs.append("rl_model_actor_average_{}_steps.pt")
+    return tuple(needs)
+
+
+def _latest_checkpoint(ckpt_dir: Path, needs: Sequence[str] = ()) -> tuple[int, Path] | None:
+    """The newest *complete* checkpoint ``(steps, model zip)``.
+
+    The one named by ``latest.json`` (written atomically after the model, VecNormalize, replay
+    buffer and average files): a corrupt ``latest.json`` or a missing file of the checkpoint it
+    names is a :class:`RunFileError`.  Without ``latest.json`` (a run killed while writing its
+    first checkpoint) the highest step count whose ``needs`` files (patterns of
+    :func:`_checkpoint_needs`) all exist; ``None`` if there is none.
+    """
     marker = ckpt_dir / "latest.json"
     if marker.exists():
-        steps = int(json.loads(marker.read_text())["steps"])
-        path = ckpt_dir / f"rl_model_{steps}_steps.zip"
-        if path.exists():
-            return steps, path
+        steps = read_json(marker, ["steps"], "checkpoint marker")["steps"]
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise RunFileError(marker, f"checkpoint marker: 'steps' must be an integer >= 0, "
+                                       f"got {steps!r}")
+        path = require_file(ckpt_dir / f"rl_model_{steps}_steps.zip",
+                            f"checkpoint model named by {marker.name}")
+        for pattern in needs:
+            require_file(ckpt_dir / pattern.format(steps), f"checkpoint file named by {marker.name}")
+        return steps, path
     best = None
     for p in ckpt_dir.glob("rl_model_*_steps.zip"):
         try:
             steps = int(p.stem.split("_")[-2])
         except ValueError:
             continue
-        if best is None or steps > best[0]:
+        if all((ckpt_dir / pat.format(steps)).is_file() for pat in needs) and (
+                best is None or steps > best[0]):
             best = (steps, p)
     return best
+
+
+def _run_holds_results(run_dir: Path) -> list[str]:
+    """What of a finished or checkpointed run ``run_dir`` holds (empty: nothing to lose)."""
+    ckpt = run_dir / "checkpoints"
+    found = [n for n in ("final_model.zip", "checkpoints/latest.json") if (run_dir / n).exists()]
+    found += sorted(f"checkpoints/{p.name}" for p in ckpt.glob("rl_model_*_steps.zip"))
+    return found
+
+
+def check_outputs(args: TrainArgs) -> None:
+    """Refuse, before anything is trained, to replace what a user may not want to lose.
+
+    A fresh run (no ``resume``) whose run folder holds a checkpoint or a final model, and a
+    ``publish`` onto a published run folder that is not empty, raise ``FileExistsError``
+    naming the folder and ``--overwrite`` unless ``args.overwrite``.
+    """
+    if args.overwrite:
+        return
+    if not args.resume:
+        held = _run_holds_results(args.run_dir)
+        if held:
+            raise FileExistsError(
+                f"run folder {args.run_dir} already holds a run ({', '.join(held[:3])}); pass "
+                f"--resume to continue it, --overwrite to start it again (deletes the folder), "
+                f"or --run-name/--out-dir for another folder")
+    dest = args.publish_dir
+    if args.publish and dest.is_dir() and any(dest.iterdir()):
+        names = sorted(p.name for p in dest.iterdir())
+        raise FileExistsError(
+            f"published run folder {dest} already exists ({', '.join(names[:4])}); pass "
+            f"--overwrite to replace it, or --run-name/--models-dir to publish elsewhere")
+
+
+def _check_config(path: Path, args: TrainArgs, what: str) -> dict[str, Any]:
+    """Read a run's ``config.json`` and refuse it if its algorithm, env id or residual setting
+    differ from ``args``'s."""
+    cfg = read_json(path, ["args", "env_id"], what)
+    saved = require_keys(path, cfg["args"], ["algo", "residual"], where="args")
+    if saved["algo"] != args.algo:
+        raise RunFileError(path, f"{what}: the run was trained with algo {saved['algo']!r}, this "
+                                 f"command asks for algo {args.algo!r}; pass --algo "
+                                 f"{saved['algo']} (a {str(saved['algo']).upper()} model cannot "
+                                 f"be loaded as {args.algo.upper()})")
+    if cfg["env_id"] != args.env:
+        raise RunFileError(path, f"{what}: the run was trained on env id {cfg['env_id']!r}, this "
+                                 f"command trains on {args.env!r} (--residual/--no-residual, "
+                                 f"--env-id)")
+    if bool(saved["residual"]) != bool(args.residual):
+        raise RunFileError(path, f"{what}: the run has residual={saved['residual']!r}, this "
+                                 f"command residual={args.residual!r}")
+    return cfg
+
+
+def _saved_normalize(path: Path, cfg: dict[str, Any]) -> bool:
+    """Whether the run of ``config.json`` (``path``, content ``cfg``) normalised observations."""
+    hp = require_keys(path, cfg.get("hyperparams", {}), [], where="hyperparams")
+    try:
+        return _normalize_kwargs(dict(hp)) is not None
+    except Exception as exc:  # an unreadable normalize expression
+        raise RunFileError(path, f"'hyperparams.normalize' cannot be read: {exc}") from None
+
+
+def _check_normalize(path: Path, cfg: dict[str, Any], norm_on: bool, what: str) -> bool:
+    saved = _saved_normalize(path, cfg)
+    if saved != norm_on:
+        raise RunFileError(path, f"{what}: the run was trained with normalize "
+                                 f"{'on' if saved else 'off'}, this command's hyperparameters "
+                                 f"have it {'on' if norm_on else 'off'} (hyperparameter "
+                                 f"'normalize'); the policy would see other observations")
+    return saved
+
+
+def check_resume(args: TrainArgs, norm_on: bool, average: bool,
+                 env_kwargs: dict[str, Any]) -> tuple[int, Path]:
+    """Everything ``--resume`` needs, checked before anything is trained: the run's
+    ``config.json`` (same algorithm, env id, residual setting, env kwargs and normalisation),
+    a complete checkpoint (model of the right algorithm, VecNormalize statistics, SAC replay
+    buffer, actor average), and readable ``latest.json`` / ``progress.json``.  Returns the
+    checkpoint ``(steps, model zip)``; raises :class:`RunFileError` or ``FileNotFoundError``."""
+    run_dir = args.run_dir
+    ckpt_dir = run_dir / "checkpoints"
+    latest = _latest_checkpoint(ckpt_dir, _checkpoint_needs(args.algo, norm_on, average))
+    if latest is None:
+        raise FileNotFoundError(f"--resume: no complete checkpoint in {ckpt_dir} (start the run "
+                                f"without --resume)")
+    cfg_path = run_dir / "config.json"
+    cfg = _check_config(cfg_path, args, "run config")
+    _check_normalize(cfg_path, cfg, norm_on, "run config")
+    saved_kw = cfg.get("env_kwargs", {})
+    if json.dumps(saved_kw, sort_keys=True, default=str) != json.dumps(env_kwargs, sort_keys=True,
+                                                                         default=str):
+        raise RunFileError(cfg_path, f"run config: the run was trained with env_kwargs "
+                                     f"{saved_kw!r}, this command with {env_kwargs!r}")
+    steps, path = latest
+    check_model_algo(path, args.algo)
+    if norm_on:
+        load_vecnormalize(ckpt_dir / f"rl_model_vecnormalize_{steps}_steps.pkl")
+    prog = run_dir / "progress.json"
+    if prog.exists() or (ckpt_dir / "latest.json").exists():
+        _read_progress(prog)
+    return latest
+
+
+def _read_progress(path: Path) -> dict[str, Any]:
+    data = read_json(path, ["resumes", "wall_time_s", "warmstart_steps"], "progress file")
+    if not isinstance(data["resumes"], list):
+        raise RunFileError(path, f"progress file: 'resumes' must be a list, got {data['resumes']!r}")
+    for key in ("wall_time_s", "warmstart_steps"):
+        if isinstance(data[key], bool) or not isinstance(data[key], (int, float)):
+            raise RunFileError(path, f"progress file: {key!r} must be a number, got {data[key]!r}")
+    return data
+
+
+def check_trained_agent(args: TrainArgs, folder: Path, norm_on: bool) -> None:
+    """Everything ``--trained-agent`` needs of a published run folder, checked before anything
+    is trained: ``config.json`` with the same algorithm, env id, residual setting and
+    normalisation, ``model.zip`` of that algorithm and, with normalisation on,
+    ``vecnormalize.pkl``.  Raises :class:`RunFileError` naming the file."""
+    cfg_path = folder / "config.json"
+    cfg = _check_config(cfg_path, args, "trained-agent config")
+    _check_normalize(cfg_path, cfg, norm_on, "trained-agent config")
+    check_model_algo(require_file(folder / "model.zip", "trained-agent model"), args.algo)
+    if norm_on:
+        load_vecnormalize(folder / "vecnormalize.pkl")
 
 
 def _prune_checkpoints(ckpt_dir: Path) -> None:
@@ -574,15 +771,19 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
 
     run_dir = args.run_dir
     ckpt_dir = run_dir / "checkpoints"
-    latest = _latest_checkpoint(ckpt_dir) if args.resume else None
-    if args.resume and latest is None:
-        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
+    norm_on = norm_kw is not None
+    # every refusal happens here, before a file is touched or a step is trained
+    check_outputs(args)
+    latest = check_resume(args, norm_on, avg_spec is not None, env_kwargs) if args.resume else None
+    if args.trained_agent and not args.resume:
+        check_trained_agent(args, resolve_out(args.trained_agent), norm_on)
     if not args.resume and run_dir.exists():
         shutil.rmtree(run_dir)  # a fresh run never mixes with an old one
     run_dir.mkdir(parents=True, exist_ok=True)
     prog_path = run_dir / "progress.json"
-    progress = json.loads(prog_path.read_text()) if args.resume and prog_path.exists() else {
+    progress = _read_progress(prog_path) if args.resume and prog_path.exists() else {
         "resumes": [], "wall_time_s": 0.0, "warmstart_steps": 0}
+    say = _Say(args.quiet)
     prov = provenance(command_line(MODULE, args), [args.seed])
     config = {"args": dataclasses.asdict(args), "env_id": args.env, "env_kwargs": env_kwargs,
               "run": args.name,
@@ -602,24 +803,22 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     if latest is not None:
         steps0, path = latest
         if norm_kw is not None:
-            venv = VecNormalize.load(str(ckpt_dir / f"rl_model_vecnormalize_{steps0}_steps.pkl"), venv)
+            venv = load_vecnormalize(ckpt_dir / f"rl_model_vecnormalize_{steps0}_steps.pkl", venv)
             venv.training = True
-        model = algo_cls.load(str(path), env=venv, device="cpu",
-                              tensorboard_log=str(run_dir / "tb"))
+        model = load_sb3_model(path, args.algo, env=venv, device="cpu",
+                               tensorboard_log=str(run_dir / "tb"))
         if args.algo == "sac":
-            model.load_replay_buffer(str(ckpt_dir / f"rl_model_replay_buffer_{steps0}_steps.pkl"))
+            load_replay_buffer(model, ckpt_dir / f"rl_model_replay_buffer_{steps0}_steps.pkl")
         progress["resumes"].append(int(model.num_timesteps))
     elif args.trained_agent:
-        if norm_kw is not None:
-            stats = parent_dir / "vecnormalize.pkl"
-            venv = (VecNormalize.load(str(stats), venv) if stats.exists()
-                    else VecNormalize(venv, **norm_kw))
+        if norm_kw is not None:  # present and readable: check_trained_agent
+            venv = load_vecnormalize(parent_dir / "vecnormalize.pkl", venv)
             venv.training = True
         # rl-zoo3 --trained-agent: the file's hyperparameters replace the saved ones; the
         # network is the saved one (SB3 raises if policy_kwargs differ)
         over = {k: v for k, v in hp.items() if k != "policy_kwargs"}
-        model = algo_cls.load(str(parent_dir / "model.zip"), env=venv, device="cpu",
-                              verbose=args.verbose, tensorboard_log=str(run_dir / "tb"), **over)
+        model = load_sb3_model(parent_dir / "model.zip", args.algo, env=venv, device="cpu",
+                               verbose=args.verbose, tensorboard_log=str(run_dir / "tb"), **over)
         model.set_random_seed(args.seed)
         model.num_timesteps = 0  # this run's own counter (learn() resets it too)
     else:
@@ -638,12 +837,13 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     previous = None
     npz = run_dir / "eval" / "evaluations.npz"
     if latest is not None and npz.exists():
-        data = np.load(npz)
-        keep = data["timesteps"] <= latest[0]
-        previous = {k: data[k][keep] for k in ("timesteps", "results", "ep_lengths")}
+        previous = _read_evaluations(npz, latest[0])
         rm = run_dir / "eval" / "rmse_history.json"
         if rm.exists():
-            previous["rmse"] = json.loads(rm.read_text())[: int(keep.sum())]
+            hist = read_json(rm, what="eval RMSE history")
+            if not isinstance(hist, list):
+                raise RunFileError(rm, f"eval RMSE history must be a list, got {type(hist).__name__}")
+            previous["rmse"] = hist[: len(previous["timesteps"])]
     eval_cb = _make_eval_callback(eval_env, run_dir, args.eval_freq, n_envs, previous)
     ckpt_cb = CheckpointCallback(save_freq=max(args.checkpoint_freq // n_envs, 1),
                                  save_path=str(ckpt_dir), name_prefix="rl_model",
@@ -675,16 +875,26 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
         avg = ActorAverage(avg_spec["decay"])
         if latest is not None:
             saved = ckpt_dir / f"rl_model_actor_average_{latest[0]}_steps.pt"
-            if not saved.exists():
-                raise FileNotFoundError(f"--resume: {saved} is missing (actor_average is on)")
-            avg.load_state_dict(torch.load(saved, weights_only=True))
+            require_file(saved, "actor average (actor_average is on)")
+            try:
+                avg.load_state_dict(torch.load(saved, weights_only=True))
+            except (RuntimeError, EOFError, OSError, KeyError, TypeError, ValueError) as exc:
+                raise RunFileError(saved, f"actor average cannot be loaded ({type(exc).__name__}: "
+                                          f"{' '.join(str(exc).split())[:200]})") from None
         callbacks.append(_AverageCallback(avg, avg_spec["start"],
                                           lambda m: averaged_module(m, args.algo), ckpt_cb, ckpt_dir))
     callbacks.append(_SaveRmse())  # last: its latest.json marks the checkpoint complete
     if actor_delay > 0 and args.algo == "sac":
         callbacks.append(_ActorDelay(actor_delay))
     remaining = timesteps - int(model.num_timesteps)
+    start_steps = int(model.num_timesteps)
+    say(f"{'resuming' if latest is not None else 'training'} {args.name}: {args.algo.upper()} on "
+        f"{args.env}, {timesteps} steps" + (f" from step {start_steps}" if start_steps else "")
+        + f", {n_envs} env(s); run folder {say.path(run_dir)}")
     if remaining > 0:
+        if not args.quiet and not args.progress_bar:
+            callbacks.append(_ProgressLines(say, args.name, timesteps, eval_cb, ckpt_cb,
+                                            args.progress_interval))
         model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
                     reset_num_timesteps=latest is None, progress_bar=args.progress_bar,
                     tb_log_name="tb")
@@ -702,11 +912,113 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
         venv.save(str(run_dir / "vecnormalize.pkl"))
     write_text_atomic(run_dir / "eval" / "rmse_history.json", json.dumps(eval_cb.rmse_history))
     write_text_atomic(prog_path, json.dumps(progress, indent=2) + "\n")
+    say(f"finished {args.name}: {progress['num_timesteps']} steps in {_hms(wall)}")
+    written = [p for p in (run_dir / "final_model.zip", run_dir / "final_model_raw.zip",
+                           run_dir / "vecnormalize.pkl", run_dir / "eval" / "learning_curve.csv",
+                           prog_path, run_dir / "config.json") if p.exists()]
     if args.publish:
-        publish(args, run_dir, config, progress)
+        dest = publish(args, run_dir, config, progress)
+        written += sorted(p for p in dest.iterdir() if p.is_file())
+    report_written(written, quiet=args.quiet, file=sys.stderr)
     venv.close()
     eval_env.close()
     return progress
+
+
+def _hms(seconds: float) -> str:
+    """``1h02m03s`` / ``2m03s`` / ``3.4s``."""
+    seconds = max(float(seconds), 0.0)
+    if seconds < 60:
+        return f"{seconds:.1f}s"
+    m, sec = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
+
+
+class _Say:
+    """Print a progress line on stderr (flushed) unless ``quiet``."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+
+    def __call__(self, text: str) -> None:
+        if not self.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    @staticmethod
+    def path(p: Path) -> str:
+        try:
+            return str(p.resolve().relative_to(Path.cwd().resolve()))
+        except ValueError:
+            return str(p)
+
+
+def progress_line(name: str, done: int, total: int, start: int, elapsed: float,
+                  last_eval: dict[str, float] | None = None, event: str = "") -> str:
+    """One progress line: steps done of the total, elapsed time (this process) and the ETA
+    from this process' step rate, the event (``eval``/``checkpoint``) and the last evaluation."""
+    pct = 100.0 * done / total if total else 100.0
+    rate = (done - start) / elapsed if elapsed > 0 and done > start else 0.0
+    eta = _hms((total - done) / rate) if rate > 0 else "?"
+    text = (f"{name}: {done}/{total} steps ({pct:.0f}%), {_hms(elapsed)} elapsed, ETA {eta}"
+            + (f", {rate:.0f} steps/s" if rate > 0 else ""))
+    if event:
+        text += f" [{event}]"
+    if last_eval:
+        text += (f"; eval reward {last_eval['reward']:.4g}, rmse position "
+                 f"{last_eval['rmse_position']:.4g} attitude {last_eval['rmse_attitude']:.4g}")
+    return text
+
+
+def _ProgressLines(say: _Say, name: str, total: int, eval_cb, ckpt_cb, interval: float):
+    """Callback printing :func:`progress_line` after every evaluation and checkpoint, and at
+    least every ``interval`` seconds."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ProgressLines(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.t0 = self.last = time.perf_counter()
+            self.start = int(self.model.num_timesteps)
+            self.n_evals = len(eval_cb.evaluations_timesteps)
+
+        def _last_eval(self) -> dict[str, float] | None:
+            if not eval_cb.evaluations_results or not eval_cb.rmse_history:
+                return None
+            rm = np.asarray(eval_cb.rmse_history[-1], dtype=float)
+            return {"reward": float(np.mean(eval_cb.evaluations_results[-1])),
+                    "rmse_position": float(np.sqrt(np.mean(rm[:3] ** 2))),
+                    "rmse_attitude": float(np.sqrt(np.mean(rm[3:] ** 2)))}
+
+        def _on_step(self) -> bool:
+            now = time.perf_counter()
+            events = []
+            if len(eval_cb.evaluations_timesteps) > self.n_evals:
+                self.n_evals = len(eval_cb.evaluations_timesteps)
+                events.append("eval")
+            if ckpt_cb.n_calls % ckpt_cb.save_freq == 0:
+                events.append("checkpoint")
+            if events or now - self.last >= interval:
+                self.last = now
+                say(progress_line(name, int(self.model.num_timesteps), total, self.start,
+                                  now - self.t0, self._last_eval() if "eval" in events else None,
+                                  "+".join(events)))
+            return True
+
+    return ProgressLines()
+
+
+def _read_evaluations(npz: Path, upto: int) -> dict[str, np.ndarray]:
+    """``EvalCallback``'s ``evaluations.npz`` up to step ``upto`` (errors name the file)."""
+    import zipfile
+
+    try:
+        with np.load(npz) as data:
+            keep = data["timesteps"] <= upto
+            return {k: data[k][keep] for k in ("timesteps", "results", "ep_lengths")}
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise RunFileError(npz, f"evaluation history is corrupt ({type(exc).__name__}: {exc})") from None
+    except KeyError as exc:
+        raise RunFileError(npz, f"evaluation history lacks the array {exc}") from None
 
 
 def _copy_parent(src: Path, dest: Path) -> None:
@@ -720,7 +1032,7 @@ def _copy_parent(src: Path, dest: Path) -> None:
 def _parent_record(args: TrainArgs, parent_dir: Path) -> dict[str, Any]:
     """What ``config.json`` says of the ``--trained-agent`` parent (its totals include its own
     parents: chains add up)."""
-    cfg = json.loads((parent_dir / "config.json").read_text())
+    cfg = read_json(parent_dir / "config.json", what="trained-agent config")
     tr = cfg.get("training", {})
     return {"path": args.trained_agent, "run": cfg.get("run"),
             "total_timesteps": int(tr.get("total_timesteps", tr.get("num_timesteps", 0))),
@@ -745,18 +1057,29 @@ def _joined_curve(parent_dir: Path, own: Path, offset: int):
 
 
 def publish(args: TrainArgs, run_dir: Path, config: dict[str, Any], progress: dict[str, Any]) -> Path:
-    """Copy the final artefacts of ``run_dir`` to ``results/models/<run>/`` (atomically per file)."""
-    dest = resolve_out(args.models_dir) / args.name
+    """Copy the final artefacts of ``run_dir`` to ``args.publish_dir`` (``<models_dir>/<run>/``),
+    atomically per file, and return that folder.
+
+    Replaces what the folder holds (an artefact this run does not have, e.g. a
+    ``vecnormalize.pkl`` of an earlier PPO run, is removed); ``main`` refuses to get here onto
+    an existing published run without ``overwrite`` (:func:`check_outputs`), a direct call is
+    the caller's explicit choice.
+    """
+    dest = args.publish_dir
     dest.mkdir(parents=True, exist_ok=True)
     parent = config.get("trained_agent")
     curve = run_dir / "eval" / "learning_curve.csv"
     for src, name in ((run_dir / "final_model.zip", "model.zip"),
                       (run_dir / "vecnormalize.pkl", "vecnormalize.pkl"),
                       (curve, "learning_curve.csv")):
-        if src.exists() and not (parent and name == "learning_curve.csv"):
+        if parent and name == "learning_curve.csv":
+            continue
+        if src.exists():
             tmp = dest / f".{name}.tmp"
             shutil.copyfile(src, tmp)
             os.replace(tmp, dest / name)
+        else:
+            (dest / name).unlink(missing_ok=True)  # stale, of an earlier run
     progress = dict(progress)
     if parent:
         joined = _joined_curve(run_dir / "parent", curve, parent["total_timesteps"])
@@ -779,5 +1102,17 @@ def parse(argv: Sequence[str] | None) -> TrainArgs:
     return parse_dataclass_args(TrainArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
 
 
+def cli(argv: Sequence[str] | None = None) -> int:
+    """The command line: a refusal (:class:`RunFileError`, an existing output without
+    ``--overwrite``, a missing checkpoint) prints ``error: <message>`` and exits with 2."""
+    args = parse(argv)
+    try:
+        main(args)
+    except (RunFileError, FileExistsError, FileNotFoundError) as exc:
+        print(f"python -m {MODULE}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 if __name__ == "__main__":
-    main(parse(sys.argv[1:]))
+    sys.exit(cli(sys.argv[1:]))

@@ -19,6 +19,7 @@ import yaml
 pytest.importorskip("stable_baselines3")
 
 from experiments import evaluate, train  # noqa: E402
+from baselines.runfiles import RunFileError  # noqa: E402
 from experiments._provenance import repo_root  # noqa: E402
 
 ROOT = repo_root()
@@ -45,7 +46,7 @@ def test_train_smoke_then_evaluate(tmp_path, algo, residual):
     steps = 1024 if algo == "ppo" else 600
     args = train.TrainArgs(algo=algo, residual=residual, seed=0, timesteps=steps, n_envs=2,
                            out_dir=str(tmp_path / "runs"), models_dir=str(tmp_path / "models"),
-                           hyperparams=str(_small_hyperparams(tmp_path, algo)),
+                           publish=True, hyperparams=str(_small_hyperparams(tmp_path, algo)),
                            checkpoint_freq=512, eval_freq=512)
     progress = train.main(args)
     assert progress["num_timesteps"] >= steps and progress["finished"]
@@ -213,7 +214,7 @@ def test_trained_agent_continues_a_published_run(tmp_path):
     hp = _small_hyperparams(tmp_path, "sac")
     common = ["--algo", "sac", "--no-residual", "--n-envs", "2", "--eval-freq", "200",
               "--checkpoint-freq", "100000", "--out-dir", str(tmp_path / "runs"),
-              "--models-dir", str(tmp_path / "models"), "--hyperparams", str(hp)]
+              "--models-dir", str(tmp_path / "models"), "--publish", "--hyperparams", str(hp)]
     train.main(common + ["--seed", "0", "--timesteps", "600"])
     parent = tmp_path / "models" / "sac-pure-s0"
     parent_cfg = json.loads((parent / "config.json").read_text())
@@ -260,7 +261,7 @@ def test_trained_agent_continues_a_ppo_run_with_its_vecnormalize(tmp_path):
     hp = _small_hyperparams(tmp_path, "ppo")
     common = ["--algo", "ppo", "--no-residual", "--n-envs", "2", "--eval-freq", "100000",
               "--checkpoint-freq", "100000", "--out-dir", str(tmp_path / "runs"),
-              "--models-dir", str(tmp_path / "models")]
+              "--models-dir", str(tmp_path / "models"), "--publish"]
     train.main(common + ["--hyperparams", str(hp), "--seed", "0", "--timesteps", "512"])
     parent = tmp_path / "models" / "ppo-pure-s0"
     # a continuation at a vanishing learning rate: the weights stay the parent's
@@ -354,7 +355,7 @@ def test_actor_average_is_published_and_survives_a_resume(tmp_path, algo):
     train.main(common + ["--timesteps", "512"])
     run = tmp_path / "runs" / f"{algo}-pure-s0"
     assert (run / "checkpoints" / "rl_model_actor_average_512_steps.pt").exists()
-    progress = train.main(common + ["--timesteps", "1024", "--resume"])
+    progress = train.main(common + ["--timesteps", "1024", "--resume", "--publish"])
     assert progress["resumes"] == [512]
     # vector steps at 256, 258, ..., 1024 env steps
     assert progress["actor_average"] == {"start": 256, "decay": None, "snapshots": (1024 - 256) // 2 + 1}
@@ -370,5 +371,5 @@ def test_actor_average_is_published_and_survives_a_resume(tmp_path, algo):
     cfg = json.loads((tmp_path / "models" / f"{algo}-pure-s0" / "config.json").read_text())
     assert cfg["training"]["actor_average"]["snapshots"] == progress["actor_average"]["snapshots"]
     (run / "checkpoints" / "rl_model_actor_average_1024_steps.pt").unlink()
-    with pytest.raises(FileNotFoundError, match="actor_average"):
+    with pytest.raises(RunFileError, match="rl_model_actor_average_1024_steps.pt"):
         train.main(common + ["--timesteps", "1536", "--resume"])
