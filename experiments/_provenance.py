@@ -420,14 +420,20 @@ def _flag_value(value: Any) -> list[str]:
     return [str(value)]
 
 
+#: Fields of the scripts' argument dataclasses that change what is printed, not what is
+#: computed: :func:`command_line` leaves them out of the recorded command.
+OUTPUT_ONLY_FIELDS = ("quiet",)
+
+
 def command_line(module: str, args: Any) -> str:
     """``python -m module`` plus a ``--flag value`` for every field of the dataclass ``args``
-    that differs from its default: the command that regenerates the run."""
+    that differs from its default (except :data:`OUTPUT_ONLY_FIELDS`): the command that
+    regenerates the run."""
     parts = ["python", "-m", module]
     default = type(args)()
     for f in dataclasses.fields(args):
         value = getattr(args, f.name)
-        if value == getattr(default, f.name):
+        if value == getattr(default, f.name) or f.name in OUTPUT_ONLY_FIELDS:
             continue
         flag = "--" + f.name.replace("_", "-")
         if isinstance(value, bool):

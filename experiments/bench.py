@@ -71,6 +71,7 @@ from ._provenance import (
     provenance,
     provenance_markdown,
     repo_root,
+    report_written,
     resolve_out,
     write_text_atomic,
 )
@@ -144,7 +145,9 @@ class BenchArgs:
     sb3_repeats: int = 2
     """sb3: PPO runs per ``VecEnv`` (interleaved, seeds ``seed + r``), median reported."""
     output: str = "results/bench.md"
-    """Markdown report, relative to the repository root (or absolute)."""
+    """Markdown report (a relative path is relative to the working directory)."""
+    quiet: bool = False
+    """Print nothing but errors (no progress lines, no list of the files written)."""
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.sections if s not in BENCHMARKS]
@@ -1077,15 +1080,16 @@ def main(args: BenchArgs | Sequence[str] | None = None) -> dict[str, list[Row]]:
     for name in args.sections:
         ts = time.perf_counter()
         results[name] = BENCHMARKS[name](args)
-        print(f"## {name} ({time.perf_counter() - ts:.1f} s)")
-        print("\n".join(section_table(results[name])), flush=True)
+        if not args.quiet:
+            print(f"## {name} ({time.perf_counter() - ts:.1f} s)")
+            print("\n".join(section_table(results[name])), flush=True)
     wall = time.perf_counter() - t0
     after = machine_state()
     prov = provenance(command_line(MODULE, args), [args.seed])
     out = write_text_atomic(resolve_out(args.output),
                             render_report(results, machine_info(), prov, args, before, after,
                                           wall))
-    print(f"wrote {out} ({wall:.0f} s)")
+    report_written([out], quiet=args.quiet, wall_s=wall)
     return results
 
 

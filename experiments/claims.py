@@ -58,6 +58,8 @@ from ._provenance import (
     parse_dataclass_args,
     provenance,
     provenance_markdown,
+    record_written,
+    report_written,
     resolve_out,
     save_figure,
     write_csv_atomic,
@@ -88,7 +90,9 @@ class ClaimsArgs:
     """Arguments of ``python -m experiments.claims`` (one ``--flag`` per field)."""
 
     out: str = "results"
-    """Output folder, relative to the repository root (or absolute)."""
+    """Output folder (a relative path is relative to the working directory)."""
+    quiet: bool = False
+    """Print nothing but errors (no progress lines, no list of the files written)."""
     control_dt: float = 1e-3
     """Controller period [s]."""
     sim_dt: float = 1e-3
@@ -721,9 +725,21 @@ def render(args, a_res, b_res, c_res, d_res, figures, prov, wall) -> str:
 
 
 def main(args: ClaimsArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run every claim's simulations, write ``claims.md``, ``claims.csv`` and the figures."""
+    """Run every claim's simulations, write ``claims.md``, ``claims.csv`` and the figures.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
     if not isinstance(args, ClaimsArgs):
         args = parse_args(args)
+    t0 = time.perf_counter()
+    with record_written() as written:
+        result = _study(args)
+    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
+    return result
+
+
+def _study(args: ClaimsArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
     out = resolve_out(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -753,8 +769,6 @@ def main(args: ClaimsArgs | Sequence[str] | None = None) -> dict[str, Any]:
                     "axis, value, unit, criterion, holds (empty: informative only)"})
     wall = time.perf_counter() - t0
     write_text_atomic(out / "claims.md", render(args, a_res, b_res, c_res, d_res, figures, prov, wall))
-    print(f"wrote claims.md, claims.csv and {len(figures)} figures to {out} in "
-          f"{time.perf_counter() - t0:.1f} s")
     return {"a": a_res, "b": b_res, "c": c_res, "d": d_res, "table": table,
             "files": [out / "claims.md", out / "claims.csv"]
             + [out / f"{s}.{ext}" for s in figures.values() for ext in ("png", "csv")]}

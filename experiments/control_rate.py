@@ -51,6 +51,8 @@ from ._provenance import (
     parse_dataclass_args,
     provenance,
     provenance_markdown,
+    record_written,
+    report_written,
     resolve_out,
     save_figure,
     write_csv_atomic,
@@ -68,7 +70,10 @@ class ControlRateArgs:
     """Arguments of ``python -m experiments.control_rate`` (one ``--flag`` per field)."""
 
     out: str = "results"
-    """Output folder (``control_rate.csv/.md/.png``), relative to the repository root."""
+    """Output folder (``control_rate.csv/.md/.png``; a relative path is relative to the working
+    directory)."""
+    quiet: bool = False
+    """Print nothing but errors (no progress lines, no list of the files written)."""
     rates: tuple[int, ...] = (1000, 500, 200, 100, 50)
     """Controller rates [Hz]; ``1 / rate`` must be a multiple of ``sim_dt``."""
     switchings: tuple[str, ...] = ("sgn", "tanh")
@@ -165,7 +170,8 @@ def run_all(args: ControlRateArgs) -> pd.DataFrame:
                 for sc in args.scenarios:
                     row = run_one(args, sc, rate, sw, block == "saturated")
                     rows.append(row)
-                    print(f"{block:11s} {rate:5d} Hz {sw:4s} {sc:14s} "
+                    if not args.quiet:
+                        print(f"{block:11s} {rate:5d} Hz {sw:4s} {sc:14s} "
                           + ("FAILED " + str(row.get("termination_reason")) if row.get("failed")
                              else f"pos RMSE [10,15) {fmt(row.get('rmse_window_pos'))}")
                           + f"  ({row['wall_s']:.1f} s)", flush=True)
@@ -294,9 +300,21 @@ def figure(df: pd.DataFrame) -> Figure:
 
 
 def main(args: ControlRateArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run the study; write ``control_rate.csv``, ``.md`` and ``.png``."""
+    """Run the study; write ``control_rate.csv``, ``.md`` and ``.png``.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
     if not isinstance(args, ControlRateArgs):
         args = parse_args(args)
+    t0 = time.perf_counter()
+    with record_written() as written:
+        result = _study(args)
+    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
+    return result
+
+
+def _study(args: ControlRateArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
     out = resolve_out(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -308,7 +326,6 @@ def main(args: ControlRateArgs | Sequence[str] | None = None) -> dict[str, Any]:
     png = save_figure(figure(df), out / "control_rate.png", prov)
     wall = time.perf_counter() - t0
     md = write_text_atomic(out / "control_rate.md", render(df, args, prov, wall))
-    print(f"wrote {csv.name}, {md.name}, {png.name} to {out} in {time.perf_counter() - t0:.1f} s")
     return {"table": df, "files": [csv, md, png]}
 
 

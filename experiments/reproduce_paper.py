@@ -50,6 +50,8 @@ from ._provenance import (
     parse_dataclass_args,
     provenance,
     provenance_markdown,
+    record_written,
+    report_written,
     resolve_out,
     save_figure,
     write_csv_atomic,
@@ -73,7 +75,9 @@ class ReproduceArgs:
     """Arguments of ``python -m experiments.reproduce_paper`` (one ``--flag`` per field)."""
 
     out: str = "results/paper"
-    """Output folder, relative to the repository root (or absolute)."""
+    """Output folder (a relative path is relative to the working directory)."""
+    quiet: bool = False
+    """Print nothing but errors (no progress lines, no list of the files written)."""
     control_dt: float = 1e-3
     """Controller period [s] (the paper's figures need 1 kHz)."""
     sim_dt: float = 1e-3
@@ -704,9 +708,21 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
 
 
 def main(args: ReproduceArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run the reproduction and write every output; returns the runs and the output paths."""
+    """Run the reproduction and write every output; returns the runs and the output paths.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
     if not isinstance(args, ReproduceArgs):
         args = parse_args(args)
+    t0 = time.perf_counter()
+    with record_written() as written:
+        result = _study(args)
+    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
+    return result
+
+
+def _study(args: ReproduceArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
     out = resolve_out(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -732,7 +748,6 @@ def main(args: ReproduceArgs | Sequence[str] | None = None) -> dict[str, Any]:
                     "experiments.reproduce_paper.extra_metrics; one row per (scenario, switching)"})
     wall = time.perf_counter() - t0
     write_text_atomic(out / "summary.md", render_summary(args, runs, prov, written, wall))
-    print(f"wrote {len(written) + 2} files to {out} in {time.perf_counter() - t0:.1f} s")
     return {"runs": runs, "files": [out / f for f in written] + [out / "summary.md", out / "summary.csv"],
             "args": args}
 

@@ -1,8 +1,9 @@
 """Experiment scripts: the provenance helpers, the analysis helpers, and smoke runs of
 ``reproduce_paper``, ``claims`` and ``control_rate`` on a short duration into ``tmp_path``.
 
-Every path is absolute (``tmp_path`` or anchored at the repository); nothing depends on the cwd
-and nothing is written under ``results/``.
+Every path is absolute (``tmp_path`` or anchored at the repository) except in the tests of
+the working-directory rule, which change the cwd to ``tmp_path``; nothing is written under
+``results/``.
 """
 
 from __future__ import annotations
@@ -44,12 +45,71 @@ def _only(path: Path) -> list[str]:
 
 
 # ---- provenance helpers -----------------------------------------------------------------------
-def test_repo_root_is_the_repository_not_the_cwd(tmp_path, monkeypatch):
+def test_relative_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch):
+    """A relative CLI path resolves against the cwd (any command-line tool's rule); the code's
+    folder (repo_root, used only for the git commit) does not move with the cwd."""
     monkeypatch.chdir(tmp_path)
     assert repo_root() == ROOT
-    assert (repo_root() / "pyproject.toml").is_file()
-    assert resolve_out("results/x") == ROOT / "results" / "x"
+    assert resolve_out("results/x") == tmp_path / "results" / "x"
     assert resolve_out(tmp_path / "y") == tmp_path / "y"
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert resolve_out("~/z") == tmp_path / "home" / "z"
+    monkeypatch.chdir(ROOT)
+    assert resolve_out("results/x") == ROOT / "results" / "x"  # the README's commands
+
+
+def test_script_defaults_land_under_the_working_directory(tmp_path, monkeypatch):
+    """Every study script's default output folder, run from another folder, is below it (and
+    the README's commands, run from the repository root, write to the repository's results/)."""
+    from experiments import bench
+
+    monkeypatch.chdir(tmp_path)
+    assert resolve_out(claims.ClaimsArgs().out) == tmp_path / "results"
+    assert resolve_out(control_rate.ControlRateArgs().out) == tmp_path / "results"
+    assert resolve_out(reproduce_paper.ReproduceArgs().out) == tmp_path / "results" / "paper"
+    assert resolve_out(bench.BenchArgs().output) == tmp_path / "results" / "bench.md"
+
+
+def test_a_script_run_from_another_folder_writes_there_and_says_so(tmp_path, monkeypatch, capsys):
+    """``--out sub`` from a temporary cwd writes into ``<cwd>/sub`` (nothing into the
+    repository), and every written file is printed; ``--quiet`` prints nothing."""
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in (ROOT / "results").iterdir()) if (ROOT / "results").is_dir() else []
+    res = control_rate.main(["--out", "sub", "--duration", "0.05", "--rates", "1000",
+                             "--scenarios", "paper-abrupt", "--blocks", "unsaturated",
+                             "--switchings", "tanh"])
+    files = sorted(p.name for p in (tmp_path / "sub").iterdir())
+    assert files == ["control_rate.csv", "control_rate.md", "control_rate.png"]
+    assert all(Path(f).parent == tmp_path / "sub" for f in res["files"])
+    out = capsys.readouterr().out
+    for name in files:
+        assert f"wrote {Path('sub') / name}" in out.splitlines()
+    assert "3 file(s) in" in out
+    after = sorted(p.name for p in (ROOT / "results").iterdir()) if (ROOT / "results").is_dir() else []
+    assert after == before
+    control_rate.main(["--out", "sub2", "--duration", "0.05", "--rates", "1000", "--quiet",
+                       "--scenarios", "paper-abrupt", "--blocks", "unsaturated",
+                       "--switchings", "tanh"])
+    assert capsys.readouterr().out == ""
+    assert len(list((tmp_path / "sub2").iterdir())) == 3
+    # --quiet prints, it does not compute: the recorded command leaves it out
+    assert "--quiet" not in read_csv_header(tmp_path / "sub2" / "control_rate.csv")["command"]
+
+
+def test_record_written_collects_every_atomic_write(tmp_path, capsys):
+    with prov_mod.record_written() as outer:
+        write_text_atomic(tmp_path / "a.txt", "a")
+        with prov_mod.record_written() as inner:
+            write_text_atomic(tmp_path / "b.txt", "b")
+            write_text_atomic(tmp_path / "b.txt", "b2")  # listed once
+    write_text_atomic(tmp_path / "c.txt", "c")  # outside every block: not recorded
+    assert inner == [tmp_path / "b.txt"]
+    assert outer == [tmp_path / "a.txt", tmp_path / "b.txt"]
+    assert prov_mod.report_written(outer, quiet=True) == outer
+    assert capsys.readouterr().out == ""
+    prov_mod.report_written(outer)
+    assert capsys.readouterr().out.splitlines() == [f"wrote {tmp_path / 'a.txt'}",
+                                                    f"wrote {tmp_path / 'b.txt'}"]
 
 
 def test_provenance_record():
