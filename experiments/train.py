@@ -677,11 +677,10 @@ def check_resume(args: TrainArgs, norm_on: bool, average: bool,
     checkpoint ``(steps, model zip)``; raises :class:`RunFileError` or ``FileNotFoundError``."""
     run_dir = args.run_dir
     ckpt_dir = run_dir / "checkpoints"
-    latest = _latest_checkpoint(ckpt_dir, _checkpoint_needs(args.algo, norm_on, average))
-    if latest is None:
-        raise FileNotFoundError(f"--resume: no complete checkpoint in {ckpt_dir} (start the run "
-                                f"without --resume)")
     cfg_path = run_dir / "config.json"
+    if not cfg_path.exists() and not ckpt_dir.is_dir():
+        raise FileNotFoundError(f"--resume: there is no run in {run_dir} (start it without "
+                                f"--resume)")
     cfg = _check_config(cfg_path, args, "run config")
     _check_normalize(cfg_path, cfg, norm_on, "run config")
     saved_kw = cfg.get("env_kwargs", {})
@@ -689,6 +688,10 @@ def check_resume(args: TrainArgs, norm_on: bool, average: bool,
                                                                          default=str):
         raise RunFileError(cfg_path, f"run config: the run was trained with env_kwargs "
                                      f"{saved_kw!r}, this command with {env_kwargs!r}")
+    latest = _latest_checkpoint(ckpt_dir, _checkpoint_needs(args.algo, norm_on, average))
+    if latest is None:
+        raise FileNotFoundError(f"--resume: no complete checkpoint in {ckpt_dir} (start the run "
+                                f"again with --overwrite)")
     steps, path = latest
     check_model_algo(path, args.algo)
     if norm_on:
