@@ -422,7 +422,7 @@ def _flag_value(value: Any) -> list[str]:
 
 #: Fields of the scripts' argument dataclasses that change what is printed, not what is
 #: computed: :func:`command_line` leaves them out of the recorded command.
-OUTPUT_ONLY_FIELDS = ("quiet",)
+OUTPUT_ONLY_FIELDS = ("quiet", "progress_bar", "progress_interval")
 
 
 def command_line(module: str, args: Any) -> str:

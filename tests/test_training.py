@@ -18,8 +18,8 @@ import yaml
 
 pytest.importorskip("stable_baselines3")
 
-from experiments import evaluate, train  # noqa: E402
 from baselines.runfiles import RunFileError  # noqa: E402
+from experiments import evaluate, train  # noqa: E402
 from experiments._provenance import repo_root  # noqa: E402
 
 ROOT = repo_root()
