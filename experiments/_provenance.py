@@ -164,12 +164,17 @@ def _git(*args: str) -> str | None:
 def git_state() -> tuple[str, bool | None]:
     """``(commit, dirty)`` of the repository.
 
-    ``commit`` is ``git rev-parse HEAD`` (``"unknown"`` outside a git checkout).  ``dirty`` is
+    ``commit`` is ``git rev-parse HEAD`` of the checkout holding the code (``"unknown"`` when
+    the code is not the top of a git checkout, e.g. an installed copy).  ``dirty`` is
     True when any file outside ``results/`` differs from that commit (modified, staged or
     untracked, per ``git status --porcelain``): the code that ran is then not exactly the
     commit.  Generated results are excluded, since writing them must not make the next run
     "dirty".  ``None`` if git is unavailable.
     """
+    top = _git("rev-parse", "--show-toplevel")
+    if top is None or Path(top).resolve() != repo_root():
+        # not a checkout of this code (e.g. an installed copy inside another repository)
+        return "unknown", None
     commit = _git("rev-parse", "HEAD")
     if commit is None:
         return "unknown", None

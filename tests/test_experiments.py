@@ -363,3 +363,28 @@ def test_readme_headline_table_is_the_generated_one():
     assert replace_headline(readme, block) == readme
     with pytest.raises(ValueError, match="headline"):
         replace_headline("no markers", block)
+
+
+def test_an_installed_copy_inside_another_repository_records_no_commit(tmp_path, monkeypatch):
+    """The commit recorded is the code's own checkout's: a copy of the code below another git
+    repository (an install into a venv inside a project) reports ``unknown``, and its outputs
+    still go to the working directory."""
+    import importlib.util
+    import shutil
+    import subprocess
+
+    if shutil.which("git") is None:
+        pytest.skip("needs git")
+    other = tmp_path / "project"
+    (other / "venv" / "experiments").mkdir(parents=True)
+    subprocess.run(["git", "init", "--quiet", str(other)], check=True)
+    copy = other / "venv" / "experiments" / "_provenance.py"
+    shutil.copyfile(ROOT / "experiments" / "_provenance.py", copy)
+    spec = importlib.util.spec_from_file_location("copied_provenance", copy)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.repo_root() == other / "venv"
+    assert mod.git_state() == ("unknown", None)
+    monkeypatch.chdir(tmp_path)
+    assert mod.resolve_out("results") == tmp_path / "results"
+    assert prov_mod.git_state()[0] != "unknown" or not (ROOT / ".git").exists()
