@@ -289,9 +289,17 @@ def _no_temp_files(out: Path) -> None:
     assert not leftovers, leftovers
 
 
-def test_reproduce_paper_smoke(tmp_path):
+def _printed_files(capsys) -> set[Path]:
+    """The files a script said it wrote (``wrote <path>`` lines on stdout)."""
+    return {Path(line[len("wrote "):]) for line in capsys.readouterr().out.splitlines()
+            if line.startswith("wrote ")}
+
+
+def test_reproduce_paper_smoke(tmp_path, capsys):
     out = tmp_path / "paper"
     res = reproduce_paper.main(["--out", str(out), "--duration", "0.3", "--no-compare-tanh"])
+    # every file written is printed, and nothing else was written
+    assert _printed_files(capsys) == set(res["files"]) == set(out.iterdir())
     for spec in reproduce_paper.FIGURES:
         png, csv = out / f"{spec.stem}.png", out / f"{spec.stem}.csv"
         assert png.is_file() and png.stat().st_size > 1000, png
@@ -308,8 +316,9 @@ def test_reproduce_paper_smoke(tmp_path):
     _no_temp_files(out)
 
 
-def test_claims_smoke(tmp_path):
+def test_claims_smoke(tmp_path, capsys):
     res = claims.main(["--out", str(tmp_path), "--duration", "0.3"])
+    assert _printed_files(capsys) == set(res["files"]) == set(tmp_path.iterdir())
     _assert_provenance_md(tmp_path / "claims.md", claims.MODULE)
     table = read_csv(tmp_path / "claims.csv")
     assert {"a1", "a2", "a3", "a4", "b1", "b2", "c", "c1", "c2", "d", "d1", "d2"} <= set(table["claim"])
