@@ -1,8 +1,9 @@
 """Experiment scripts: the provenance helpers, the analysis helpers, and smoke runs of
 ``reproduce_paper``, ``claims`` and ``control_rate`` on a short duration into ``tmp_path``.
 
-Every path is absolute (``tmp_path`` or anchored at the repository); nothing depends on the cwd
-and nothing is written under ``results/``.
+Every path is absolute (``tmp_path`` or anchored at the repository) except in the tests of
+the working-directory rule, which change the cwd to ``tmp_path``; nothing is written under
+``results/``.
 """
 
 from __future__ import annotations
@@ -44,12 +45,71 @@ def _only(path: Path) -> list[str]:
 
 
 # ---- provenance helpers -----------------------------------------------------------------------
-def test_repo_root_is_the_repository_not_the_cwd(tmp_path, monkeypatch):
+def test_relative_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch):
+    """A relative CLI path resolves against the cwd (any command-line tool's rule); the code's
+    folder (repo_root, used only for the git commit) does not move with the cwd."""
     monkeypatch.chdir(tmp_path)
     assert repo_root() == ROOT
-    assert (repo_root() / "pyproject.toml").is_file()
-    assert resolve_out("results/x") == ROOT / "results" / "x"
+    assert resolve_out("results/x") == tmp_path / "results" / "x"
     assert resolve_out(tmp_path / "y") == tmp_path / "y"
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert resolve_out("~/z") == tmp_path / "home" / "z"
+    monkeypatch.chdir(ROOT)
+    assert resolve_out("results/x") == ROOT / "results" / "x"  # the README's commands
+
+
+def test_script_defaults_land_under_the_working_directory(tmp_path, monkeypatch):
+    """Every study script's default output folder, run from another folder, is below it (and
+    the README's commands, run from the repository root, write to the repository's results/)."""
+    from experiments import bench
+
+    monkeypatch.chdir(tmp_path)
+    assert resolve_out(claims.ClaimsArgs().out) == tmp_path / "results"
+    assert resolve_out(control_rate.ControlRateArgs().out) == tmp_path / "results"
+    assert resolve_out(reproduce_paper.ReproduceArgs().out) == tmp_path / "results" / "paper"
+    assert resolve_out(bench.BenchArgs().output) == tmp_path / "results" / "bench.md"
+
+
+def test_a_script_run_from_another_folder_writes_there_and_says_so(tmp_path, monkeypatch, capsys):
+    """``--out sub`` from a temporary cwd writes into ``<cwd>/sub`` (nothing into the
+    repository), and every written file is printed; ``--quiet`` prints nothing."""
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in (ROOT / "results").iterdir()) if (ROOT / "results").is_dir() else []
+    res = control_rate.main(["--out", "sub", "--duration", "0.05", "--rates", "1000",
+                             "--scenarios", "paper-abrupt", "--blocks", "unsaturated",
+                             "--switchings", "tanh"])
+    files = sorted(p.name for p in (tmp_path / "sub").iterdir())
+    assert files == ["control_rate.csv", "control_rate.md", "control_rate.png"]
+    assert all(Path(f).parent == tmp_path / "sub" for f in res["files"])
+    out = capsys.readouterr().out
+    for name in files:
+        assert f"wrote {Path('sub') / name}" in out.splitlines()
+    assert "3 file(s) in" in out
+    after = sorted(p.name for p in (ROOT / "results").iterdir()) if (ROOT / "results").is_dir() else []
+    assert after == before
+    control_rate.main(["--out", "sub2", "--duration", "0.05", "--rates", "1000", "--quiet",
+                       "--scenarios", "paper-abrupt", "--blocks", "unsaturated",
+                       "--switchings", "tanh"])
+    assert capsys.readouterr().out == ""
+    assert len(list((tmp_path / "sub2").iterdir())) == 3
+    # --quiet prints, it does not compute: the recorded command leaves it out
+    assert "--quiet" not in read_csv_header(tmp_path / "sub2" / "control_rate.csv")["command"]
+
+
+def test_record_written_collects_every_atomic_write(tmp_path, capsys):
+    with prov_mod.record_written() as outer:
+        write_text_atomic(tmp_path / "a.txt", "a")
+        with prov_mod.record_written() as inner:
+            write_text_atomic(tmp_path / "b.txt", "b")
+            write_text_atomic(tmp_path / "b.txt", "b2")  # listed once
+    write_text_atomic(tmp_path / "c.txt", "c")  # outside every block: not recorded
+    assert inner == [tmp_path / "b.txt"]
+    assert outer == [tmp_path / "a.txt", tmp_path / "b.txt"]
+    assert prov_mod.report_written(outer, quiet=True) == outer
+    assert capsys.readouterr().out == ""
+    prov_mod.report_written(outer)
+    assert capsys.readouterr().out.splitlines() == [f"wrote {tmp_path / 'a.txt'}",
+                                                    f"wrote {tmp_path / 'b.txt'}"]
 
 
 def test_provenance_record():
@@ -229,9 +289,17 @@ def _no_temp_files(out: Path) -> None:
     assert not leftovers, leftovers
 
 
-def test_reproduce_paper_smoke(tmp_path):
+def _printed_files(capsys) -> set[Path]:
+    """The files a script said it wrote (``wrote <path>`` lines on stdout)."""
+    return {Path(line[len("wrote "):]) for line in capsys.readouterr().out.splitlines()
+            if line.startswith("wrote ")}
+
+
+def test_reproduce_paper_smoke(tmp_path, capsys):
     out = tmp_path / "paper"
     res = reproduce_paper.main(["--out", str(out), "--duration", "0.3", "--no-compare-tanh"])
+    # every file written is printed, and nothing else was written
+    assert _printed_files(capsys) == set(res["files"]) == set(out.iterdir())
     for spec in reproduce_paper.FIGURES:
         png, csv = out / f"{spec.stem}.png", out / f"{spec.stem}.csv"
         assert png.is_file() and png.stat().st_size > 1000, png
@@ -248,8 +316,9 @@ def test_reproduce_paper_smoke(tmp_path):
     _no_temp_files(out)
 
 
-def test_claims_smoke(tmp_path):
+def test_claims_smoke(tmp_path, capsys):
     res = claims.main(["--out", str(tmp_path), "--duration", "0.3"])
+    assert _printed_files(capsys) == set(res["files"]) == set(tmp_path.iterdir())
     _assert_provenance_md(tmp_path / "claims.md", claims.MODULE)
     table = read_csv(tmp_path / "claims.csv")
     assert {"a1", "a2", "a3", "a4", "b1", "b2", "c", "c1", "c2", "d", "d1", "d2"} <= set(table["claim"])
@@ -303,3 +372,28 @@ def test_readme_headline_table_is_the_generated_one():
     assert replace_headline(readme, block) == readme
     with pytest.raises(ValueError, match="headline"):
         replace_headline("no markers", block)
+
+
+def test_an_installed_copy_inside_another_repository_records_no_commit(tmp_path, monkeypatch):
+    """The commit recorded is the code's own checkout's: a copy of the code below another git
+    repository (an install into a venv inside a project) reports ``unknown``, and its outputs
+    still go to the working directory."""
+    import importlib.util
+    import shutil
+    import subprocess
+
+    if shutil.which("git") is None:
+        pytest.skip("needs git")
+    other = tmp_path / "project"
+    (other / "venv" / "experiments").mkdir(parents=True)
+    subprocess.run(["git", "init", "--quiet", str(other)], check=True)
+    copy = other / "venv" / "experiments" / "_provenance.py"
+    shutil.copyfile(ROOT / "experiments" / "_provenance.py", copy)
+    spec = importlib.util.spec_from_file_location("copied_provenance", copy)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.repo_root() == other / "venv"
+    assert mod.git_state() == ("unknown", None)
+    monkeypatch.chdir(tmp_path)
+    assert mod.resolve_out("results") == tmp_path / "results"
+    assert prov_mod.git_state()[0] != "unknown" or not (ROOT / ".git").exists()
