@@ -30,12 +30,9 @@ header round-trips: ``read_csv_header(path)["seeds"] == [0]``.
 
 from __future__ import annotations
 
-import argparse
-import ast
 import dataclasses
 import datetime as _dt
 import importlib.metadata
-import inspect
 import json
 import os
 import platform
@@ -43,7 +40,6 @@ import shlex
 import subprocess
 import sys
 import tempfile
-import textwrap
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -64,7 +60,6 @@ __all__ = [
     "provenance_markdown",
     "save_figure",
     "parse_dataclass_args",
-    "field_docs",
 ]
 
 #: Distributions whose versions every provenance record lists (``None`` if not installed).
@@ -403,22 +398,6 @@ def save_figure(fig, path: str | os.PathLike, provenance: dict[str, Any] | None 
 
 
 # ---- command line ---------------------------------------------------------------------------
-def field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings (a string literal right after a field) of a dataclass, by name."""
-    try:
-        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    except (OSError, TypeError, SyntaxError):
-        return {}
-    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    docs: dict[str, str] = {}
-    for node, nxt in zip(body, body[1:], strict=False):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-                and isinstance(nxt.value.value, str)):
-            docs[node.target.id] = inspect.cleandoc(nxt.value.value)
-    return docs
-
-
 def _flag_value(value: Any) -> list[str]:
     if isinstance(value, (tuple, list)):
         return [str(v) for v in value]
@@ -450,36 +429,19 @@ def command_line(module: str, args: Any) -> str:
 
 def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None, *, prog: str,
                          description: str | None = None) -> T:
-    """Parse ``argv`` into the dataclass ``cls``: one ``--flag`` per field (``_`` -> ``-``).
+    """Parse ``argv`` into the dataclass ``cls`` with `tyro <https://brentyi.github.io/tyro/>`_.
 
-    The type of each flag is that of the field's default (``bool`` fields get
-    ``--flag/--no-flag``, tuple fields take one or more values of their first element's type);
-    ``--help`` shows each field's attribute docstring.  A ``ValueError`` raised by the
-    dataclass' validation becomes an argparse error naming the problem.
+    One ``--flag`` per field (``_`` -> ``-``), typed by the field's annotation; ``bool`` fields
+    get ``--flag/--no-flag``, tuple fields take one or more values; ``--help`` shows each
+    field's attribute docstring and default.  A ``ValueError`` raised by the dataclass'
+    validation becomes a usage error (exit status 2) naming the problem.
     """
-    parser = argparse.ArgumentParser(prog=prog, description=description,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    defaults = cls()
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        default = getattr(defaults, f.name)
-        flag = "--" + f.name.replace("_", "-")
-        helptext = f"{docs.get(f.name, '')} (default: {default!r})".replace("%", "%%")
-        if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
-                                help=helptext)
-        elif isinstance(default, tuple):
-            elem = type(default[0]) if default else str
-            parser.add_argument(flag, nargs="+", type=elem, default=list(default), help=helptext)
-        else:
-            parser.add_argument(flag, type=type(default), default=default, help=helptext)
-    ns = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    kw = {}
-    for f in dataclasses.fields(cls):
-        value = getattr(ns, f.name)
-        kw[f.name] = tuple(value) if isinstance(getattr(defaults, f.name), tuple) else value
+    import tyro
+
+    args = list(sys.argv[1:] if argv is None else argv)
     try:
-        return cls(**kw)
+        return tyro.cli(cls, args=args, prog=prog, description=description,
+                        config=(tyro.conf.OmitArgPrefixes,))
     except ValueError as exc:
-        parser.error(str(exc))
-        raise  # unreachable: parser.error exits
+        print(f"usage: {prog} [-h] [OPTIONS]\n{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
