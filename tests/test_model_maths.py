@@ -255,7 +255,7 @@ def _expected_schedule(abs_sigma: np.ndarray, kind: str, revert_gain: str = "ada
     return qhat, mode, exc, t_bar
 
 
-def _check_robust_term(rec, params, kind):
+def _check_robust_term(rec, params):
     """Eq. (27): ``b u_N = -((Qhat + mu) sgn(sigma) + alpha sig(s)^(p/q))`` with the recorded
     ``Qhat`` (``b_z = 1/M`` level, ``b_x = b_y = u_z/M``, ``b_i = q_i`` on attitude)."""
     robust = -((rec["Qhat"] + MU) * np.sign(rec["sigma"]) + ALPHA * sig_power(rec["s"], 5 / 3))
@@ -285,7 +285,7 @@ def test_gain_schedule_on_a_scripted_sigma(kind, cls, revert_gain, rng):
     if kind == "barrier":
         np.testing.assert_array_equal(rec["excursions"], exc)
         np.testing.assert_array_equal(rec["t_bar"], t_bar)
-    _check_robust_term(rec, params, kind)
+    _check_robust_term(rec, params)
 
 
 def test_scripted_sigma_walks_every_mode_of_the_barrier_schedule(rng):
