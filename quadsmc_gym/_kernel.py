@@ -28,7 +28,7 @@ from ._layout import (
     C_OBS_HIGH,
     C_OMEGA_BAR,
     C_PARAMS,
-    C_REF,
+    C_REF_AT,
     C_ROTOR_MODE,
     C_SATURATE,
     C_SIM_DT,
@@ -40,10 +40,24 @@ from ._layout import (
     C_WMAX,
     C_WMIN,
     C_WU,
-    D_BASE,
-    D_BURST,
+    D_A,
+    D_HI,
+    D_INSIDE,
+    D_LO,
+    D_P,
     D_T_OFF,
     D_T_ON,
+    D_TYPE,
+    DT_CONST,
+    DT_GUST,
+    DT_HARMONIC,
+    DT_NOISE,
+    DT_RAMP,
+    DT_SAMPLED,
+    DT_SQUARE,
+    DT_TABLE,
+    N_DROW,
+    N_RROW,
     N_OBS,
     N_OUT,
     N_ROTORS,
@@ -67,12 +81,22 @@ from ._layout import (
     P_KFA,
     P_KFD,
     P_MASS,
+    R_A,
+    R_HI,
+    R_LO,
+    R_P,
+    R_SHARE,
+    R_TYPE,
+    RT_CONST,
+    RT_POLY,
+    RT_PPOLY,
+    RT_SAMPLED,
+    RT_SINUSOID,
+    RT_SMOOTHSTEP,
 )
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
-# reference kinds (see references.py for the maths of each)
-REF_PAPER, REF_HOVER, REF_STEP, REF_CIRCLE, REF_FIGURE8 = 0, 1, 2, 3, 4
 
 
 # =============================================================================================
@@ -121,26 +145,98 @@ def derivative_batch(z, u, delta, omega_bar, p):
 
 
 # =============================================================================================
-# Disturbances: Delta_i(t) = b_i + a_i sin(w_i t + phi_i), a different harmonic on [t_on, t_off)
+# Disturbances: a sum of terms A_i s(t), each active on (or outside) a window [t_on, t_off)
 # =============================================================================================
 @njit(**_JIT)
+def _search(x, d, o, n):
+    """Index ``j`` in ``[0, n-2]`` with ``d[o+j] <= x < d[o+j+1]`` (``d[o:o+n]`` increasing,
+    ``d[o] <= x < d[o+n-1]``)."""
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if d[o + mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(**_JIT)
+def _interp(x, d, ot, n, ov):
+    """``np.interp(x, d[ot:ot+n], d[ov:ov+n])`` (held at the end values outside)."""
+    if not x > d[ot]:
+        return d[ov]
+    if not x < d[ot + n - 1]:
+        return d[ov + n - 1]
+    j = _search(x, d, ot, n)
+    slope = (d[ov + j + 1] - d[ov + j]) / (d[ot + j + 1] - d[ot + j])
+    return slope * (x - d[ot + j]) + d[ov + j]
+
+
+@njit(**_JIT)
+def _grid(x, d, ov, n, inv_h):
+    """Linear interpolation of samples ``d[ov:ov+n]`` at ``t = j h`` (held outside)."""
+    u = x * inv_h
+    if not u > 0.0:
+        return d[ov]
+    j = int(math.floor(u))
+    if j >= n - 1:
+        return d[ov + n - 1]
+    f = u - j
+    return d[ov + j] + f * (d[ov + j + 1] - d[ov + j])
+
+
+@njit(**_JIT)
 def disturbance(t, d, out):
-    """Matched disturbance ``Delta(t)`` (6 axes) from the 50-vector ``d``."""
-    k = D_BURST if (t >= d[D_T_ON] and t < d[D_T_OFF]) else D_BASE
-    # axes sharing (omega, phase) with the previous axis reuse its sine: the same inputs give
-    # the same value, so this is exact, and the paper's disturbances (one harmonic on all six
-    # axes) cost one sine instead of six
-    w_prev = math.nan
-    ph_prev = math.nan
-    s = 0.0
+    """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
+    table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
+    summed in order."""
     for i in range(6):
-        w = d[k + 12 + i]
-        ph = d[k + 18 + i]
-        if not (w == w_prev and ph == ph_prev):
-            s = math.sin(w * t + ph)
-            w_prev = w
-            ph_prev = ph
-        out[i] = d[k + i] + d[k + 6 + i] * s
+        out[i] = 0.0
+    n = int(d[0])
+    for r in range(n):
+        b = 1 + r * N_DROW
+        inside = t >= d[b + D_T_ON] and t < d[b + D_T_OFF]
+        if inside != (d[b + D_INSIDE] != 0.0):
+            continue
+        typ = int(d[b + D_TYPE])
+        lo = int(d[b + D_LO])
+        hi = int(d[b + D_HI])
+        p = b + D_P
+        a = b + D_A
+        if typ == DT_CONST:
+            for i in range(lo, hi):
+                out[i] += d[a + i]
+            continue
+        if typ == DT_HARMONIC:
+            s = math.sin(d[p] * t + d[p + 1])
+        elif typ == DT_SQUARE:  # period, duty, t0, low
+            x = (t - d[p + 2]) / d[p]
+            s = 1.0 if x - math.floor(x) < d[p + 1] else d[p + 3]
+        elif typ == DT_RAMP:  # t_start, t_hold
+            s = 0.0 if t < d[p] else min(t, d[p + 1]) - d[p]
+        elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T
+            if t >= d[p] and t < d[p + 2]:
+                s = 0.5 * (1.0 - math.cos(d[p + 1] * (t - d[p])))
+            else:
+                s = 0.0
+        elif typ == DT_TABLE:  # times offset, n, values offset
+            s = _interp(t, d, int(d[p]), int(d[p + 1]), int(d[p + 2]))
+        elif typ == DT_NOISE:  # samples offset, n, 1 / dt
+            s = _grid(t, d, int(d[p]), int(d[p + 1]), d[p + 2])
+        elif typ == DT_SAMPLED:  # values offset, m, first time, 1 / spacing: nearest sample
+            m = int(d[p + 1])
+            j = int(math.floor((t - d[p + 2]) * d[p + 3] + 0.5))
+            j = min(max(j, 0), m - 1)
+            o = int(d[p]) + 6 * j
+            for i in range(6):
+                out[i] += d[o + i]
+            continue
+        else:
+            s = math.nan
+        for i in range(lo, hi):
+            out[i] += d[a + i] * s
 
 
 @njit(**_JIT)
@@ -153,76 +249,110 @@ def disturbance_series(t, d):
 
 
 # =============================================================================================
-# References with analytic first and second derivatives
+# References: a sum of terms with analytic first and second derivatives
 # =============================================================================================
 @njit(**_JIT)
+def _horner3(r, c, deg, tau):
+    """``sum_k r[c+k] tau^k`` (k = 0..deg) and its first two derivatives in ``tau``."""
+    v = r[c + deg]
+    for k in range(deg - 1, -1, -1):
+        v = v * tau + r[c + k]
+    dv = 0.0
+    if deg >= 1:
+        dv = deg * r[c + deg]
+        for k in range(deg - 1, 0, -1):
+            dv = dv * tau + k * r[c + k]
+    ddv = 0.0
+    if deg >= 2:
+        ddv = deg * (deg - 1) * r[c + deg]
+        for k in range(deg - 1, 1, -1):
+            ddv = ddv * tau + k * (k - 1) * r[c + k]
+    return v, dv, ddv
+
+
+@njit(**_JIT)
 def reference(t, r, q, dq, ddq):
-    """Desired ``q_d``, ``q_d'``, ``q_d''`` (6 axes each) at time ``t`` from the 16-vector r."""
-    kind = int(r[0])
+    """Desired ``q_d``, ``q_d'``, ``q_d''`` (6 axes each) at time ``t`` from the reference
+    block ``r`` (a term table, :mod:`quadsmc_gym._layout`; maths in references.py)."""
     for i in range(6):
         q[i] = 0.0
         dq[i] = 0.0
         ddq[i] = 0.0
-    if kind == REF_PAPER:
-        # const position; phi_d = A (sin(w t + c) + cos(w t + c)), theta_d = B sin(w t + c)
-        q[0], q[1], q[2] = r[1], r[2], r[3]
-        a_phi, a_th, c, w = r[4], r[5], r[6], r[8]
-        sn = math.sin(w * t + c)
-        cs = math.cos(w * t + c)
-        q[3] = a_phi * (sn + cs)
-        dq[3] = a_phi * w * (cs - sn)
-        ddq[3] = -a_phi * w * w * (sn + cs)
-        q[4] = a_th * sn
-        dq[4] = a_th * w * cs
-        ddq[4] = -a_th * w * w * sn
-        q[5] = r[7]
-    elif kind == REF_HOVER:
-        q[0], q[1], q[2], q[5] = r[1], r[2], r[3], r[4]
-    elif kind == REF_STEP:
-        # quintic smooth step from p0 = r[1:4] to p1 = r[4:7], starting r[7], lasting r[8]
-        tau = (t - r[7]) / r[8]
-        if tau <= 0.0:
-            s, ds, dds = 0.0, 0.0, 0.0
-        elif tau >= 1.0:
-            s, ds, dds = 1.0, 0.0, 0.0
+    n = int(r[0])
+    sn = 0.0
+    cs = 0.0
+    for row in range(n):
+        b = 1 + row * N_RROW
+        typ = int(r[b + R_TYPE])
+        lo = int(r[b + R_LO])
+        hi = int(r[b + R_HI])
+        p = b + R_P
+        a = b + R_A
+        if typ == RT_CONST:
+            for i in range(lo, hi):
+                q[i] += r[a + i]
+        elif typ == RT_SINUSOID:
+            # A (alpha sin(w t + c) + beta cos(w t + c)); params w, c, alpha, beta
+            w = r[p]
+            if r[b + R_SHARE] == 0.0:
+                arg = w * t + r[p + 1]
+                sn = math.sin(arg)
+                cs = math.cos(arg)
+            s0 = r[p + 2] * sn + r[p + 3] * cs
+            s1 = r[p + 2] * cs - r[p + 3] * sn
+            for i in range(lo, hi):
+                amp = r[a + i]
+                q[i] += amp * s0
+                dq[i] += amp * w * s1
+                ddq[i] += -amp * w * w * s0
+        elif typ == RT_SMOOTHSTEP:
+            # quintic 10 tau^3 - 15 tau^4 + 6 tau^5, tau = (t - t_start) / rise
+            rise = r[p + 1]
+            tau = (t - r[p]) / rise
+            if tau <= 0.0:
+                s, ds, dds = 0.0, 0.0, 0.0
+            elif tau >= 1.0:
+                s, ds, dds = 1.0, 0.0, 0.0
+            else:
+                s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+                ds = 30.0 * tau * tau * (1.0 - tau) ** 2 / rise
+                dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (rise * rise)
+            for i in range(lo, hi):
+                amp = r[a + i]
+                q[i] += amp * s
+                dq[i] += amp * ds
+                ddq[i] += amp * dds
+        elif typ == RT_POLY or typ == RT_PPOLY:
+            if typ == RT_POLY:  # t0, degree, c_0 .. c_5 in (t - t0)
+                v, dv, ddv = _horner3(r, p + 2, int(r[p + 1]), t - r[p])
+            else:  # breaks offset, pieces, coefficients offset, degree; held outside
+                ob = int(r[p])
+                m = int(r[p + 1])
+                oc = int(r[p + 2])
+                deg = int(r[p + 3])
+                if not t > r[ob]:
+                    v, dv, ddv = r[oc], 0.0, 0.0
+                elif not t < r[ob + m]:
+                    v, _, _ = _horner3(r, oc + (m - 1) * (deg + 1), deg,
+                                       r[ob + m] - r[ob + m - 1])
+                    dv, ddv = 0.0, 0.0
+                else:
+                    j = _search(t, r, ob, m + 1)
+                    v, dv, ddv = _horner3(r, oc + j * (deg + 1), deg, t - r[ob + j])
+            for i in range(lo, hi):
+                amp = r[a + i]
+                q[i] += amp * v
+                dq[i] += amp * dv
+                ddq[i] += amp * ddv
+        elif typ == RT_SAMPLED:  # q, q', q'' (18 values) at the time of the next query
+            o = int(r[p])
+            for i in range(6):
+                q[i] += r[o + i]
+                dq[i] += r[o + 6 + i]
+                ddq[i] += r[o + 12 + i]
         else:
-            s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
-            ds = 30.0 * tau * tau * (1.0 - tau) ** 2 / r[8]
-            dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (r[8] * r[8])
-        for i in range(3):
-            delta = r[4 + i] - r[1 + i]
-            q[i] = r[1 + i] + delta * s
-            dq[i] = delta * ds
-            ddq[i] = delta * dds
-        q[5] = r[9]
-    elif kind == REF_CIRCLE:
-        # centre r[1:4], radius r[4], rate r[5] rad/s, climb r[6] m/s (helix), yaw r[7]
-        rad, w = r[4], r[5]
-        sn = math.sin(w * t)
-        cs = math.cos(w * t)
-        q[0] = r[1] + rad * cs
-        q[1] = r[2] + rad * sn
-        q[2] = r[3] + r[6] * t
-        dq[0] = -rad * w * sn
-        dq[1] = rad * w * cs
-        dq[2] = r[6]
-        ddq[0] = -rad * w * w * cs
-        ddq[1] = -rad * w * w * sn
-        q[5] = r[7]
-    elif kind == REF_FIGURE8:
-        # centre r[1:4], half-width r[4], rate r[5]: x = a sin(w t), y = a/2 sin(2 w t)
-        a, w = r[4], r[5]
-        q[0] = r[1] + a * math.sin(w * t)
-        q[1] = r[2] + 0.5 * a * math.sin(2.0 * w * t)
-        q[2] = r[3]
-        dq[0] = a * w * math.cos(w * t)
-        dq[1] = a * w * math.cos(2.0 * w * t)
-        ddq[0] = -a * w * w * math.sin(w * t)
-        ddq[1] = -2.0 * a * w * w * math.sin(2.0 * w * t)
-        q[5] = r[6]
-    else:
-        for i in range(6):
-            q[i] = math.nan
+            for i in range(6):
+                q[i] = math.nan
 
 
 @njit(**_JIT)
@@ -363,7 +493,7 @@ def observe_row(z, t, integ, cfg, out):
     q = out[O_REF : O_REF + 6]
     dq = out[O_DREF : O_DREF + 6]
     ddq = out[O_DDREF : O_DDREF + 6]
-    reference(t, cfg[C_REF:], q, dq, ddq)
+    reference(t, cfg[int(cfg[C_REF_AT]):], q, dq, ddq)
     disturbance(t, cfg[C_DIST:], out[O_DIST : O_DIST + 6])
     obs = out[O_OBS : O_OBS + N_OBS]
     finite = True
@@ -515,7 +645,7 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
     q = out[O_REF : O_REF + 6]
     dq = out[O_DREF : O_DREF + 6]
     ddq = out[O_DDREF : O_DDREF + 6]
-    reference(t1, cfg[C_REF:], q, dq, ddq)
+    reference(t1, cfg[int(cfg[C_REF_AT]):], q, dq, ddq)
     for i in range(6):
         v = integ[i] + (z[2 * i] - q[i]) * ctrl_dt
         if v != v:

@@ -47,11 +47,26 @@ P_KFA = 8  # 3 values
 P_ARM, P_JR, P_CD = 11, 12, 13
 N_PARAMS = 14
 
-# ---- reference: kind + parameters (see references.py) ---------------------------------------
-N_REF = 16
-# ---- disturbance: base harmonic (4 x 6), burst harmonic (4 x 6), t_on, t_off ---------------
-N_DIST = 50
-D_BASE, D_BURST, D_T_ON, D_T_OFF = 0, 24, 48, 49
+# ---- disturbance block (at C_DIST, to the reference block): a term table and its data ----
+# [n_rows, row_0, ..., row_{n-1}, data...]; each row N_DROW floats; offsets into the data are
+# relative to the block start (see disturbances.py for the terms)
+D_TYPE, D_T_ON, D_T_OFF, D_INSIDE, D_LO, D_HI = 0, 1, 2, 3, 4, 5
+"""Row fields: term type, window [t_on, t_off), 1 active inside / 0 outside it, axes lo..hi."""
+D_A = 6  # 6 per-axis amplitudes
+D_P = 12  # shape parameters
+N_DROW_PARAMS = 6
+N_DROW = D_P + N_DROW_PARAMS
+DT_CONST, DT_HARMONIC, DT_SQUARE, DT_RAMP, DT_GUST, DT_TABLE, DT_NOISE, DT_SAMPLED = range(8)
+"""Disturbance row types."""
+# ---- reference block (at cfg[C_REF_AT]): [n_rows, rows (N_RROW each), data...] -------------
+R_TYPE, R_LO, R_HI, R_SHARE = 0, 1, 2, 3
+"""Row fields: type, axes lo..hi, 1 if a sinusoid row reuses the previous row's sin/cos."""
+R_A = 4  # 6 per-axis amplitudes
+R_P = 10  # parameters
+N_RROW_PARAMS = 8
+N_RROW = R_P + N_RROW_PARAMS
+RT_CONST, RT_SINUSOID, RT_POLY, RT_SMOOTHSTEP, RT_PPOLY, RT_SAMPLED = range(6)
+"""Reference row types."""
 
 # ---- observation ----------------------------------------------------------------------------
 OBS_FIELDS = [
@@ -67,8 +82,7 @@ OBS, N_OBS = _offsets(OBS_FIELDS)
 # ---- flat per-env config --------------------------------------------------------------------
 CFG_FIELDS = [
     ("params", N_PARAMS),
-    ("ref", N_REF),
-    ("dist", N_DIST),
+    ("ref_at", 1),  # index of the reference block in the row
     ("u_lo", 6),  # physical input bounds
     ("u_hi", 6),
     ("u_trim", 6),  # affine action map u = trim + half * a
@@ -82,9 +96,11 @@ CFG_FIELDS = [
     ("rotor", 5),  # action mode flag (0 virtual, 1 rotor), K_p, w_min, w_max, hover action
 ]
 CFG, N_CFG = _offsets(CFG_FIELDS)
+"""``N_CFG`` fixed fields, then the disturbance block at ``C_DIST`` and the reference block at
+``cfg[C_REF_AT]`` (both of variable length; the row is as wide as its widest env needs)."""
 C_PARAMS = CFG["params"].start
-C_REF = CFG["ref"].start
-C_DIST = CFG["dist"].start
+C_REF_AT = CFG["ref_at"].start
+C_DIST = N_CFG
 C_ULO = CFG["u_lo"].start
 C_UHI = CFG["u_hi"].start
 C_UTRIM = CFG["u_trim"].start

@@ -1,49 +1,124 @@
 r"""Matched disturbances ``Delta_i(t)`` added to each of the six accelerations (eq. (6)).
 
-One shape covers every deterministic disturbance here: a harmonic per axis, replaced by
-another harmonic on a window ``[t_on, t_off)``,
+A disturbance is a **sum of terms**.  Every term has a per-axis ``amplitude`` (a scalar or 6
+values), a shape ``s(t)`` and an optional window: the term is active on ``[t_on, t_off)``
+(default: always), or -- :meth:`Term.outside` -- everywhere except on that window,
 
 .. math::
 
-    \Delta_i(t) = \begin{cases} b'_i + a'_i \sin(\omega'_i t + \varphi'_i) & t_{on} \le t < t_{off}
-                  \\ b_i + a_i \sin(\omega_i t + \varphi_i) & \text{otherwise} \end{cases}
+    \Delta_i(t) = \sum_k [\text{term } k \text{ active at } t] \; A_{k,i} \, s_k(t).
 
-(paper nominal: ``b = 1, a = -0.1, omega = 2``; paper abrupt: the same with
-``b' = 0, a' = 2.5, omega' = 2`` on ``[10, 15)``; a step or an impulse is a window with a
-different offset; a 1-cosine gust, :func:`gust`, is a window whose harmonic is the base's plus
-the gust's, exact when both share one frequency).  The maths lives once, in :func:`quadsmc_gym._kernel.disturbance`.
+==================  ===========================================================================
+term                ``s(t)`` (``A`` the per-axis amplitude)
+==================  ===========================================================================
+:class:`Constant`   ``1``
+:func:`step`        ``1`` from ``t_on`` on (a constant with a window)
+:func:`pulse`       ``1`` on ``[t_on, t_on + width)``
+:class:`Harmonic`   ``offset + A sin(omega t + phase)`` (``omega``, ``phase`` scalars or per axis)
+:class:`Square`     ``1`` for the first ``duty`` fraction of each ``period`` (from ``t0``), else
+                    ``low`` (0: a burst train; -1: a bipolar square wave)
+:class:`Ramp`       ``min(t, t_hold) - t_start`` for ``t >= t_start``, else 0 (``A`` the slope)
+:class:`Gust`       ``(1 - cos(2 pi (t - t0)/T)) / 2`` on ``[t0, t0 + T)``, else 0 (1-cosine)
+:class:`Table`      piecewise-linear through ``(times, values)`` (a recorded series; held
+                    constant outside its time range)
+:class:`Noise`      coloured Gaussian noise of standard deviation ``A``: white noise through a
+                    first-order (``form="first-order"``) or Dryden (``form="dryden"``) forming
+                    filter of time constant ``tau``, drawn at reset from the env's
+                    ``np_random`` (or its own ``seed``) on a grid of step ``dt``, linearly
+                    interpolated in between
+==================  ===========================================================================
+
+``a + b`` composes terms and disturbances; terms are summed in their order.  All of it is data:
+:meth:`Disturbance.pack` writes a term table (one row per term and group of axes that share
+the shape's parameters) and a data buffer (tables, noise samples) that the compiled
+:func:`quadsmc_gym._kernel.disturbance` evaluates inside the RK4 step, with no Python call.
+
+The paper's cases are written in these terms (``paper_nominal``: ``Harmonic(1, -0.1, 2)``;
+``paper_abrupt``: the same outside ``[10, 15)`` plus ``Harmonic(0, 2.5, 2)`` on it) and give
+the same numbers, bit for bit, as the fixed "base harmonic plus windowed burst" they replace.
 
 Random families (:class:`RandomSinusoid`, :class:`RandomStep`) draw a :class:`Disturbance`
-with :meth:`sample`, from the generator they are given (the env's ``np_random``) and from
-nothing else.  Every disturbance object has ``sample(rng)`` (deterministic ones return
-themselves), so a scenario treats both alike.
+with ``sample(rng)`` from the generator they are given (the env's ``np_random``) and from
+nothing else; so does a disturbance with :class:`Noise` terms.  Deterministic disturbances
+return themselves from ``sample``.
+
+The slow path: a Python callable ``f(t) -> 6 values`` (or ``f(t, state)``) is accepted as a
+disturbance (:class:`CallableDisturbance`).  The simulator calls it ``2 n_sub + 1`` times per
+control step (at the RK4 nodes and midpoints; ``state`` is the state at the start of the
+control interval) and hands the values to the kernel; it costs those Python calls per step
+(tens of microseconds at the default rates) instead of nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
 from . import _kernel
-from ._layout import D_BASE, D_BURST, D_T_OFF, D_T_ON, N_DIST
+from ._layout import (
+    D_A,
+    D_HI,
+    D_INSIDE,
+    D_LO,
+    D_P,
+    D_T_OFF,
+    D_T_ON,
+    D_TYPE,
+    DT_CONST,
+    DT_GUST,
+    DT_HARMONIC,
+    DT_NOISE,
+    DT_RAMP,
+    DT_SAMPLED,
+    DT_SQUARE,
+    DT_TABLE,
+    N_DROW,
+    N_DROW_PARAMS,
+)
 
 __all__ = [
+    "Term",
+    "Constant",
     "Harmonic",
+    "Square",
+    "Ramp",
+    "Gust",
+    "Table",
+    "Noise",
     "Disturbance",
+    "CallableDisturbance",
     "RandomSinusoid",
     "RandomStep",
+    "as_disturbance",
+    "disturbance_from_spec",
+    "TERM_TYPES",
     "zero",
     "paper_nominal",
     "paper_abrupt",
     "step",
+    "pulse",
     "impulse",
+    "ramp",
     "gust",
+    "square",
+    "table",
+    "noise",
 ]
 
+PROTOCOL = ("a disturbance must be a Term or Disturbance (quadsmc_gym.disturbances), a callable "
+            "f(t) -> 6 values (or f(t, state)), or a random family with sample(rng) returning "
+            "one of these")
 
-def _vec6(owner: str, name: str, value) -> tuple[float, ...]:
+
+# ---- validation helpers ----------------------------------------------------------------------
+def _vec6(owner: str, name: str, value, *, lo: float = -math.inf, lo_open: bool = False,
+          allow_inf: bool = False) -> tuple[float, ...]:
     try:
         arr = np.asarray(value, dtype=float)
         # (np.broadcast_to is slow, and random families build these at every reset)
@@ -51,122 +126,518 @@ def _vec6(owner: str, name: str, value) -> tuple[float, ...]:
             arr = np.full(6, arr)
         elif arr.shape != (6,):
             arr = np.broadcast_to(arr, (6,))
-    except ValueError:
+    except (ValueError, TypeError):
         raise ValueError(f"{owner}.{name} must be a scalar or 6 values, got {value!r}") from None
-    if not np.isfinite(arr).all():
+    if np.isnan(arr).any() or (not allow_inf and not np.isfinite(arr).all()):
         raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+    if (arr <= lo).any() if lo_open else (arr < lo).any():
+        raise ValueError(f"{owner}.{name} must be in {'(' if lo_open else '['}{lo}, inf), "
+                         f"got {value!r}")
     return tuple(arr.tolist())
 
 
-@dataclass(frozen=True)
-class Harmonic:
-    """``b + a sin(omega t + phase)`` per axis; each field a scalar or 6 values."""
+def _scalar(owner: str, name: str, value, *, lo: float = -math.inf, hi: float = math.inf,
+            lo_open: bool = False, hi_open: bool = False, allow_inf: bool = False,
+            required: bool = False) -> float:
+    if value is None and required:
+        raise ValueError(f"{owner}.{name} is required (a number), got None")
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    v = float(value)
+    ok = not math.isnan(v) and (allow_inf or math.isfinite(v))
+    ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+        raise ValueError(f"{owner}.{name} must be a {'' if allow_inf else 'finite '}number in "
+                         f"{rng}, got {value!r}")
+    return v
 
+
+# =============================================================================================
+# Terms
+# =============================================================================================
+@dataclass(frozen=True)
+class Term:
+    """One term ``A_i s(t)`` of a disturbance, active on ``[t_on, t_off)`` (or outside it).
+
+    Subclasses define the shape; every term has the keyword-only window fields ``t_on``
+    (default ``-inf``), ``t_off`` (default ``inf``) and ``outside_window`` (default ``False``).
+    """
+
+    kind: ClassVar[str] = "term"
+    _code: ClassVar[int] = -1
+
+    t_on: float = field(default=-math.inf, kw_only=True)
+    t_off: float = field(default=math.inf, kw_only=True)
+    outside_window: bool = field(default=False, kw_only=True)
+
+    def __post_init__(self) -> None:
+        on = _scalar(self.kind, "t_on", self.t_on, allow_inf=True)
+        off = _scalar(self.kind, "t_off", self.t_off, allow_inf=True)
+        if off < on:
+            raise ValueError(f"{self.kind}: the window needs t_on <= t_off, got t_on={on!r}, "
+                             f"t_off={off!r}")
+        object.__setattr__(self, "t_on", on)
+        object.__setattr__(self, "t_off", off)
+        object.__setattr__(self, "outside_window", bool(self.outside_window))
+        self._check()
+
+    def _check(self) -> None:  # field validation of the subclass
+        pass
+
+    def _set(self, name: str, value) -> None:
+        object.__setattr__(self, name, value)
+
+    # ---- composition ---------------------------------------------------------------------
+    def during(self, t_on: float, t_off: float = math.inf) -> Term:
+        """This term active only on ``[t_on, t_off)``."""
+        return dataclasses.replace(self, t_on=t_on, t_off=t_off, outside_window=False)
+
+    def outside(self, t_on: float, t_off: float) -> Term:
+        """This term active everywhere except on ``[t_on, t_off)``."""
+        return dataclasses.replace(self, t_on=t_on, t_off=t_off, outside_window=True)
+
+    def __add__(self, other) -> Disturbance:
+        return Disturbance((self,)) + other
+
+    def __radd__(self, other) -> Disturbance:
+        if other == 0:  # sum([...])
+            return Disturbance((self,))
+        return NotImplemented
+
+    @property
+    def terms(self) -> tuple[Term, ...]:
+        return (self,)
+
+    # ---- the Disturbance protocol (a term is a disturbance of one term) --------------------
+    def sample(self, rng: np.random.Generator | None = None, horizon: float | None = None):
+        return Disturbance((self,)).sample(rng, horizon) if self._random else self
+
+    def evaluate(self, t) -> np.ndarray:
+        return Disturbance((self,)).evaluate(t)
+
+    def pack(self) -> np.ndarray:
+        return Disturbance((self,)).pack()
+
+    _random: ClassVar[bool] = False
+
+    def to_spec(self) -> dict[str, Any]:
+        """A plain dict (``{"type": kind, ...}``) that :func:`disturbance_from_spec` reads."""
+        out: dict[str, Any] = {"type": self.kind}
+        for f in dataclasses.fields(self):
+            if f.name.startswith("_"):
+                continue
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[f.name] = v
+        return out
+
+    # ---- rows -----------------------------------------------------------------------------
+    def _rows(self) -> list[tuple[int, np.ndarray, list]]:
+        """``(type code, per-axis amplitudes (6), params)`` of each kernel row; a param may be
+        an array (it goes to the data buffer and the row holds its offset)."""
+        raise NotImplementedError
+
+
+def _grouped(code: int, amp, per_axis: Sequence[Sequence[float]]) -> list:
+    """One row per distinct parameter tuple over the axes with a nonzero amplitude."""
+    amp = np.asarray(amp, dtype=float)
+    groups: dict[tuple, list[int]] = {}
+    for i in range(6):
+        if amp[i] != 0.0:
+            groups.setdefault(tuple(p[i] for p in per_axis), []).append(i)
+    rows = []
+    for params, axes in groups.items():
+        a = np.zeros(6)
+        a[axes] = amp[axes]
+        rows.append((code, a, list(params)))
+    return rows
+
+
+@dataclass(frozen=True)
+class Constant(Term):
+    """``A_i`` (a step or a pulse is a constant with a window)."""
+
+    kind: ClassVar[str] = "constant"
+    amplitude: tuple[float, ...] = 0.0  # type: ignore[assignment]
+
+    def _check(self) -> None:
+        self._set("amplitude", _vec6(self.kind, "amplitude", self.amplitude))
+
+    def _rows(self):
+        return _grouped(DT_CONST, self.amplitude, [])
+
+
+@dataclass(frozen=True)
+class Harmonic(Term):
+    """``offset_i + A_i sin(omega_i t + phase_i)``; each field a scalar or 6 values.
+
+    (Two kernel rows: a constant ``offset`` and the sine, in that order.)"""
+
+    kind: ClassVar[str] = "harmonic"
     offset: tuple[float, ...] = 0.0  # type: ignore[assignment]
     amplitude: tuple[float, ...] = 0.0  # type: ignore[assignment]
     omega: tuple[float, ...] = 0.0  # type: ignore[assignment]
     phase: tuple[float, ...] = 0.0  # type: ignore[assignment]
 
-    def __post_init__(self) -> None:
+    def _check(self) -> None:
         for name in ("offset", "amplitude", "omega", "phase"):
-            object.__setattr__(self, name, _vec6("Harmonic", name, getattr(self, name)))
+            self._set(name, _vec6(self.kind, name, getattr(self, name)))
 
     def to_array(self) -> np.ndarray:
         return np.concatenate([self.offset, self.amplitude, self.omega, self.phase])
 
+    def _rows(self):
+        return (_grouped(DT_CONST, self.offset, [])
+                + _grouped(DT_HARMONIC, self.amplitude, [self.omega, self.phase]))
+
 
 @dataclass(frozen=True)
-class Disturbance:
-    """``base`` harmonic everywhere except ``burst`` on ``[t_on, t_off)``."""
+class Square(Term):
+    """``A_i`` for the first ``duty`` fraction of each ``period`` counted from ``t0``, else
+    ``low * A_i`` (``low = 0``: a burst train; ``low = -1``: a bipolar square wave)."""
 
-    base: Harmonic = field(default_factory=Harmonic)
-    burst: Harmonic = field(default_factory=Harmonic)
-    t_on: float = math.inf
-    t_off: float = math.inf
-    name: str = field(default="custom", compare=False)
+    kind: ClassVar[str] = "square"
+    amplitude: tuple[float, ...] = 0.0  # type: ignore[assignment]
+    period: float | None = None
+    duty: float = 0.5
+    t0: float = 0.0
+    low: float = 0.0
 
-    def __post_init__(self) -> None:
-        if math.isnan(self.t_on) or math.isnan(self.t_off) or self.t_off < self.t_on:
-            raise ValueError(
-                f"Disturbance window must satisfy t_on <= t_off, got [{self.t_on}, {self.t_off})"
-            )
+    def _check(self) -> None:
+        self._set("amplitude", _vec6(self.kind, "amplitude", self.amplitude))
+        self._set("period", _scalar(self.kind, "period", self.period, lo=0.0, lo_open=True,
+                                    required=True))
+        self._set("duty", _scalar(self.kind, "duty", self.duty, lo=0.0, hi=1.0, lo_open=True,
+                                  hi_open=True))
+        self._set("t0", _scalar(self.kind, "t0", self.t0))
+        self._set("low", _scalar(self.kind, "low", self.low))
 
-    def to_array(self) -> np.ndarray:
-        d = np.zeros(N_DIST)
-        d[D_BASE : D_BASE + 24] = self.base.to_array()
-        d[D_BURST : D_BURST + 24] = self.burst.to_array()
-        d[D_T_ON] = self.t_on
-        d[D_T_OFF] = self.t_off
-        return d
-
-    def evaluate(self, t) -> np.ndarray:
-        """``Delta(t)``, shape ``t.shape + (6,)``."""
-        tt = np.asarray(t, dtype=float)
-        out = _kernel.disturbance_series(np.atleast_1d(tt).ravel(), self.to_array())
-        return out.reshape(tt.shape + (6,))
-
-    def sample(self, rng: np.random.Generator | None = None) -> Disturbance:
-        """Deterministic: itself (the interface shared with the random families)."""
-        return self
+    def _rows(self):
+        return _grouped(DT_SQUARE, self.amplitude, [[self.period] * 6, [self.duty] * 6,
+                                                    [self.t0] * 6, [self.low] * 6])
 
 
-def zero() -> Disturbance:
-    return Disturbance(name="zero")
+@dataclass(frozen=True)
+class Ramp(Term):
+    """``slope_i (min(t, t_hold) - t_start)`` for ``t >= t_start``, 0 before: a ramp that holds
+    its value from ``t_hold`` on (``t_hold = inf``: it never stops)."""
+
+    kind: ClassVar[str] = "ramp"
+    slope: tuple[float, ...] = 0.0  # type: ignore[assignment]
+    t_start: float = 0.0
+    t_hold: float = math.inf
+
+    def _check(self) -> None:
+        self._set("slope", _vec6(self.kind, "slope", self.slope))
+        self._set("t_start", _scalar(self.kind, "t_start", self.t_start))
+        self._set("t_hold", _scalar(self.kind, "t_hold", self.t_hold, lo=self.t_start,
+                                    allow_inf=True))
+
+    def _rows(self):
+        return _grouped(DT_RAMP, self.slope, [[self.t_start] * 6, [self.t_hold] * 6])
 
 
-_PAPER_BASE = Harmonic(offset=1.0, amplitude=-0.1, omega=2.0)
+@dataclass(frozen=True)
+class Gust(Term):
+    """1-cosine gust ``A_i (1 - cos(2 pi (t - t0)/duration)) / 2`` on ``[t0, t0 + duration)``,
+    0 elsewhere (peak ``A_i`` at ``t0 + duration/2``; continuous at both ends)."""
+
+    kind: ClassVar[str] = "gust"
+    amplitude: tuple[float, ...] = 0.0  # type: ignore[assignment]
+    t0: float | None = None
+    duration: float | None = None
+
+    def _check(self) -> None:
+        self._set("amplitude", _vec6(self.kind, "amplitude", self.amplitude))
+        self._set("t0", _scalar(self.kind, "t0", self.t0, required=True))
+        self._set("duration", _scalar(self.kind, "duration", self.duration, lo=0.0,
+                                      lo_open=True, required=True))
+
+    def _rows(self):
+        w = 2.0 * math.pi / self.duration
+        return _grouped(DT_GUST, self.amplitude, [[self.t0] * 6, [w] * 6,
+                                                  [self.t0 + self.duration] * 6])
 
 
-def paper_nominal() -> Disturbance:
-    """Section 5.1: ``Delta_i = 1 - 0.1 sin(2t)`` on all six axes."""
-    return Disturbance(base=_PAPER_BASE, name="paper-nominal")
+def _table_arrays(owner: str, times, values) -> tuple[np.ndarray, np.ndarray]:
+    if times is None:
+        raise ValueError(f"{owner}.times is required (strictly increasing finite times), got None")
+    if values is None:
+        raise ValueError(f"{owner}.values is required (len(times) or len(times) x 6 finite "
+                         "numbers), got None")
+    try:
+        t = np.asarray(times, dtype=float)
+        v = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.times and values must be numbers, got {times!r}, "
+                         f"{values!r}") from None
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError(f"{owner}.times must be a 1-D sequence of at least 2 times, got shape "
+                         f"{t.shape}")
+    if not np.isfinite(t).all() or not np.all(np.diff(t) > 0):
+        raise ValueError(f"{owner}.times must be finite and strictly increasing, got {times!r}")
+    if v.shape not in ((t.size,), (t.size, 6)):
+        raise ValueError(f"{owner}.values must have shape ({t.size},) or ({t.size}, 6), got "
+                         f"{v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{owner}.values must be finite")
+    t.flags.writeable = False
+    v.flags.writeable = False
+    return t, v
 
 
-def paper_abrupt(t_on: float = 10.0, t_off: float = 15.0, amplitude: float = 2.5) -> Disturbance:
-    """Section 5.2: nominal, but ``Delta_i = 2.5 sin(2t)`` for ``t`` in ``[10, 15)``."""
-    return Disturbance(
-        base=_PAPER_BASE,
-        burst=Harmonic(amplitude=amplitude, omega=2.0),
-        t_on=t_on,
-        t_off=t_off,
-        name="paper-abrupt",
-    )
+@dataclass(frozen=True, eq=False)
+class Table(Term):
+    """Piecewise-linear interpolation of a recorded series ``(times, values)`` times
+    ``amplitude`` (default 1); ``values`` of shape ``(n,)`` (all axes) or ``(n, 6)``; held at
+    the first / last value outside ``[times[0], times[-1]]`` (``np.interp``)."""
+
+    kind: ClassVar[str] = "table"
+    times: Any = None
+    values: Any = None
+    amplitude: tuple[float, ...] = 1.0  # type: ignore[assignment]
+
+    def _check(self) -> None:
+        t, v = _table_arrays(self.kind, self.times, self.values)
+        self._set("times", t)
+        self._set("values", v)
+        self._set("amplitude", _vec6(self.kind, "amplitude", self.amplitude))
+
+    def __eq__(self, other) -> bool:
+        return (type(other) is Table and np.array_equal(self.times, other.times)
+                and np.array_equal(self.values, other.values)
+                and self.amplitude == other.amplitude
+                and (self.t_on, self.t_off, self.outside_window)
+                == (other.t_on, other.t_off, other.outside_window))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def _rows(self):
+        n = self.times.size
+        if self.values.ndim == 1:
+            return _grouped(DT_TABLE, self.amplitude, [[self.times] * 6, [n] * 6,
+                                                       [self.values] * 6])
+        rows = []
+        for i in range(6):
+            if self.amplitude[i] != 0.0:
+                a = np.zeros(6)
+                a[i] = self.amplitude[i]
+                rows.append((DT_TABLE, a, [self.times, n, np.ascontiguousarray(self.values[:, i])]))
+        return rows
 
 
-def step(magnitude=1.0, t_on: float = 5.0, base: Harmonic | None = None) -> Disturbance:
-    """``base`` (default zero) plus a constant ``magnitude`` per axis from ``t_on`` on."""
-    b = base or Harmonic()
-    burst = Harmonic(np.add(b.offset, magnitude), b.amplitude, b.omega, b.phase)
-    return Disturbance(base=b, burst=burst, t_on=t_on, t_off=math.inf, name="step")
+NOISE_FORMS = ("first-order", "dryden")
+
+
+@dataclass(frozen=True, eq=False)
+class Noise(Term):
+    r"""Seeded coloured Gaussian noise of stationary standard deviation ``amplitude`` per axis
+    (independent axes).
+
+    ``form="first-order"``: white noise through ``1 / (1 + tau s)`` (Gauss-Markov; the
+    longitudinal Dryden form).  ``form="dryden"``: through the lateral/vertical Dryden form
+    ``(1 + sqrt(3) tau s) / (1 + tau s)^2`` (MIL-F-8785C, ``tau = L / V``).  The process is
+    sampled exactly (the filter's exact discretisation, stationary start) on the grid
+    ``t = 0, dt, 2 dt, ...`` up to the episode's horizon and interpolated linearly in between,
+    so within an episode it is a deterministic function of ``t`` (every RK4 stage sees the same
+    value at the same time).  The samples are drawn by :meth:`Disturbance.sample` from the
+    env's ``np_random`` at each reset (same seed, same gusts), or from ``seed`` if given (the
+    same gusts in every episode).  Held at the last sample beyond the grid.
+    """
+
+    kind: ClassVar[str] = "noise"
+    _random: ClassVar[bool] = True
+    amplitude: tuple[float, ...] = 0.0  # type: ignore[assignment]
+    tau: float | None = None
+    form: str = "first-order"
+    dt: float = 0.01
+    duration: float | None = None
+    seed: int | None = None
+    samples: Any = field(default=None, repr=False)
+
+    def _check(self) -> None:
+        self._set("amplitude", _vec6(self.kind, "amplitude", self.amplitude, lo=0.0))
+        self._set("tau", _scalar(self.kind, "tau", self.tau, lo=0.0, lo_open=True, required=True))
+        if self.form not in NOISE_FORMS:
+            raise ValueError(f"{self.kind}.form must be one of {NOISE_FORMS}, got {self.form!r}")
+        self._set("dt", _scalar(self.kind, "dt", self.dt, lo=0.0, lo_open=True))
+        if self.duration is not None:
+            self._set("duration", _scalar(self.kind, "duration", self.duration, lo=0.0,
+                                          lo_open=True))
+        if self.seed is not None and (isinstance(self.seed, bool)
+                                      or not isinstance(self.seed, (int, np.integer))
+                                      or self.seed < 0):
+            raise ValueError(f"{self.kind}.seed must be None or an integer >= 0, got "
+                             f"{self.seed!r}")
+        if self.samples is not None:
+            s = np.asarray(self.samples, dtype=float)
+            if s.ndim != 2 or s.shape[1] != 6 or s.shape[0] < 2 or not np.isfinite(s).all():
+                raise ValueError(f"{self.kind}.samples must be finite with shape (n >= 2, 6), "
+                                 f"got {s.shape}")
+            s.flags.writeable = False
+            self._set("samples", s)
+
+    def __eq__(self, other) -> bool:
+        return self is other
+
+    __hash__ = object.__hash__
+
+    def to_spec(self) -> dict[str, Any]:
+        out = super().to_spec()
+        out.pop("samples")
+        return out
+
+    def draw(self, rng: np.random.Generator | None, horizon: float | None = None) -> Noise:
+        """This term with its samples drawn (unit variance, scaled by ``amplitude`` in the
+        kernel) from ``seed`` if set, else from ``rng``, on ``[0, duration or horizon]``."""
+        if self.seed is not None:
+            rng = np.random.default_rng(self.seed)
+        if rng is None:
+            raise ValueError("noise: a noise term needs a seed source: seed=<int>, or the "
+                             "generator of sample(rng) (the env's np_random at reset); got "
+                             "neither")
+        span = self.duration if self.duration is not None else horizon
+        if span is None:
+            raise ValueError("noise.duration is required when no horizon is given (the env "
+                             "passes its episode length)")
+        n = int(math.ceil(span / self.dt - 1e-9)) + 2
+        return dataclasses.replace(self, samples=_coloured(rng, n, self.dt, self.tau, self.form))
+
+    def _rows(self):
+        if self.samples is None:
+            raise ValueError("noise: samples not drawn -- a noise term needs a seed source: give "
+                             "it seed=<int> or draw it with Disturbance.sample(rng) (the env "
+                             "does at reset)")
+        s = self.samples
+        rows = []
+        for i in range(6):
+            if self.amplitude[i] != 0.0:
+                a = np.zeros(6)
+                a[i] = self.amplitude[i]
+                rows.append((DT_NOISE, a, [np.ascontiguousarray(s[:, i]), s.shape[0],
+                                           1.0 / self.dt]))
+        return rows
+
+
+def _expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential (scaling and squaring with a Taylor series; small matrices)."""
+    norm = float(np.abs(a).sum(axis=1).max())
+    k = max(0, int(math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0)
+    b = a / 2.0**k
+    out = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for j in range(1, 20):
+        term = term @ b / j
+        out = out + term
+    for _ in range(k):
+        out = out @ out
+    return out
+
+
+def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str) -> np.ndarray:
+    """``(n, 6)`` unit-variance samples at ``t = j dt`` of the stationary filtered process."""
+    if form == "first-order":
+        a = math.exp(-dt / tau)
+        w = rng.standard_normal((n, 6))
+        x = np.empty((n, 6))
+        x[0] = w[0]
+        c = math.sqrt(1.0 - a * a)
+        for j in range(1, n):
+            x[j] = a * x[j - 1] + c * w[j]
+        return x
+    # dryden: y = (1 + sqrt3 tau s)/(1 + tau s)^2 w; state (x, x'), (tau s + 1)^2 x = w
+    A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
+    B = np.array([[0.0], [1.0 / tau**2]])
+    C = np.array([1.0, math.sqrt(3.0) * tau])
+    # Van Loan: exact discretisation of dx = A x dt + B dW
+    M = np.zeros((4, 4))
+    M[:2, :2] = -A
+    M[:2, 2:] = B @ B.T
+    M[2:, 2:] = A.T
+    E = _expm(M * dt)
+    Phi = E[2:, 2:].T
+    Q = Phi @ E[:2, 2:]
+    Q = 0.5 * (Q + Q.T)
+    # stationary covariance: P = Phi P Phi^T + Q
+    P = np.linalg.solve(np.eye(4) - np.kron(Phi, Phi), Q.reshape(-1)).reshape(2, 2)
+    P = 0.5 * (P + P.T)
+    scale = 1.0 / math.sqrt(float(C @ P @ C))
+    Lq = np.linalg.cholesky(Q + 1e-300 * np.eye(2))
+    Lp = np.linalg.cholesky(P)
+    w = rng.standard_normal((n, 2, 6))
+    x = np.empty((n, 2, 6))
+    x[0] = Lp @ w[0]
+    for j in range(1, n):
+        x[j] = Phi @ x[j - 1] + Lq @ w[j]
+    return scale * np.einsum("k,nkj->nj", C, x)
+
+
+# ---- term constructors ------------------------------------------------------------------------
+def step(magnitude=1.0, t_on: float = 5.0, base: Harmonic | None = None):
+    """A constant ``magnitude`` per axis from ``t_on`` on; with ``base``, on top of it
+    (``Harmonic(base offset) + step + Harmonic(base sine)``, in that order)."""
+    t_on = _scalar("step", "t_on", t_on)
+    s = Constant(magnitude, t_on=t_on)
+    if base is None:
+        return s
+    return Disturbance((Harmonic(offset=base.offset), s,
+                        Harmonic(0.0, base.amplitude, base.omega, base.phase)), name="step")
+
+
+def pulse(magnitude=5.0, t_on: float = 5.0, width: float = 0.1,
+          base: Harmonic | None = None):
+    """A rectangular pulse of ``magnitude`` on ``[t_on, t_on + width)``; with ``base``, on top
+    of it."""
+    width = _scalar("pulse", "width", width, lo=0.0, lo_open=True)
+    t_on = _scalar("pulse", "t_on", t_on)
+    p = Constant(magnitude, t_on=t_on, t_off=t_on + width)
+    if base is None:
+        return p
+    return Disturbance((Harmonic(offset=base.offset), p,
+                        Harmonic(0.0, base.amplitude, base.omega, base.phase)), name="impulse")
 
 
 def impulse(magnitude=5.0, t_on: float = 5.0, width: float = 0.1,
-            base: Harmonic | None = None) -> Disturbance:
-    """``base`` plus a rectangular pulse of ``magnitude`` on ``[t_on, t_on + width)``."""
-    if not width > 0:
+            base: Harmonic | None = None):
+    """:func:`pulse` (the name of the held-out scenario's disturbance)."""
+    if not (isinstance(width, (int, float)) and width > 0):
         raise ValueError(f"impulse width must be in (0, inf), got {width!r}")
-    b = base or Harmonic()
-    burst = Harmonic(np.add(b.offset, magnitude), b.amplitude, b.omega, b.phase)
-    return Disturbance(base=b, burst=burst, t_on=t_on, t_off=t_on + width, name="impulse")
+    return pulse(magnitude, t_on, width, base)
+
+
+def ramp(slope=1.0, t_start: float = 0.0, t_hold: float = math.inf, **window) -> Ramp:
+    return Ramp(slope, t_start, t_hold, **window)
+
+
+def square(amplitude=1.0, period: float = 1.0, duty: float = 0.5, t0: float = 0.0,
+           low: float = 0.0, **window) -> Square:
+    return Square(amplitude, period, duty, t0, low, **window)
+
+
+def table(times, values, amplitude=1.0, **window) -> Table:
+    return Table(times, values, amplitude, **window)
+
+
+def noise(amplitude=1.0, tau: float = 1.0, form: str = "first-order", dt: float = 0.01,
+          seed: int | None = None, **window) -> Noise:
+    return Noise(amplitude, tau, form, dt, seed=seed, **window)
 
 
 def gust(amplitude=2.5, t_on: float = 10.0, duration: float = math.pi,
-         base: Harmonic | None = None) -> Disturbance:
-    r"""``base`` (default zero) plus a 1-cosine gust on ``[t_on, t_on + T)``, ``T = duration``:
+         base: Harmonic | None = None):
+    r"""1-cosine gust ``A_i (1 - cos(2 pi (t - t_on)/T)) / 2`` on ``[t_on, t_on + T)``,
+    ``T = duration``: a :class:`Gust` term.
 
-    .. math::
-
-        \Delta_i(t) = \text{base}_i(t) + \frac{A_i}{2}\Bigl(1 - \cos\frac{2\pi (t - t_{on})}{T}\Bigr)
-        \quad (t_{on} \le t < t_{on} + T), \qquad \text{base}_i(t) \text{ otherwise.}
-
-    The window holds one harmonic, so the gust is written as one: with ``w = 2 pi / T``,
-    ``-A/2 cos(w (t - t_on)) = (A/2) sin(w t + phi_g)``, ``phi_g = -w t_on - pi/2``; on the
-    window the offset is ``b_i + A_i/2`` and the sine is the phasor sum of the base's
-    ``a_i sin(omega_i t + phi_i)`` and the gust's.  That sum is one sinusoid -- so the value is
-    *exact* -- only when ``omega_i = w`` or ``a_i = 0``; any other base raises ``ValueError``
-    instead of silently dropping the base's sine inside the window.  With the paper's nominal
-    base (``omega = 2``) use ``duration = pi`` (the default).  ``Delta`` is continuous at both
-    ends of the window.
+    With ``base`` (a :class:`Harmonic`) the base and the gust are merged into one harmonic on
+    the window: with ``w = 2 pi / T``, ``-A/2 cos(w (t - t_on)) = (A/2) sin(w t + phi_g)``,
+    ``phi_g = -w t_on - pi/2``, so on the window the offset is ``b_i + A_i/2`` and the sine is
+    the phasor sum of the base's ``a_i sin(omega_i t + phi_i)`` and the gust's.  That is one
+    sinusoid only when ``omega_i = w`` or ``a_i = 0``; any other base raises ``ValueError``
+    (write ``base + gust(A, t_on, T)`` instead, which holds for any base).
 
     Parameters
     ----------
@@ -177,14 +648,17 @@ def gust(amplitude=2.5, t_on: float = 10.0, duration: float = math.pi,
     duration : float
         Length ``T`` of the gust [s], in ``(0, inf)``.
     base : Harmonic, optional
-        The disturbance outside (and under) the gust; default zero.
+        Merged with the gust as described above; default none.
     """
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise ValueError(f"gust duration must be in (0, inf) seconds, got {duration!r}")
     if not (isinstance(t_on, (int, float)) and math.isfinite(t_on)):
         raise ValueError(f"gust t_on must be a finite time [s], got {t_on!r}")
-    b = base or Harmonic()
     amp = np.array(_vec6("gust", "amplitude", amplitude))
+    if base is None:
+        return Gust(amp, float(t_on), float(duration), t_on=float(t_on),
+                    t_off=float(t_on + duration))
+    b = base
     w = 2.0 * math.pi / duration
     a, om, ph = (np.array(getattr(b, n)) for n in ("amplitude", "omega", "phase"))
     same = np.isclose(om, w, rtol=1e-12, atol=0.0) | (a == 0.0)
@@ -199,6 +673,348 @@ def gust(amplitude=2.5, t_on: float = 10.0, duration: float = math.pi,
                        name="gust")
 
 
+# =============================================================================================
+# Disturbance: a sum of terms
+# =============================================================================================
+class Disturbance:
+    """A sum of :class:`Term` s, evaluated by the compiled kernel.
+
+    ``Disturbance(terms, name=...)``; ``a + b`` of terms and disturbances gives one.  The
+    switched form ``Disturbance(base=Harmonic(...), burst=Harmonic(...), t_on=..., t_off=...)``
+    is ``base.outside(t_on, t_off) + burst.during(t_on, t_off)``.
+
+    Attributes
+    ----------
+    terms : tuple of Term
+    t_on, t_off : float
+        The event window: the earliest start and the latest end of the terms' finite windows
+        (``inf`` if none), used by the metrics (ITAE from ``t_on``, recovery after ``t_off``).
+    """
+
+    __slots__ = ("terms", "name", "base", "burst", "_packed")
+
+    def __init__(self, terms: Sequence[Term] = (), name: str = "custom", *,
+                 base: Harmonic | None = None, burst: Harmonic | None = None,
+                 t_on: float | None = None, t_off: float | None = None) -> None:
+        switched = base is not None or burst is not None or t_on is not None or t_off is not None
+        if isinstance(terms, Term):
+            terms = (terms,)
+        terms = tuple(terms)
+        if switched:
+            if terms:
+                raise ValueError("Disturbance takes either terms or base/burst/t_on/t_off, "
+                                 "not both")
+            on = math.inf if t_on is None else t_on
+            off = math.inf if t_off is None else t_off
+            for nm, v in (("t_on", on), ("t_off", off)):
+                if not isinstance(v, (int, float)) or math.isnan(v):
+                    raise ValueError(f"Disturbance.{nm} must be a number, got {v!r}")
+            if off < on:
+                raise ValueError(f"Disturbance window must satisfy t_on <= t_off, got "
+                                 f"[{on}, {off})")
+            base = base if base is not None else Harmonic()
+            burst = burst if burst is not None else Harmonic()
+            for nm, h in (("base", base), ("burst", burst)):
+                if not isinstance(h, Harmonic):
+                    raise ValueError(f"Disturbance.{nm} must be a Harmonic, got "
+                                     f"{type(h).__name__}")
+            terms = (base.outside(on, off), burst.during(on, off))
+        for k, term in enumerate(terms):
+            if not isinstance(term, Term):
+                raise ValueError(f"Disturbance term {k} must be a Term (one of "
+                                 f"{sorted(TERM_TYPES)}), got {type(term).__name__}")
+        object.__setattr__(self, "terms", terms)
+        object.__setattr__(self, "name", str(name))
+        object.__setattr__(self, "base", base)
+        object.__setattr__(self, "burst", burst)
+        object.__setattr__(self, "_packed", None)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("Disturbance is immutable")
+
+    def __repr__(self) -> str:
+        return f"Disturbance({list(self.terms)!r}, name={self.name!r})"
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, Term):
+            other = Disturbance((other,))
+        return isinstance(other, Disturbance) and self.terms == other.terms
+
+    def __hash__(self) -> int:
+        return hash(self.terms)
+
+    def __add__(self, other) -> Disturbance:
+        if isinstance(other, Term):
+            return Disturbance(self.terms + (other,), name=self.name)
+        if isinstance(other, Disturbance):
+            return Disturbance(self.terms + other.terms, name=self.name)
+        return NotImplemented
+
+    def __radd__(self, other):
+        if other == 0:
+            return self
+        return NotImplemented
+
+    @property
+    def t_on(self) -> float:
+        on = [t.t_on for t in self.terms if math.isfinite(t.t_on)]
+        return min(on) if on else math.inf
+
+    @property
+    def t_off(self) -> float:
+        if not math.isfinite(self.t_on):
+            return math.inf
+        off = [t.t_off for t in self.terms if math.isfinite(t.t_on)]
+        return max(off)
+
+    @property
+    def random(self) -> bool:
+        """Whether :meth:`sample` draws from its generator (noise terms without a seed)."""
+        return any(t._random and getattr(t, "seed", None) is None for t in self.terms)
+
+    # ---- sampling --------------------------------------------------------------------------
+    def sample(self, rng: np.random.Generator | None = None,
+               horizon: float | None = None) -> Disturbance:
+        """Itself if deterministic; else a copy with every :class:`Noise` term drawn (from
+        its ``seed``, else from ``rng``) on ``[0, horizon]``."""
+        if not any(t._random for t in self.terms):
+            return self
+        terms = tuple(t.draw(rng, horizon) if t._random else t for t in self.terms)
+        return Disturbance(terms, name=self.name)
+
+    # ---- the kernel's block ----------------------------------------------------------------
+    def pack(self) -> np.ndarray:
+        """The kernel's disturbance block ``[n_rows, rows (n_rows x N_DROW), data]``."""
+        if self._packed is None:
+            object.__setattr__(self, "_packed", _pack_rows(self.terms))
+        return self._packed
+
+    to_array = pack
+
+    def evaluate(self, t) -> np.ndarray:
+        """``Delta(t)``, shape ``t.shape + (6,)``."""
+        tt = np.asarray(t, dtype=float)
+        out = _kernel.disturbance_series(np.atleast_1d(tt).ravel(), self.pack())
+        return out.reshape(tt.shape + (6,))
+
+    def to_spec(self) -> list[dict[str, Any]]:
+        return [t.to_spec() for t in self.terms]
+
+
+def _pack_rows(terms) -> np.ndarray:
+    rows = []
+    for term in terms:
+        on, off, inside = term.t_on, term.t_off, not term.outside_window
+        if not inside and not on < off:  # outside an empty window: always
+            on, off, inside = -math.inf, math.inf, True
+        if inside and not on < off:  # an empty window: never
+            continue
+        for code, amp, params in term._rows():
+            rows.append((code, on, off, inside, amp, params))
+    n = len(rows)
+    data: list[np.ndarray] = []
+    size = 1 + n * N_DROW
+    block_rows = np.zeros((n, N_DROW))
+    for r, (code, on, off, inside, amp, params) in enumerate(rows):
+        row = block_rows[r]
+        row[D_TYPE] = code
+        row[D_T_ON] = on
+        row[D_T_OFF] = off
+        row[D_INSIDE] = 1.0 if inside else 0.0
+        nz = np.flatnonzero(amp)
+        row[D_LO] = nz[0] if nz.size else 0
+        row[D_HI] = nz[-1] + 1 if nz.size else 0
+        row[D_A : D_A + 6] = amp
+        if len(params) > N_DROW_PARAMS:
+            raise ValueError(f"internal: {len(params)} row parameters > {N_DROW_PARAMS}")
+        for j, p in enumerate(params):
+            if isinstance(p, np.ndarray):
+                row[D_P + j] = size
+                data.append(p.astype(float).ravel())
+                size += p.size
+            else:
+                row[D_P + j] = p
+    return np.concatenate([[float(n)], block_rows.ravel(), *data])
+
+
+def zero() -> Disturbance:
+    return Disturbance(name="zero")
+
+
+_PAPER_BASE = Harmonic(offset=1.0, amplitude=-0.1, omega=2.0)
+
+
+def paper_nominal() -> Disturbance:
+    """Section 5.1: ``Delta_i = 1 - 0.1 sin(2t)`` on all six axes."""
+    return Disturbance((_PAPER_BASE,), name="paper-nominal")
+
+
+def paper_abrupt(t_on: float = 10.0, t_off: float = 15.0, amplitude: float = 2.5) -> Disturbance:
+    """Section 5.2: nominal, but ``Delta_i = 2.5 sin(2t)`` for ``t`` in ``[10, 15)``:
+    ``Harmonic(1, -0.1, 2).outside(10, 15) + Harmonic(0, 2.5, 2).during(10, 15)``."""
+    return Disturbance(base=_PAPER_BASE, burst=Harmonic(amplitude=amplitude, omega=2.0),
+                       t_on=t_on, t_off=t_off, name="paper-abrupt")
+
+
+# =============================================================================================
+# The slow path: a Python callable
+# =============================================================================================
+class CallableDisturbance:
+    """A Python callable ``f(t) -> 6 values`` (or ``f(t, state)``, ``state`` the 12 values at
+    the start of the control interval) as a disturbance -- the slow path.
+
+    The simulator evaluates ``f`` at the ``2 n_sub + 1`` RK4 times of each control step (in
+    Python) and the kernel reads those values; expect tens of microseconds per control step
+    at the default rates on top of the compiled step.  A non-finite or wrongly shaped value
+    raises ``ValueError``.
+    """
+
+    def __init__(self, fn: Callable, name: str = "callable") -> None:
+        if not callable(fn):
+            raise ValueError(f"CallableDisturbance needs a callable, got {type(fn).__name__}")
+        self.fn = fn
+        self.name = name
+        self.with_state = _n_positional(fn) >= 2
+        self.t_on = math.inf
+        self.t_off = math.inf
+
+    def sample(self, rng=None, horizon=None) -> CallableDisturbance:
+        return self
+
+    def __call__(self, t: float, state=None) -> np.ndarray:
+        v = self.fn(t, state) if self.with_state else self.fn(t)
+        try:
+            arr = np.asarray(v, dtype=float).reshape(6)
+        except (TypeError, ValueError):
+            raise ValueError(f"disturbance callable must return 6 numbers, got {v!r}") from None
+        if not np.isfinite(arr).all():
+            raise ValueError(f"disturbance callable returned a non-finite value at t={t!r}: "
+                             f"{arr.tolist()}")
+        return arr
+
+    def evaluate(self, t, state=None) -> np.ndarray:
+        tt = np.asarray(t, dtype=float)
+        out = np.array([self(float(x), state) for x in np.atleast_1d(tt).ravel()])
+        return out.reshape(tt.shape + (6,))
+
+    def pack_samples(self, times, state) -> np.ndarray:
+        """Kernel block of one ``DT_SAMPLED`` row holding ``f`` at ``times``."""
+        vals = np.array([self(float(x), state) for x in times])
+        return sampled_block(times, vals)
+
+
+def sampled_block(times: np.ndarray, vals: np.ndarray) -> np.ndarray:
+    """The block of one ``DT_SAMPLED`` row: values ``vals (m, 6)`` at the equally spaced
+    ``times`` (looked up by the nearest index)."""
+    m = len(times)
+    row = np.zeros(N_DROW)
+    row[D_TYPE] = DT_SAMPLED
+    row[D_T_ON] = -math.inf
+    row[D_T_OFF] = math.inf
+    row[D_INSIDE] = 1.0
+    row[D_HI] = 6
+    row[D_P] = 1 + N_DROW
+    row[D_P + 1] = m
+    row[D_P + 2] = times[0]
+    row[D_P + 3] = (m - 1) / (times[-1] - times[0]) if m > 1 else 0.0
+    return np.concatenate([[1.0], row, vals.ravel()])
+
+
+def _n_positional(fn) -> int:
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return 1
+    n = 0
+    for p in sig.parameters.values():
+        if p.kind == p.VAR_POSITIONAL:
+            return 2
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD):
+            n += 1
+    return n
+
+
+# =============================================================================================
+# Specs (plain data), protocol checks
+# =============================================================================================
+TERM_TYPES: dict[str, type[Term]] = {c.kind: c for c in (Constant, Harmonic, Square, Ramp, Gust,
+                                                         Table, Noise)}
+"""Term classes by their ``type`` name in a spec."""
+
+
+def disturbance_from_spec(spec, name: str = "custom") -> Disturbance:
+    """A :class:`Disturbance` from plain data: a list of ``{"type": <kind>, <field>: ...}``
+    (see :data:`TERM_TYPES`; the fields are those of the term classes)."""
+    if isinstance(spec, Mapping):
+        spec = [spec]
+    if not isinstance(spec, (list, tuple)):
+        raise ValueError(f"a disturbance spec must be a list of term dicts, got "
+                         f"{type(spec).__name__}")
+    terms = []
+    for k, item in enumerate(spec):
+        if not isinstance(item, Mapping):
+            raise ValueError(f"disturbance term {k} must be a mapping with a 'type', got "
+                             f"{item!r}")
+        kind = item.get("type")
+        if kind not in TERM_TYPES:
+            raise ValueError(f"disturbance term {k}: unknown type {kind!r}; allowed: "
+                             f"{sorted(TERM_TYPES)}")
+        cls = TERM_TYPES[kind]
+        allowed = {f.name for f in dataclasses.fields(cls)} - {"samples"}
+        kw = {key: v for key, v in item.items() if key != "type"}
+        unknown = sorted(set(kw) - allowed)
+        if unknown:
+            raise ValueError(f"disturbance term {k} ({kind}): unknown field(s) {unknown}; "
+                             f"allowed: {sorted(allowed)}")
+        try:
+            terms.append(cls(**kw))
+        except ValueError as e:
+            raise ValueError(f"disturbance term {k}: {e}") from None
+    return Disturbance(terms, name=name)
+
+
+def as_disturbance(obj):
+    """``obj`` checked against the disturbance protocol (:data:`PROTOCOL`): a Term or a
+    Disturbance, a callable (wrapped in :class:`CallableDisturbance`), or a family whose
+    ``sample(rng)`` returns one of these (probed once with a fixed generator).  Anything else
+    raises ``ValueError`` naming the protocol."""
+    if isinstance(obj, (Term, Disturbance, CallableDisturbance)):
+        return obj
+    if isinstance(obj, (list, tuple)) and obj and all(isinstance(x, Mapping) for x in obj):
+        return disturbance_from_spec(obj)
+    sample = getattr(obj, "sample", None)
+    if callable(sample):
+        try:
+            probe = sample(np.random.default_rng(0))
+        except Exception as e:  # noqa: BLE001 -- reported with the protocol
+            raise ValueError(f"{PROTOCOL}; {type(obj).__name__}.sample(rng) raised "
+                             f"{type(e).__name__}: {e}") from None
+        if not isinstance(probe, (Term, Disturbance, CallableDisturbance)):
+            raise ValueError(f"{PROTOCOL}; {type(obj).__name__}.sample(rng) returned a "
+                             f"{type(probe).__name__}")
+        return obj
+    if callable(obj):
+        return CallableDisturbance(obj)
+    raise ValueError(f"{PROTOCOL}; got {type(obj).__name__} (no sample(rng) and not callable)")
+
+
+def draw(obj, rng: np.random.Generator, horizon: float):
+    """The disturbance of one episode: ``obj.sample(rng)`` (with the episode's ``horizon``
+    for noise terms), drawn further if a family returned noise terms."""
+    if isinstance(obj, (Term, Disturbance, CallableDisturbance)):
+        return obj.sample(rng, horizon)
+    d = obj.sample(rng)
+    if isinstance(d, (Term, Disturbance)):
+        d = d.sample(rng, horizon)
+    if not isinstance(d, (Term, Disturbance, CallableDisturbance)):
+        raise ValueError(f"{PROTOCOL}; {type(obj).__name__}.sample(rng) returned a "
+                         f"{type(d).__name__}")
+    return d
+
+
+# =============================================================================================
+# Random families
+# =============================================================================================
 def _check_range(owner: str, name: str, lo_hi) -> tuple[float, float]:
     lo, hi = (float(v) for v in lo_hi)
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
@@ -241,5 +1057,4 @@ class RandomStep:
     def sample(self, rng: np.random.Generator) -> Disturbance:
         mag = rng.uniform(*self.magnitude, size=6) * rng.choice([-1.0, 1.0], size=6)
         t_on = float(rng.uniform(*self.t_on))
-        d = step(mag, t_on=t_on, base=_PAPER_BASE)
-        return Disturbance(d.base, d.burst, d.t_on, d.t_off, name="random-step")
+        return Disturbance(step(mag, t_on=t_on, base=_PAPER_BASE).terms, name="random-step")

@@ -1,7 +1,6 @@
 """Named scenarios: model, reference, disturbance, initial state, duration and rates.
 
-``paper-nominal`` and ``paper-abrupt`` are the paper's Section 5.1 and 5.2 (DESIGN.md section
-6).  The others are held-out variations for generalisation experiments; none is used for
+``paper-nominal`` and ``paper-abrupt`` are the paper's Section 5.1 and 5.2 (docs/design.md).  The others are held-out variations for generalisation experiments; none is used for
 training by default.  :func:`get_scenario` raises ``ValueError`` listing the valid names.
 """
 
@@ -47,8 +46,10 @@ class Scenario:
     params : QuadParams
         The plant.
     reference : Reference
-    disturbance : Disturbance or a random family
-        Anything with ``sample(rng) -> Disturbance``.
+        Or a callable ``f(t) -> (q_d, q_d', q_d'')`` (the slow path).
+    disturbance : Term, Disturbance, random family or callable
+        A sum of terms (:mod:`quadsmc_gym.disturbances`), anything with ``sample(rng)``
+        returning one, or a callable ``f(t)`` / ``f(t, state)`` -> 6 values (the slow path).
     initial_state : tuple of 12 floats
         ``z(0)`` in the paper's order (eq. (5)).
     initial_noise : float
@@ -86,8 +87,8 @@ class Scenario:
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"Scenario.duration must be in (0, inf) seconds, got {self.duration!r}")
         check_rates(self.sim_dt, self.control_dt)
-        if not callable(getattr(self.disturbance, "sample", None)):
-            raise ValueError("Scenario.disturbance must have a sample(rng) method")
+        object.__setattr__(self, "disturbance", dist.as_disturbance(self.disturbance))
+        object.__setattr__(self, "reference", refs.as_reference(self.reference))
 
     @property
     def n_substeps(self) -> int:

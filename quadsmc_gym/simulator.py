@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernel
+from . import disturbances as _dist
+from . import references as _refs
 from ._layout import (
     C_AHOVER,
     C_CTRL_DT,
@@ -30,7 +32,7 @@ from ._layout import (
     C_OBS_HIGH,
     C_OMEGA_BAR,
     C_PARAMS,
-    C_REF,
+    C_REF_AT,
     C_ROTOR_MODE,
     C_SATURATE,
     C_SIM_DT,
@@ -43,10 +45,8 @@ from ._layout import (
     C_WMIN,
     C_WU,
     N_CFG,
-    N_DIST,
     N_OBS,
     N_PARAMS,
-    N_REF,
     N_ROTORS,
     N_STATE,
     OBS,
@@ -245,9 +245,13 @@ class Simulator:
         self.limits = coerce_config(Limits, limits, "limits")
         self.n_substeps = check_rates(scenario.sim_dt, scenario.control_dt)
         self.u_lo, self.u_hi = self.bounds.physical(scenario.params)
+        self._reference = _refs.as_reference(scenario.reference)
+        self._ref_callable = isinstance(self._reference, _refs.CallableReference)
+        self._source = _dist.as_disturbance(scenario.disturbance)
+        ref_block = (self._reference.pack_at(0.0) if self._ref_callable
+                     else self._reference.pack())
         row = np.zeros(N_CFG)
         row[C_PARAMS : C_PARAMS + N_PARAMS] = scenario.params.to_array()
-        row[C_REF : C_REF + N_REF] = scenario.reference.to_array()
         row[C_ULO : C_ULO + 6] = self.u_lo
         row[C_UHI : C_UHI + 6] = self.u_hi
         row[C_UTRIM : C_UTRIM + 6] = 0.5 * (self.u_lo + self.u_hi)
@@ -263,7 +267,7 @@ class Simulator:
         row[C_LIM_TILT] = self.limits.tilt
         row[C_LIM_RATE] = self.limits.angular_rate
         row[C_LIM_INT] = self.limits.error_integral
-        row[C_OMEGA_BAR] = 0.0  # virtual mode: no rotor speeds (DESIGN.md section 4)
+        row[C_OMEGA_BAR] = 0.0  # virtual mode: no rotor speeds (docs/design.md)
         row[C_OBS_HIGH : C_OBS_HIGH + N_OBS] = self.limits.observation_high()
         if action_mode == "rotor":
             kp, w_lo, w_hi = rotor_limits(scenario.params)
@@ -278,7 +282,12 @@ class Simulator:
         else:
             self.action_trim = row[C_UTRIM : C_UTRIM + 6].copy()
             self.action_half = row[C_UHALF : C_UHALF + 6].copy()
+        self._ref_size = ref_block.size
+        self._dist_cap = 1  # an empty term table until reset
+        row = np.concatenate([row, [0.0], ref_block])
+        row[C_REF_AT] = C_DIST + self._dist_cap
         self.cfg = np.tile(row, (self.num, 1))
+        self._callables: dict[int, _dist.CallableDisturbance] = {}
         self.z = np.zeros((self.num, N_STATE))
         self.k = np.zeros(self.num, dtype=np.int64)
         self.integ = np.zeros((self.num, 6))
@@ -325,15 +334,58 @@ class Simulator:
         if params is None:
             params = sample_params(sc.params, self.randomize, rng)
         self.set_params(i, params)
-        d = (disturbance if disturbance is not None else sc.disturbance).sample(rng)
+        source = self._source if disturbance is None else _dist.as_disturbance(disturbance)
+        d = _dist.draw(source, rng, sc.max_steps * sc.control_dt)
         if d is not self.disturbances[i]:  # deterministic disturbances return themselves
             self.disturbances[i] = d
-            self.cfg[i, C_DIST : C_DIST + N_DIST] = d.to_array()
+            if isinstance(d, _dist.CallableDisturbance):
+                self._callables[i] = d
+            else:
+                self._callables.pop(i, None)
+                self._set_dist_block(i, d.pack())
         if state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
         self.z[i] = z0
         self.k[i] = start_step
         self.integ[i] = 0.0
+        if i in self._callables or self._ref_callable:
+            self._slow_path([i])
+
+    # ---- the variable-length blocks -----------------------------------------------------------
+    def _set_dist_block(self, i: int, block: np.ndarray) -> None:
+        """Write the disturbance block of row ``i``, widening every row if needed (the
+        reference block moves behind the new capacity)."""
+        if block.size > self._dist_cap:
+            cap = max(block.size, 2 * self._dist_cap)
+            new = np.zeros((self.num, C_DIST + cap + self._ref_size))
+            new[:, :C_DIST + self._dist_cap] = self.cfg[:, :C_DIST + self._dist_cap]
+            new[:, C_DIST + cap:] = self.cfg[:, C_DIST + self._dist_cap:]
+            new[:, C_REF_AT] = C_DIST + cap
+            self.cfg = new
+            self._dist_cap = cap
+        self.cfg[i, C_DIST : C_DIST + block.size] = block
+
+    def _slow_path(self, rows) -> None:
+        """Python callables (the slow path): write their values for the coming control step
+        -- the disturbance at its RK4 times, the reference at the step's end -- or, after a
+        reset, at the current time."""
+        sc = self.scenario
+        dt = sc.sim_dt
+        n_sub = self.n_substeps
+        half = 0.5 * dt
+        j = np.arange(n_sub + 1)
+        for i in rows:
+            t0 = self.k[i] * sc.control_dt
+            f = self._callables.get(i)
+            if f is not None:
+                nodes = t0 + j * dt
+                times = np.empty(2 * n_sub + 1)
+                times[0::2] = nodes
+                times[1::2] = nodes[:-1] + half
+                self._set_dist_block(i, f.pack_samples(times, self.z[i].copy()))
+            if self._ref_callable:
+                start = int(self.cfg[i, C_REF_AT])
+                self.cfg[i, start:start + self._ref_size] = self._reference.pack_at(t0)
 
     def set_params(self, i: int, params: QuadParams) -> None:
         """Set the plant parameters of row ``i`` (model mismatch; controllers keep theirs).
@@ -373,7 +425,23 @@ class Simulator:
             raise ValueError(f"action must have shape ({self.num}, {self.n_actions}), "
                              f"got {a.shape}")
         fn = _kernel.step_batch_parallel if self._parallel else _kernel.step_batch
+        slow = self._ref_callable or bool(self._callables)
+        if slow:
+            if not np.all(np.isfinite(a)):
+                raise ValueError("action contains NaN or inf; the state was not changed")
+            self._prepare_step()
         out = fn(self.z, self.k, self.integ, a, self.cfg, normalized)
         if out.shape[0] == 0:
             raise ValueError("action contains NaN or inf; the state was not changed")
         return out
+
+    def _prepare_step(self) -> None:
+        rows = sorted(set(self._callables) | (set(range(self.num)) if self._ref_callable
+                                              else set()))
+        self._slow_path(rows)
+        if self._ref_callable:  # the kernel reads the reference at the step's end
+            ctrl = self.scenario.control_dt
+            for i in range(self.num):
+                start = int(self.cfg[i, C_REF_AT])
+                self.cfg[i, start:start + self._ref_size] = \
+                    self._reference.pack_at((self.k[i] + 1) * ctrl)
