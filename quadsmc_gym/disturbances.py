@@ -732,6 +732,14 @@ class Disturbance:
     def __setattr__(self, name, value):
         raise AttributeError("Disturbance is immutable")
 
+    def __getstate__(self):
+        return {k: getattr(self, k) for k in self.__slots__ if k != "_packed"}
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "_packed", None)
+
     def __repr__(self) -> str:
         return f"Disturbance({list(self.terms)!r}, name={self.name!r})"
 
@@ -994,7 +1002,12 @@ def as_disturbance(obj):
                              f"{type(probe).__name__}")
         return obj
     if callable(obj):
-        return CallableDisturbance(obj)
+        f = CallableDisturbance(obj)
+        try:  # probed once at t = 0 (state zero), so a wrong return is refused here
+            f(0.0, np.zeros(12))
+        except Exception as e:  # noqa: BLE001 -- reported with the protocol
+            raise ValueError(f"{PROTOCOL}; the callable {obj!r} failed at t=0: {e}") from None
+        return f
     raise ValueError(f"{PROTOCOL}; got {type(obj).__name__} (no sample(rng) and not callable)")
 
 

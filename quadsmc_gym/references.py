@@ -28,10 +28,9 @@ a reference (:class:`CallableReference`); the simulator calls it once per contro
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -304,6 +303,14 @@ class Reference:
     def __setattr__(self, name, value):
         raise AttributeError("Reference is immutable")
 
+    def __getstate__(self):
+        return {k: getattr(self, k) for k in self.__slots__ if k != "_packed"}
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "_packed", None)
+
     def __repr__(self) -> str:
         if self.values:
             return f"Reference({self.kind!r}, {self.values!r})"
@@ -530,8 +537,11 @@ def as_reference(obj):
     if isinstance(obj, RefTerm):
         return Reference(terms=(obj,))
     if callable(obj):
-        return CallableReference(obj)
+        f = CallableReference(obj)
+        try:  # probed once at t = 0, so a wrong return is refused here
+            f(0.0)
+        except Exception as e:  # noqa: BLE001 -- reported with the protocol
+            raise ValueError(f"{PROTOCOL}; the callable {obj!r} failed at t=0: {e}") from None
+        return f
     raise ValueError(f"{PROTOCOL}; got {type(obj).__name__}")
 
-
-_ = (dataclasses, field)
