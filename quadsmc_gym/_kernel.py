@@ -41,6 +41,7 @@ from ._layout import (
     C_WMIN,
     C_WU,
     D_A,
+    D_B,
     D_HI,
     D_INSIDE,
     D_LO,
@@ -211,7 +212,10 @@ def disturbance(t, d, out):
             continue
         if typ == DT_HARMONIC:
             s = math.sin(d[p] * t + d[p + 1])
-        elif typ == DT_SQUARE:  # period, duty, t0, low
+            for i in range(lo, hi):
+                out[i] += d[b + D_B + i] + d[a + i] * s
+            continue
+        if typ == DT_SQUARE:  # period, duty, t0, low
             x = (t - d[p + 2]) / d[p]
             s = 1.0 if x - math.floor(x) < d[p + 1] else d[p + 3]
         elif typ == DT_RAMP:  # t_start, t_hold

@@ -53,7 +53,8 @@ N_PARAMS = 14
 D_TYPE, D_T_ON, D_T_OFF, D_INSIDE, D_LO, D_HI = 0, 1, 2, 3, 4, 5
 """Row fields: term type, window [t_on, t_off), 1 active inside / 0 outside it, axes lo..hi."""
 D_A = 6  # 6 per-axis amplitudes
-D_P = 12  # shape parameters
+D_B = 12  # 6 per-axis offsets (harmonic rows: b_i + A_i sin(omega t + phase))
+D_P = 18  # shape parameters
 N_DROW_PARAMS = 6
 N_DROW = D_P + N_DROW_PARAMS
 DT_CONST, DT_HARMONIC, DT_SQUARE, DT_RAMP, DT_GUST, DT_TABLE, DT_NOISE, DT_SAMPLED = range(8)

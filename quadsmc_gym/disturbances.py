@@ -63,6 +63,7 @@ import numpy as np
 from . import _kernel
 from ._layout import (
     D_A,
+    D_B,
     D_HI,
     D_INSIDE,
     D_LO,
@@ -291,8 +292,24 @@ class Harmonic(Term):
         return np.concatenate([self.offset, self.amplitude, self.omega, self.phase])
 
     def _rows(self):
-        return (_grouped(DT_CONST, self.offset, [])
-                + _grouped(DT_HARMONIC, self.amplitude, [self.omega, self.phase]))
+        # one row per distinct (omega, phase) over the axes with a nonzero amplitude or offset;
+        # an offset-only term is a constant row
+        amp = np.asarray(self.amplitude)
+        off = np.asarray(self.offset)
+        if not amp.any():
+            return _grouped(DT_CONST, off, [])
+        groups: dict[tuple, list[int]] = {}
+        for i in range(6):
+            if amp[i] != 0.0 or off[i] != 0.0:
+                groups.setdefault((self.omega[i], self.phase[i]), []).append(i)
+        rows = []
+        for (w, ph), axes in groups.items():
+            a = np.zeros(6)
+            b = np.zeros(6)
+            a[axes] = amp[axes]
+            b[axes] = off[axes]
+            rows.append((DT_HARMONIC, a, [w, ph], b, axes))
+        return rows
 
 
 @dataclass(frozen=True)
@@ -419,8 +436,8 @@ class Table(Term):
     def _rows(self):
         n = self.times.size
         if self.values.ndim == 1:
-            return _grouped(DT_TABLE, self.amplitude, [[self.times] * 6, [n] * 6,
-                                                       [self.values] * 6])
+            amp = np.asarray(self.amplitude)
+            return [(DT_TABLE, amp, [self.times, n, self.values])] if amp.any() else []
         rows = []
         for i in range(6):
             if self.amplitude[i] != 0.0:
@@ -817,22 +834,24 @@ def _pack_rows(terms) -> np.ndarray:
             on, off, inside = -math.inf, math.inf, True
         if inside and not on < off:  # an empty window: never
             continue
-        for code, amp, params in term._rows():
-            rows.append((code, on, off, inside, amp, params))
+        for row in term._rows():
+            rows.append((on, off, inside, *row))
     n = len(rows)
     data: list[np.ndarray] = []
     size = 1 + n * N_DROW
     block_rows = np.zeros((n, N_DROW))
-    for r, (code, on, off, inside, amp, params) in enumerate(rows):
+    for r, (on, off, inside, code, amp, params, *extra) in enumerate(rows):
         row = block_rows[r]
         row[D_TYPE] = code
         row[D_T_ON] = on
         row[D_T_OFF] = off
         row[D_INSIDE] = 1.0 if inside else 0.0
-        nz = np.flatnonzero(amp)
+        nz = np.flatnonzero(amp) if not extra else np.asarray(extra[1])
         row[D_LO] = nz[0] if nz.size else 0
         row[D_HI] = nz[-1] + 1 if nz.size else 0
         row[D_A : D_A + 6] = amp
+        if extra:
+            row[D_B : D_B + 6] = extra[0]
         if len(params) > N_DROW_PARAMS:
             raise ValueError(f"internal: {len(params)} row parameters > {N_DROW_PARAMS}")
         for j, p in enumerate(params):
