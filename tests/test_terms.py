@@ -1,0 +1,434 @@
+"""Disturbance and reference terms: each against its closed form (NumPy, written here), random
+compositions in the kernel against the same NumPy sums (property-based), derivatives against
+finite differences, the slow path (callables) against the compiled terms, the paper scenarios
+bit for bit against the kernel they replaced, and bad input."""
+
+from __future__ import annotations
+
+import math
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from quadsmc_gym import disturbances as dist
+from quadsmc_gym import references as refs
+from quadsmc_gym.scenarios import get_scenario, scenario_names
+from quadsmc_gym.simulator import Simulator
+
+T = np.linspace(-0.5, 20.0, 4101)
+AMP = np.array([1.0, -2.0, 0.5, 3.0, 0.0, -0.25])
+
+
+def window(t, on, off, outside=False):
+    w = (t >= on) & (t < off)
+    return ~w if outside else w
+
+
+# ---------------------------------------------------------------------------------------------
+# Each disturbance term against its closed form
+# ---------------------------------------------------------------------------------------------
+def shape(term: dict, t: np.ndarray) -> np.ndarray:
+    """``A_i s(t)`` of one term spec, shape ``(len(t), 6)``, by the formulas of the docs."""
+    kind = term["type"]
+    a = np.broadcast_to(np.asarray(term.get("amplitude", term.get("slope", 0.0)), float), (6,))
+    if kind == "constant":
+        s = np.ones_like(t)
+    elif kind == "harmonic":
+        off = np.broadcast_to(np.asarray(term.get("offset", 0.0), float), (6,))
+        w = np.broadcast_to(np.asarray(term.get("omega", 0.0), float), (6,))
+        ph = np.broadcast_to(np.asarray(term.get("phase", 0.0), float), (6,))
+        v = off + a * np.sin(w * t[:, None] + ph)
+        return v * window(t, term.get("t_on", -np.inf), term.get("t_off", np.inf),
+                          term.get("outside_window", False))[:, None]
+    elif kind == "square":
+        x = (t - term.get("t0", 0.0)) / term["period"]
+        s = np.where(x - np.floor(x) < term.get("duty", 0.5), 1.0, term.get("low", 0.0))
+    elif kind == "ramp":
+        t0, th = term.get("t_start", 0.0), term.get("t_hold", np.inf)
+        s = np.where(t < t0, 0.0, np.minimum(t, th) - t0)
+    elif kind == "gust":
+        t0, dur = term["t0"], term["duration"]
+        s = np.where((t >= t0) & (t < t0 + dur), 0.5 * (1 - np.cos(2 * np.pi * (t - t0) / dur)), 0)
+    elif kind == "table":
+        a = np.broadcast_to(np.asarray(term.get("amplitude", 1.0), float), (6,))
+        v = np.asarray(term["values"], float)
+        cols = v if v.ndim == 2 else np.repeat(v[:, None], 6, 1)
+        s6 = np.stack([np.interp(t, term["times"], cols[:, i]) for i in range(6)], axis=1)
+        return a * s6 * window(t, term.get("t_on", -np.inf), term.get("t_off", np.inf),
+                               term.get("outside_window", False))[:, None]
+    else:
+        raise AssertionError(kind)
+    w = window(t, term.get("t_on", -np.inf), term.get("t_off", np.inf),
+               term.get("outside_window", False))
+    return (a * s[:, None]) * w[:, None]
+
+
+CASES = {
+    "constant": {"type": "constant", "amplitude": AMP.tolist()},
+    "step": {"type": "constant", "amplitude": AMP.tolist(), "t_on": 4.0},
+    "pulse": {"type": "constant", "amplitude": 2.0, "t_on": 4.0, "t_off": 4.3},
+    "harmonic": {"type": "harmonic", "offset": 0.3, "amplitude": AMP.tolist(),
+                 "omega": [0.5, 1, 1.5, 2, 2.5, 3], "phase": 0.4},
+    "harmonic-outside": {"type": "harmonic", "offset": 1.0, "amplitude": -0.1, "omega": 2.0,
+                         "t_on": 10.0, "t_off": 15.0, "outside_window": True},
+    "square": {"type": "square", "amplitude": AMP.tolist(), "period": 1.3, "duty": 0.3, "t0": 0.2},
+    "square-bipolar": {"type": "square", "amplitude": 1.5, "period": 2.0, "duty": 0.5, "low": -1.0,
+                       "t_on": 3.0, "t_off": 9.0},
+    "ramp-hold": {"type": "ramp", "slope": AMP.tolist(), "t_start": 2.0, "t_hold": 5.5},
+    "ramp": {"type": "ramp", "slope": 0.2, "t_start": 1.0},
+    "gust": {"type": "gust", "amplitude": AMP.tolist(), "t0": 3.0, "duration": 0.8},
+    "table": {"type": "table", "times": [0.0, 1.0, 2.5, 7.0, 12.0],
+              "values": [0.0, 1.0, -0.5, 2.0, 0.0], "amplitude": AMP.tolist()},
+    "table-per-axis": {"type": "table", "times": [1.0, 2.0, 4.0],
+                       "values": np.arange(18.0).reshape(3, 6).tolist(), "t_on": 1.5, "t_off": 3.5},
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_term_matches_closed_form(name):
+    spec = CASES[name]
+    got = dist.disturbance_from_spec([spec]).evaluate(T)
+    np.testing.assert_allclose(got, shape(spec, T), rtol=0, atol=1e-12)
+
+
+def test_shapes_at_their_corners():
+    """Exact values at the switching times (a wrong comparison or an off-by-one shows here)."""
+    sq = dist.square(2.0, period=1.0, duty=0.25, t0=0.5)
+    np.testing.assert_array_equal(sq.evaluate(np.array([0.5, 0.7499, 0.75, 1.4999, 1.5]))[:, 0],
+                                  [2.0, 2.0, 0.0, 0.0, 2.0])
+    r = dist.ramp(0.5, t_start=2.0, t_hold=4.0)
+    np.testing.assert_allclose(r.evaluate(np.array([1.0, 2.0, 3.0, 4.0, 9.0]))[:, 3],
+                               [0.0, 0.0, 0.5, 1.0, 1.0], atol=0)
+    g = dist.Gust(3.0, t0=1.0, duration=2.0)
+    np.testing.assert_allclose(g.evaluate(np.array([0.99, 1.0, 2.0, 3.0]))[:, 1],
+                               [0.0, 0.0, 3.0, 0.0], atol=1e-15)
+    p = dist.pulse(4.0, t_on=1.0, width=0.5)
+    np.testing.assert_array_equal(p.evaluate(np.array([0.999, 1.0, 1.499, 1.5]))[:, 2],
+                                  [0.0, 4.0, 4.0, 0.0])
+
+
+def test_sum_is_in_order_and_add_composes():
+    a = dist.Harmonic(1.0, -0.1, 2.0)
+    b = dist.step(0.5, t_on=3.0)
+    c = dist.gust(1.0, t_on=5.0, duration=1.0)
+    d = a + b + c
+    assert isinstance(d, dist.Disturbance) and len(d.terms) == 3
+    np.testing.assert_allclose(d.evaluate(T), a.evaluate(T) + b.evaluate(T) + c.evaluate(T),
+                               rtol=0, atol=1e-15)
+    assert (a + (b + c)) == d and sum([a, b, c]) == d
+    assert d.t_on == 3.0 and d.t_off == math.inf  # the event window: first start, last end
+    assert pickle.loads(pickle.dumps(d)) == d
+
+
+# ---- noise -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("form", ["first-order", "dryden"])
+def test_noise_is_seeded_coloured_and_interpolated(form):
+    term = dist.noise(amplitude=[0.5, 1.0, 2.0, 0.0, 1.0, 1.0], tau=0.3, form=form, dt=0.01)
+    d = term + dist.Constant(0.0)
+    with pytest.raises(ValueError, match="seed"):
+        d.pack()  # not drawn: no seed source
+    a = d.sample(np.random.default_rng(3), horizon=400.0)
+    b = d.sample(np.random.default_rng(3), horizon=400.0)
+    c = d.sample(np.random.default_rng(4), horizon=400.0)
+    grid = np.arange(0.0, 400.0, 0.01)
+    va, vb, vc = a.evaluate(grid), b.evaluate(grid), c.evaluate(grid)
+    assert np.array_equal(va, vb) and not np.array_equal(va, vc)  # same seed, same gusts
+    assert np.all(va[:, 3] == 0.0)  # zero amplitude, no noise
+    # stationary standard deviation = amplitude (40000 correlated samples: ~5 %)
+    np.testing.assert_allclose(va[:, [0, 1, 2, 4, 5]].std(axis=0), [0.5, 1, 2, 1, 1], rtol=0.1)
+    # linear interpolation of the grid samples in between
+    s = a.terms[0].samples
+    mid = np.arange(0.005, 10.0, 0.01)
+    np.testing.assert_allclose(a.evaluate(mid)[:, 1], 1.0 * 0.5 * (s[:1000, 1] + s[1:1001, 1]),
+                               rtol=0, atol=1e-12)
+    # autocorrelation against the closed forms: first order exp(-xi/tau), Dryden lateral
+    # (1 - xi/(2 tau)) exp(-xi/tau)
+    x = va[:, 1]
+    for lag in (1, 10, 30):
+        xi = 0.01 * lag
+        rho = float(np.corrcoef(x[:-lag], x[lag:])[0, 1])
+        want = math.exp(-xi / 0.3) * (1.0 if form == "first-order" else 1.0 - xi / 0.6)
+        assert abs(rho - want) < 0.03, (lag, rho, want)
+    # a seed of its own: the same gusts whatever the generator
+    own = dist.noise(1.0, tau=0.5, seed=11) + dist.Constant(0.0)
+    e1 = own.sample(np.random.default_rng(0), horizon=5.0).evaluate(grid[:400])
+    e2 = own.sample(np.random.default_rng(1), horizon=5.0).evaluate(grid[:400])
+    assert np.array_equal(e1, e2) and not own.random
+
+
+def test_noise_episode_in_env_is_seeded():
+    sc = get_scenario("hover-nominal").replace(
+        disturbance=dist.paper_nominal() + dist.noise(0.5, tau=0.2, form="dryden"),
+        initial_noise=0.0)
+    sim = Simulator(sc, 2)
+    sim.reset([np.random.default_rng(5), np.random.default_rng(5)])
+    for _ in range(50):
+        sim.step(np.zeros((2, 6)))
+    assert np.array_equal(sim.z[0], sim.z[1])
+    other = Simulator(sc, 1)
+    other.reset([np.random.default_rng(6)])
+    for _ in range(50):
+        other.step(np.zeros((1, 6)))
+    assert not np.array_equal(other.z[0], sim.z[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Random compositions: kernel == NumPy (property-based)
+# ---------------------------------------------------------------------------------------------
+finite = st.floats(-3.0, 3.0, allow_nan=False)
+amp6 = st.lists(finite, min_size=6, max_size=6)
+times = st.floats(0.0, 18.0, allow_nan=False)
+
+
+@st.composite
+def windows(draw):
+    if draw(st.booleans()):
+        return {}
+    on = draw(times)
+    off = on + draw(st.floats(0.0, 8.0))
+    return {"t_on": on, "t_off": off, "outside_window": draw(st.booleans())}
+
+
+@st.composite
+def term_specs(draw):
+    kind = draw(st.sampled_from(["constant", "harmonic", "square", "ramp", "gust", "table"]))
+    spec: dict = {"type": kind}
+    if kind == "constant":
+        spec["amplitude"] = draw(amp6)
+    elif kind == "harmonic":
+        spec.update(offset=draw(amp6), amplitude=draw(amp6),
+                    omega=draw(st.lists(st.floats(0.0, 6.0), min_size=6, max_size=6)),
+                    phase=draw(st.floats(-3.0, 3.0)))
+    elif kind == "square":
+        spec.update(amplitude=draw(amp6), period=draw(st.floats(0.1, 5.0)),
+                    duty=draw(st.floats(0.05, 0.95)), t0=draw(times),
+                    low=draw(st.sampled_from([0.0, -1.0])))
+    elif kind == "ramp":
+        t0 = draw(times)
+        spec.update(slope=draw(amp6), t_start=t0, t_hold=t0 + draw(st.floats(0.0, 10.0)))
+    elif kind == "gust":
+        spec.update(amplitude=draw(amp6), t0=draw(times), duration=draw(st.floats(0.1, 5.0)))
+    else:
+        n = draw(st.integers(2, 8))
+        gaps = draw(st.lists(st.floats(0.1, 4.0), min_size=n - 1, max_size=n - 1))
+        spec.update(times=(draw(times) + np.concatenate([[0.0], np.cumsum(gaps)])).tolist(),
+                    values=draw(st.lists(finite, min_size=n, max_size=n)), amplitude=draw(amp6))
+    spec.update(draw(windows()))
+    return spec
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(term_specs(), min_size=1, max_size=10))
+def test_random_compositions_in_the_kernel_equal_numpy(specs):
+    t = np.linspace(-1.0, 25.0, 521)
+    got = dist.disturbance_from_spec(specs).evaluate(t)
+    want = sum(shape(s, t) for s in specs)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
+
+
+# ---------------------------------------------------------------------------------------------
+# References: new terms, exact derivatives
+# ---------------------------------------------------------------------------------------------
+WP_T = [0.0, 2.0, 3.5, 7.0]
+WP_P = [[0.0, 0.0, 1.0], [1.0, -0.5, 1.5], [1.0, 1.0, 1.0], [-0.5, 0.0, 2.0]]
+TAB_T = np.linspace(0.0, 8.0, 17)
+TAB_V = np.stack([np.sin(TAB_T), np.cos(0.5 * TAB_T), 0.1 * TAB_T, 0 * TAB_T, 0 * TAB_T,
+                  0.2 * np.sin(TAB_T)], axis=1)
+NEW_REFERENCES = {
+    "waypoints": refs.waypoints(WP_T, WP_P),
+    "table": refs.table(TAB_T, TAB_V),
+    "piecewise": refs.piecewise_polynomial([0.0, 1.0, 3.0], [[0.0, 1.0, 0.5, -0.2],
+                                                             [1.3, 0.4, -0.1, 0.05]],
+                                           amplitude=[1, 2, 0, 0, 0, 0]),
+    "polynomial": refs.Reference(terms=(refs.Polynomial((0.1, -0.2, 0.3, 0.05, -0.01, 0.001),
+                                                        t0=1.0, amplitude=(1, 0, 2, 0, 0, 1)),)),
+    "sum": refs.hover((0.0, 0.0, 1.0)) + refs.Sinusoid((0.3, 0, 0, 0.1, 0, 0), 1.7, 0.2, 0.5, 2.0)
+    + refs.SmoothStep((0, 1, 0, 0, 0, 0), 2.0, 3.0),
+}
+
+
+@pytest.mark.parametrize("name", list(NEW_REFERENCES))
+def test_reference_derivatives_match_finite_differences(name):
+    ref = NEW_REFERENCES[name]
+    t = np.linspace(-0.7, 9.3, 263) + 1e-3  # off the breakpoints
+    h = 1e-5
+    q, dq, ddq = ref.evaluate(t)
+    qp, dqp, _ = ref.evaluate(t + h)
+    qm, dqm, _ = ref.evaluate(t - h)
+    np.testing.assert_allclose(dq, (qp - qm) / (2 * h), rtol=0, atol=2e-8)
+    np.testing.assert_allclose(ddq, (dqp - dqm) / (2 * h), rtol=0, atol=2e-7)
+
+
+def test_waypoints_rest_at_each_waypoint_and_table_interpolates():
+    q, dq, ddq = NEW_REFERENCES["waypoints"].evaluate(np.array(WP_T))
+    np.testing.assert_allclose(q[:, :3], WP_P, atol=1e-15)
+    assert np.all(dq == 0.0) and np.all(ddq == 0.0)
+    q, dq, ddq = NEW_REFERENCES["table"].evaluate(TAB_T)
+    np.testing.assert_allclose(q, TAB_V, atol=1e-12)
+    # zero slope at both ends, held (value, zero derivatives) outside
+    np.testing.assert_allclose(dq[[0, -1]], 0.0, atol=1e-12)
+    qo, dqo, ddqo = NEW_REFERENCES["table"].evaluate(np.array([-1.0, 9.0]))
+    np.testing.assert_allclose(qo, TAB_V[[0, -1]], atol=1e-12)
+    assert np.all(dqo == 0) and np.all(ddqo == 0)
+    # C2 at the interior knots
+    eps = 1e-9
+    _, d_l, dd_l = NEW_REFERENCES["table"].evaluate(TAB_T[1:-1] - eps)
+    _, d_r, dd_r = NEW_REFERENCES["table"].evaluate(TAB_T[1:-1] + eps)
+    np.testing.assert_allclose(dd_l, dd_r, atol=1e-6)
+
+
+def test_piecewise_polynomial_closed_form():
+    pp = NEW_REFERENCES["piecewise"]
+    t = np.array([0.5, 2.0])
+    q, dq, _ = pp.evaluate(t)
+    want0 = 0.0 + 1.0 * 0.5 + 0.5 * 0.25 - 0.2 * 0.125
+    want1 = 1.3 + 0.4 * 1.0 - 0.1 * 1.0 + 0.05 * 1.0
+    np.testing.assert_allclose(q[:, 0], [want0, want1], atol=1e-15)
+    np.testing.assert_allclose(q[:, 1], [2 * want0, 2 * want1], atol=1e-15)
+    np.testing.assert_allclose(dq[0, 0], 1.0 + 2 * 0.5 * 0.5 - 3 * 0.2 * 0.25, atol=1e-15)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bit identity with the kernel the term tables replaced
+# ---------------------------------------------------------------------------------------------
+FIXTURE = Path(__file__).parent / "data" / "scenario_trajectories.npz"
+
+
+@pytest.mark.parametrize("name", ["paper-nominal", "paper-abrupt"])
+def test_paper_scenarios_bit_identical_states(name):
+    from _trajectories import record
+
+    want = np.load(FIXTURE)[f"{name}/z"]
+    assert np.array_equal(record(name)["z"][:, 0], want)
+
+
+def test_every_named_scenario_bit_identical():
+    """States, output rows, reference and disturbance of every named scenario hash to the
+    values recorded with the former fixed-layout kernel."""
+    from _trajectories import digest, record
+
+    fixture = np.load(FIXTURE)
+    names = [k.split("/")[0] for k in fixture.files if k.endswith("/sha256")]
+    assert set(names) <= set(scenario_names()) and "paper-abrupt" in names
+    for name in names:
+        assert digest(record(name)) == str(fixture[f"{name}/sha256"]), name
+
+
+# ---------------------------------------------------------------------------------------------
+# The slow path and the protocol
+# ---------------------------------------------------------------------------------------------
+def _run(sc, steps=150, rows=1):
+    sim = Simulator(sc, rows)
+    sim.reset([np.random.default_rng(0) for _ in range(rows)])
+    outs = [sim.step(np.full((rows, 6), 0.02)) for _ in range(steps)]
+    return sim.z.copy(), np.array(outs)
+
+
+def test_callable_disturbance_equals_compiled_terms():
+    sc = get_scenario("paper-abrupt-reference")
+
+    def f(t):
+        if 10.0 <= t < 15.0:
+            return [0.0 + 2.5 * math.sin(2.0 * t + 0.0)] * 6
+        return [1.0 + -0.1 * math.sin(2.0 * t + 0.0)] * 6
+
+    sc_f = sc.replace(disturbance=f, duration=2.0)
+    assert isinstance(sc_f.disturbance, dist.CallableDisturbance)
+    z_c, out_c = _run(sc.replace(duration=2.0))
+    z_f, out_f = _run(sc_f)
+    np.testing.assert_allclose(z_f, z_c, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out_f, out_c, rtol=0, atol=1e-12)
+
+    seen = []
+
+    def g(t, state):  # the state at the start of each control interval
+        seen.append(np.array(state))
+        return np.zeros(6)
+
+    sim = Simulator(sc.replace(disturbance=g, duration=1.0), 1)
+    sim.reset([np.random.default_rng(0)])
+    z0 = sim.z[0].copy()
+    seen.clear()
+    sim.step(np.zeros((1, 6)))
+    assert len(seen) == 2 * sim.n_substeps + 1 and np.array_equal(seen[0], z0)
+
+
+def test_callable_reference_equals_compiled_reference():
+    sc = get_scenario("circle-abrupt").replace(duration=1.5)
+    ref = sc.reference
+    sc_f = sc.replace(reference=lambda t: [a[0] for a in ref.evaluate(np.array([t]))])
+    z_c, out_c = _run(sc, rows=2)
+    z_f, out_f = _run(sc_f, rows=2)
+    np.testing.assert_array_equal(z_f, z_c)
+    np.testing.assert_array_equal(out_f, out_c)
+
+
+def test_protocol_violations_are_refused_at_construction():
+    class SquareBurst:  # sample() returns something that is not a disturbance
+        def sample(self, rng):
+            return self
+
+    with pytest.raises(ValueError, match="a disturbance must be a Term or Disturbance"):
+        get_scenario("paper-nominal", disturbance=SquareBurst())
+    with pytest.raises(ValueError, match="a disturbance must be"):
+        get_scenario("paper-nominal", disturbance=object())
+    with pytest.raises(ValueError, match="6 numbers"):
+        get_scenario("paper-nominal", disturbance=lambda t: (1.0, 2.0))
+    with pytest.raises(ValueError, match="a reference must be"):
+        get_scenario("paper-nominal", reference=42)
+    with pytest.raises(ValueError, match="q_d"):
+        get_scenario("paper-nominal", reference=lambda t: np.zeros(6))
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("spec, words", [
+    ({"type": "sawtooth"}, ["term 0", "unknown type", "allowed"]),
+    ({"type": "square", "amplitude": 1.0}, ["square.period", "required"]),
+    ({"type": "square", "period": -1.0}, ["square.period", "(0.0, inf"]),
+    ({"type": "square", "period": 1.0, "duty": 1.0}, ["square.duty", "(0.0, 1.0)"]),
+    ({"type": "square", "period": 1.0, "duty": 0.0}, ["square.duty"]),
+    ({"type": "harmonic", "omega": math.nan}, ["harmonic.omega", "finite"]),
+    ({"type": "harmonic", "amplitude": [1.0, 2.0]}, ["harmonic.amplitude", "6 values"]),
+    ({"type": "constant", "amplitude": math.inf}, ["constant.amplitude", "finite"]),
+    ({"type": "constant", "t_on": 5.0, "t_off": 4.0}, ["constant", "t_on <= t_off"]),
+    ({"type": "constant", "t_on": math.nan}, ["constant.t_on"]),
+    ({"type": "table", "times": [0.0, 1.0, 1.0], "values": [0, 1, 2]},
+     ["table.times", "strictly increasing"]),
+    ({"type": "table", "times": [0.0, 1.0]}, ["table.values", "required"]),
+    ({"type": "table", "times": [0.0, 1.0], "values": [0.0, math.nan]}, ["table.values", "finite"]),
+    ({"type": "ramp", "slope": 1.0, "t_start": 3.0, "t_hold": 2.0}, ["ramp.t_hold", "[3.0, inf"]),
+    ({"type": "gust", "amplitude": 1.0, "t0": 1.0, "duration": 0.0}, ["gust.duration"]),
+    ({"type": "gust", "amplitude": 1.0, "duration": 1.0}, ["gust.t0", "required"]),
+    ({"type": "noise", "amplitude": 1.0}, ["noise.tau", "required"]),
+    ({"type": "noise", "tau": 1.0, "form": "pink"}, ["noise.form", "first-order"]),
+    ({"type": "noise", "tau": 1.0, "amplitude": -1.0}, ["noise.amplitude", "[0.0, inf"]),
+    ({"type": "harmonic", "frequency": 1.0}, ["unknown field", "frequency"]),
+])
+def test_bad_terms_raise_naming_term_and_field(spec, words):
+    with pytest.raises(ValueError) as err:
+        dist.disturbance_from_spec([spec])
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+def test_bad_reference_terms():
+    with pytest.raises(ValueError, match="waypoints.times"):
+        refs.waypoints([0.0, 0.0], [[0, 0, 0], [1, 1, 1]])
+    with pytest.raises(ValueError, match="waypoints.points"):
+        refs.waypoints([0.0, 1.0], [[0, 0], [1, 1]])
+    with pytest.raises(ValueError, match="smoothstep.rise_time"):
+        refs.SmoothStep(1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="polynomial.coefficients"):
+        refs.Polynomial(tuple(range(7)))
+    with pytest.raises(ValueError, match="piecewise_polynomial.coefficients"):
+        refs.piecewise_polynomial([0.0, 1.0, 2.0], [[1.0, 2.0]])
+    with pytest.raises(ValueError, match="table.points"):
+        refs.table([0.0, 1.0], [[0.0] * 6, [math.inf] * 6])
+    with pytest.raises(ValueError, match="sinusoid.omega"):
+        refs.Sinusoid(1.0, omega=math.nan)
