@@ -45,8 +45,8 @@ return themselves from ``sample``.
 The slow path: a Python callable ``f(t) -> 6 values`` (or ``f(t, state)``) is accepted as a
 disturbance (:class:`CallableDisturbance`).  The simulator calls it ``2 n_sub + 1`` times per
 control step (at the RK4 nodes and midpoints; ``state`` is the state at the start of the
-control interval) and hands the values to the kernel; it costs those Python calls per step
-(tens of microseconds at the default rates) instead of nothing.
+control interval) and hands the values to the kernel: about 0.1 ms per control step at the
+default rates (21 calls), against a few microseconds for the whole compiled step.
 """
 
 from __future__ import annotations
@@ -461,7 +461,8 @@ class Noise(Term):
     sampled exactly (the filter's exact discretisation, stationary start) on the grid
     ``t = 0, dt, 2 dt, ...`` up to the episode's horizon and interpolated linearly in between,
     so within an episode it is a deterministic function of ``t`` (every RK4 stage sees the same
-    value at the same time).  The samples are drawn by :meth:`Disturbance.sample` from the
+    value at the same time).  Autocorrelation ``exp(-xi/tau)`` (first order) and
+    ``(1 - xi/(2 tau)) exp(-xi/tau)`` (Dryden) at lag ``xi``.  The samples are drawn by :meth:`Disturbance.sample` from the
     env's ``np_random`` at each reset (same seed, same gusts), or from ``seed`` if given (the
     same gusts in every episode).  Held at the last sample beyond the grid.
     """
@@ -766,7 +767,7 @@ class Disturbance:
         return isinstance(other, Disturbance) and self.terms == other.terms
 
     def __hash__(self) -> int:
-        return hash(self.terms)
+        return hash(tuple((type(t).__name__, t.t_on, t.t_off) for t in self.terms))
 
     def __add__(self, other) -> Disturbance:
         if isinstance(other, Term):
@@ -891,8 +892,8 @@ class CallableDisturbance:
     the start of the control interval) as a disturbance -- the slow path.
 
     The simulator evaluates ``f`` at the ``2 n_sub + 1`` RK4 times of each control step (in
-    Python) and the kernel reads those values; expect tens of microseconds per control step
-    at the default rates on top of the compiled step.  A non-finite or wrongly shaped value
+    Python) and the kernel reads those values; expect about 0.1 ms per control step at the
+    default rates (21 calls) on top of the compiled step's few microseconds.  A non-finite or wrongly shaped value
     raises ``ValueError``.
     """
 

@@ -23,7 +23,8 @@ cubic spline with zero end slopes).  ``Reference(kind, values)`` builds the five
 from their positional parameters (``paper``, ``hover``, ``step``, ``circle``, ``figure8``).
 
 The slow path: a callable ``f(t) -> (q_d, q_d', q_d'')`` (three times 6 values) is accepted as
-a reference (:class:`CallableReference`); the simulator calls it once per control step.
+a reference (:class:`CallableReference`); the simulator calls it once per control step per
+env, in Python (tens of microseconds per step, against a few for the compiled step).
 """
 
 from __future__ import annotations
