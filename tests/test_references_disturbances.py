@@ -228,3 +228,48 @@ def test_disturbance_validation():
         RandomSinusoid(amplitude=(2.0, 1.0))
     with pytest.raises(ValueError, match="t_on"):
         RandomStep(t_on=(-1.0, 3.0))
+
+
+# ---------------------------------------------------------------------------------------------
+# Composed scenarios through the public paths
+# ---------------------------------------------------------------------------------------------
+def _composed_scenario():
+    from quadsmc_gym import get_scenario
+
+    t_rec = np.linspace(0.0, 3.0, 13)
+    d = (dist.paper_nominal()
+         + dist.square([1.5, 0, 0, 0, 0, 0], period=0.5, duty=0.25).during(0.5, 1.5)
+         + dist.ramp([0, 0, 0.3, 0, 0, 0], t_start=0.2, t_hold=1.0)
+         + dist.Harmonic(amplitude=[0, 0.8, 0, 0, 0, 0], omega=3.0).during(0.3, 0.6)
+         + dist.Harmonic(amplitude=[0, 0.8, 0, 0, 0, 0], omega=3.0).during(1.2, 1.5)
+         + dist.table(t_rec, 0.2 * np.sin(t_rec), amplitude=[0, 0, 0, 0, 0, 1])
+         + dist.noise([0.3, 0.3, 0, 0, 0, 0], tau=0.5, form="dryden"))
+    r = (refs.waypoints([0.0, 1.0, 2.0], [[0.25, 0.25, 0.5], [0.5, 0.25, 0.6], [0.5, 0.5, 0.5]])
+         + refs.Sinusoid([0, 0, 0, 0, 0, 0.1], omega=0.5))
+    return get_scenario("paper-abrupt-reference", disturbance=d, reference=r, duration=2.0)
+
+
+def test_composed_scenario_runs_through_gym_make_and_run_closed_loop():
+    import gymnasium as gym
+
+    from baselines import BarrierAdaptiveNTSMC, run_closed_loop
+
+    sc = _composed_scenario()
+    env = gym.make("QuadSMC-v0", scenario=sc)
+    obs, info = env.reset(seed=3)
+    t = [info["time"]]
+    seen = [info["disturbance"]]
+    for _ in range(60):
+        obs, reward, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+        seen.append(info["disturbance"])
+        t.append(info["time"])
+    drawn = env.unwrapped.sim.disturbances[0]
+    np.testing.assert_allclose(np.array(seen), drawn.evaluate(np.array(t)), rtol=0, atol=0)
+    q, _, _ = sc.reference.evaluate(np.array(t[-1]))
+    np.testing.assert_allclose(info["reference"], q, atol=1e-15)
+    ts = run_closed_loop(BarrierAdaptiveNTSMC, sc, duration=2.0)
+    assert len(ts) >= 200
+    err = ts[[c for c in ts.columns if c.startswith("e_")][:3]].to_numpy()
+    # the expert flies it: the position error shrinks (paper gains: slowly) and stays finite
+    assert np.all(np.isfinite(err))
+    assert np.linalg.norm(err[-1]) < 0.6 * np.linalg.norm(err[0])
