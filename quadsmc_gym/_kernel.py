@@ -176,19 +176,6 @@ def _interp(x, d, ot, n, ov):
 
 
 @njit(**_JIT)
-def _grid(x, d, ov, n, inv_h):
-    """Linear interpolation of samples ``d[ov:ov+n]`` at ``t = j h`` (held outside)."""
-    u = x * inv_h
-    if not u > 0.0:
-        return d[ov]
-    j = int(math.floor(u))
-    if j >= n - 1:
-        return d[ov + n - 1]
-    f = u - j
-    return d[ov + j] + f * (d[ov + j + 1] - d[ov + j])
-
-
-@njit(**_JIT)
 def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
     table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
@@ -225,10 +212,39 @@ def disturbance(t, d, out):
                 s = 0.5 * (1.0 - math.cos(d[p + 1] * (t - d[p])))
             else:
                 s = 0.0
-        elif typ == DT_TABLE:  # times offset, n, values offset
-            s = _interp(t, d, int(d[p]), int(d[p + 1]), int(d[p + 2]))
-        elif typ == DT_NOISE:  # samples offset, n, 1 / dt
-            s = _grid(t, d, int(d[p]), int(d[p + 1]), d[p + 2])
+        elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
+            ot = int(d[p])
+            nt = int(d[p + 1])
+            ov = int(d[p + 2])
+            if d[p + 3] == 1.0:
+                s = _interp(t, d, ot, nt, ov)
+            else:  # (n, 6) row-major values: one search for all axes
+                if not t > d[ot]:
+                    j, f = 0, 0.0
+                elif not t < d[ot + nt - 1]:
+                    j, f = nt - 2, 1.0
+                else:
+                    j = _search(t, d, ot, nt)
+                    f = (t - d[ot + j]) / (d[ot + j + 1] - d[ot + j])
+                for i in range(lo, hi):
+                    v0 = d[ov + 6 * j + i]
+                    out[i] += d[a + i] * (v0 + f * (d[ov + 6 * j + 6 + i] - v0))
+                continue
+        elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
+            o = int(d[p])
+            m = int(d[p + 1])
+            u = t * d[p + 2]
+            if not u > 0.0:
+                j, f = 0, 0.0
+            elif u >= m - 1:
+                j, f = m - 2, 1.0
+            else:
+                j = int(math.floor(u))
+                f = u - j
+            for i in range(lo, hi):
+                v0 = d[o + 6 * j + i]
+                out[i] += d[a + i] * (v0 + f * (d[o + 6 * j + 6 + i] - v0))
+            continue
         elif typ == DT_SAMPLED:  # values offset, m, first time, 1 / spacing: nearest sample
             m = int(d[p + 1])
             j = int(math.floor((t - d[p + 2]) * d[p + 3] + 0.5))

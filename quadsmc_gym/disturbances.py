@@ -437,14 +437,10 @@ class Table(Term):
         n = self.times.size
         if self.values.ndim == 1:
             amp = np.asarray(self.amplitude)
-            return [(DT_TABLE, amp, [self.times, n, self.values])] if amp.any() else []
-        rows = []
-        for i in range(6):
-            if self.amplitude[i] != 0.0:
-                a = np.zeros(6)
-                a[i] = self.amplitude[i]
-                rows.append((DT_TABLE, a, [self.times, n, np.ascontiguousarray(self.values[:, i])]))
-        return rows
+            return [(DT_TABLE, amp, [self.times, n, self.values, 1.0])] if amp.any() else []
+        amp = np.asarray(self.amplitude)
+        return [(DT_TABLE, amp, [self.times, n, np.ascontiguousarray(self.values), 6.0])] \
+            if amp.any() else []
 
 
 NOISE_FORMS = ("first-order", "dryden")
@@ -531,14 +527,9 @@ class Noise(Term):
                              "it seed=<int> or draw it with Disturbance.sample(rng) (the env "
                              "does at reset)")
         s = self.samples
-        rows = []
-        for i in range(6):
-            if self.amplitude[i] != 0.0:
-                a = np.zeros(6)
-                a[i] = self.amplitude[i]
-                rows.append((DT_NOISE, a, [np.ascontiguousarray(s[:, i]), s.shape[0],
-                                           1.0 / self.dt]))
-        return rows
+        amp = np.asarray(self.amplitude)
+        return [(DT_NOISE, amp, [np.ascontiguousarray(s), s.shape[0], 1.0 / self.dt])] \
+            if amp.any() else []
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
