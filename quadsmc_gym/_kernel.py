@@ -199,8 +199,13 @@ def disturbance(t, d, out):
             continue
         if typ == DT_HARMONIC:
             s = math.sin(d[p] * t + d[p + 1])
-            for i in range(lo, hi):
-                out[i] += d[b + D_B + i] + d[a + i] * s
+            o = b + D_B
+            if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
+                for i in range(6):
+                    out[i] += d[o + i] + d[a + i] * s
+            else:
+                for i in range(lo, hi):
+                    out[i] += d[o + i] + d[a + i] * s
             continue
         if typ == DT_SQUARE:  # period, duty, t0, low
             x = (t - d[p + 2]) / d[p]
