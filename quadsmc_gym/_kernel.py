@@ -751,3 +751,21 @@ def observe_batch(z, k, integ, cfg):
         observe_row(z[i], t, integ[i], cfg[i], out[i])
         out[i, O_NSAT] = 0.0  # (rotor speeds, like u, are 0 before the first step)
     return out
+
+
+@njit(**_JIT)
+def linear_recursion(phi, lq, x0, w):
+    """``x_0 = x0``, ``x_{j+1} = phi x_j + lq w_{j+1}`` for a ``k``-state filter on 6 axes:
+    ``phi``, ``lq`` ``(k, k)``, ``x0`` ``(k, 6)``, ``w`` ``(n, k, 6)`` -> ``(n, k, 6)`` (the
+    noise terms' exact discretisation, drawn at reset)."""
+    n, k, m = w.shape
+    x = np.empty((n, k, m))
+    x[0] = x0
+    for j in range(1, n):
+        for r in range(k):
+            for i in range(m):
+                v = 0.0
+                for c in range(k):
+                    v += phi[r, c] * x[j - 1, c, i] + lq[r, c] * w[j, c, i]
+                x[j, r, i] = v
+    return x

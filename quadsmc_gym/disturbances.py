@@ -551,13 +551,9 @@ def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str
     """``(n, 6)`` unit-variance samples at ``t = j dt`` of the stationary filtered process."""
     if form == "first-order":
         a = math.exp(-dt / tau)
-        w = rng.standard_normal((n, 6))
-        x = np.empty((n, 6))
-        x[0] = w[0]
+        w = rng.standard_normal((n, 1, 6))
         c = math.sqrt(1.0 - a * a)
-        for j in range(1, n):
-            x[j] = a * x[j - 1] + c * w[j]
-        return x
+        return _kernel.linear_recursion(np.array([[a]]), np.array([[c]]), w[0], w)[:, 0]
     # dryden: y = (1 + sqrt3 tau s)/(1 + tau s)^2 w; state (x, x'), (tau s + 1)^2 x = w
     A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
     B = np.array([[0.0], [1.0 / tau**2]])
@@ -578,10 +574,7 @@ def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str
     Lq = np.linalg.cholesky(Q + 1e-300 * np.eye(2))
     Lp = np.linalg.cholesky(P)
     w = rng.standard_normal((n, 2, 6))
-    x = np.empty((n, 2, 6))
-    x[0] = Lp @ w[0]
-    for j in range(1, n):
-        x[j] = Phi @ x[j - 1] + Lq @ w[j]
+    x = _kernel.linear_recursion(Phi, Lq, Lp @ w[0], w)
     return scale * np.einsum("k,nkj->nj", C, x)
 
 
