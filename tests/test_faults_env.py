@@ -130,7 +130,7 @@ def test_components_store_canonical_floats():
     ("initial_state", ["0"] * 12, r"Scenario\.initial_state must be .*'0' \(str\)"),
     ("initial_state", [0.0] * 11 + [True], r"Scenario\.initial_state must be .*True \(bool\)"),
     ("sim_dt", True, r"sim_dt must be a real number.*\(bool\)"),
-    ("disturbance", "x", r"Scenario\.disturbance must have a sample\(rng\) method"),
+    ("disturbance", "x", r"Scenario\.disturbance: .*sample\(rng\).*got str"),
     ("name", None, r"Scenario\.name must be a str"),
 ])
 def test_scenario_fields_name_the_field(field, value, match):
