@@ -117,7 +117,7 @@ only inside the Ray backend: nothing else needs it (``pip install -e ".[ray]"``)
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import contextlib
 import copy
 import dataclasses
 import hashlib
@@ -125,23 +125,25 @@ import itertools
 import json
 import math
 import multiprocessing
+import multiprocessing.connection
 import os
+import signal
+import socket
 import sys
+import threading
 import time
-from collections.abc import Mapping, Sequence
-from concurrent.futures.process import BrokenProcessPool
+import traceback
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from baselines.runfiles import RunFileError, read_json, read_yaml, require_keys
 from experiments._provenance import (
     command_line,
     parse_dataclass_args,
     provenance,
     read_csv,
-    resolve_out,
     write_csv_atomic,
     write_text_atomic,
 )
@@ -163,14 +165,19 @@ TOP_KEYS = ("name", "out", "train", "evaluate", "resources", "grid")
 RESOURCE_KEYS = ("num_cpus", "max_retries")
 SHORT = {"residual_scale": "lam", "scenario": "train=", "timesteps": "T"}
 """Short names of axes in the ``controller`` label suffix."""
+DEFAULT_CONFIG = Path(__file__).resolve().parent / "sweeps" / "benchmark.yaml"
+"""The sweep file run when none is given."""
+LOCK_NAME = "trial.lock"
+"""The per-trial lock file (``<out>/<trial_id>/trial.lock``)."""
 
 
 @dataclass
 class SweepArgs:
     """Arguments of ``python -m experiments.sweep`` (``CONFIG`` may be given positionally)."""
 
-    config: str = "experiments/sweeps/benchmark.yaml"
-    """The sweep file (YAML, schema in the module docstring)."""
+    config: str = ""
+    """The sweep file (YAML, schema in the module docstring; a relative path is taken from the
+    working directory); empty: the shipped ``experiments/sweeps/benchmark.yaml``."""
     backend: str = "local"
     """``local`` (a process pool on this machine) or ``ray`` (Ray tasks)."""
     address: str = ""
@@ -180,8 +187,8 @@ class SweepArgs:
     """Trials running at once; 0: local ``os.cpu_count() // num_cpus``, Ray: no limit beyond
     the cluster's resources."""
     out: str = ""
-    """Output folder (relative to the repository root); empty: the file's ``out`` or
-    ``runs/sweeps/<name>``."""
+    """Output folder (a relative path is taken from the working directory); empty: the file's
+    ``out`` or ``runs/sweeps/<name>``, also from the working directory."""
     num_cpus: float = 0.0
     """CPUs per trial; 0: the file's ``resources.num_cpus`` or 1."""
     max_retries: int = -1
@@ -390,12 +397,35 @@ def _make_trial(point: dict[str, Any], ev: dict[str, Any]) -> Trial:
                  config=config, hyperparams=hp, evaluate=dict(ev))
 
 
-def load(path: str | os.PathLike) -> Sweep:
-    """Read and :func:`expand` a sweep file (relative paths: from the repository root)."""
-    p = resolve_out(path)
-    with open(p, encoding="utf-8") as fh:
-        spec = yaml.safe_load(fh)
-    return expand(spec or {}, source=str(p))
+def resolve_path(path: str | os.PathLike) -> Path:
+    """``path`` as an absolute path: ``~`` expanded, a relative path taken from the working
+    directory (never from the repository)."""
+    return Path(path).expanduser().resolve()
+
+
+def load(path: str | os.PathLike = "") -> Sweep:
+    """Read and :func:`expand` a sweep file (a relative path: from the working directory;
+    empty: the shipped ``experiments/sweeps/benchmark.yaml``).
+
+    Raises
+    ------
+    RunFileError
+        (a ``ValueError``) naming the file, if it is missing, is not valid YAML, or does not
+        expand (unknown key, bad value, unknown scenario, ...: the message says which field).
+    """
+    p = resolve_path(path) if str(path) else DEFAULT_CONFIG
+    spec = read_yaml(p, what="sweep file")
+    if spec is not None and not isinstance(spec, Mapping):
+        raise RunFileError(p, f"sweep file must be a YAML mapping (name, out, train, evaluate, "
+                              f"resources, grid), got {type(spec).__name__}")
+    try:
+        return expand(spec or {}, source=str(p))
+    except RunFileError:
+        raise
+    except KeyError as exc:  # an unknown scenario or hyperparameter block
+        raise RunFileError(p, str(exc.args[0] if exc.args else exc)) from exc
+    except (ValueError, TypeError) as exc:
+        raise RunFileError(p, str(exc)) from exc
 
 
 # ---- labels -----------------------------------------------------------------------------------
@@ -429,19 +459,30 @@ def controller_labels(trials: Sequence[Trial]) -> dict[str, str]:
 
 # ---- one trial ----------------------------------------------------------------------------
 def trial_state(out: Path, trial: Trial) -> str:
-    """``done``, ``evaluate`` (trained, not evaluated), ``resume`` (has a checkpoint), ``new``."""
-    tdir = out / trial.trial_id
+    """``done``, ``evaluate`` (trained, not evaluated), ``resume`` (has a checkpoint), ``new``.
+
+    Raises
+    ------
+    RunFileError
+        If the trial's ``done.json`` or a stage's ``progress.json`` exists but is corrupt (the
+        message names the file; delete it to redo that part of the trial).
+    """
+    tdir = Path(out) / trial.trial_id
     done = tdir / "done.json"
-    if done.exists():
-        try:
-            if json.loads(done.read_text()).get("evaluate") == trial.evaluate:
-                return "done"
-        except json.JSONDecodeError:
-            pass
-    states = [_stage_state(run) for run in trial.stage_run_dirs(out)]
+    if done.exists() and _read_done(done).get("evaluate") == trial.evaluate:
+        return "done"
+    states = [_stage_state(run) for run in trial.stage_run_dirs(Path(out))]
     if states[-1] == "finished":
         return "evaluate"
     return "new" if set(states) == {"new"} else "resume"
+
+
+def _read_done(path: Path) -> dict[str, Any]:
+    try:
+        return dict(read_json(path, required=("trial_id", "evaluate"), what="trial done.json"))
+    except RunFileError as exc:
+        raise RunFileError(path, f"{exc.problem}; delete it to redo the trial's evaluation") \
+            from None
 
 
 def _stage_state(run: Path) -> str:
@@ -449,14 +490,126 @@ def _stage_state(run: Path) -> str:
     prog = run / "progress.json"
     if prog.exists():
         try:
-            if json.loads(prog.read_text()).get("finished"):
-                return "finished"
-        except json.JSONDecodeError:
-            pass
+            data = read_json(prog, what="training progress.json")
+        except RunFileError as exc:
+            raise RunFileError(prog, f"{exc.problem}; delete it (the run then resumes from its "
+                                     "latest checkpoint)") from None
+        require_keys(prog, data, ())
+        if data.get("finished"):
+            return "finished"
     ckpt = run / "checkpoints"
     if (ckpt / "latest.json").exists() or any(ckpt.glob("rl_model_*_steps.zip")):
         return "resume"
     return "new"
+
+
+def trial_params(trial: Trial) -> dict[str, Any]:
+    """What a trial trains, flat: ``algo, residual, seed, timesteps``, then its env kwargs
+    (``scenario``, ``residual_scale``, ...), then the other TrainArgs fields it sets."""
+    c = trial.config
+    params: dict[str, Any] = {k: c[k] for k in ("algo", "residual", "seed", "timesteps")}
+    params.update(c["env_kwargs"])
+    params.update({k: v for k, v in c.items() if k not in params and k != "env_kwargs"})
+    return params
+
+
+def describe(trial: Trial) -> str:
+    """``<trial_id> (algo=ppo residual=True seed=0 ...)``: a trial named by its parameters."""
+    return f"{trial.trial_id} ({' '.join(f'{k}={_short(v)}' for k, v in trial_params(trial).items())})"
+
+
+def _short(value: Any) -> str:
+    return value if isinstance(value, str) else _canonical(value)
+
+
+# ---- the per-trial lock -------------------------------------------------------------------------
+try:  # POSIX
+    import fcntl
+except ImportError:  # pragma: no cover  (Windows)
+    fcntl = None  # type: ignore[assignment]
+
+
+class TrialLock:
+    """An exclusive lock on a trial folder (``<trial>/trial.lock``), held by the process that
+    trains the trial for the trial's whole life.
+
+    An OS lock (``fcntl.flock``; ``msvcrt.locking`` on Windows) on an open file: the kernel
+    releases it when its holder exits, however it exits (``SIGKILL`` included), so a killed
+    sweep never leaves a stale lock.  While held, the file holds the holder's ``pid``, host and
+    start time (JSON), for the messages of the processes it keeps out.
+    """
+
+    def __init__(self, tdir: str | os.PathLike) -> None:
+        self.path = Path(tdir) / LOCK_NAME
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        """Take the lock without waiting; ``False`` if another process holds it."""
+        if self._fd is not None:
+            raise RuntimeError(f"{self.path}: lock already held by this object")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            if fcntl is not None:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            else:  # pragma: no cover
+                import msvcrt
+
+                msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        except OSError:
+            os.close(fd)
+            return False
+        self._fd = fd
+        return True
+
+    def write_holder(self, **extra: Any) -> None:
+        """Record this process (``pid``, ``host``, ``parent_pid``, ``started_utc``) in the file."""
+        if self._fd is None:
+            raise RuntimeError(f"{self.path}: write_holder() without the lock")
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "parent_pid": os.getppid(),
+                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **extra}
+        data = (json.dumps(info) + "\n").encode()
+        os.ftruncate(self._fd, 0)
+        os.lseek(self._fd, 0, os.SEEK_SET)
+        os.write(self._fd, data)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            os.close(fd)  # closing the file drops the lock
+
+    def holder(self) -> dict[str, Any]:
+        """The holder record written by :meth:`write_holder` (``{}`` if none or unreadable)."""
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8") or "{}")
+        except (OSError, ValueError):
+            return {}
+        return data if isinstance(data, dict) else {}
+
+    def __enter__(self) -> TrialLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def lock_holder(out: str | os.PathLike, trial: Trial) -> dict[str, Any] | None:
+    """``None`` if no process holds ``trial``'s lock under ``out``, else the holder's record
+    (``pid``, ``host``, ...; possibly ``{}``).  A snapshot: the trial may start or end just
+    after; :func:`run_trial` takes the lock itself."""
+    tdir = Path(out) / trial.trial_id
+    if not (tdir / LOCK_NAME).exists():
+        return None
+    lock = TrialLock(tdir)
+    if lock.acquire():
+        lock.release()
+        return None
+    return lock.holder()
+
+
+def _running_elsewhere(trial: Trial, holder: dict[str, Any]) -> dict[str, Any]:
+    return {"trial_id": trial.trial_id, "running_elsewhere": True, "holder": holder,
+            "skipped": True}
 
 
 def _write_trial_json(out: Path, trial: Trial, args: Any, command: str) -> None:
@@ -467,10 +620,10 @@ def _write_trial_json(out: Path, trial: Trial, args: Any, command: str) -> None:
               "train_command": command_line("experiments.train", args),
               "provenance": provenance(command, [trial.config["seed"]])}
     if path.exists():
-        old = json.loads(path.read_text())
+        old = read_json(path, required=("config",), what="trial.json")
         if old.get("config") != json.loads(_canonical(trial.config)):
-            raise RuntimeError(f"{path} describes another config (hash collision?): "
-                               f"{old.get('config')} != {trial.config}")
+            raise RunFileError(path, f"describes another config (hash collision?): "
+                                     f"{old.get('config')} != {trial.config}")
         if old.get("evaluate") == trial.evaluate:
             return  # keep the original record (and its provenance)
         record["provenance_first"] = old.get("provenance")
@@ -481,7 +634,7 @@ def _record_then_stage(out: Path, trial: Trial, then: Any) -> None:
     """Add the second stage's TrainArgs and command to ``trial.json`` (known only once the
     first stage is published: ``--trained-agent`` checks its folder)."""
     path = out / trial.trial_id / "trial.json"
-    record = json.loads(path.read_text())
+    record = dict(read_json(path, required=("config",), what="trial.json"))
     if "then_train_command" not in record:
         record["then_train_args"] = dataclasses.asdict(then)
         record["then_train_command"] = command_line("experiments.train", then)
@@ -493,16 +646,28 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
 
     Safe to call again after any interruption: a finished trial is returned as is, a finished
     training is only evaluated, a checkpointed one resumes (module docstring, "Resumption").
-    Runs in a worker process (local pool or Ray task); imports torch / SB3 there.
+    The trial folder's :class:`TrialLock` is held throughout; if another process holds it, the
+    trial is left alone and ``{"trial_id", "running_elsewhere": True, "holder", "skipped"}`` is
+    returned.  Runs in a worker process (local pool or Ray task); imports torch / SB3 there.
     """
+    root = resolve_path(out)
+    tdir = root / trial.trial_id
+    lock = TrialLock(tdir)
+    if not lock.acquire():
+        return _running_elsewhere(trial, lock.holder())
+    with lock:
+        state = trial_state(root, trial)
+        if state == "done":
+            return dict(_read_done(tdir / "done.json"), skipped=True)
+        lock.write_holder(trial_id=trial.trial_id)
+        return _train_and_evaluate(trial, root, state, command)
+
+
+def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> dict[str, Any]:
     from experiments import evaluate, train
     from quadsmc_gym._layout import AXES, INPUT_NAMES
 
-    root = resolve_out(out)
     tdir = root / trial.trial_id
-    state = trial_state(root, trial)
-    if state == "done":
-        return dict(json.loads((tdir / "done.json").read_text()), skipped=True)
     t0 = time.perf_counter()
     args = trial.train_args(root)
     _write_trial_json(root, trial, args, command or f"python -m {MODULE}")
@@ -513,19 +678,20 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
         if trial.config.get("then"):
             run_dir = args.run_dir
             train.publish(dataclasses.replace(args, models_dir=str(tdir), run_name="stage1"),
-                          run_dir, json.loads((run_dir / "config.json").read_text()),
-                          json.loads((run_dir / "progress.json").read_text()))
+                          run_dir, read_json(run_dir / "config.json", what="config.json"),
+                          read_json(run_dir / "progress.json", what="progress.json"))
             then = trial.then_args(root)
             _record_then_stage(root, trial, then)
             train.main(dataclasses.replace(then, resume=_stage_state(then.run_dir) == "resume"))
     if trial.config.get("then"):
         args = trial.then_args(root)
     run_dir = args.run_dir
-    config = json.loads((run_dir / "config.json").read_text())
-    progress = json.loads((run_dir / "progress.json").read_text())
+    config = read_json(run_dir / "config.json", what="config.json")
+    progress = read_json(run_dir / "progress.json", what="progress.json")
     dest = train.publish(dataclasses.replace(args, run_name=trial.trial_id), run_dir, config,
                          progress)
-    progress = json.loads((dest / "config.json").read_text())["training"]  # with the totals
+    progress = read_json(dest / "config.json", required=("training",),
+                         what="published config.json")["training"]  # with the totals
     t_train = time.perf_counter() - t0
 
     (entry,) = [e for e in evaluate.learned_entries(root / "models") if e.run == trial.trial_id]
@@ -581,36 +747,218 @@ def _default_residual_scale() -> float:
     return float(inspect.signature(make_residual_env).parameters["residual_scale"].default)
 
 
+# ---- stopping cleanly --------------------------------------------------------------------------
+class SweepInterrupted(BaseException):
+    """The sweep was stopped by a signal (``SIGINT``, ``SIGTERM``, ``SIGHUP``); its running
+    trials were stopped first (``stopped``: their ids).  ``exit_code`` is ``128 + signum``, the
+    shell convention, with which ``python -m experiments.sweep`` exits."""
+
+    def __init__(self, signum: int, stopped: Sequence[str] = ()) -> None:
+        self.signum = int(signum)
+        self.stopped = list(stopped)
+        self.exit_code = 128 + self.signum
+        super().__init__(f"sweep interrupted by {signal.Signals(self.signum).name}")
+
+
+class SweepFailed(RuntimeError):
+    """Some trials failed (after their retries); ``summary`` is what :func:`main` would have
+    returned (``failures`` maps each failed trial id to its parameters and error)."""
+
+    def __init__(self, message: str, summary: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.summary = summary
+
+
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, n))
+"""Signals on which a running sweep stops its workers and exits (non-zero)."""
+PR_SET_PDEATHSIG = 1
+"""``prctl`` option (``<linux/prctl.h>``): the signal a process gets when its parent dies."""
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """Within the block, :data:`STOP_SIGNALS` raise :class:`SweepInterrupted` (main thread
+    only: elsewhere Python cannot install handlers, and the block changes nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        for s in STOP_SIGNALS:  # the cleanup that follows is not interrupted again
+            signal.signal(s, signal.SIG_IGN)
+        raise SweepInterrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)
+
+
+def _die_with_parent(parent_pid: int) -> str:
+    """Make this (worker) process die when its parent, the sweep, dies -- ``SIGKILL``
+    included, where no handler of the sweep runs.
+
+    On Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``: the kernel kills this process when the
+    parent *thread* that started it exits (the local backend starts its workers from the
+    thread that waits for them).  Elsewhere (or if ``prctl`` is unavailable) a daemon thread
+    polls :func:`os.getppid`.  Either way, if the parent is already gone (the process was
+    re-parented), exit at once.  Returns ``"pdeathsig"`` or ``"watchdog"``.
+    """
+    how = "watchdog"
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import ctypes.util
+
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0:
+                how = "pdeathsig"
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
+    if how == "watchdog":
+        _watch_parent(parent_pid)
+    return how
+
+
+def _watch_parent(parent_pid: int, interval: float = 1.0) -> threading.Thread:
+    """Start a daemon thread that ends this process (``os._exit``) once its parent is no longer
+    ``parent_pid``."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(interval)
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="sweep-parent-watchdog", daemon=True)
+    thread.start()
+    return thread
+
+
+def _worker_main(trial: Trial, out: str, command: str, parent_pid: int, conn: Any) -> None:
+    """Entry point of a local worker process: one :func:`run_trial`, its result sent back."""
+    _die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the sweep stops its workers itself
+    try:
+        msg: tuple[Any, ...] = ("ok", run_trial(trial, out, command))
+    except BaseException as exc:  # noqa: BLE001  (reported to the sweep, which goes on)
+        tb = traceback.format_exc()
+        sys.stderr.write(f"{trial.trial_id}: worker {os.getpid()} failed:\n{tb}")
+        sys.stderr.flush()
+        import pickle
+
+        try:
+            pickle.loads(pickle.dumps(exc))
+        except Exception:  # noqa: BLE001
+            exc = RuntimeError(f"{type(exc).__name__}: {exc}")
+        msg = ("error", exc)
+    conn.send(msg)
+    conn.close()
+
+
+class WorkerDied(RuntimeError):
+    """A local worker process ended without reporting a result (killed, out of memory, ...)."""
+
+
 # ---- backends -------------------------------------------------------------------------------
+@dataclass
+class _Job:
+    trial: Trial
+    proc: Any  # multiprocessing.Process
+    conn: Any  # read end of the worker's result pipe
+
+
+def _start(ctx: Any, trial: Trial, out: str, command: str) -> _Job:
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_worker_main, args=(trial, out, command, os.getpid(), send),
+                       name=f"sweep-{trial.trial_id}")
+    proc.start()
+    send.close()  # the worker holds the only write end: EOF if it dies
+    return _Job(trial, proc, recv)
+
+
+def _collect(job: _Job) -> dict[str, Any] | BaseException:
+    msg = None
+    try:
+        if job.conn.poll():
+            msg = job.conn.recv()
+    except (EOFError, OSError):
+        pass
+    job.proc.join(timeout=30)
+    if job.proc.is_alive():  # reported, then hung on the way out
+        job.proc.kill()
+        job.proc.join(timeout=10)
+    job.conn.close()
+    if msg is None:
+        code = job.proc.exitcode
+        how = (f"killed by {signal.Signals(-code).name}" if code is not None and code < 0
+               else f"exit code {code}")
+        return WorkerDied(f"worker process {job.proc.pid} died ({how}) before reporting")
+    return msg[1]
+
+
+def _stop_workers(jobs: Sequence[_Job], grace: float = 10.0) -> None:
+    """``SIGTERM`` the workers still running, ``SIGKILL`` those alive after ``grace`` s."""
+    for job in jobs:
+        if job.proc.is_alive():
+            job.proc.terminate()
+    deadline = time.monotonic() + grace
+    for job in jobs:
+        job.proc.join(max(0.0, deadline - time.monotonic()))
+        if job.proc.is_alive():
+            job.proc.kill()
+            job.proc.join(5)
+        job.conn.close()
+
+
 def _run_local(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
                max_retries: int) -> dict[str, dict[str, Any] | BaseException]:
+    """One ``spawn``-ed worker process per trial attempt, at most ``max_parallel`` at once.
+
+    Each worker dies with the sweep (:func:`_die_with_parent`); on :data:`STOP_SIGNALS` the
+    running workers are terminated before :class:`SweepInterrupted` propagates.  A failed
+    trial is started again (it resumes from its checkpoint) up to ``max_retries`` times.
+    """
+    ctx = multiprocessing.get_context("spawn")
+    pending = list(trials)
+    running: list[_Job] = []
     results: dict[str, dict[str, Any] | BaseException] = {}
     attempts = dict.fromkeys((t.trial_id for t in trials), 0)
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=max_parallel, mp_context=ctx) as pool:
-        futures = {pool.submit(run_trial, t, out, command): t for t in trials}
-        while futures:
-            finished, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
-            for fut in finished:
-                trial = futures.pop(fut)
-                exc = fut.exception()
-                if exc is None:
-                    results[trial.trial_id] = fut.result()
-                    _log(trial.trial_id, results[trial.trial_id])
-                elif attempts[trial.trial_id] < max_retries and not isinstance(
-                        exc, BrokenProcessPool):
-                    attempts[trial.trial_id] += 1
-                    print(f"{trial.trial_id}: failed ({exc!r}); retry "
-                          f"{attempts[trial.trial_id]}/{max_retries}", flush=True)
-                    futures[pool.submit(run_trial, trial, out, command)] = trial
-                else:
-                    results[trial.trial_id] = exc
-                    print(f"{trial.trial_id}: FAILED ({exc!r})", flush=True)
+    try:
+        with _stop_on_signals():
+            while pending or running:
+                while pending and len(running) < max_parallel:
+                    running.append(_start(ctx, pending.pop(0), out, command))
+                handles = [j.conn for j in running] + [j.proc.sentinel for j in running]
+                ready = set(multiprocessing.connection.wait(handles, timeout=1.0))
+                for job in [j for j in running if j.conn in ready or j.proc.sentinel in ready]:
+                    running.remove(job)
+                    res, tid = _collect(job), job.trial.trial_id
+                    if isinstance(res, BaseException) and attempts[tid] < max_retries:
+                        attempts[tid] += 1
+                        print(f"{describe(job.trial)}: failed ({_error_line(res)}); retry "
+                              f"{attempts[tid]}/{max_retries}", flush=True)
+                        pending.insert(0, job.trial)
+                    else:
+                        results[tid] = res
+                        _log(job.trial, res)
+    except SweepInterrupted as exc:
+        exc.stopped = [j.trial.trial_id for j in running]
+        raise
+    finally:
+        _stop_workers(running)
     return results
 
 
 def _run_ray(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
              max_retries: int, num_cpus: float, address: str) -> dict[str, dict[str, Any] | BaseException]:
+    """One Ray task per trial; on :data:`STOP_SIGNALS` (or any error) the tasks in flight are
+    cancelled (``ray.cancel(force=True)`` kills their worker processes) and an instance this
+    call started is shut down."""
     import ray  # optional dependency: only this backend needs it
 
     started = False
@@ -620,38 +968,64 @@ def _run_ray(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
         else:  # a local instance over this machine's cores
             ray.init(include_dashboard=False)
         started = True
+    inflight: dict[Any, Trial] = {}
     try:
-        task = ray.remote(num_cpus=num_cpus, max_retries=max_retries,
-                          retry_exceptions=True)(run_trial)
-        pending = list(trials)
-        inflight: dict[Any, Trial] = {}
-        results: dict[str, dict[str, Any] | BaseException] = {}
-        limit = max_parallel or len(trials)
-        while pending or inflight:
-            while pending and len(inflight) < limit:
-                t = pending.pop(0)
-                inflight[task.remote(t, out, command)] = t
-            ready, _ = ray.wait(list(inflight), num_returns=1)
-            for ref in ready:
-                t = inflight.pop(ref)
-                try:
-                    results[t.trial_id] = ray.get(ref)
-                    _log(t.trial_id, results[t.trial_id])
-                except Exception as exc:  # noqa: BLE001  (reported, the others go on)
-                    results[t.trial_id] = exc
-                    print(f"{t.trial_id}: FAILED ({exc!r})", flush=True)
+        with _stop_on_signals():  # after ray.init: these handlers, not Ray's, are in force
+            task = ray.remote(num_cpus=num_cpus, max_retries=max_retries,
+                              retry_exceptions=True)(run_trial)
+            pending = list(trials)
+            results: dict[str, dict[str, Any] | BaseException] = {}
+            limit = max_parallel or len(trials)
+            while pending or inflight:
+                while pending and len(inflight) < limit:
+                    t = pending.pop(0)
+                    inflight[task.remote(t, out, command)] = t
+                ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0)
+                for ref in ready:
+                    t = inflight.pop(ref)
+                    try:
+                        res: dict[str, Any] | BaseException = ray.get(ref)
+                    except Exception as exc:  # noqa: BLE001  (reported, the others go on)
+                        res = exc
+                    results[t.trial_id] = res
+                    _log(t, res)
         return results
+    except BaseException as exc:
+        if isinstance(exc, SweepInterrupted):
+            exc.stopped = [t.trial_id for t in inflight.values()]
+        for ref in inflight:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        raise
     finally:
         if started:
             ray.shutdown()
 
 
-def _log(trial_id: str, done: dict[str, Any]) -> None:
-    if done.get("skipped"):
-        print(f"{trial_id}: already done", flush=True)
+def _error_line(exc: BaseException) -> str:
+    """``Type: last line of the message`` (a Ray error's message ends with the original one)."""
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {lines[-1].strip() if lines else ''}".rstrip(": ")
+
+
+def _log(trial: Trial, res: dict[str, Any] | BaseException) -> None:
+    tid = trial.trial_id
+    if isinstance(res, BaseException):
+        print(f"FAILED {describe(trial)}: {_error_line(res)}", flush=True)
+    elif res.get("running_elsewhere"):
+        print(f"{tid}: running elsewhere ({_holder_text(res.get('holder'))}); left alone",
+              flush=True)
+    elif res.get("skipped"):
+        print(f"{tid}: already done", flush=True)
     else:
-        print(f"{trial_id}: done ({done['state_at_start']}, {done['num_timesteps']} steps, "
-              f"{done['trial_wall_time_s']:.0f} s)", flush=True)
+        print(f"{tid}: done ({res['state_at_start']}, {res['num_timesteps']} steps, "
+              f"{res['trial_wall_time_s']:.0f} s)", flush=True)
+
+
+def _holder_text(holder: Any) -> str:
+    holder = holder if isinstance(holder, Mapping) else {}
+    return (f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}, since "
+            f"{holder.get('started_utc', '?')}")
 
 
 # ---- gathering ----------------------------------------------------------------------------------
@@ -661,7 +1035,7 @@ def gather(sweep: Sweep, out: str | os.PathLike, command: str = "") -> Any:
     :func:`controller_labels`; return the table (``None`` if no trial is finished)."""
     import pandas as pd
 
-    root = resolve_out(out)
+    root = resolve_path(out)
     labels = controller_labels(sweep.trials)
     tables, series, seeds = [], [], set()
     for t in sweep.trials:
@@ -686,7 +1060,7 @@ def gather(sweep: Sweep, out: str | os.PathLike, command: str = "") -> Any:
              "control_rate_hz": 100,
              "rows": "one per (trial, scenario, episode); experiments.evaluate's metrics.csv "
                      "schema plus trial, residual_scale, train_scenario, timesteps, env_kwargs",
-             "definitions": "baselines.metrics (DESIGN.md section 9)"}
+             "definitions": "baselines.metrics"}
     write_csv_atomic(table, root / "metrics.csv", prov, notes=notes)
     if series:
         first = sweep.trials[0].evaluate["scenarios"][0]
@@ -708,30 +1082,51 @@ def _select(trials: Sequence[Trial], names: Sequence[str]) -> list[Trial]:
 
 
 def main(args: SweepArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run (or continue) a sweep; returns ``{"out", "trials", "failed", "table"}``.
+    """Run (or continue) a sweep.
+
+    Returns ``{"out", "trials", "states", "failed", "failures", "running_elsewhere", "table"}``:
+    ``states`` each selected trial's state at the start (:func:`trial_state`, or ``running``
+    if another process held its lock), ``failures`` ``{trial_id: {"params", "error"}}`` (the
+    trial's :func:`trial_params` and its error), ``running_elsewhere`` ``{trial_id: holder}``
+    for the trials another process was training (left alone, not failed).
 
     Raises
     ------
-    RuntimeError
-        After gathering the finished trials, if any trial failed (after its retries).
+    SweepFailed
+        (a ``RuntimeError``) after gathering the finished trials, if any trial failed (after
+        its retries); its ``summary`` is the dict above.
+    SweepInterrupted
+        On ``SIGINT``/``SIGTERM``/``SIGHUP``, once the running trials are stopped (rerunning
+        the same command resumes them).
+    RunFileError
+        If the sweep file, or a trial's ``done.json`` / ``trial.json`` / ``progress.json``,
+        is missing or corrupt (the message names the file).
     """
     if not isinstance(args, SweepArgs):
         args = parse(args)
-    sweep = load(args.config)
-    out = resolve_out(args.out or sweep.out)
+    cfg_path = resolve_path(args.config) if args.config else DEFAULT_CONFIG
+    sweep = load(cfg_path)
+    out = resolve_path(args.out or sweep.out)
     num_cpus = args.num_cpus or sweep.num_cpus
     max_retries = sweep.max_retries if args.max_retries < 0 else args.max_retries
-    command = command_line(MODULE, args)
+    command = command_line(MODULE, dataclasses.replace(
+        args, config=str(cfg_path), out=str(out) if args.out else ""))
     todo = _select(sweep.trials, args.trials)
     states = {t.trial_id: trial_state(out, t) for t in todo}
+    elsewhere: dict[str, Any] = {}
+    for t in todo:
+        if states[t.trial_id] != "done" and (h := lock_holder(out, t)) is not None:
+            elsewhere[t.trial_id] = h
+            states[t.trial_id] = "running"
     print(f"sweep {sweep.name}: {len(sweep.trials)} trials in {out} "
-          f"({sum(s == 'done' for s in states.values())} done); backend {args.backend}",
-          flush=True)
+          f"({sum(s == 'done' for s in states.values())} done"
+          + (f", {len(elsewhere)} running elsewhere" if elsewhere else "")
+          + f"); backend {args.backend}", flush=True)
     if args.dry_run:
         for t in todo:
             print(f"  {states[t.trial_id]:8s} {t.trial_id}  {_canonical(t.config)}")
-        return {"out": out, "trials": [t.trial_id for t in todo], "failed": [], "table": None,
-                "states": states}
+        return {"out": out, "trials": [t.trial_id for t in todo], "failed": [], "failures": {},
+                "running_elsewhere": elsewhere, "table": None, "states": states}
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "sweep.json", json.dumps({
         "name": sweep.name, "source": sweep.source, "backend": args.backend,
@@ -739,23 +1134,41 @@ def main(args: SweepArgs | Sequence[str] | None = None) -> dict[str, Any]:
         "evaluate": sweep.trials[0].evaluate, "provenance": provenance(
             command, sorted({t.config["seed"] for t in sweep.trials}))},
         indent=2, default=str) + "\n")
-    pending = [t for t in todo if states[t.trial_id] != "done"]
+    for tid, holder in elsewhere.items():
+        print(f"{tid}: running elsewhere ({_holder_text(holder)}); left alone", flush=True)
+    pending = [t for t in todo if states[t.trial_id] not in ("done", "running")]
     results: dict[str, Any] = {}
-    if pending:
-        if args.backend == "local":
+    try:
+        if pending and args.backend == "local":
             per = max(1, math.ceil(num_cpus))
             k = args.max_parallel or max(1, (os.cpu_count() or 1) // per)
             results = _run_local(pending, str(out), command, min(k, len(pending)), max_retries)
-        else:
+        elif pending:
             results = _run_ray(pending, str(out), command, args.max_parallel, max_retries,
                                num_cpus, args.address)
-    failed = sorted(tid for tid, r in results.items() if isinstance(r, BaseException))
+    except SweepInterrupted as exc:
+        print(f"sweep {sweep.name}: stopped by {signal.Signals(exc.signum).name}; "
+              f"{len(exc.stopped)} running trial(s) stopped {exc.stopped}; rerun the same "
+              "command to resume them", file=sys.stderr, flush=True)
+        raise
+    by_id = {t.trial_id: t for t in todo}
+    failures = {tid: {"params": trial_params(by_id[tid]), "error": _error_line(r)}
+                for tid, r in results.items() if isinstance(r, BaseException)}
+    elsewhere.update({tid: r.get("holder", {}) for tid, r in results.items()
+                      if isinstance(r, dict) and r.get("running_elsewhere")})
     table = gather(sweep, out, command)
-    if failed:
-        raise RuntimeError(f"{len(failed)} trial(s) failed: {failed} (rerun the same command "
-                           "to retry them; finished trials are kept)")
-    return {"out": out, "trials": [t.trial_id for t in todo], "failed": failed, "table": table,
-            "states": states}
+    summary = {"out": out, "trials": [t.trial_id for t in todo], "failed": sorted(failures),
+               "failures": failures, "running_elsewhere": elsewhere, "table": table,
+               "states": states}
+    if elsewhere:
+        print(f"sweep {sweep.name}: {len(elsewhere)} trial(s) running elsewhere, not trained "
+              f"here: {sorted(elsewhere)}; rerun once they finish to gather them", flush=True)
+    if failures:
+        lines = "\n".join(f"  {describe(by_id[tid])}: {f['error']}"
+                          for tid, f in sorted(failures.items()))
+        raise SweepFailed(f"{len(failures)} trial(s) failed:\n{lines}\n(rerun the same command "
+                          "to retry them; finished trials are kept)", summary)
+    return summary
 
 
 def parse(argv: Sequence[str] | None) -> SweepArgs:
@@ -772,4 +1185,10 @@ if __name__ == "__main__":
     # ``experiments.sweep.run_trial`` by reference, not ``__main__.run_trial``
     from experiments import sweep as _sweep
 
-    _sweep.main(_sweep.parse(sys.argv[1:]))
+    try:
+        _sweep.main(_sweep.parse(sys.argv[1:]))
+    except _sweep.SweepInterrupted as exc:
+        sys.exit(exc.exit_code)
+    except _sweep.SweepFailed as exc:
+        print(exc, file=sys.stderr)
+        sys.exit(1)
