@@ -1,6 +1,7 @@
 """Grids of training + evaluation trials, run locally or on Ray: ``python -m experiments.sweep``.
 
-Examples (from anywhere; relative paths are anchored at the repository)::
+Examples (relative paths -- the sweep file, ``--out``, the file's ``out:`` -- are taken from the
+working directory)::
 
     python -m experiments.sweep experiments/sweeps/benchmark.yaml               # local, all cores
     python -m experiments.sweep experiments/sweeps/benchmark.yaml --dry-run     # list the trials
@@ -98,9 +99,10 @@ trial starts afresh.  A killed sweep is therefore continued by running the same 
 
 Backends
 --------
-``local`` (default): a :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` context, no
-server) with ``--max-parallel`` workers (default ``os.cpu_count() // num_cpus``).  A failed
-trial is resubmitted up to ``max_retries`` times; the other trials go on either way.
+``local`` (default): one worker process per trial attempt (``multiprocessing``, ``spawn``
+context, no server), at most ``--max-parallel`` at once (default ``os.cpu_count() // num_cpus``).
+A failed trial is started again up to ``max_retries`` times (it resumes from its checkpoint);
+the other trials go on either way.
 
 ``ray``: one Ray *task* per trial (``ray.remote(num_cpus=..., max_retries=...,
 retry_exceptions=True)``), on ``ray.init(address=--address)`` or, without an address, on the
@@ -113,6 +115,29 @@ would duplicate that and tie the results to Ray.  A retried task resumes from th
 checkpoint, since it runs the same :func:`run_trial`.  On a multi-node cluster the project must
 be installed on every node and ``--out`` must be on a filesystem they share.  Ray is imported
 only inside the Ray backend: nothing else needs it (``pip install -e ".[ray]"``).
+
+Stopping a sweep, and two sweeps on one folder
+----------------------------------------------
+* ``SIGINT`` (Ctrl-C), ``SIGTERM`` or ``SIGHUP``: the sweep terminates its running trials
+  (local: ``SIGTERM``, then ``SIGKILL`` after 10 s; Ray: ``ray.cancel(force=True)`` and, for an
+  instance it started, ``ray.shutdown()``), prints which trials it stopped and exits with
+  ``128 + signal`` (130 for Ctrl-C, 143 for ``SIGTERM``).  Local workers ignore ``SIGINT``
+  themselves: a Ctrl-C reaching the whole process group is handled by the sweep.
+* ``SIGKILL`` (or any death without cleanup): each local worker dies with the sweep (Linux:
+  ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; elsewhere a thread that polls ``os.getppid()``).  With
+  Ray, the driver's death ends its tasks' workers; for a local instance the sweep started, a
+  small watcher process also ends the Ray processes that would outlive it (Linux).
+* Every trial folder has a lock, ``<trial_id>/trial.lock`` (``fcntl.flock``), held by the
+  process that trains the trial for the trial's whole life and released by the kernel when
+  that process ends, however it ends.  A second sweep on the same folder leaves a locked trial
+  alone and reports it as *running elsewhere* (with the holder's pid and host, recorded in the
+  lock file), not as failed; run it again once that trial is finished to gather it.  The lock
+  file stays after the trial; it is not a sign that anything is running (only a held lock is).
+  On a shared filesystem the lock needs working ``flock`` (NFSv4 on Linux emulates it).
+
+A rerun after any of these resumes exactly the unfinished trials ("Resumption").  A failed
+trial is reported with its parameters (``FAILED <trial_id> (algo=... residual=... seed=...
+...)``, and :func:`main`'s summary maps it to :func:`trial_params` and its error).
 """
 
 from __future__ import annotations
@@ -961,12 +986,19 @@ def _run_ray(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
     call started is shut down."""
     import ray  # optional dependency: only this backend needs it
 
-    started = False
+    started, reaper = False, None
     if not ray.is_initialized():
         if address:
             ray.init(address=address)
         else:  # a local instance over this machine's cores
-            ray.init(include_dashboard=False)
+            if sys.platform.startswith("linux"):
+                reaper = _RayReaper()
+            try:
+                ray.init(include_dashboard=False)
+            except BaseException:
+                if reaper is not None:
+                    reaper.close()
+                raise
         started = True
     inflight: dict[Any, Trial] = {}
     try:
@@ -980,6 +1012,8 @@ def _run_ray(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
                 while pending and len(inflight) < limit:
                     t = pending.pop(0)
                     inflight[task.remote(t, out, command)] = t
+                if reaper is not None:
+                    reaper.update()
                 ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0)
                 for ref in ready:
                     t = inflight.pop(ref)
@@ -998,8 +1032,81 @@ def _run_ray(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
                 ray.cancel(ref, force=True)
         raise
     finally:
+        if reaper is not None:
+            reaper.close()
         if started:
             ray.shutdown()
+
+
+def _descendant_pids(root: int) -> list[int]:
+    """Live descendants of ``root`` from ``/proc`` (Linux; elsewhere ``[]``)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = [e for e in os.listdir("/proc") if e.isdigit()]
+    except OSError:
+        return []
+    for e in entries:
+        try:
+            with open(f"/proc/{e}/stat", encoding="utf-8", errors="replace") as fh:
+                text = fh.read()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if fields[0] not in ("Z", "X"):
+            children.setdefault(int(fields[1]), []).append(int(e))
+    out, todo = [], [root]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+_REAPER = """\
+import os, signal, sys
+pids = []
+for line in sys.stdin:
+    pids = [int(p) for p in line.split()]
+for p in pids:
+    try:
+        os.kill(p, signal.SIGKILL)
+    except OSError:
+        pass
+"""
+
+
+class _RayReaper:
+    """Ends the local Ray instance a sweep started if the sweep dies without shutting it down.
+
+    When its driver is ``SIGKILL``-ed, Ray ends the driver's task workers, the raylet and the
+    GCS, but its dashboard and runtime-env agents can outlive them.  This keeps a small process
+    (its own session, so signals to the sweep's group miss it) fed once a second with the pids
+    of the sweep's descendants (the Ray processes; only live ones, so no recycled pid is ever
+    named); on end-of-file -- the sweep is gone, however it died -- it ``SIGKILL``-s the last
+    list.  :meth:`close` stops it without killing anything (before ``ray.shutdown()``).
+    """
+
+    def __init__(self) -> None:
+        import subprocess
+
+        self._proc = subprocess.Popen([sys.executable, "-c", _REAPER], stdin=subprocess.PIPE,
+                                      stdout=subprocess.DEVNULL, start_new_session=True)
+        self._last = 0.0
+
+    def update(self, force: bool = False) -> None:
+        if not force and time.monotonic() - self._last < 1.0:
+            return
+        self._last = time.monotonic()
+        pids = [p for p in _descendant_pids(os.getpid()) if p != self._proc.pid]
+        with contextlib.suppress(OSError):
+            self._proc.stdin.write((" ".join(map(str, pids)) + "\n").encode())
+            self._proc.stdin.flush()
+
+    def close(self) -> None:
+        self._proc.kill()
+        self._proc.wait()
+        with contextlib.suppress(OSError):
+            self._proc.stdin.close()
 
 
 def _error_line(exc: BaseException) -> str:

@@ -122,7 +122,7 @@ def _kill_tree(proc: subprocess.Popen, procs: dict[int, int]) -> None:
 def test_sigkilled_sweep_leaves_no_worker_and_a_rerun_resumes(tmp_path):
     """SIGKILL the sweep (its process only) while two workers train: the workers die with it,
     their locks are free, and a rerun resumes both trials from their checkpoints."""
-    total = 4096
+    total = 1024
     cfg = _config(tmp_path, seeds=(0, 1), timesteps=total)
     trials = sweep.load(cfg).trials
     out = tmp_path / "out"
@@ -280,10 +280,12 @@ def test_worker_dies_with_its_parent(tmp_path, how):
 
 
 @needs_proc
-def test_ray_driver_killed_leaves_no_worker(tmp_path):
-    """SIGKILL of a sweep driving its own local Ray instance: the task's worker (the lock
-    holder) and every process Ray started for the driver end."""
+@pytest.mark.parametrize("signame", ["SIGKILL", "SIGTERM"])
+def test_ray_driver_killed_leaves_no_worker(tmp_path, signame):
+    """SIGKILL or SIGTERM of a sweep driving its own local Ray instance: the task's worker (the
+    lock holder) and every process Ray started for the driver end; SIGTERM exits 143."""
     pytest.importorskip("ray")
+    signum = getattr(signal, signame)
     cfg = _config(tmp_path)
     (trial,) = sweep.load(cfg).trials
     out = tmp_path / "out"
@@ -295,8 +297,11 @@ def test_ray_driver_killed_leaves_no_worker(tmp_path):
         worker = _holder_pid(out, trial)
         procs = _descendants(proc.pid)
         assert worker in procs  # a Ray worker process under the driver's raylet
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(10)
+        os.kill(proc.pid, signum)
+        _, err = proc.communicate(timeout=60)
+        if signum != signal.SIGKILL:
+            assert proc.returncode == 128 + signum, err.decode()[-2000:]
+            assert f"stopped by {signame}" in err.decode()
         _wait(lambda: not _alive(worker, procs[worker]), 40, "the Ray worker to end")
         _wait(lambda: not any(_alive(p, s) for p, s in procs.items()), 40,
               "every Ray process of the killed driver to end")
