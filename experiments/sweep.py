@@ -801,22 +801,36 @@ PR_SET_PDEATHSIG = 1
 """``prctl`` option (``<linux/prctl.h>``): the signal a process gets when its parent dies."""
 
 
+class _StopRequest:
+    """Set by the signal handlers of :func:`_stop_on_signals`; the backends' loops check it
+    after every wait (at most 1 s) and raise :class:`SweepInterrupted`.  (The handlers do not
+    raise themselves: an exception raised inside a C call, such as ``ray.wait``, would not come
+    out intact.)"""
+
+    signum: int | None = None
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise SweepInterrupted(self.signum)
+
+
 @contextlib.contextmanager
-def _stop_on_signals() -> Iterator[None]:
-    """Within the block, :data:`STOP_SIGNALS` raise :class:`SweepInterrupted` (main thread
-    only: elsewhere Python cannot install handlers, and the block changes nothing)."""
+def _stop_on_signals() -> Iterator[_StopRequest]:
+    """Within the block, :data:`STOP_SIGNALS` set the yielded :class:`_StopRequest` (main
+    thread only: elsewhere Python cannot install handlers, and the request is never set)."""
+    request = _StopRequest()
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield request
         return
 
     def handler(signum: int, frame: Any) -> None:
         for s in STOP_SIGNALS:  # the cleanup that follows is not interrupted again
             signal.signal(s, signal.SIG_IGN)
-        raise SweepInterrupted(signum)
+        request.signum = signum
 
     old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
-        yield
+        yield request
     finally:
         for s, h in old.items():
             signal.signal(s, signal.SIG_DFL if h is None else h)
@@ -954,12 +968,13 @@ def _run_local(trials: Sequence[Trial], out: str, command: str, max_parallel: in
     results: dict[str, dict[str, Any] | BaseException] = {}
     attempts = dict.fromkeys((t.trial_id for t in trials), 0)
     try:
-        with _stop_on_signals():
+        with _stop_on_signals() as stop:
             while pending or running:
-                while pending and len(running) < max_parallel:
+                while pending and len(running) < max_parallel and stop.signum is None:
                     running.append(_start(ctx, pending.pop(0), out, command))
                 handles = [j.conn for j in running] + [j.proc.sentinel for j in running]
                 ready = set(multiprocessing.connection.wait(handles, timeout=1.0))
+                stop.check()
                 for job in [j for j in running if j.conn in ready or j.proc.sentinel in ready]:
                     running.remove(job)
                     res, tid = _collect(job), job.trial.trial_id
@@ -1002,19 +1017,20 @@ def _run_ray(trials: Sequence[Trial], out: str, command: str, max_parallel: int,
         started = True
     inflight: dict[Any, Trial] = {}
     try:
-        with _stop_on_signals():  # after ray.init: these handlers, not Ray's, are in force
+        with _stop_on_signals() as stop:  # after ray.init: these handlers, not Ray's
             task = ray.remote(num_cpus=num_cpus, max_retries=max_retries,
                               retry_exceptions=True)(run_trial)
             pending = list(trials)
             results: dict[str, dict[str, Any] | BaseException] = {}
             limit = max_parallel or len(trials)
             while pending or inflight:
-                while pending and len(inflight) < limit:
+                while pending and len(inflight) < limit and stop.signum is None:
                     t = pending.pop(0)
                     inflight[task.remote(t, out, command)] = t
                 if reaper is not None:
                     reaper.update()
                 ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0)
+                stop.check()
                 for ref in ready:
                     t = inflight.pop(ref)
                     try:
