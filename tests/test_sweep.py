@@ -214,6 +214,10 @@ def test_killed_sweep_resumes_without_redoing_finished_trials(tmp_path):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+    deadline = time.time() + 20  # the killed worker's lock goes with its last file handle
+    while sweep.lock_holder(out, second) is not None:
+        assert time.time() < deadline, "the killed worker still holds the trial's lock"
+        time.sleep(0.05)
     assert sweep.trial_state(out, first) == "done"
     assert sweep.trial_state(out, second) == "resume", "the second trial ended before the kill"
     killed_at = json.loads(marker.read_text())["steps"]
