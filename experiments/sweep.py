@@ -581,9 +581,14 @@ class TrialLock:
                 import msvcrt
 
                 msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
-        except OSError:
+        except BlockingIOError:  # held by another process
             os.close(fd)
             return False
+        except OSError as exc:
+            os.close(fd)
+            if fcntl is None:  # pragma: no cover  (msvcrt: EACCES when held)
+                return False
+            raise RunFileError(self.path, f"cannot lock the trial folder ({exc})") from exc
         self._fd = fd
         return True
 
