@@ -107,6 +107,18 @@ def _holder_pid(out: Path, trial: sweep.Trial) -> int | None:
     return holder.get("pid") if holder else None
 
 
+def _wait_unlocked(out: Path, trial: sweep.Trial, timeout: float = 20.0) -> None:
+    """The lock goes with the last open handle of its holder; say who keeps it if it stays."""
+    deadline = time.time() + timeout
+    while (holder := sweep.lock_holder(out, trial)) is not None:
+        if time.time() > deadline:
+            pid = holder.get("pid")
+            st = _stat(pid) if pid else None
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()[:200] if st else b""
+            raise AssertionError(f"lock still held after {timeout} s: {holder}, {st}, {cmd!r}")
+        time.sleep(0.05)
+
+
 def _kill_tree(proc: subprocess.Popen, procs: dict[int, int]) -> None:
     """Test cleanup: whatever the assertions said, leave nothing running."""
     if proc.poll() is None:
@@ -142,7 +154,7 @@ def test_sigkilled_sweep_leaves_no_worker_and_a_rerun_resumes(tmp_path):
     finally:
         _kill_tree(proc, procs)
     for t in trials:
-        assert sweep.lock_holder(out, t) is None  # released by the kernel with its holder
+        _wait_unlocked(out, t)  # released by the kernel with its holder
         assert sweep.trial_state(out, t) == "resume"
     result = sweep.main(sweep.SweepArgs(config=cfg, out=str(out), max_parallel=2))
     assert result["states"] == {t.trial_id: "resume" for t in trials}
@@ -181,7 +193,7 @@ def test_terminated_sweep_stops_its_workers_and_exits_nonzero(tmp_path, signame,
               "every process of the stopped sweep to end")
     finally:
         _kill_tree(proc, procs)
-    assert sweep.lock_holder(out, trial) is None
+    _wait_unlocked(out, trial)
     assert not (out / trial.trial_id / "done.json").exists()
 
 
@@ -307,7 +319,7 @@ def test_ray_driver_killed_leaves_no_worker(tmp_path, signame):
               "every Ray process of the killed driver to end")
     finally:
         _kill_tree(proc, procs)
-    assert sweep.lock_holder(out, trial) is None
+    _wait_unlocked(out, trial)
 
 
 # ---- failures name the trial's parameters ------------------------------------------------------
