@@ -2,7 +2,7 @@
 
 Stable-Baselines3's ``evaluate_policy`` accepts any object with
 ``predict(obs, state, episode_start, deterministic) -> (actions, state)``, so a classical
-controller is scored by the same code as a learned policy (STYLE.md 7)::
+controller is scored by the same code as a learned policy::
 
     import gymnasium as gym, quadsmc_gym
     from stable_baselines3.common.evaluation import evaluate_policy
@@ -21,11 +21,11 @@ bounds).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from quadsmc_gym._layout import N_OBS, OBS
+
+from .registry import check_dt
 
 __all__ = ["ControllerPolicy"]
 
@@ -56,9 +56,7 @@ class ControllerPolicy:
             scenario = env.get_attr("scenario", indices=[0])[0]
         else:
             scenario = env.unwrapped.scenario
-        if not math.isclose(controller.dt, scenario.control_dt, rel_tol=1e-9):
-            raise ValueError(f"controller.dt must equal the env's control_dt="
-                             f"{scenario.control_dt!r}, got {controller.dt!r}")
+        check_dt(controller, scenario.control_dt)
         self._started = False
 
     def _to_action(self, u: np.ndarray) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Closed-loop runner: a batched controller on the batched simulator, recorded as a tidy
 time series.
 
-One code path for every controller and every table (STYLE.md 7)::
+The batched fast path of the classical controllers (:func:`baselines.evaluate` is the
+env-stepping path of every controller and policy; both give the same metrics)::
 
     from baselines import BarrierAdaptiveNTSMC, run_closed_loop, metrics
     ts = run_closed_loop(BarrierAdaptiveNTSMC, "paper-abrupt", control_dt=1e-3)
@@ -56,18 +57,9 @@ def columns(prefix: str) -> list[str]:
 
 
 def _resolve(controller, scenario: Scenario):
-    if hasattr(controller, "reset") and not isinstance(controller, type):
-        ctrl = controller
-    elif callable(controller):
-        ctrl = controller(scenario.params, dt=scenario.control_dt)
-    else:
-        raise ValueError(f"controller must be a controller or a factory(params, dt=...), "
-                         f"got {controller!r}")
-    dt = getattr(ctrl, "dt", None)
-    if dt is not None and not math.isclose(dt, scenario.control_dt, rel_tol=1e-9):
-        raise ValueError(f"controller.dt must equal control_dt={scenario.control_dt!r} (it "
-                         f"integrates its internal states once per call), got {dt!r}")
-    return ctrl
+    from .registry import build_controller
+
+    return build_controller(controller, scenario.params, scenario.control_dt)
 
 
 def run_closed_loop(
@@ -88,8 +80,8 @@ def run_closed_loop(
 
     Parameters
     ----------
-    controller : controller or factory
-        A controller instance (``reset(num)``, ``__call__(t, state, reference)``, ``dt``
+    controller : str, controller or factory
+        A registered name (:func:`baselines.controller_names`), a controller instance (``reset(num)``, ``__call__(t, state, reference)``, ``dt``
         equal to ``control_dt``), or a factory called as ``factory(params, dt=control_dt)``
         with the scenario's parameters as the nominal model -- e.g. the class
         :class:`~baselines.BarrierAdaptiveNTSMC` itself or

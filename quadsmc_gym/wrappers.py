@@ -69,7 +69,6 @@ is exactly the expert's tracking reward.
 from __future__ import annotations
 
 import importlib
-import inspect
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -86,12 +85,13 @@ __all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "TrackingReward", 
            "make_residual_env",
            "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
 
-DEFAULT_EXPERT = "baselines.ntsmc:BarrierAdaptiveNTSMC"
-"""Entry point of the default expert (imported lazily: ``quadsmc_gym`` never imports
-``baselines`` at import time)."""
-DEFAULT_EXPERT_KWARGS: Mapping[str, Any] = {"gains": {"switching": "tanh", "h": 0.01}}
-"""Keyword arguments of the default expert: tanh switching with ``h = 0.01`` (Remark 3), the
-expert that stays in its barrier band at the env's 100 Hz (DESIGN.md section 6)."""
+DEFAULT_EXPERT = "expert-tanh"
+"""The default expert: the registered ``expert-tanh`` of :mod:`baselines.registry` (the
+barrier-adaptive NTSMC with ``tanh(sigma/h)``, ``h = 0.01``, Remark 3), the expert that stays
+in its barrier band at the env's 100 Hz (docs/design.md).  ``baselines`` is imported lazily:
+``quadsmc_gym`` never imports it at import time."""
+DEFAULT_EXPERT_KWARGS: Mapping[str, Any] = {}
+"""Keyword arguments of the default expert (none: the registry entry holds its gains)."""
 
 _SIGNALS = ("s", "sigma")
 
@@ -108,37 +108,22 @@ def load_entry_point(name: str) -> Any:
 
 
 def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> Any:
-    """Resolve ``expert`` (entry-point string, class/factory, or instance) to a controller.
+    """Resolve ``expert`` (registered name, ``"module:attribute"`` entry point, class/factory,
+    or instance) to a controller with :func:`baselines.registry.build_controller`.
 
     A factory is called as ``factory(scenario.params, dt=scenario.control_dt, **kwargs)``.  A
     ``gains`` keyword given as a dict is turned into the factory's ``gains_type`` (e.g.
     :class:`baselines.NTSMCGains`), so the whole expert is described by plain data.
     """
-    if isinstance(expert, str):
+    from baselines.registry import build_controller
+
+    if isinstance(expert, str) and ":" in expert:
         expert = load_entry_point(expert)
-    kwargs = dict(expert_kwargs or {})
-    if inspect.isclass(expert) or (callable(expert) and not hasattr(expert, "compute")):
-        gains = kwargs.get("gains")
-        if isinstance(gains, Mapping):
-            gains_type = getattr(expert, "gains_type", None)
-            if gains_type is None:
-                raise ValueError(f"expert_kwargs['gains'] is a dict but {expert!r} has no "
-                                 "gains_type to build it with; pass a gains object")
-            kwargs["gains"] = gains_type(**gains)
-        ctrl = expert(scenario.params, dt=scenario.control_dt, **kwargs)
-    else:
-        if kwargs:
-            raise ValueError("expert_kwargs must be empty when expert is a controller instance, "
-                             f"got {sorted(kwargs)}")
-        ctrl = expert
-    for attr in ("compute", "reset"):
-        if not callable(getattr(ctrl, attr, None)):
-            raise ValueError(f"expert must have a callable {attr!r} (the baselines.Controller "
-                             f"interface), got {type(ctrl).__name__}")
-    dt = getattr(ctrl, "dt", None)
-    if dt is not None and not math.isclose(dt, scenario.control_dt, rel_tol=1e-9):
-        raise ValueError(f"expert.dt must equal the env's control_dt={scenario.control_dt!r}, "
-                         f"got {dt!r}")
+    ctrl = build_controller(expert, scenario.params, scenario.control_dt, kwargs=expert_kwargs,
+                            what="expert", kwargs_name="expert_kwargs")
+    if not callable(getattr(ctrl, "compute", None)):
+        raise ValueError(f"expert must have a callable 'compute' (the baselines.Controller "
+                         f"interface of the six virtual inputs), got {type(ctrl).__name__}")
     return ctrl
 
 
@@ -154,6 +139,7 @@ class ResidualEnv(gym.Env):
         A ``QuadSMC-v0`` env (possibly wrapped) with a 33-dim observation and the six virtual
         inputs; it becomes :attr:`base_env` (owned: :meth:`close` closes it).
     expert : str, factory or controller
+        A controller name of :mod:`baselines.registry` (default ``"expert-tanh"``), a
         ``"module:attribute"`` entry point or a factory ``f(params, dt=..., **expert_kwargs)``
         (e.g. a :mod:`baselines` controller class), or a controller instance with
         ``reset(num)`` and ``compute(E, E', q', phi, theta, q_d'', t=None)``.
