@@ -1,4 +1,4 @@
-r"""Closed-loop metrics: the one definition every table uses (DESIGN.md section 9).
+r"""Closed-loop metrics: the one definition every table uses (docs/design.md).
 
 Input: a time series with one row per (episode, control step) as returned by
 :func:`baselines.run_closed_loop` -- required columns ``episode, t, e_x..e_psi,
@@ -35,7 +35,7 @@ column                       definition
 ``duration``                 ``T`` = recorded samples x ``dt``
 ===========================  ===================================================================
 
-Diagnostics (not in DESIGN.md 9, reported by the paper reproduction): ``qhat_max_{a}`` (max of
+Diagnostics (not among the benchmark metrics above, reported by the paper reproduction): ``qhat_max_{a}`` (max of
 the robust gain ``Qhat``, NaN without one) and ``thrust_peak`` (max ``u_z / (M g)`` with the
 plant's ``M g`` from ``attrs["hover_thrust"]``).
 
@@ -53,7 +53,7 @@ from quadsmc_gym._layout import AXES, INPUT_NAMES
 
 from .runner import STATUS_REASONS
 
-__all__ = ["metrics", "summarize", "DEFAULT_WINDOW", "DEFAULT_BAND"]
+__all__ = ["metrics", "summarize", "group_rmse", "DEFAULT_WINDOW", "DEFAULT_BAND"]
 
 DEFAULT_WINDOW = (10.0, 15.0)
 """``[t0, t1)`` of the windowed RMSE / max: the abrupt interval of ``paper-abrupt`` [s]."""
@@ -193,6 +193,19 @@ def _recovery(t, ae, band, t_off, dt, failed, t_end) -> np.ndarray:
         else:
             out[j] = tp[bad[-1]] + dt - t_off
     return out
+
+
+def group_rmse(m, key: str, axes):
+    r"""RMS of the per-axis ``{key}_{a}`` over ``axes``: :math:`\sqrt{\mathrm{mean}_a m_a^2}`.
+
+    With ``key="rmse"`` and the axes ``x, y, z`` this is the RMS of the position error over
+    the three axes and time.  ``m`` is one row (a Series or mapping: returns a float) or a
+    :func:`metrics` table (returns a Series, one value per row).
+    """
+    if isinstance(m, pd.DataFrame):
+        return np.sqrt((m[[f"{key}_{a}" for a in axes]].astype(float) ** 2).mean(axis=1))
+    vals = np.array([m[f"{key}_{a}"] for a in axes], dtype=float)
+    return float(np.sqrt(np.mean(vals ** 2)))
 
 
 def summarize(table: pd.DataFrame, by: str | list[str] | None = None) -> pd.DataFrame:

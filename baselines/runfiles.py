@@ -15,7 +15,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunFileError", "read_json", "require_keys", "read_yaml", "require_file"]
+__all__ = ["RunFileError", "read_json", "require_keys", "read_yaml", "require_file", "read_pickle",
+           "read_sb3_model"]
 
 
 class RunFileError(ValueError):
@@ -80,3 +81,38 @@ def read_yaml(path: str | os.PathLike, what: str = "YAML file") -> Any:
         raise RunFileError(p, f"{what} is not UTF-8 text ({exc.reason})") from None
     except yaml.YAMLError as exc:
         raise RunFileError(p, f"{what} is not valid YAML: {' '.join(str(exc).split())}") from None
+
+
+def read_pickle(path: str | os.PathLike, what: str = "pickle file") -> Any:
+    """Unpickle the file ``path`` (a file the project wrote itself, e.g. ``vecnormalize.pkl``).
+
+    A missing, empty, cut-short or otherwise unreadable file raises :class:`RunFileError`.
+    """
+    import pickle
+
+    p = require_file(path, what)
+    try:
+        with open(p, "rb") as fh:
+            return pickle.load(fh)
+    except EOFError:
+        raise RunFileError(p, f"{what} is empty or was cut short") from None
+    except (pickle.UnpicklingError, AttributeError, ImportError, IndexError, TypeError,
+            ValueError, UnicodeDecodeError) as exc:
+        raise RunFileError(p, f"{what} is corrupt ({type(exc).__name__}: {exc})") from None
+
+
+def read_sb3_model(path: str | os.PathLike, algo_cls: Any, what: str = "model zip",
+                   **load_kwargs: Any) -> Any:
+    """``algo_cls.load(path, **load_kwargs)`` (a stable-baselines3 algorithm class), with a
+    :class:`RunFileError` naming ``path`` if the zip is missing, corrupt or of another
+    algorithm."""
+    import zipfile
+
+    p = require_file(path, what)
+    if not zipfile.is_zipfile(p):
+        raise RunFileError(p, f"{what} is not a zip archive; the file is corrupt or was cut short")
+    try:
+        return algo_cls.load(str(p), **load_kwargs)
+    except Exception as exc:  # SB3 raises many types (KeyError, RuntimeError, pickle errors)
+        raise RunFileError(p, f"{what} cannot be loaded as a {algo_cls.__name__} model "
+                              f"({type(exc).__name__}: {' '.join(str(exc).split())[:300]})") from None
