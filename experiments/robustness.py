@@ -1,48 +1,32 @@
 """Robustness of the classical controllers beyond the paper: ``python -m experiments.robustness``.
 
-Position RMSE of every controller versus the level of model mismatch and of observation noise
-(issue 6), on ``paper-abrupt-reference`` (the ``reference`` vehicle, z(0) = [0.5, 0.1] x 6,
+Position RMSE of every controller versus the level of model mismatch and of observation noise,
+on ``paper-abrupt-reference`` (the ``reference`` vehicle, z(0) = [0.5, 0.1] x 6,
 the abrupt ``2.5 sin 2t`` on [10, 15) s), 100 Hz control, plant RK4 at 1 kHz, inputs
-saturated as in the env.  Controllers (:data:`CONTROLLERS`):
+saturated as in the env.  Controllers: every one registered in :mod:`baselines.registry`
+(``--controllers``, default all: the barrier-adaptive NTSMC expert with ``sgn`` and with
+``tanh``, the fixed-gain and adaptive ablations, equivalent control, PID on the six virtual
+inputs, and the ``cascade`` on the four rotor speeds, ``action_mode="rotor"``,
+docs/derivation.md section 8), each with the nominal ``reference`` model (the scenario's).
 
-* ``barrier-virtual``: :class:`baselines.BarrierAdaptiveNTSMC`, the paper's expert (eq. (7)-(30),
-  Table 3 gains, ``tanh`` with ``h = 0.01``, Remark 3), on the six virtual inputs
-  (``action_mode="virtual"``);
-* ``fixed-virtual``: :class:`baselines.FixedGainNTSMC` (Theorem 1, eq. (16), ``Q = 2.5``, tanh);
-* ``adaptive-virtual``: :class:`baselines.AdaptiveNTSMC` (eq. (29) forever, tanh);
-* ``pid-virtual``: :class:`baselines.PID` (default :class:`baselines.PIDGains`);
-* ``cascade-rotor``: :class:`baselines.CascadeNTSMC` on the four rotor speeds
-  (``action_mode="rotor"``, docs/derivation.md section 8).
+The plant conditions (one at a time): mass, inertia and drag mismatch given to the plant at
+reset (the controllers keep the nominal model), observation noise, a one-step input delay,
+a randomised plant, and a held-out gust (``heldout-gust``: the nominal disturbance plus
+``1.25 (1 - cos 2(t - 10))`` on [10, 10 + pi), :func:`quadsmc_gym.disturbances.gust`)
+on the same ``reference`` vehicle (``params="reference"``), so only the disturbance differs.
 
-All keep the *nominal* ``reference`` model while the plant or the measurement is changed
-(docs/derivation.md section 9).  Conditions (:func:`conditions`; ``factor`` and ``level``
-columns of the CSV):
-
-* ``nominal`` (level 0 of every factor);
-* ``mass``: relative mass mismatch in :attr:`RobustnessArgs.mass_levels` (default
-  +-5, +-10, +-20 %), ``reset(options={"params": ...})``;
-* ``inertia``: +30 %; ``drag``: ``K_fd`` and ``K_fa`` x3;
-* ``noise``: Gaussian observation noise (``obs_noise_std``, every component, its units) of
-  std in :attr:`RobustnessArgs.noise_levels` (default 0.0005, 0.001, 0.002, 0.005),
-  ``noise_episodes`` seeds each;
-* ``delay``: a one-step input delay (``input_delay=1``);
-* ``randomized``: domain randomisation (mass 0.1, inertia 0.2, drag 0.5; ``episodes`` seeds);
-* ``gust``: the held-out disturbance shape ``heldout-gust`` (paper nominal plus a 1-cosine
-  gust ``1.25 (1 - cos 2(t - 10))`` on [10, 10 + pi), :func:`quadsmc_gym.disturbances.gust`)
-  on the same ``reference`` vehicle (``params="reference"``), so only the disturbance differs.
-
-Every row comes from one code path, :func:`run_episode`: the controller gets the *measured*
-state rebuilt from the observation and the known reference (``q = E + q_d``,
-``q' = E' + q_d'``; the attitude is observed directly), so observation noise reaches it, and
-its output goes through the env's action map.
+Every row comes from :func:`baselines.evaluate`, the library's one rollout path: the
+controller acts on the env's observation (so observation noise reaches it) and its output goes
+through the env's action map; :func:`baselines.metrics` scores the episode.
 
 Writes ``results/robustness.csv`` (one row per condition x controller x episode),
 ``results/robustness.md`` (means over episodes) and ``results/robustness.png`` (from the CSV:
 position RMSE vs mass mismatch and vs noise level, one line per controller, ``x`` = a level
 with a failed episode).  Columns: ``condition``, ``factor``, ``level``, ``controller``,
-``seed``, ``rmse_pos`` (x, y, z together, m), ``rmse_yaw`` (rad), ``max_pos_error`` after 5 s
-(m), ``saturation`` (mean fraction of inputs at a bound), ``failed`` / ``steps`` /
-``termination_reason`` (the episode ended early: limits or non-finite state).
+``seed``, ``rmse_pos`` (x, y, z together, m), ``rmse_yaw`` (rad), ``max_pos_error`` (max
+``|E|`` over x, y, z at the samples ``t_k >= 5 s``, m), ``saturation`` (mean fraction of
+inputs at a bound), ``failed`` / ``steps`` / ``termination_reason`` (the episode ended early:
+limits or non-finite state).
 """
 
 from __future__ import annotations
@@ -54,24 +38,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
 import quadsmc_gym  # noqa: F401
-from baselines import (
-    PID,
-    AdaptiveNTSMC,
-    BarrierAdaptiveNTSMC,
-    CascadeNTSMC,
-    FixedGainNTSMC,
-    FixedGainNTSMCGains,
-    NTSMCGains,
-)
+from baselines import controller_names, evaluate, get_controller, group_rmse
 from quadsmc_gym import REFERENCE
-from quadsmc_gym._layout import OBS
 
 from ._provenance import (
     command_line,
@@ -88,9 +62,8 @@ from .reproduce_paper import md_table
 MODULE = "experiments.robustness"
 SCENARIO = "paper-abrupt-reference"
 GUST_SCENARIO = "heldout-gust"
-CONTROLLERS = ("barrier-virtual", "fixed-virtual", "adaptive-virtual", "pid-virtual",
-               "cascade-rotor")
-"""Controller names (module docstring); ``*-virtual`` in virtual mode, the cascade in rotor mode."""
+LATE = 5.0
+"""``max_pos_error`` is the max position error at the samples ``t_k >= LATE`` [s]."""
 
 
 @dataclass
@@ -115,6 +88,10 @@ class RobustnessArgs:
     """Observation-noise standard deviations of the ``noise`` conditions (0 is the nominal row)."""
     seed: int = 0
     """First seed."""
+    controllers: tuple[str, ...] = ("all",)
+    """Registered controllers to compare (:func:`baselines.controller_names`), or ``all``."""
+    quiet: bool = False
+    """Do not list the files written."""
 
     def __post_init__(self) -> None:
         for name in ("episodes", "noise_episodes"):
@@ -127,6 +104,16 @@ class RobustnessArgs:
             raise ValueError(f"mass_levels must be in (-1, inf), got {self.mass_levels!r}")
         if not all(0.0 <= n < np.inf for n in self.noise_levels):
             raise ValueError(f"noise_levels must be in [0, inf), got {self.noise_levels!r}")
+        allowed = [*controller_names(), "all"]
+        bad = [c for c in self.controllers if c not in allowed]
+        if bad or not self.controllers:
+            raise ValueError(f"controllers must be a non-empty subset of {allowed}, got "
+                             f"{self.controllers!r}")
+
+    def names(self) -> tuple[str, ...]:
+        """The selected controller names, in registry order."""
+        sel = set(self.controllers)
+        return tuple(n for n in controller_names() if sel & {n, "all"})
 
 
 def conditions(args: RobustnessArgs) -> list[dict[str, Any]]:
@@ -162,64 +149,48 @@ def conditions(args: RobustnessArgs) -> list[dict[str, Any]]:
     return out
 
 
-def make_controller(name: str, dt: float):
-    """``(controller, action_mode)`` of a name in :data:`CONTROLLERS`, nominal ``reference`` model."""
-    tanh = {"switching": "tanh"}  # h = 0.01, the NTSMCGains default
-    factories = {
-        "barrier-virtual": lambda: BarrierAdaptiveNTSMC("reference", NTSMCGains(**tanh), dt=dt),
-        "fixed-virtual": lambda: FixedGainNTSMC("reference", FixedGainNTSMCGains(**tanh), dt=dt),
-        "adaptive-virtual": lambda: AdaptiveNTSMC("reference", NTSMCGains(**tanh), dt=dt),
-        "pid-virtual": lambda: PID("reference", dt=dt),
-        "cascade-rotor": lambda: CascadeNTSMC("reference", dt=dt),
-    }
-    if name not in factories:
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
-    return factories[name](), "rotor" if name.endswith("-rotor") else "virtual"
+def run_condition(controller: str, env_kwargs: dict, params, seeds: Sequence[int],
+                  duration: float, scenario: str = SCENARIO) -> list[dict[str, Any]]:
+    """One row per episode of ``controller`` (a registered name) under one condition.
+
+    ``params`` is the plant given at reset (``None``: the scenario's); the controller keeps the
+    scenario's parameters as its nominal model.
+    """
+    table = evaluate(controller, scenario, list(seeds), env_kwargs={**env_kwargs,
+                                                                    "duration": duration},
+                     reset_options=None if params is None else {"params": params},
+                     window=(LATE, np.inf))
+    dt = get_scenario_dt(scenario)
+    rows = []
+    for _, m in table.iterrows():
+        rows.append({
+            "controller": controller, "seed": int(m["seed"]),
+            "steps": int(round(float(m["duration"]) / dt)), "failed": bool(m["failed"]),
+            "termination_reason": m["termination_reason"],
+            "rmse_pos": group_rmse(m, "rmse", ("x", "y", "z")),
+            "rmse_yaw": float(m["rmse_psi"]),
+            "max_pos_error": float(np.max([m[f"maxabs_window_{a}"] for a in ("x", "y", "z")])),
+            "saturation": float(m["saturation"])})
+    return rows
+
+
+def get_scenario_dt(scenario: str) -> float:
+    """Control period of ``scenario`` [s]."""
+    return quadsmc_gym.get_scenario(scenario).control_dt
 
 
 def run_episode(controller: str, env_kwargs: dict, params, seed: int,
                 duration: float, scenario: str = SCENARIO) -> dict[str, Any]:
-    """One episode; the controller sees the measured state rebuilt from the observation."""
-    ctrl, mode = make_controller(controller, 0.01)
-    env = gym.make("QuadSMC-v0", scenario=scenario, action_mode=mode, duration=duration,
-                   **env_kwargs)
-    e = env.unwrapped
-    obs, info = env.reset(seed=seed, options=None if params is None else {"params": params})
-    ctrl.reset(1)
-    errors, sat = [], []
-    terminated = False
-    while True:
-        o = obs.astype(np.float64)
-        z = np.empty(12)
-        z[0::2] = o[OBS["error"]] + info["reference"]
-        z[1::2] = o[OBS["error_rate"]] + info["reference_velocity"]
-        z[6:12:2] = o[OBS["attitude"]]
-        ref = (info["reference"], info["reference_velocity"], info["reference_acceleration"])
-        u = ctrl(info["time"], z, ref)
-        obs, _, terminated, truncated, info = env.step(
-            np.clip(e.physical_to_action(u), -1, 1).astype(np.float32))
-        errors.append(info["error"])
-        sat.append(info["saturation_fraction"])
-        if terminated or truncated:
-            break
-    env.close()
-    err = np.array(errors)
-    late = err[int(5.0 / 0.01):, :3]
-    return {"controller": controller, "seed": seed, "steps": len(err), "failed": bool(terminated),
-            "termination_reason": info["termination_reason"],
-            "rmse_pos": float(np.sqrt(np.mean(err[:, :3] ** 2))),
-            "rmse_yaw": float(np.sqrt(np.mean(err[:, 5] ** 2))),
-            "max_pos_error": float(np.abs(late).max()) if late.size else float("nan"),
-            "saturation": float(np.mean(sat))}
+    """One episode's row (:func:`run_condition` with one seed)."""
+    return run_condition(controller, env_kwargs, params, [seed], duration, scenario)[0]
 
 
 def run_all(args: RobustnessArgs) -> pd.DataFrame:
     rows = []
     for cond in conditions(args):
-        for controller in CONTROLLERS:
-            for seed in cond["seeds"]:
-                row = run_episode(controller, cond["env"], cond["params"], seed, args.duration,
-                                  cond["scenario"])
+        for controller in args.names():
+            for row in run_condition(controller, cond["env"], cond["params"], cond["seeds"],
+                                     args.duration, cond["scenario"]):
                 rows.append({"condition": cond["name"], "factor": cond["factor"],
                              "level": cond["level"], **row})
     return pd.DataFrame(rows)
@@ -233,15 +204,15 @@ def _cell(g: pd.DataFrame) -> str:
 
 
 def render(df: pd.DataFrame, args: RobustnessArgs, prov: dict[str, Any], wall: float) -> str:
+    names = list(dict.fromkeys(df.controller))
     lines = ["# Robustness beyond the paper", "",
              f"Regenerate with `{prov['command']}` from the repository root ({wall:.0f} s). "
              "Figure: `robustness.png` (from `robustness.csv`).", "",
              f"`{SCENARIO}`, 100 Hz control, {args.duration:g} s, inputs saturated; every "
-             "controller keeps the nominal `reference` model. Virtual mode: *barrier* = "
-             "BarrierAdaptiveNTSMC (the paper's expert, Table 3, tanh h = 0.01), *fixed* = "
-             "FixedGainNTSMC (Theorem 1, Q = 2.5, tanh), *adaptive* = AdaptiveNTSMC (eq. (29) "
-             "only, tanh), *pid* = PID; rotor mode: *cascade* = CascadeNTSMC on the four rotor "
-             "speeds. Means over the episodes of a condition (randomised: "
+             "controller keeps the nominal `reference` model. Controllers (registered in "
+             "`baselines.registry`): "
+             + "; ".join(f"*{n}* = {get_controller(n).description}" for n in names)
+             + ". Means over the episodes of a condition (randomised: "
              f"{args.episodes} seeds, each noise level: {args.noise_episodes} seeds; the others "
              "are deterministic, one episode). *held-out gust*: `heldout-gust` (nominal plus "
              "1.25 (1 - cos 2(t - 10)) on [10, 10 + pi)) on the `reference` vehicle. pos RMSE "
@@ -250,8 +221,8 @@ def render(df: pd.DataFrame, args: RobustnessArgs, prov: dict[str, Any], wall: f
     wide = []
     for cond, g in df.groupby("condition", sort=False):
         by = {c: _cell(h) for c, h in g.groupby("controller", sort=False)}
-        wide.append([cond] + [by.get(c, "-") for c in CONTROLLERS])
-    lines.append(md_table(["condition", *CONTROLLERS], wide, align="l" + "r" * len(CONTROLLERS)))
+        wide.append([cond] + [by.get(c, "-") for c in names])
+    lines.append(md_table(["condition", *names], wide, align="l" + "r" * len(names)))
     lines += ["", "## All metrics (means over episodes)", ""]
     hdr = ["condition", "controller", "episodes", "pos RMSE [m]", "yaw RMSE [rad]",
            "max pos error t>5 s [m]", "saturation", "failures"]
@@ -286,7 +257,7 @@ def figure(df: pd.DataFrame) -> Figure:
               ("noise", 1.0, "observation noise std [units of each component]"))
     for ax, (factor, scale, xlabel) in zip(axes, panels, strict=True):
         curves = level_curves(df, factor)
-        for i, ctrl in enumerate(c for c in CONTROLLERS if c in set(curves.controller)):
+        for i, ctrl in enumerate(dict.fromkeys(curves.controller)):
             cur = curves[curves.controller == ctrl]
             x = cur.level.to_numpy() * scale
             y = cur.rmse_pos.to_numpy(dtype=float)
@@ -323,7 +294,9 @@ def main(args: RobustnessArgs | Sequence[str] | None = None) -> dict[str, Any]:
                     "experiments/robustness.py"})
     md = write_text_atomic(out / "robustness.md", render(df, args, prov, time.perf_counter() - t0))
     png = save_figure(figure(df), out / "robustness.png", prov)
-    print(f"wrote {csv.name}, {md.name}, {png.name} to {out} in {time.perf_counter() - t0:.1f} s")
+    if not args.quiet:
+        for path in (csv, md, png):
+            print(f"wrote {path}", flush=True)
     return {"table": df, "files": [csv, md, png]}
 
 

@@ -29,7 +29,6 @@ half-range (squared for the effort), i.e. in normalised action units, and the th
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -38,6 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from baselines import controller_names, group_rmse
+from baselines.runfiles import read_json
 from experiments._provenance import (
     command_line,
     parse_dataclass_args,
@@ -53,8 +54,12 @@ from quadsmc_gym._layout import AXES
 
 MODULE = "experiments.tabulate"
 POS_AXES, ATT_AXES = AXES[:3], AXES[3:]
-ORDER = ("expert-sgn", "expert-tanh", "fixed-gain-tanh", "adaptive-tanh", "equivalent-control",
-         "pid", "ppo-resid", "sac-resid", "ppo-pure", "sac-pure")
+LEARNED_ORDER = ("ppo-resid", "sac-resid", "ppo-pure", "sac-pure")
+
+
+def order() -> tuple[str, ...]:
+    """Row order: the registered classical controllers (registry order), then the learned."""
+    return (*controller_names(), *LEARNED_ORDER)
 MAIN_COLUMNS = [
     ("rmse_pos", "RMSE pos [m]"), ("rmse_att", "RMSE att [rad]"),
     ("rmse_window_pos", "RMSE pos [10,15)"), ("rmse_window_att", "RMSE att [10,15)"),
@@ -82,14 +87,16 @@ class TabulateArgs:
     readme: bool = False
     """Also rewrite the headline table of ``README.md`` (between its ``<!-- headline:start -->``
     and ``<!-- headline:end -->`` markers) from the same numbers."""
+    quiet: bool = False
+    """Do not list the files written."""
 
 
 def aggregate(table: pd.DataFrame) -> pd.DataFrame:
     """Add the aggregate columns of the module docstring to a :func:`baselines.metrics` table."""
     t = table.copy()
     for name, axes in (("pos", POS_AXES), ("att", ATT_AXES), ("all", AXES)):
-        t[f"rmse_{name}"] = np.sqrt((t[[f"rmse_{a}" for a in axes]] ** 2).mean(axis=1))
-        t[f"rmse_window_{name}"] = np.sqrt((t[[f"rmse_window_{a}" for a in axes]] ** 2).mean(axis=1))
+        t[f"rmse_{name}"] = group_rmse(t, "rmse", axes)
+        t[f"rmse_window_{name}"] = group_rmse(t, "rmse_window", axes)
         t[f"maxabs_window_{name}"] = t[[f"maxabs_window_{a}" for a in axes]].max(axis=1)
         t[f"itae_{name}"] = t[[f"itae_{a}" for a in axes]].sum(axis=1)
         t[f"recovery_{name}"] = t[[f"recovery_{a}" for a in axes]].max(axis=1)
@@ -109,15 +116,16 @@ def per_controller(table: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
     out = pd.concat({"mean": mean, "std": std}, axis=1)
     out.columns = [f"{c}_{s}" for s, c in out.columns]
     out["n_seeds"] = n
-    order = [c for c in ORDER if c in out.index] + [c for c in out.index if c not in ORDER]
-    return out.loc[order]
+    known = order()
+    rows = [c for c in known if c in out.index] + [c for c in out.index if c not in known]
+    return out.loc[rows]
 
 
 def budgets(models_dir) -> pd.DataFrame:
     """Training budget per learned controller: env steps and wall time per seed (mean)."""
     rows = []
     for cfg_path in sorted(models_dir.glob("*/config.json")):
-        cfg = json.loads(cfg_path.read_text())
+        cfg = read_json(cfg_path, required=("args", "env_id"), what="run config")
         a, tr = cfg["args"], cfg.get("training", {})
         name = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
         # total_*: a --trained-agent run counts its parents' steps and wall time too
@@ -231,10 +239,10 @@ def error_figure(ts: pd.DataFrame, out, prov) -> None:
                                        "over training seeds for learned controllers"})
     fig = Figure(figsize=(10, 6.5), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
-    names = [c for c in ORDER if c in set(data["controller"])]
+    names = [c for c in order() if c in set(data["controller"])]
     for name in names:
         d = data[data["controller"] == name]
-        style = "-" if name.endswith(("resid", "pure")) else "--"
+        style = "-" if name in LEARNED_ORDER else "--"
         for ax, col in zip(axes, ("e_pos_norm", "e_att_norm"), strict=True):
             ax.semilogy(d["t"], np.maximum(d[col], 1e-6), style, lw=1.0, label=name)
     for ax, lab in zip(axes, ("|E_pos| [m]", "|E_att| [rad]"), strict=True):
@@ -258,7 +266,7 @@ def learning_figure(models_dir, expert_rmse: dict[str, float], out, prov) -> boo
 
     frames = []
     for path in sorted(models_dir.glob("*/learning_curve.csv")):
-        cfg = json.loads((path.parent / "config.json").read_text())
+        cfg = read_json(path.parent / "config.json", required=("args", "env_id"), what="run config")
         a = cfg["args"]
         df = pd.read_csv(path, comment="#")
         df["controller"] = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
@@ -280,7 +288,7 @@ def learning_figure(models_dir, expert_rmse: dict[str, float], out, prov) -> boo
                                        "episode includes its diverging state); "
                                        "expert_tanh_rmse_all: the tanh expert on eval_scenario, "
                                        "results/eval/summary.csv"})
-    names = [c for c in ORDER if c in set(curves["controller"])]
+    names = [c for c in order() if c in set(curves["controller"])]
     fig = Figure(figsize=(max(5.0 * len(names), 8.0), 7.0), layout="constrained")
     axes = np.atleast_2d(fig.subplots(2, len(names), squeeze=False))
     cap = 10.0  # diverged episodes reach 1e100: the RMSE panel is clipped there
@@ -314,6 +322,11 @@ def learning_figure(models_dir, expert_rmse: dict[str, float], out, prov) -> boo
     return True
 
 
+def _print_written(paths) -> None:
+    for p in paths:
+        print(f"wrote {p}", flush=True)
+
+
 def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
     """Write the table, the summary and the two figures; return the table."""
     if not isinstance(args, TabulateArgs):
@@ -339,25 +352,33 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
         summaries.append(s)
     summary = pd.concat(summaries)
     summary.insert(1, "kind", kinds.reindex(summary.index).values)
-    write_csv_atomic(summary.reset_index(), eval_dir / "summary.csv", prov,
-                     notes={"rows": "one per (scenario, controller)"})
+    written = [write_csv_atomic(summary.reset_index(), eval_dir / "summary.csv", prov,
+                     notes={"rows": "one per (scenario, controller)"})]
     tab = summary[summary["scenario"] == args.scenario].drop(columns="scenario")
     tab = tab.join(budgets(models_dir))
-    write_csv_atomic(tab.reset_index(), out_dir / "abrupt_table.csv", prov,
+    written.append(write_csv_atomic(tab.reset_index(), out_dir / "abrupt_table.csv", prov,
                      notes={"scenario": args.scenario, "control_rate_hz": 100,
-                            "definitions": "experiments/tabulate.py module docstring"})
+                            "definitions": "experiments/tabulate.py module docstring"}))
     head = headline(summary, tab, args.scenario)
-    write_text_atomic(out_dir / "abrupt_table.md", markdown(tab, args.scenario, prov, head))
+    written.append(write_text_atomic(out_dir / "abrupt_table.md",
+                                     markdown(tab, args.scenario, prov, head)))
     if args.readme:
         readme = resolve_out("README.md")
-        write_text_atomic(readme, replace_headline(readme.read_text(encoding="utf-8"), head))
+        written.append(write_text_atomic(readme, replace_headline(readme.read_text(encoding="utf-8"),
+                                                                  head)))
     ts_path = eval_dir / "abrupt_timeseries.csv"
     if ts_path.exists():
-        error_figure(pd.read_csv(ts_path, comment="#"), out_dir / "figures" / "abrupt_error.png", prov)
+        fig_path = out_dir / "figures" / "abrupt_error.png"
+        error_figure(pd.read_csv(ts_path, comment="#"), fig_path, prov)
+        written += [fig_path.with_suffix(".csv"), fig_path]
     expert = summary[summary.index == "expert-tanh"]
     if len(expert):
         levels = dict(zip(expert["scenario"], expert["rmse_all_mean"].astype(float), strict=True))
-        learning_figure(models_dir, levels, out_dir / "figures" / "learning_curves.png", prov)
+        fig_path = out_dir / "figures" / "learning_curves.png"
+        if learning_figure(models_dir, levels, fig_path, prov):
+            written += [fig_path.with_suffix(".csv"), fig_path]
+    if not args.quiet:
+        _print_written(written)
     return tab
 
 
