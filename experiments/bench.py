@@ -125,6 +125,8 @@ class BenchArgs:
     """expert: scenario (20 s, 100 Hz control, 1 kHz RK4 for the registered ones)."""
     expert_repeats: int = 2
     """expert: timed batched runs (median reported), plus one profiled run."""
+    expert_controller: str = "expert-tanh"
+    """expert: the registered controller timed (one of :func:`bench_controllers`)."""
     threading_variants: bool = True
     """vector, expert: also measure in fresh interpreters with ``OMP_WAIT_POLICY=PASSIVE`` and
     (expert) ``NUMBA_NUM_THREADS=1``: how much of the threaded kernel's time is spin-waiting
@@ -147,6 +149,9 @@ class BenchArgs:
     """Markdown report, relative to the repository root (or absolute)."""
 
     def __post_init__(self) -> None:
+        if self.expert_controller not in bench_controllers():
+            raise ValueError(f"BenchArgs.expert_controller must be one of {bench_controllers()}, "
+                             f"got {self.expert_controller!r}")
         unknown = [s for s in self.sections if s not in BENCHMARKS]
         if unknown or not self.sections:
             raise ValueError(f"BenchArgs.sections must be a non-empty subset of "
@@ -531,7 +536,7 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
         return _native_rates(spec["n"], spec["scenario"], spec["steps"], spec["repeats"],
                              spec["seed"])
     if what == "expert":
-        fac = expert_factory()
+        fac = expert_factory(spec.get("controller", "expert-tanh"))
         run_expert(fac, spec["scenario"], 2, duration=0.1)  # JIT cache load
         return [run_expert(fac, spec["scenario"], spec["episodes"])[0]
                 for _ in range(spec["repeats"])]
@@ -541,11 +546,20 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
 # =============================================================================================
 # Section expert
 # =============================================================================================
-def expert_factory():
-    """The tanh expert of the env's default rate: ``NTSMCGains(switching="tanh", h=0.01)``."""
-    from baselines import BarrierAdaptiveNTSMC, NTSMCGains
+def bench_controllers() -> tuple[str, ...]:
+    """The registered controllers the batched runner can time (those of the six virtual
+    inputs, :func:`baselines.controller_names`)."""
+    from baselines import controller_names
 
-    return functools.partial(BarrierAdaptiveNTSMC, gains=NTSMCGains(switching="tanh", h=0.01))
+    return controller_names("virtual")
+
+
+def expert_factory(name: str = "expert-tanh"):
+    """Factory of the registered controller ``name``; default the tanh expert of the env's
+    default rate (:mod:`baselines.registry`)."""
+    from baselines import get_controller
+
+    return get_controller(name).factory
 
 
 def run_expert(factory, scenario: str, n: int, duration: float | None = None):
@@ -584,7 +598,7 @@ def bench_expert(args: BenchArgs) -> list[Row]:
     With ``threading_variants`` the batched run is repeated in fresh interpreters: as is, with
     ``OMP_WAIT_POLICY=PASSIVE`` and with ``NUMBA_NUM_THREADS=1``.  In a fresh process the
     first touch of the result's memory is part of the time (large on a VM)."""
-    fac = expert_factory()
+    fac = expert_factory(args.expert_controller)
     sc, n = args.expert_scenario, args.expert_episodes
     run_expert(fac, sc, 2, duration=0.1)  # JIT cache load, untimed
     t_one, one = run_expert(fac, sc, 1)
@@ -616,7 +630,8 @@ def bench_expert(args: BenchArgs) -> list[Row]:
         for env, label in (({}, "the default threading"),
                            ({"OMP_WAIT_POLICY": "PASSIVE"}, "OMP_WAIT_POLICY=PASSIVE"),
                            ({"NUMBA_NUM_THREADS": "1"}, "NUMBA_NUM_THREADS=1 (one thread)")):
-            spec = {"what": "expert", "scenario": sc, "episodes": n, "repeats": 1}
+            spec = {"what": "expert", "scenario": sc, "episodes": n, "repeats": 1,
+                    "controller": args.expert_controller}
             r = _child(spec, env)
             rows.append(measured("expert", f"{n} episodes, batched, fresh interpreter with "
                                  f"{label}", r, "s",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from baselines import controller_names
 from experiments import robustness
 from experiments._provenance import read_csv, read_csv_header
 
@@ -24,8 +25,8 @@ def test_robustness_smoke(tmp_path):
     n_episodes = sum(len(c["seeds"]) for c in conds)
     # 2 randomised seeds, 3 seeds per noise level, one episode elsewhere; every controller
     assert n_episodes == (len(conds) - 3) + 2 + 2 * 3
-    assert len(df) == len(robustness.CONTROLLERS) * n_episodes
-    assert set(df.controller) == set(robustness.CONTROLLERS)
+    assert len(df) == len(controller_names()) * n_episodes
+    assert set(df.controller) == set(controller_names())
     assert (df.steps == 30).all() and not df.failed.any()
     assert np.isfinite(df[["rmse_pos", "rmse_yaw", "saturation"]].to_numpy()).all()
     on_disk = read_csv(tmp_path / "robustness.csv")
@@ -35,7 +36,7 @@ def test_robustness_smoke(tmp_path):
     assert read_csv_header(tmp_path / "robustness.csv")["command"].startswith(
         "python -m experiments.robustness")
     md = (tmp_path / "robustness.md").read_text()
-    assert "| nominal |" in md and "| held-out gust | cascade-rotor |" in md
+    assert "| nominal |" in md and "| held-out gust | cascade |" in md
     assert (tmp_path / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the plotted curves: nominal as level 0, one point per level and controller
     curve = robustness.level_curves(on_disk, "noise")
@@ -43,10 +44,10 @@ def test_robustness_smoke(tmp_path):
     assert (curve.groupby("controller").size() == 3).all()
     assert (curve[curve.level == 0.001].episodes == 3).all()
     # one code path: a row is reproducible, and the conditions really change the plant
-    row = robustness.run_episode("barrier-virtual", {}, None, 0, 0.3)
-    nominal = df[(df.condition == "nominal") & (df.controller == "barrier-virtual")].iloc[0]
+    row = robustness.run_episode("expert-tanh", {}, None, 0, 0.3)
+    nominal = df[(df.condition == "nominal") & (df.controller == "expert-tanh")].iloc[0]
     assert row["rmse_pos"] == nominal.rmse_pos
-    sel = df.controller == "barrier-virtual"
+    sel = df.controller == "expert-tanh"
     for factor in ("mass", "noise"):
         changed = df[sel & (df.factor == factor)]
         assert (changed.rmse_pos != nominal.rmse_pos).all(), factor
@@ -55,29 +56,37 @@ def test_robustness_smoke(tmp_path):
     gust = next(c for c in conds if c["factor"] == "gust")
     assert gust["scenario"] == "heldout-gust"
     assert df[sel & (df.factor == "gust")].rmse_pos.iloc[0] == nominal.rmse_pos
-    long = [robustness.run_episode("fixed-virtual", env, None, 0, 10.5, sc)["rmse_pos"]
+    long = [robustness.run_episode("fixed-gain-tanh", env, None, 0, 10.5, sc)["rmse_pos"]
             for env, sc in (({}, robustness.SCENARIO), (gust["env"], gust["scenario"]))]
     assert long[0] != long[1]
     # the controllers differ (each name builds its own law)
     per_ctrl = df[df.condition == "nominal"].set_index("controller").rmse_pos
-    assert per_ctrl.nunique() == len(robustness.CONTROLLERS)
+    assert per_ctrl.nunique() == len(controller_names())
 
 
-def test_make_controller_modes():
-    for name in robustness.CONTROLLERS:
-        ctrl, mode = robustness.make_controller(name, 0.01)
-        assert mode == ("rotor" if name == "cascade-rotor" else "virtual")
-    ctrl, _ = robustness.make_controller("barrier-virtual", 0.01)
-    assert ctrl.gains.switching == "tanh" and np.all(np.array(ctrl.gains.h) == 0.01)
-    with pytest.raises(ValueError, match="controller"):
-        robustness.make_controller("lqr", 0.01)
+def test_controller_selection():
+    args = robustness.RobustnessArgs(controllers=("pid", "cascade"))
+    assert args.names() == ("pid", "cascade")  # registry order
+    assert robustness.RobustnessArgs().names() == controller_names()
+    with pytest.raises(ValueError, match="controllers"):
+        robustness.RobustnessArgs(controllers=("lqr",))
+
+
+def test_max_pos_error_is_the_late_window():
+    """``max_pos_error`` is max |E_pos| over t_k >= 5 s: an episode shorter than 5 s has none,
+    and a longer one's is below the whole-run maximum of its initial transient."""
+    short = robustness.run_episode("expert-tanh", {}, None, 0, 0.3)
+    assert np.isnan(short["max_pos_error"])
+    row = robustness.run_episode("expert-tanh", {}, None, 0, 6.0)
+    assert 0 < row["max_pos_error"] < 0.1 and row["steps"] == 600  # z(0) starts 0.5 m off
 
 
 @pytest.mark.parametrize("kw, field", [({"episodes": 0}, "episodes"),
                                        ({"noise_episodes": 0}, "noise_episodes"),
                                        ({"duration": 0.0}, "duration"),
                                        ({"mass_levels": (-1.0,)}, "mass_levels"),
-                                       ({"noise_levels": (-0.1,)}, "noise_levels")])
+                                       ({"noise_levels": (-0.1,)}, "noise_levels"),
+                                       ({"controllers": ()}, "controllers")])
 def test_bad_args_raise(kw, field):
     with pytest.raises(ValueError, match=field):
         robustness.RobustnessArgs(**kw)
