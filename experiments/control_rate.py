@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from baselines import BarrierAdaptiveNTSMC, NTSMCGains, metrics, run_closed_loop
+from baselines import BarrierAdaptiveNTSMC, NTSMCGains, group_rmse, metrics, run_closed_loop
 from baselines.gains import SWITCHINGS
 from quadsmc_gym._layout import AXES, INPUT_NAMES
 from quadsmc_gym.scenarios import scenario_names
@@ -104,9 +104,6 @@ class ControlRateArgs:
                                  f"got {getattr(self, name)!r}")
 
 
-def _group_rmse(m: pd.Series, key: str, axes: Sequence[str]) -> float:
-    return float(np.sqrt(np.mean([float(m[f"{key}_{a}"]) ** 2 for a in axes])))
-
 
 def run_one(args: ControlRateArgs, scenario: str, rate: int, switching: str,
             saturate: bool) -> dict[str, Any]:
@@ -135,9 +132,9 @@ def run_one(args: ControlRateArgs, scenario: str, rate: int, switching: str,
     span = np.asarray(ts.attrs["u_hi"]) - np.asarray(ts.attrs["u_lo"])
     chat = np.array([float(m[f"chattering_{u}"]) for u in INPUT_NAMES])
     row.update(
-        rmse_pos=_group_rmse(m, "rmse", POS), rmse_att=_group_rmse(m, "rmse", ATT),
-        rmse_window_pos=_group_rmse(m, "rmse_window", POS),
-        rmse_window_att=_group_rmse(m, "rmse_window", ATT),
+        rmse_pos=group_rmse(m, "rmse", POS), rmse_att=group_rmse(m, "rmse", ATT),
+        rmse_window_pos=group_rmse(m, "rmse_window", POS),
+        rmse_window_att=group_rmse(m, "rmse_window", ATT),
         qhat_max=max(float(m[f"qhat_max_{a}"]) for a in AXES),
         excursions=float(m["excursions"]), thrust_peak=float(m["thrust_peak"]),
         chattering_u_z=float(m["chattering_u_z"]),

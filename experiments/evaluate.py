@@ -68,7 +68,9 @@ class EvalArgs:
     """Episode seeds are ``first_seed, first_seed + 1, ...`` (held out from training)."""
     controllers: tuple[str, ...] = ("all",)
     """Registered classical controllers by name (:func:`baselines.controller_names`),
-    ``learned``, or ``all``."""
+    ``learned``, or ``all`` (every controller of the six virtual inputs and every shipped run;
+    a rotor-mode controller such as ``cascade`` needs a plant with rotor constants, e.g.
+    ``paper-abrupt-reference``, and runs only when named)."""
     models_dir: str = "results/models"
     """Folder of the shipped learned policies (one sub-folder per run)."""
     out_dir: str = "results/eval"
@@ -117,10 +119,12 @@ def learned_entries(models_dir: Path) -> list[Entry]:
 
 
 def entries(args: EvalArgs) -> list[Entry]:
-    """The classical entries (registry order) and, with ``learned``/``all``, the shipped runs."""
+    """The classical entries (registry order; ``all``: those of the virtual inputs) and, with
+    ``learned``/``all``, the shipped runs."""
     names = set(args.controllers)
+    virtual = set(controller_names("virtual"))
     out = [Entry(name=n, kind="classical", target=n) for n in controller_names()
-           if names & {n, "all"}]
+           if n in names or ("all" in names and n in virtual)]
     if names & {"learned", "all"}:
         out += learned_entries(resolve_out(args.models_dir))
     return out
@@ -155,9 +159,12 @@ def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
     tables, abrupt = [], []
     t0 = time.perf_counter()
     all_seeds: set[int] = set()
+    plan = {sc: scenario_seeds(sc, args) for sc in args.scenarios}
     total, done = len(todo) * len(args.scenarios), 0
+    episodes_total = len(todo) * sum(len(v) for v in plan.values())
+    episodes_done = 0  # the ETA weighs each line by its episodes
     for sc in args.scenarios:
-        seeds = scenario_seeds(sc, args)
+        seeds = plan[sc]
         all_seeds.update(seeds)
         for entry in todo:
             table, ts = evaluate_entry(entry, sc, seeds)
@@ -169,9 +176,10 @@ def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
                 ts.insert(0, "controller", entry.name)
                 abrupt.append(ts)
             done += 1
+            episodes_done += len(seeds)
             if not args.quiet:
                 elapsed = time.perf_counter() - t0
-                eta = elapsed / done * (total - done)
+                eta = elapsed / episodes_done * (episodes_total - episodes_done)
                 print(f"[{done:3d}/{total}] {sc:24s} {entry.name:18s} {entry.run:14s} "
                       f"rmse_phi={table['rmse_phi'].mean():.4f} failed={table['failed'].mean():.2f}"
                       f"  elapsed {elapsed:.0f} s, ETA {eta:.0f} s", flush=True)

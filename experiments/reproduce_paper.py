@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from baselines import BarrierAdaptiveNTSMC, NTSMCGains, metrics, run_closed_loop
+from baselines import BarrierAdaptiveNTSMC, NTSMCGains, group_rmse, metrics, run_closed_loop
 from baselines.gains import SURFACES, SWITCHINGS
 from quadsmc_gym import get_scenario
 from quadsmc_gym._layout import AXES, INPUT_NAMES
@@ -560,9 +560,9 @@ def render_summary(args: ReproduceArgs, runs, prov: dict[str, Any], figures: lis
             for v in variants:
                 tsv, m = runs[(sc, v)]
                 rows.append([sc, v + (f" (h = {g.h[0]:g})" if v == "tanh" else ""),
-                             _group_rmse(m, "rmse", POS_AXES), _group_rmse(m, "rmse", ATT_AXES),
-                             _group_rmse(m, "rmse_window", POS_AXES),
-                             _group_rmse(m, "rmse_window", ATT_AXES),
+                             group_rmse(m, "rmse", POS_AXES), group_rmse(m, "rmse", ATT_AXES),
+                             group_rmse(m, "rmse_window", POS_AXES),
+                             group_rmse(m, "rmse_window", ATT_AXES),
                              max(m[f"qhat_max_{a}"] for a in AXES),
                              m["chattering_u_z"], m["chattering_u_z"] / tsv.attrs["hover_thrust"],
                              m["thrust_peak"], m["excursions"]])
@@ -591,10 +591,6 @@ def render_summary(args: ReproduceArgs, runs, prov: dict[str, Any], figures: lis
 POS_AXES = ("x", "y", "z")
 ATT_AXES = ("phi", "theta", "psi")
 
-
-def _group_rmse(m: pd.Series, key: str, axes: Sequence[str]) -> float:
-    vals = np.array([m[f"{key}_{a}"] for a in axes], dtype=float)
-    return float(np.sqrt(np.mean(vals ** 2)))
 
 
 def claim_lines(args: ReproduceArgs, runs) -> list[str]:
@@ -685,8 +681,8 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
                  f"tanh(sigma/h), h = {g.h[0]:g} (Remark 3), the u_z total variation is "
                  f"{fmt(mt['chattering_u_z'])} N/s and Qhat's "
                  f"{fmt(max(float(mt[f'qhat_tv_{a}']) for a in AXES))} per second, at a position "
-                 f"RMSE on [10, 15) of {fmt(_group_rmse(mt, 'rmse_window', POS_AXES))} m ({sw}: "
-                 f"{fmt(_group_rmse(ma, 'rmse_window', POS_AXES))} m) and max Qhat "
+                 f"RMSE on [10, 15) of {fmt(group_rmse(mt, 'rmse_window', POS_AXES))} m ({sw}: "
+                 f"{fmt(group_rmse(ma, 'rmse_window', POS_AXES))} m) and max Qhat "
                  f"{fmt(max(float(mt[f'qhat_max_{a}']) for a in AXES))}")
     out.append(line + ".")
     # 5. robustness to the abrupt change (5.2)
@@ -696,8 +692,8 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
         f"- **Abrupt change (5.2): \"the system states are stable and robust against an abrupt change "
         f"of the matched disturbances\".** Failed: {fmt(failed)}; barrier excursions "
         f"{fmt(ma['excursions'])}; position RMSE on [10, 15) "
-        f"{fmt(_group_rmse(ma, 'rmse_window', POS_AXES))} m (5.1 on the same window: "
-        f"{fmt(_group_rmse(mn, 'rmse_window', POS_AXES))} m); recovery into |E| < 0.01 after 15 s: "
+        f"{fmt(group_rmse(ma, 'rmse_window', POS_AXES))} m (5.1 on the same window: "
+        f"{fmt(group_rmse(mn, 'rmse_window', POS_AXES))} m); recovery into |E| < 0.01 after 15 s: "
         + ", ".join(f"{a} {fmt(rec[a])} s" for a in AXES)
         + " (inf: not inside the band at the end, see the tracking item).")
     return out

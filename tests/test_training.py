@@ -61,16 +61,13 @@ def test_train_smoke_then_evaluate(tmp_path, algo, residual):
     curve = pd.read_csv(dest / "learning_curve.csv", comment="#")
     assert len(curve) >= 1 and np.isfinite(curve["rmse_x"]).all()
     (entry,) = evaluate.learned_entries(tmp_path / "models")
-    # the numpy actor of the evaluation path is the SB3 model's deterministic predict
-    policy = evaluate.LearnedPolicy.load(entry.model_dir, algo)
+    # the evaluation path acts with SB3's own predict, on the run's frozen normalisation
+    policy = entry.target
+    assert (policy.vecnormalize is not None) == (algo == "ppo")
     env = entry.make_env("paper-abrupt")
-    obs = [env.reset(seed=0)[0]]
-    rng = np.random.default_rng(0)
-    for _ in range(50):
-        obs.append(env.step(rng.uniform(-1, 1, 6).astype(np.float32))[0])
-    obs = np.array(obs)
-    sb3, _ = policy.model.predict(policy.normalize(obs), deterministic=True)
-    np.testing.assert_allclose(policy.predict(obs)[0], sb3, atol=1e-5)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(policy.predict(obs)[0],
+                                  policy.model.predict(obs, deterministic=True)[0])
     table, ts = evaluate.evaluate_entry(entry, "paper-nominal", [0])
     assert len(table) == 1 and {"rmse_x", "effort", "chattering", "failed"} <= set(table.columns)
     assert len(ts) == table["duration"].iloc[0] / 0.01
@@ -144,6 +141,10 @@ def test_shipped_policy_matches_its_eval_row(kind):
     shipped = [e for e in evaluate.learned_entries(ROOT / "results" / "models") if e.kind == kind]
     if not shipped or not metrics_csv.exists():
         pytest.skip("no shipped learned policies / evaluation yet")
+    from experiments._provenance import read_csv_header
+
+    if "policy_forward" not in read_csv_header(metrics_csv):  # see tests/test_evaluation.py
+        pytest.skip("metrics.csv predates the SB3-forward evaluation; regenerate it")
     table = pd.read_csv(metrics_csv, comment="#")
     entry = shipped[0]
     rows = table[(table["run"] == entry.run) & (table["scenario"] == "paper-abrupt")]
