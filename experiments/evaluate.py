@@ -96,6 +96,8 @@ class Entry:
     target: Any  # registered name or LoadedPolicy
     run: str = ""
     model_dir: Path | None = None
+    algo: str = ""
+    train_seed: int = -1
 
     def make_env(self, scenario: str):
         """The env the controller acts in on ``scenario`` (a learned run's own env)."""
@@ -114,7 +116,8 @@ def learned_entries(models_dir: Path) -> list[Entry]:
     for d in sorted(p for p in Path(models_dir).glob("*")
                     if (p / "model.zip").exists() or (p / "config.json").exists()):
         pol = load_policy(d)
-        out.append(Entry(name=pol.name, kind=pol.kind, target=pol, run=pol.run, model_dir=d))
+        out.append(Entry(name=pol.name, kind=pol.kind, target=pol, run=pol.run, model_dir=d,
+                         algo=pol.algo, train_seed=pol.train_seed))
     return out
 
 
