@@ -25,11 +25,14 @@ from ._layout import (
     TERMINATION_REASONS,
 )
 from .params import QuadParams, get_preset
+from .render import EpisodeRenderer, HumanWindow, check_human, render_fps
 from .scenarios import Scenario, get_scenario
 from .simulator import ACTION_MODES, ActionBounds, Limits, RewardConfig, Simulator
 
 __all__ = ["QuadSMCEnv", "ACTION_MODES"]
 RENDER_MODES = ("rgb_array",)
+#: Render modes of the single env (``human``: a matplotlib window, see :mod:`quadsmc_gym.render`).
+ENV_RENDER_MODES = ("human", "rgb_array")
 
 _REASONS = np.array([TERMINATION_REASONS[s] for s in range(len(TERMINATION_REASONS))], dtype=object)
 
@@ -49,13 +52,14 @@ def build_scenario(scenario: str | Scenario, params: str | QuadParams | None,
 
 
 # ---- pieces shared by QuadSMCEnv and QuadSMCVectorEnv (one definition of each) ----------------
-def check_modes(action_mode: str, render_mode: str | None) -> None:
+def check_modes(action_mode: str, render_mode: str | None,
+                render_modes: tuple[str, ...] = RENDER_MODES) -> None:
     """``ValueError`` unless ``action_mode`` is in :data:`ACTION_MODES` and ``render_mode`` is
-    ``None`` or in :data:`RENDER_MODES`."""
+    ``None`` or in ``render_modes``."""
     if action_mode not in ACTION_MODES:
         raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-    if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(f"render_mode must be None or one of {list(RENDER_MODES)}, got {render_mode!r}")
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode must be None or one of {list(render_modes)}, got {render_mode!r}")
 
 
 def make_spaces(sim: Simulator) -> tuple[spaces.Box, spaces.Box]:
@@ -248,7 +252,9 @@ class QuadSMCEnv(gym.Env):
     * v0: initial version; ``action_mode="rotor"`` added.
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
+    metadata = {"render_modes": list(ENV_RENDER_MODES), "render_fps": 100}
+    """``render_fps`` is ``1 / control_dt`` of the instance (one frame per control step plays in
+    real time); the class value is that of the default 10 ms."""
 
     def __init__(self, scenario: str | Scenario = "paper-abrupt", *,
                  params: str | QuadParams | None = None, sim_dt: float | None = None,
@@ -259,10 +265,15 @@ class QuadSMCEnv(gym.Env):
                  randomize: dict[str, float] | None = None,
                  obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
                  render_mode: str | None = None) -> None:
-        check_modes(action_mode, render_mode)
+        check_modes(action_mode, render_mode, ENV_RENDER_MODES)
         self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
         self.action_mode = action_mode
         self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_fps": render_fps(self.scenario.control_dt)}
+        self._renderer = None
+        self._window = None
+        if render_mode == "human":
+            check_human()
         self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits,
                              action_mode=action_mode, randomize=randomize)
         self._rotor = action_mode == "rotor"
@@ -278,6 +289,7 @@ class QuadSMCEnv(gym.Env):
         self._max_steps = self.scenario.max_steps
         self._control_dt = float(self.scenario.control_dt)
         self._history: list[np.ndarray] = []
+        self._rendered = 0
         self._last = None
 
     # ---- Gymnasium API ------------------------------------------------------------------------
@@ -292,6 +304,11 @@ class QuadSMCEnv(gym.Env):
         self._pending = self._hover_action.copy()
         if self.render_mode is not None:
             self._history = [self._record(out)]
+            self._rendered = 0
+            if self._renderer is not None:
+                self._renderer.reset()
+            if self.render_mode == "human":
+                self.render()
         return self._observation(out), self._info(out)
 
     def step(self, action):
@@ -310,6 +327,8 @@ class QuadSMCEnv(gym.Env):
         truncated = (not terminated) and int(self.sim.k[0]) >= self._max_steps
         if self.render_mode is not None:
             self._history.append(self._record(out))
+            if self.render_mode == "human":
+                self.render()
         return (self._observation(out), float(out[O_REWARD]), terminated, truncated,
                 self._info(out))
 
@@ -351,12 +370,34 @@ class QuadSMCEnv(gym.Env):
         return render_record(self.time, self.sim.z[0], out)
 
     def render(self):
+        """``rgb_array``: the frame of the episode so far, ``(480, 800, 3)`` uint8 (see
+        :mod:`quadsmc_gym.render`).  ``human``: refresh the window (called by ``reset`` and
+        ``step``; returns None)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
-        from .render import render_rgb
-
-        return render_rgb(np.asarray(self._history), title=self.scenario.name)
+        if not self._history:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        if self._renderer is None:
+            sc = self.scenario
+            t = np.linspace(0.0, sc.duration, max(int(round(sc.duration / sc.control_dt)) + 1, 2))
+            self._renderer = EpisodeRenderer(t, sc.reference.evaluate(t)[0][:, :3], sc.duration,
+                                             title=sc.name)
+        if self.render_mode == "human":
+            if self._window is None:
+                self._window = HumanWindow(title=f"QuadSMC: {self.scenario.name}")
+            if not self._window.due(self.time):
+                return None
+        self._renderer.append(np.asarray(self._history[self._rendered:]))
+        self._rendered = len(self._history)
+        frame = self._renderer.frame()
+        if self.render_mode == "human":
+            self._window.show(frame, self.time)
+            return None
+        return frame
 
     def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
         self._history = []
