@@ -25,7 +25,7 @@ from ._layout import (
     TERMINATION_REASONS,
 )
 from .params import QuadParams, get_preset
-from .render import EpisodeRenderer, HumanWindow, check_human, render_fps
+from .render import HumanWindow, render_fps, renderer_for
 from .scenarios import Scenario, get_scenario
 from .simulator import ACTION_MODES, ActionBounds, Limits, RewardConfig, Simulator
 
@@ -272,8 +272,6 @@ class QuadSMCEnv(gym.Env):
         self.metadata = {**type(self).metadata, "render_fps": render_fps(self.scenario.control_dt)}
         self._renderer = None
         self._window = None
-        if render_mode == "human":
-            check_human()
         self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits,
                              action_mode=action_mode, randomize=randomize)
         self._rotor = action_mode == "rotor"
@@ -379,14 +377,14 @@ class QuadSMCEnv(gym.Env):
         if not self._history:
             raise gym.error.ResetNeeded("call reset() before render()")
         if self._renderer is None:
-            sc = self.scenario
-            t = np.linspace(0.0, sc.duration, max(int(round(sc.duration / sc.control_dt)) + 1, 2))
-            self._renderer = EpisodeRenderer(t, sc.reference.evaluate(t)[0][:, :3], sc.duration,
-                                             title=sc.name)
+            self._renderer = renderer_for(self.scenario)
         if self.render_mode == "human":
             if self._window is None:
                 self._window = HumanWindow(title=f"QuadSMC: {self.scenario.name}")
             if not self._window.due(self.time):
+                return None
+            if self._window.headless:  # nothing to show: keep the pacing, skip the drawing
+                self._window.show(None, self.time)
                 return None
         self._renderer.append(np.asarray(self._history[self._rendered:]))
         self._rendered = len(self._history)

@@ -13,15 +13,18 @@ plus the current markers.  A frame therefore costs well under a millisecond inst
 matplotlib redraw; the background is redrawn (and the traces replayed) only when a trace
 leaves its axis limits, which then grow geometrically.
 
-``human`` mode shows the same frames in a matplotlib window (no pygame).  It needs an
-interactive matplotlib backend and a display; :func:`check_human` raises
-:class:`gymnasium.error.DependencyNotInstalled` naming what is missing, when the env is made.
-The window is refreshed at most :data:`HUMAN_MAX_FPS` times per simulated second and the
-episode is paced to play in real time.
+``human`` mode shows the same frames in a matplotlib window (no pygame), refreshed at most
+:data:`HUMAN_MAX_FPS` times per simulated second, with the episode paced to play in real
+time.  The window needs a display and an interactive matplotlib backend (:func:`check_human`
+names what is missing).  Without them -- a headless server, CI -- the env still runs in
+``human`` mode, paced, and logs once (logger ``quadsmc_gym``) that nothing can be shown and
+what to use instead, so Gymnasium's ``check_env`` and ``rl_zoo3.enjoy`` without
+``--no-render`` run everywhere.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import time
@@ -31,7 +34,7 @@ import numpy as np
 
 from ._layout import AXES
 
-__all__ = ["EpisodeRenderer", "HumanWindow", "render_rgb", "check_human", "render_fps",
+__all__ = ["EpisodeRenderer", "HumanWindow", "render_rgb", "renderer_for", "check_human", "render_fps",
            "HUMAN_MAX_FPS", "FRAME_SIZE"]
 
 #: ``(width, height)`` of an ``rgb_array`` frame in pixels (both even, as video codecs want).
@@ -45,7 +48,11 @@ _CAP = 1e3  # axis limits never grow past this: a diverging run is clipped at th
 _COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44)]  # matplotlib C0, C1, C2
 _QUAD = (214, 39, 40)  # C3
 _REF = (40, 40, 40)
+_LOG = logging.getLogger("quadsmc_gym")
 _NON_INTERACTIVE = {"agg", "cairo", "pdf", "pgf", "ps", "svg", "template"}
+
+
+_WARNED_HEADLESS = False
 
 
 def render_fps(control_dt: float) -> float | int:
@@ -401,7 +408,17 @@ class HumanWindow:
     """
 
     def __init__(self, title: str = "QuadSMC", max_fps: float = HUMAN_MAX_FPS) -> None:
-        check_human()
+        from gymnasium.error import DependencyNotInstalled
+
+        self.headless = False
+        try:
+            check_human()
+        except DependencyNotInstalled as exc:
+            self.headless = True
+            global _WARNED_HEADLESS
+            if not _WARNED_HEADLESS:
+                _LOG.warning("%s; the episode runs paced to real time without a window", exc)
+                _WARNED_HEADLESS = True
         self.title = title
         self.max_fps = float(max_fps)
         self._fig = None
@@ -416,7 +433,17 @@ class HumanWindow:
         return sim_time < self._last_sim or sim_time - self._last_sim >= 1.0 / self.max_fps - 1e-9
 
     def show(self, frame: np.ndarray, sim_time: float) -> None:
-        """Display ``frame`` and wait until wall time has caught up with ``sim_time``."""
+        """Display ``frame`` (``None``: nothing to show, headless) and wait until wall time has
+        caught up with ``sim_time``."""
+        if self._wall0 is None or sim_time < self._last_sim:  # first frame or a new episode
+            self._wall0, self._sim0 = time.perf_counter(), sim_time
+        self._last_sim = sim_time
+        self.n_shown += 1
+        wait = (sim_time - self._sim0) - (time.perf_counter() - self._wall0)
+        if self.headless or frame is None:
+            if wait > 0:
+                time.sleep(wait)
+            return
         import matplotlib.pyplot as plt
 
         if self._fig is None or not plt.fignum_exists(self._fig.number):
@@ -428,13 +455,8 @@ class HumanWindow:
             plt.show(block=False)
         else:
             self._im.set_data(frame)
-        if self._wall0 is None or sim_time < self._last_sim:  # first frame or a new episode
-            self._wall0, self._sim0 = time.perf_counter(), sim_time
-        self._last_sim = sim_time
         self._fig.canvas.draw_idle()
-        wait = (sim_time - self._sim0) - (time.perf_counter() - self._wall0)
         plt.pause(max(wait, 1e-3))
-        self.n_shown += 1
 
     def close(self) -> None:
         if self._fig is not None:
@@ -444,11 +466,25 @@ class HumanWindow:
             self._fig = None
 
 
-def render_rgb(history: np.ndarray, title: str = "", t_end: float | None = None) -> np.ndarray:
-    """One frame of ``history`` rows ``[t, x, y, z, x_d, y_d, z_d, E(6)]`` (the reference is
-    taken from the rows themselves); ``(H, W, 3)`` uint8."""
+def renderer_for(scenario) -> EpisodeRenderer:
+    """The :class:`EpisodeRenderer` of a :class:`~quadsmc_gym.scenarios.Scenario` (its position
+    reference sampled at the control rate over the episode, titled with its name)."""
+    n = max(int(round(scenario.duration / scenario.control_dt)) + 1, 2)
+    t = np.linspace(0.0, scenario.duration, n)
+    return EpisodeRenderer(t, scenario.reference.evaluate(t)[0][:, :3], scenario.duration,
+                           title=scenario.name)
+
+
+def render_rgb(history: np.ndarray, title: str = "", scenario=None) -> np.ndarray:
+    """One ``(H, W, 3)`` uint8 frame of ``history`` rows ``[t, x, y, z, x_d, y_d, z_d, E(6)]``.
+
+    With ``scenario`` the frame equals the env's (reference and time axis from the scenario);
+    without, the reference is taken from the rows themselves.
+    """
     h = np.atleast_2d(np.asarray(history, dtype=float))
-    end = float(t_end) if t_end is not None else max(float(h[-1, 0]), 1.0)
-    r = EpisodeRenderer(h[:, 0], h[:, 4:7], end, title)
+    if scenario is not None:
+        r = renderer_for(scenario)
+    else:
+        r = EpisodeRenderer(h[:, 0], h[:, 4:7], max(float(h[-1, 0]), 1.0), title)
     r.append(h)
     return r.frame()

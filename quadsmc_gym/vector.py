@@ -35,6 +35,7 @@ from .env import (
     render_record,
 )
 from .params import QuadParams
+from .render import render_fps
 from .rotor import rotor_limits
 from .scenarios import Scenario
 from .simulator import ActionBounds, Limits, RewardConfig, Simulator, check_start_step
@@ -108,7 +109,7 @@ class QuadSMCVectorEnv(VectorEnv):
         See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25,
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, scenario: str | Scenario = "paper-abrupt", *,
@@ -130,7 +131,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self.action_mode = action_mode
         self.render_mode = render_mode
         self.autoreset_mode = mode
-        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode,
+                         "render_fps": render_fps(self.scenario.control_dt)}
         self.sim = Simulator(self.scenario, self.num_envs, bounds=bounds, reward=reward,
                              limits=limits, action_mode=action_mode, randomize=randomize)
         self._rotor = action_mode == "rotor"
@@ -323,7 +325,7 @@ class QuadSMCVectorEnv(VectorEnv):
             return tuple(None for _ in range(self.num_envs))
         from .render import render_rgb
 
-        return tuple(render_rgb(np.asarray(h), title=self.scenario.name) for h in self._history)
+        return tuple(render_rgb(np.asarray(h), scenario=self.scenario) for h in self._history)
 
     def close_extras(self, **kwargs: Any) -> None:
         self._history = [[] for _ in range(self.num_envs)]

@@ -396,10 +396,12 @@ def test_invalid_configuration_raises_naming_the_field(kwargs, field):
         gym.make(ENV_ID, **kwargs)
 
 
-def test_human_render_mode_is_rejected_by_the_env():
-    # (gym.make itself wraps an rgb_array env in HumanRendering for "human")
-    with pytest.raises(ValueError, match="render_mode"):
-        quadsmc_gym.QuadSMCEnv(render_mode="human")
+def test_human_render_mode_is_native():
+    # no pygame HumanRendering wrapper: the env draws its own window (tests/test_render.py)
+    env = gym.make(ENV_ID, render_mode="human")
+    assert env.unwrapped.render_mode == "human"
+    assert "HumanRendering" not in str(env)
+    env.close()
 
 
 def test_unknown_scenario_lists_valid_names():

@@ -99,18 +99,29 @@ def test_render_fps_is_the_control_rate(control_dt, fps):
     env.close()
 
 
-def test_human_mode_without_a_display_is_a_clear_error(monkeypatch):
+def test_human_mode_without_a_display_runs_paced_and_says_why(monkeypatch, caplog):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr("sys.platform", "linux")
     with pytest.raises(gym.error.DependencyNotInstalled, match="no display.*rgb_array.*no-render"):
-        gym.make(ENV_ID, render_mode="human")
+        qrender.check_human()
+    monkeypatch.setattr(qrender, "_WARNED_HEADLESS", False)
+    env = gym.make(ENV_ID, render_mode="human", duration=0.2)
+    assert "human" in env.metadata["render_modes"]
+    t0 = time.perf_counter()
+    with caplog.at_level("WARNING", logger="quadsmc_gym"):
+        env.reset(seed=0)
+        _hover_steps(env, 20)
+    assert time.perf_counter() - t0 >= 0.15  # still paced to real time
+    assert env.render() is None and env.unwrapped._window.headless
+    assert "no display" in caplog.text and "rgb_array" in caplog.text
+    env.close()
     monkeypatch.setenv("DISPLAY", ":0")
     import matplotlib
 
     monkeypatch.setattr(matplotlib, "get_backend", lambda: "agg")
     with pytest.raises(gym.error.DependencyNotInstalled, match="non-interactive"):
-        gym.make(ENV_ID, render_mode="human")
+        qrender.check_human()
 
 
 def test_human_mode_shows_frames_in_real_time(monkeypatch):
@@ -118,9 +129,7 @@ def test_human_mode_shows_frames_in_real_time(monkeypatch):
 
     matplotlib.use("Agg")  # plt.pause then only sleeps: the pacing logic is what is tested
     monkeypatch.setattr(qrender, "check_human", lambda: None)
-    monkeypatch.setattr("quadsmc_gym.env.check_human", lambda: None)
     env = gym.make(ENV_ID, render_mode="human", duration=0.4)
-    assert "human" in env.metadata["render_modes"]
     t0 = time.perf_counter()
     env.reset(seed=0)
     for _ in range(40):
@@ -128,6 +137,7 @@ def test_human_mode_shows_frames_in_real_time(monkeypatch):
     wall = time.perf_counter() - t0
     assert env.render() is None
     win = env.unwrapped._window
+    assert not win.headless and win._fig is not None
     assert 0.4 * qrender.HUMAN_MAX_FPS <= win.n_shown <= 0.4 * qrender.HUMAN_MAX_FPS + 2
     assert wall >= 0.35  # paced: 0.4 s of simulated time took about 0.4 s
     env.close()
