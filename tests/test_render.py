@@ -150,3 +150,20 @@ def test_render_rgb_one_shot_from_history():
     rows[:, 1:4] = rows[:, 4:7] = [0.0, 0.0, 1.0]
     img = qrender.render_rgb(rows, title="x")
     assert img.shape == (qrender.FRAME_SIZE[1], qrender.FRAME_SIZE[0], 3) and img.dtype == np.uint8
+
+
+def test_video_script_writes_a_real_time_gif(tmp_path):
+    from PIL import Image
+
+    from experiments import video
+
+    (path,) = video.main(["--seconds", "0.3", "--residual-run", "", "--out-dir", str(tmp_path)])
+    with Image.open(path) as im:
+        assert im.n_frames == 7  # every 5th of 30 steps, both ends
+        assert im.info["duration"] == 50  # 5 x 10 ms: plays in real time
+        assert b"expert-tanh" in im.info["comment"]
+    assert "## Provenance" in (tmp_path / "paper-abrupt.md").read_text()
+    with pytest.raises(ValueError, match="centiseconds"):
+        video._frame_ms(3, 0.01)
+    with pytest.raises(ValueError, match="every"):
+        video.VideoArgs(every=0)
