@@ -164,6 +164,6 @@ def test_video_script_writes_a_real_time_gif(tmp_path):
         assert b"expert-tanh" in im.info["comment"]
     assert "## Provenance" in (tmp_path / "paper-abrupt.md").read_text()
     with pytest.raises(ValueError, match="centiseconds"):
-        video._frame_ms(3, 0.01)
+        video._frame_ms(5, 0.005)  # 25 ms
     with pytest.raises(ValueError, match="every"):
         video.VideoArgs(every=0)
