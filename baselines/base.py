@@ -45,7 +45,7 @@ import math
 
 import numpy as np
 
-from quadsmc_gym._layout import IPHI, IPSI, ITHETA, IX, IY, IZ, POS, VEL
+from quadsmc_gym.layout import IPHI, IPSI, ITHETA, IX, IY, IZ, POS, VEL
 from quadsmc_gym.params import QuadParams, get_preset
 
 __all__ = ["Controller", "NominalModel", "sig_power", "MODE_FIXED", "MODE_ADAPTIVE",

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-from quadsmc_gym._layout import IPHI, IPSI, ITHETA, IX, IY, IZ, POS, VEL
+from quadsmc_gym.layout import IPHI, IPSI, ITHETA, IX, IY, IZ, POS, VEL
 from quadsmc_gym.params import QuadParams, get_preset
 from quadsmc_gym.rotor import rotor_limits, unmix
 

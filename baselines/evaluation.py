@@ -42,7 +42,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from quadsmc_gym._layout import AXES, INPUT_NAMES, OBS, TERMINATION_REASONS
+from quadsmc_gym.layout import AXES, INPUT_NAMES, OBS, TERMINATION_REASONS
 
 from .metrics import DEFAULT_WINDOW, metrics
 from .policy import ControllerPolicy

@@ -49,7 +49,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from quadsmc_gym._layout import AXES, INPUT_NAMES
+from quadsmc_gym.layout import AXES, INPUT_NAMES
 
 from .runner import STATUS_REASONS
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadsmc_gym._layout import IZ
+from quadsmc_gym.layout import IZ
 
 from .base import Controller
 from .gains import PIDGains

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadsmc_gym._layout import N_OBS, OBS
+from quadsmc_gym.layout import N_OBS, OBS
 
 from .registry import check_dt
 

@@ -14,7 +14,7 @@ state ``z(t_k)`` and ``scenario.reference.evaluate(t_k)``; its input is held ove
 controller never sees the disturbance; the runner records it (at ``t_k``) for analysis.
 
 An episode stops cleanly when the step from ``t_k`` ends in a non-finite state or beyond the
-:class:`~quadsmc_gym.simulator.Limits` (status codes of ``quadsmc_gym._layout.TERMINATION_REASONS``),
+:class:`~quadsmc_gym.simulator.Limits` (status codes of ``quadsmc_gym.layout.TERMINATION_REASONS``),
 or when the controller returns a non-finite input at ``t_k`` (status :data:`STATUS_BAD_INPUT`):
 row ``k`` is its last row and carries the status.  A stopped row is parked (finite state, reset
 controller row, trim input) so the rest of the batch runs on.
@@ -29,15 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from quadsmc_gym._layout import (
-    AXES,
-    INPUT_NAMES,
-    O_STATUS,
-    O_U,
-    POS,
-    STATE_NAMES,
-    TERMINATION_REASONS,
-)
+from quadsmc_gym.layout import AXES, INPUT_NAMES, OUT, POS, STATE_NAMES, TERMINATION_REASONS
 from quadsmc_gym.scenarios import Scenario, get_scenario
 from quadsmc_gym.simulator import ActionBounds, Limits, Simulator
 
@@ -184,7 +176,7 @@ def run_closed_loop(
         finite = np.isfinite(u).all(axis=1)
         if all_alive and finite.all():  # the common case: nothing to mask
             out = sim.step(u, normalized=False)
-            ubuf[:, k] = out[:, O_U : O_U + 6]
+            ubuf[:, k] = out[:, OUT["u"]]
         else:
             bad = alive & ~finite
             if bad.any():
@@ -193,8 +185,8 @@ def run_closed_loop(
                 alive &= ~bad
             u_apply = np.where(alive[:, None], u, trim)
             out = sim.step(u_apply, normalized=False)
-            ubuf[:, k] = np.where(bad[:, None], u, out[:, O_U : O_U + 6])
-        code = out[:, O_STATUS]
+            ubuf[:, k] = np.where(bad[:, None], u, out[:, OUT["u"]])
+        code = out[:, OUT["status"].start]
         if code.any():
             stop = alive & (code != 0)
             if stop.any():

@@ -50,7 +50,7 @@ from matplotlib.figure import Figure
 from baselines import AdaptiveNTSMC, BarrierAdaptiveNTSMC, NTSMCGains, metrics, run_closed_loop
 from baselines.gains import SWITCHINGS
 from quadsmc_gym import get_scenario
-from quadsmc_gym._layout import AXES
+from quadsmc_gym.layout import AXES
 from quadsmc_gym.disturbances import paper_nominal
 
 from ._provenance import (

@@ -43,7 +43,7 @@ from matplotlib.figure import Figure
 
 from baselines import BarrierAdaptiveNTSMC, NTSMCGains, group_rmse, metrics, run_closed_loop
 from baselines.gains import SWITCHINGS
-from quadsmc_gym._layout import AXES, INPUT_NAMES
+from quadsmc_gym.layout import AXES, INPUT_NAMES
 from quadsmc_gym.scenarios import scenario_names
 
 from ._provenance import (

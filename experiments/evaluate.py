@@ -46,7 +46,7 @@ from experiments._provenance import (
     resolve_out,
     write_csv_atomic,
 )
-from quadsmc_gym._layout import AXES, INPUT_NAMES
+from quadsmc_gym.layout import AXES, INPUT_NAMES
 
 MODULE = "experiments.evaluate"
 SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid", "heldout-random-step",

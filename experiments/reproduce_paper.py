@@ -42,7 +42,7 @@ from matplotlib.figure import Figure
 from baselines import BarrierAdaptiveNTSMC, NTSMCGains, group_rmse, metrics, run_closed_loop
 from baselines.gains import SURFACES, SWITCHINGS
 from quadsmc_gym import get_scenario
-from quadsmc_gym._layout import AXES, INPUT_NAMES
+from quadsmc_gym.layout import AXES, INPUT_NAMES
 from quadsmc_gym.params import PRESETS
 
 from ._provenance import (

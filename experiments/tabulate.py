@@ -50,7 +50,7 @@ from experiments._provenance import (
     write_csv_atomic,
     write_text_atomic,
 )
-from quadsmc_gym._layout import AXES
+from quadsmc_gym.layout import AXES
 
 MODULE = "experiments.tabulate"
 POS_AXES, ATT_AXES = AXES[:3], AXES[3:]

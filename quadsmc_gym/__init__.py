@@ -12,14 +12,17 @@ control steps (2000 by default); the env truncates itself there and reports the 
 ``env.spec.max_episode_steps``, so no ``max_episode_steps`` is registered (a fixed one would
 cut longer scenarios).  ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit``
 (episodes of ``min(N, duration / control_dt)`` steps).
+
+The names of the state, input, observation and output layouts (``AXES``, ``OBS``, ``POS``,
+...) are in :mod:`quadsmc_gym.layout`.
 """
 
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from . import disturbances, references, rotor
-from ._layout import AXES, INPUT_NAMES, POS, STATE_NAMES, VEL
+from . import disturbances, layout, references, rotor
+from .layout import AXES, INPUT_NAMES, OBS, POS, STATE_NAMES, VEL
 from .env import QuadSMCEnv
 from .params import PAPER, PRESETS, REFERENCE, QuadParams, get_preset
 from .scenarios import Scenario, get_scenario, register_scenario, scenario_names
@@ -28,10 +31,10 @@ from .simulator import ActionBounds, Limits, RewardConfig, Simulator
 __version__ = "0.1.0"
 
 __all__ = [
-    "AXES", "INPUT_NAMES", "POS", "STATE_NAMES", "VEL", "QuadSMCEnv", "PAPER", "PRESETS",
+    "AXES", "INPUT_NAMES", "OBS", "POS", "STATE_NAMES", "VEL", "QuadSMCEnv", "PAPER", "PRESETS",
     "REFERENCE", "QuadParams", "get_preset", "Scenario", "get_scenario", "register_scenario",
     "scenario_names", "ActionBounds", "Limits", "RewardConfig", "Simulator", "disturbances",
-    "references", "rotor", "__version__",
+    "layout", "references", "rotor", "__version__",
 ]
 
 if "QuadSMC-v0" not in registry:

@@ -1,43 +1,41 @@
-"""Named indices of the state, observation and the flat config the compiled kernel reads.
+"""Offsets of the flat float64 vectors the compiled kernel reads and writes (private).
 
 Everything that crosses into numba is a float64 vector with a fixed layout; the layout is
-declared here once, by name, so no other module uses a magic index.
-
-State (paper eq. (5)), shape ``(..., 12)``::
-
-    z1 z2  z3 z4  z5 z6  z7  z8   z9  z10  z11 z12
-    x  x'  y  y'  z  z'  phi phi' th  th'  psi psi'
-
-The six axes ``(x, y, z, phi, theta, psi)`` are a length-6 vector everywhere:
-``state[..., POS]`` are the generalised coordinates, ``state[..., VEL]`` their rates.
+declared here once, by name, so no other module uses a magic index.  The public names (axes,
+state and input names, observation and output slices, termination codes) live in
+:mod:`quadsmc_gym.layout` and are re-exported here for the package's own modules; the offsets
+of the model parameters, of the disturbance and reference blocks, of the per-env config row
+and of the output row are private to the package.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-N_STATE = 12
-N_AXES = 6
-N_INPUTS = 6
-AXES = ("x", "y", "z", "phi", "theta", "psi")
-STATE_NAMES = tuple(n for a in AXES for n in (a, f"d{a}"))
-INPUT_NAMES = ("u_x", "u_y", "u_z", "u_phi", "u_theta", "u_psi")
-
-POS = slice(0, 12, 2)
-"""Generalised coordinates ``(x, y, z, phi, theta, psi)`` = z1, z3, ..., z11."""
-VEL = slice(1, 12, 2)
-"""Their rates = z2, z4, ..., z12."""
-IX, IY, IZ, IPHI, ITHETA, IPSI = range(6)
-"""Axis indices into a length-6 axis vector."""
-
-
-def _offsets(fields: list[tuple[str, int]]) -> tuple[dict[str, slice], int]:
-    out, k = {}, 0
-    for name, size in fields:
-        out[name] = slice(k, k + size)
-        k += size
-    return out, k
-
+from .layout import (  # noqa: F401 (re-exported for the package's modules)
+    AXES,
+    INPUT_NAMES,
+    IPHI,
+    IPSI,
+    ITHETA,
+    IX,
+    IY,
+    IZ,
+    N_AXES,
+    N_INPUTS,
+    N_OBS,
+    N_OUT,
+    N_STATE,
+    OBS,
+    OBS_FIELDS,
+    OUT,
+    OUT_FIELDS,
+    POS,
+    STATE_NAMES,
+    TERMINATION_REASONS,
+    VEL,
+    _offsets,
+)
 
 # ---- model parameters ---------------------------------------------------------------------
 P_MASS, P_G = 0, 1
@@ -68,17 +66,6 @@ N_RROW_PARAMS = 8
 N_RROW = R_P + N_RROW_PARAMS
 RT_CONST, RT_SINUSOID, RT_POLY, RT_SMOOTHSTEP, RT_PPOLY, RT_SAMPLED = range(6)
 """Reference row types."""
-
-# ---- observation ----------------------------------------------------------------------------
-OBS_FIELDS = [
-    ("error", 6),  # E = q - q_d, eq. (7)
-    ("error_rate", 6),  # E'
-    ("error_integral", 6),  # int E dt (clipped)
-    ("ref_velocity", 6),  # q_d'
-    ("ref_acceleration", 6),  # q_d''
-    ("attitude", 3),  # phi, theta, psi
-]
-OBS, N_OBS = _offsets(OBS_FIELDS)
 
 # ---- flat per-env config --------------------------------------------------------------------
 CFG_FIELDS = [
@@ -127,21 +114,7 @@ C_WMAX = C_ROTOR_MODE + 3
 C_AHOVER = C_ROTOR_MODE + 4
 N_ROTORS = 4
 
-# ---- per-env output row of one step ---------------------------------------------------------
-OUT_FIELDS = [
-    ("obs", N_OBS),
-    ("reward", 1),
-    ("status", 1),  # termination code, see TERMINATION_REASONS
-    ("u", 6),  # applied physical input (after the map and the bounds)
-    ("ref", 6),  # q_d at the new time
-    ("ref_velocity", 6),
-    ("ref_acceleration", 6),
-    ("error", 6),  # unclipped E at the new time
-    ("disturbance", 6),  # Delta at the new time
-    ("n_saturated", 1),  # number of inputs at a bound
-    ("rotor_speeds", 4),  # applied w_1..w_4 [rad/s] (rotor mode; 0 in virtual mode)
-]
-OUT, N_OUT = _offsets(OUT_FIELDS)
+# ---- offsets into the per-env output row (layout: quadsmc_gym.layout.OUT) -------------
 O_OBS = OUT["obs"].start
 O_REWARD = OUT["reward"].start
 O_STATUS = OUT["status"].start
@@ -153,15 +126,6 @@ O_ERR = OUT["error"].start
 O_DIST = OUT["disturbance"].start
 O_NSAT = OUT["n_saturated"].start
 O_ROTOR = OUT["rotor_speeds"].start
-
-TERMINATION_REASONS = {
-    0: None,
-    1: "non-finite state",
-    2: "position error limit exceeded",
-    3: "speed limit exceeded",
-    4: "tilt limit exceeded",
-    5: "angular rate limit exceeded",
-}
 
 
 def pack_params(params) -> np.ndarray:

@@ -28,7 +28,7 @@ from baselines import (
 from baselines.base import MODE_ADAPTIVE, MODE_BARRIER, SIGNALS, NominalModel
 from quadsmc_gym import PAPER, REFERENCE, get_scenario
 from quadsmc_gym._kernel import derivative
-from quadsmc_gym._layout import POS, VEL
+from quadsmc_gym.layout import POS, VEL
 from quadsmc_gym.simulator import Limits
 
 NTSMC_CLASSES = (BarrierAdaptiveNTSMC, FixedGainNTSMC, AdaptiveNTSMC, EquivalentControl)

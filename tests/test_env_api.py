@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import quadsmc_gym
 from quadsmc_gym import PAPER, ActionBounds, Limits, RewardConfig, scenario_names
-from quadsmc_gym._layout import N_OBS, OBS, TERMINATION_REASONS
+from quadsmc_gym.layout import N_OBS, OBS, TERMINATION_REASONS
 from quadsmc_gym.disturbances import zero
 
 ENV_ID = "QuadSMC-v0"

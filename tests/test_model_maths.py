@@ -31,7 +31,7 @@ from baselines import (
 from baselines.base import MODE_ADAPTIVE, MODE_BARRIER, MODE_FIXED, MODE_REVERTED, NominalModel
 from quadsmc_gym import PRESETS, QuadParams
 from quadsmc_gym._kernel import derivative
-from quadsmc_gym._layout import AXES, INPUT_NAMES, VEL
+from quadsmc_gym.layout import AXES, INPUT_NAMES, VEL
 
 ALL_DIFFERENT = QuadParams(
     mass=0.61,

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from quadsmc_gym import PAPER, REFERENCE, ActionBounds, Limits, Simulator, _kernel, get_scenario
-from quadsmc_gym._layout import N_OBS, O_U
+from quadsmc_gym.layout import N_OBS, OUT
 
 ENVS = {
     "paper": gym.make("QuadSMC-v0", scenario="paper-abrupt").unwrapped,
@@ -110,7 +110,7 @@ def test_kernel_clips_normalised_actions_even_without_saturation(a):
     sim.reset_env(0, np.random.default_rng(0))
     out = sim.step(a[None, :], normalized=True)
     want = sim.u_trim + sim.u_half * np.clip(a, -1.0, 1.0)
-    np.testing.assert_allclose(out[0, O_U : O_U + 6], want, rtol=1e-15, atol=1e-300)
+    np.testing.assert_allclose(out[0, OUT["u"]], want, rtol=1e-15, atol=1e-300)
 
 
 # ---------------------------------------------------------------------------------------------
