@@ -50,8 +50,8 @@ from matplotlib.figure import Figure
 from baselines import AdaptiveNTSMC, BarrierAdaptiveNTSMC, NTSMCGains, metrics, run_closed_loop
 from baselines.gains import SWITCHINGS
 from quadsmc_gym import get_scenario
-from quadsmc_gym.layout import AXES
 from quadsmc_gym.disturbances import paper_nominal
+from quadsmc_gym.layout import AXES
 
 from ._provenance import (
     command_line,

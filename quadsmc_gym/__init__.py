@@ -22,8 +22,8 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 from . import disturbances, layout, references, rotor
-from .layout import AXES, INPUT_NAMES, OBS, POS, STATE_NAMES, VEL
 from .env import QuadSMCEnv
+from .layout import AXES, INPUT_NAMES, OBS, POS, STATE_NAMES, VEL
 from .params import PAPER, PRESETS, REFERENCE, QuadParams, get_preset
 from .scenarios import Scenario, get_scenario, register_scenario, scenario_names
 from .simulator import ActionBounds, Limits, RewardConfig, Simulator

@@ -17,8 +17,8 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import quadsmc_gym
 from quadsmc_gym import PAPER, ActionBounds, Limits, RewardConfig, scenario_names
-from quadsmc_gym.layout import N_OBS, OBS, TERMINATION_REASONS
 from quadsmc_gym.disturbances import zero
+from quadsmc_gym.layout import N_OBS, OBS, TERMINATION_REASONS
 
 ENV_ID = "QuadSMC-v0"
 INFO_KEYS = {"time", "state", "reference", "reference_velocity", "reference_acceleration",
