@@ -1,5 +1,6 @@
 """Shared helpers of the experiment scripts: output paths, provenance, atomic writes, the
-report of the files a script wrote, and the ``argv -> dataclass`` parser.
+report of the files a script wrote, the ``argv -> dataclass`` parser and the shared
+``parse -> run -> report`` tail of every script (:func:`run_cli`).
 
 Paths: a relative output or input path given to a script (``--out results``, a sweep file)
 is relative to the current working directory (:func:`resolve_out`), as for any command-line
@@ -40,6 +41,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -60,6 +62,7 @@ __all__ = [
     "provenance_markdown",
     "save_figure",
     "parse_dataclass_args",
+    "run_cli",
 ]
 
 #: Distributions whose versions every provenance record lists (``None`` if not installed).
@@ -427,17 +430,30 @@ def command_line(module: str, args: Any) -> str:
     return shlex.join(parts)
 
 
-def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None, *, prog: str,
-                         description: str | None = None) -> T:
+def _script_of(cls: type) -> tuple[str, str | None]:
+    """``(module name, module docstring)`` of the script defining ``cls`` (its import name, also
+    when it runs as ``python -m``, where the module is ``__main__``)."""
+    mod = sys.modules.get(cls.__module__)
+    spec = getattr(mod, "__spec__", None)
+    name = spec.name if spec is not None and spec.name else cls.__module__
+    return name, getattr(mod, "__doc__", None)
+
+
+def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None = None, *,
+                         prog: str | None = None, description: str | None = None) -> T:
     """Parse ``argv`` into the dataclass ``cls`` with `tyro <https://brentyi.github.io/tyro/>`_.
 
     One ``--flag`` per field (``_`` -> ``-``), typed by the field's annotation; ``bool`` fields
     get ``--flag/--no-flag``, tuple fields take one or more values; ``--help`` shows each
-    field's attribute docstring and default.  A ``ValueError`` raised by the dataclass'
-    validation becomes a usage error (exit status 2) naming the problem.
+    field's attribute docstring and default.  ``prog`` and ``description`` default to
+    ``python -m <module>`` and the docstring of the module defining ``cls``.  A ``ValueError``
+    raised by the dataclass' validation becomes a usage error (exit status 2) naming the problem.
     """
     import tyro
 
+    module, doc = _script_of(cls)
+    prog = f"python -m {module}" if prog is None else prog
+    description = doc if description is None else description
     args = list(sys.argv[1:] if argv is None else argv)
     try:
         return tyro.cli(cls, args=args, prog=prog, description=description,
@@ -445,3 +461,31 @@ def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None, *, prog: str,
     except ValueError as exc:
         print(f"usage: {prog} [-h] [OPTIONS]\n{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+R = TypeVar("R")
+
+
+def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | None = None) -> R:
+    """The tail every experiment script shares: parse, run, report what was written.
+
+    ``args`` is an instance of the argument dataclass ``cls`` (used as it is), an ``argv`` list
+    or ``None`` (``sys.argv[1:]``), parsed by :func:`parse_dataclass_args`.  ``study(args)``
+    runs inside :func:`record_written`; afterwards :func:`report_written` prints every file it
+    wrote and the wall time, unless the dataclass' ``quiet`` field is set.  Returns what
+    ``study`` returns.  A script is then::
+
+        def main(args: MyArgs | Sequence[str] | None = None) -> dict:
+            return run_cli(MyArgs, _study, args)
+
+        if __name__ == "__main__":
+            main()
+    """
+    if not isinstance(args, cls):
+        args = parse_dataclass_args(cls, args)
+    t0 = time.perf_counter()
+    with record_written() as written:
+        result = study(args)
+    report_written(written, quiet=bool(getattr(args, "quiet", False)),
+                   wall_s=time.perf_counter() - t0)
+    return result

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import functools
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -55,17 +54,15 @@ from quadsmc_gym.layout import AXES
 
 from ._provenance import (
     command_line,
-    parse_dataclass_args,
     provenance,
     provenance_markdown,
-    record_written,
-    report_written,
     resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
 )
-from .reproduce_paper import (
+from ._report import (
     axis_panels,
     decimate,
     decimation_factor,
@@ -730,13 +727,7 @@ def main(args: ClaimsArgs | Sequence[str] | None = None) -> dict[str, Any]:
     Prints every file written (:func:`~experiments._provenance.report_written`) unless
     ``args.quiet``.
     """
-    if not isinstance(args, ClaimsArgs):
-        args = parse_args(args)
-    t0 = time.perf_counter()
-    with record_written() as written:
-        result = _study(args)
-    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
-    return result
+    return run_cli(ClaimsArgs, _study, args)
 
 
 def _study(args: ClaimsArgs) -> dict[str, Any]:
@@ -774,10 +765,5 @@ def _study(args: ClaimsArgs) -> dict[str, Any]:
             + [out / f"{s}.{ext}" for s in figures.values() for ext in ("png", "csv")]}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> ClaimsArgs:
-    """``argv`` -> :class:`ClaimsArgs`."""
-    return parse_dataclass_args(ClaimsArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]))
+    main()

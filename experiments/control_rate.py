@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import functools
 import math
-import sys
 import time
 import warnings
 from collections.abc import Sequence
@@ -48,17 +47,18 @@ from quadsmc_gym.scenarios import scenario_names
 
 from ._provenance import (
     command_line,
-    parse_dataclass_args,
     provenance,
     provenance_markdown,
-    record_written,
-    report_written,
     resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
 )
-from .reproduce_paper import fmt, md_table
+from ._report import (
+    fmt,
+    md_table,
+)
 
 MODULE = "experiments.control_rate"
 BLOCKS = ("unsaturated", "saturated")
@@ -302,13 +302,7 @@ def main(args: ControlRateArgs | Sequence[str] | None = None) -> dict[str, Any]:
     Prints every file written (:func:`~experiments._provenance.report_written`) unless
     ``args.quiet``.
     """
-    if not isinstance(args, ControlRateArgs):
-        args = parse_args(args)
-    t0 = time.perf_counter()
-    with record_written() as written:
-        result = _study(args)
-    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
-    return result
+    return run_cli(ControlRateArgs, _study, args)
 
 
 def _study(args: ControlRateArgs) -> dict[str, Any]:
@@ -326,11 +320,5 @@ def _study(args: ControlRateArgs) -> dict[str, Any]:
     return {"table": df, "files": [csv, md, png]}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> ControlRateArgs:
-    """``argv`` -> :class:`ControlRateArgs`."""
-    return parse_dataclass_args(ControlRateArgs, argv, prog=f"python -m {MODULE}",
-                                description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]))
+    main()

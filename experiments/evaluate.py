@@ -41,9 +41,9 @@ from baselines.evaluation import episode_seeds
 from baselines.runfiles import RunFileError
 from experiments._provenance import (
     command_line,
-    parse_dataclass_args,
     provenance,
     resolve_out,
+    run_cli,
     write_csv_atomic,
 )
 from quadsmc_gym.layout import AXES, INPUT_NAMES
@@ -144,15 +144,16 @@ def evaluate_entry(entry: Entry, scenario: str,
     return evaluate(entry.target, scenario, list(seeds), name=entry.name, timeseries=True)
 
 
-def _print_written(paths: Sequence[Path]) -> None:
-    for p in paths:
-        print(f"wrote {p}", flush=True)
-
-
 def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
-    """Evaluate every entry on every scenario; write the CSVs; return the metrics table."""
-    if not isinstance(args, EvalArgs):
-        args = parse(args)
+    """Evaluate every entry on every scenario; write the CSVs; return the metrics table.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
+    return run_cli(EvalArgs, _study, args)
+
+
+def _study(args: EvalArgs) -> pd.DataFrame:
     out_dir = resolve_out(args.out_dir)
     if set(args.controllers) & {"learned", "all"}:
         import torch
@@ -192,25 +193,19 @@ def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
              "train_seed -1 for classical controllers",
              "definitions": "baselines.metrics (docs/design.md)",
              "policy_forward": POLICY_FORWARD}
-    written = [write_csv_atomic(metrics_table, out_dir / "metrics.csv", prov, notes=notes)]
+    write_csv_atomic(metrics_table, out_dir / "metrics.csv", prov, notes=notes)
     if abrupt:
-        written.append(write_csv_atomic(
-            pd.concat(abrupt, ignore_index=True), out_dir / "abrupt_timeseries.csv", prov,
-            notes={"scenario": args.scenarios[0],
-                   "rows": "one per (controller, train_seed, control step)"}))
-    _print_written(written)
+        write_csv_atomic(pd.concat(abrupt, ignore_index=True), out_dir / "abrupt_timeseries.csv",
+                         prov, notes={"scenario": args.scenarios[0],
+                                      "rows": "one per (controller, train_seed, control step)"})
     return metrics_table
-
-
-def parse(argv: Sequence[str] | None) -> EvalArgs:
-    return parse_dataclass_args(EvalArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
 
 
 def cli(argv: Sequence[str] | None = None) -> int:
     """``main`` for the command line: a run that cannot be loaded whole is an error exit (2)
     with the message naming the file."""
     try:
-        main(parse(argv))
+        main(list(sys.argv[1:] if argv is None else argv))
     except RunFileError as exc:
         print(f"{MODULE}: error: {exc}", file=sys.stderr)
         return 2

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import functools
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,27 +46,35 @@ from quadsmc_gym.params import PRESETS
 
 from ._provenance import (
     command_line,
-    parse_dataclass_args,
     provenance,
     provenance_markdown,
-    record_written,
-    report_written,
     resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
+)
+from ._report import (
+    AXIS_LABEL,
+    AXIS_TEX,
+    INPUT_UNIT,
+    axis_panels,
+    decimate,
+    decimation_factor,
+    disturbance_window,
+    entry_time,
+    fmt,
+    grid_figure,
+    md_table,
+    plot_signal,
+    shade_window,
+    t_bar_of,
+    total_variation_rate,
 )
 
 MODULE = "experiments.reproduce_paper"
 SCENARIOS = ("paper-nominal", "paper-abrupt")
 
-AXIS_LABEL = {"x": "x [m]", "y": "y [m]", "z": "z [m]", "phi": r"$\phi$ [rad]",
-              "theta": r"$\theta$ [rad]", "psi": r"$\psi$ [rad]"}
-AXIS_TEX = {"x": "x", "y": "y", "z": "z", "phi": r"\phi", "theta": r"\theta", "psi": r"\psi"}
-INPUT_UNIT = {"u_x": "[-]", "u_y": "[-]", "u_z": "[N]", "u_phi": "[N]", "u_theta": "[N]",
-              "u_psi": "[N m]"}
-"""Units of the virtual inputs of eq. (1): ``u_x, u_y`` are direction factors (multiplied by
-``u_z``), ``u_phi, u_theta`` forces at the arm ``D``, ``u_psi`` the yaw torque factor."""
 
 
 @dataclass
@@ -164,136 +171,6 @@ FIGURES = (
     FigureSpec("extra_abrupt_errors", "paper-abrupt", "errors",
                "Tracking errors E under the abrupt change (not a figure of the paper)"),
 )
-
-
-# =============================================================================================
-# Data helpers (shared with experiments.claims)
-# =============================================================================================
-def decimation_factor(control_dt: float, csv_rate: float) -> int:
-    """Samples per CSV row: ``round(1 / (csv_rate * control_dt))``, at least 1."""
-    return max(1, int(round(1.0 / (csv_rate * control_dt))))
-
-
-def decimate(ts: pd.DataFrame, cols: Sequence[str], factor: int,
-             envelope: Sequence[str] = ()) -> pd.DataFrame:
-    """``ts[["t", *cols]]`` in bins of ``factor`` samples, one row per bin at the bin's first
-    time: the first sample of each bin, except for the columns in ``envelope``, whose
-    ``<col>`` is the bin mean, with the bin's extremes ``<col>_min`` and ``<col>_max``."""
-    t = ts["t"].to_numpy()
-    idx = np.arange(0, len(t), factor)
-    out: dict[str, np.ndarray] = {"t": t[idx]}
-    counts = np.diff(np.append(idx, len(t)))
-    for c in cols:
-        v = ts[c].to_numpy()
-        if c in envelope and factor > 1:
-            out[c] = np.add.reduceat(v.astype(float), idx) / counts
-            out[f"{c}_min"] = np.minimum.reduceat(v, idx)
-            out[f"{c}_max"] = np.maximum.reduceat(v, idx)
-        else:
-            out[c] = v[idx]
-    return pd.DataFrame(out)
-
-
-def entry_time(t: np.ndarray, inside: np.ndarray, dt: float) -> float:
-    """Time from which ``inside`` holds for the rest of the run: ``t`` after the last sample
-    outside (0 if always inside, ``inf`` if the last sample is outside, NaN if empty)."""
-    if len(t) == 0:
-        return math.nan
-    bad = np.flatnonzero(~inside)
-    if bad.size == 0:
-        return float(t[0])
-    if bad[-1] == len(t) - 1:
-        return math.inf
-    return float(t[bad[-1]] + dt)
-
-
-def t_bar_of(ts: pd.DataFrame) -> np.ndarray:
-    """Per axis, the first time the barrier mode (``mode == 1``) is on (NaN if never)."""
-    t = ts["t"].to_numpy()
-    out = np.full(6, np.nan)
-    for j, a in enumerate(AXES):
-        on = np.flatnonzero(ts[f"mode_{a}"].to_numpy() == 1)
-        if on.size:
-            out[j] = t[on[0]]
-    return out
-
-
-def total_variation_rate(v: np.ndarray, duration: float) -> np.ndarray:
-    """``sum |v_{k+1} - v_k| / T`` along axis 0 (the chattering index of DESIGN.md 9)."""
-    if len(v) < 2 or duration <= 0:
-        return np.full(v.shape[1:], np.nan)
-    return np.abs(np.diff(v, axis=0)).sum(axis=0) / duration
-
-
-def fmt(v: Any, digits: int = 3) -> str:
-    """Compact number for tables: 3 significant digits, ``inf``/``nan`` spelled out."""
-    if isinstance(v, (bool, np.bool_)):
-        return "yes" if v else "no"
-    if v is None:
-        return "-"
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    if math.isnan(x):
-        return "n/a"
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    if x == 0:
-        return "0"
-    if float(x).is_integer() and abs(x) < 1e6:
-        return f"{int(x)}"
-    return f"{x:.{digits}g}"
-
-
-def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]], align: str | None = None) -> str:
-    """A Markdown table (cells through :func:`fmt` unless already strings)."""
-    cells = [[c if isinstance(c, str) else fmt(c) for c in r] for r in rows]
-    al = align or ("l" + "r" * (len(header) - 1))
-    sep = ["---:" if a == "r" else ":---" for a in al]
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(sep) + " |"]
-    lines += ["| " + " | ".join(r) + " |" for r in cells]
-    return "\n".join(lines)
-
-
-# =============================================================================================
-# Plot helpers (shared with experiments.claims)
-# =============================================================================================
-def grid_figure(title: str, *, rows: int = 3, cols: int = 2, width: float = 11.0,
-                height: float = 8.0, sharex: bool = True):
-    """A ``rows x cols`` figure (position axes left, attitude axes right for 3 x 2)."""
-    fig = Figure(figsize=(width, height), layout="constrained")
-    axes = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
-    fig.suptitle(title, fontsize=12)
-    return fig, axes
-
-
-def axis_panels(axes) -> dict[str, Any]:
-    """Map the 6 axes onto a 3 x 2 grid: x, y, z in the left column, phi, theta, psi right."""
-    return {a: axes[j % 3, j // 3] for j, a in enumerate(AXES)}
-
-
-def shade_window(ax, window: tuple[float, float] | None, label: bool = False) -> None:
-    """Grey span of the abrupt-disturbance window ``[t_on, t_off)``."""
-    if window is None or not all(math.isfinite(w) for w in window):
-        return
-    ax.axvspan(window[0], window[1], color="0.85", alpha=0.6, lw=0,
-               label=r"abrupt $\Delta$ = 2.5 sin 2t" if label else None)
-
-
-def plot_signal(ax, df: pd.DataFrame, col: str, *, color: str = "C0", label: str | None = None,
-                lw: float = 1.0, ls: str = "-") -> None:
-    """``df[col]`` against ``df.t``, with its bin min/max envelope when the CSV has one."""
-    if f"{col}_min" in df.columns:
-        ax.fill_between(df["t"], df[f"{col}_min"], df[f"{col}_max"], color=color, alpha=0.25,
-                        lw=0, step="post", label=None)
-    ax.plot(df["t"], df[col], color=color, lw=lw, ls=ls, label=label)
-
-
-def disturbance_window(ts: pd.DataFrame) -> tuple[float, float] | None:
-    on = ts.attrs.get("disturbance_onset", [math.inf])[0]
-    off = ts.attrs.get("disturbance_offset", [math.inf])[0]
-    return (on, off) if math.isfinite(on) and math.isfinite(off) else None
 
 
 # =============================================================================================
@@ -709,13 +586,7 @@ def main(args: ReproduceArgs | Sequence[str] | None = None) -> dict[str, Any]:
     Prints every file written (:func:`~experiments._provenance.report_written`) unless
     ``args.quiet``.
     """
-    if not isinstance(args, ReproduceArgs):
-        args = parse_args(args)
-    t0 = time.perf_counter()
-    with record_written() as written:
-        result = _study(args)
-    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
-    return result
+    return run_cli(ReproduceArgs, _study, args)
 
 
 def _study(args: ReproduceArgs) -> dict[str, Any]:
@@ -748,11 +619,5 @@ def _study(args: ReproduceArgs) -> dict[str, Any]:
             "args": args}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> ReproduceArgs:
-    """``argv`` -> :class:`ReproduceArgs`."""
-    return parse_dataclass_args(ReproduceArgs, argv, prog=f"python -m {MODULE}",
-                                description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]))
+    main()

@@ -32,7 +32,6 @@ limits or non-finite state).
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,15 +48,15 @@ from quadsmc_gym import REFERENCE
 
 from ._provenance import (
     command_line,
-    parse_dataclass_args,
     provenance,
     provenance_markdown,
     resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
 )
-from .reproduce_paper import md_table
+from ._report import md_table
 
 MODULE = "experiments.robustness"
 SCENARIO = "paper-abrupt-reference"
@@ -280,9 +279,15 @@ def figure(df: pd.DataFrame) -> Figure:
 
 
 def main(args: RobustnessArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run the study; write ``robustness.csv``, ``robustness.md`` and ``robustness.png``."""
-    if not isinstance(args, RobustnessArgs):
-        args = parse_args(args)
+    """Run the study; write ``robustness.csv``, ``robustness.md`` and ``robustness.png``.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
+    return run_cli(RobustnessArgs, _study, args)
+
+
+def _study(args: RobustnessArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
     out = resolve_out(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -294,17 +299,8 @@ def main(args: RobustnessArgs | Sequence[str] | None = None) -> dict[str, Any]:
                     "experiments/robustness.py"})
     md = write_text_atomic(out / "robustness.md", render(df, args, prov, time.perf_counter() - t0))
     png = save_figure(figure(df), out / "robustness.png", prov)
-    if not args.quiet:
-        for path in (csv, md, png):
-            print(f"wrote {path}", flush=True)
     return {"table": df, "files": [csv, md, png]}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> RobustnessArgs:
-    """``argv`` -> :class:`RobustnessArgs`."""
-    return parse_dataclass_args(RobustnessArgs, argv, prog=f"python -m {MODULE}",
-                                description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]))
+    main()

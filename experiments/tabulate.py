@@ -10,8 +10,18 @@ hand) and writes:
   training seeds (one deterministic episode per seed), with the number of seeds and the
   training budget (env steps and wall time per seed);
 * ``results/eval/summary.csv`` -- the same aggregates on every evaluated scenario;
+* ``results/eval/intervals.csv`` -- per controller x scenario, the interquartile mean (IQM)
+  of the whole-run RMSE (all six axes, position, attitude) over every run (training seeds x
+  evaluation episodes) with its 95 % stratified bootstrap interval, and the probability of
+  improvement over the tanh expert with its interval (:func:`baselines.stats.summarize`,
+  after Agarwal et al. 2021); the headline table of ``abrupt_table.md`` and of the README
+  shows them;
+* ``results/figures/performance_profile.png`` (+ ``.csv``) -- the fraction of each
+  controller's runs on ``paper-abrupt`` with RMSE (all 6) below a threshold, with bootstrap
+  bands;
 * ``results/figures/abrupt_error.png`` (+ ``.csv``) -- position and attitude error norms vs
-  time of every controller on ``paper-abrupt`` (learned: mean over training seeds);
+  time of every controller on ``paper-abrupt``, one row of panels each with the tanh expert
+  in grey (learned: mean over training seeds);
 * ``results/figures/learning_curves.png`` (+ ``.csv``) -- the EvalCallback tracking RMSE vs
   training steps (mean +- std over seeds) with the tanh expert's level as a line.
 
@@ -30,31 +40,53 @@ half-range (squared for the effort), i.e. in normalised action units, and the th
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from baselines import controller_names, group_rmse
-from baselines.runfiles import read_json
+from baselines.runfiles import read_json, require_file
+from baselines.stats import add_rmse_all, markdown_cells, performance_profile, summarize
+from experiments._figures import error_panels, learning_curves, performance_profiles
 from experiments._provenance import (
     command_line,
-    parse_dataclass_args,
     provenance,
     provenance_markdown,
+    read_csv,
     read_csv_header,
     resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
 )
+from experiments._report import md_table
 from quadsmc_gym.layout import AXES
 
 MODULE = "experiments.tabulate"
 POS_AXES, ATT_AXES = AXES[:3], AXES[3:]
 LEARNED_ORDER = ("ppo-resid", "sac-resid", "ppo-pure", "sac-pure")
+REFERENCE = "expert-tanh"
+"""The controller the probability of improvement is measured against."""
+STAT_METRICS = [("rmse_all", "RMSE all 6"), ("rmse_pos", "RMSE pos [m]"),
+                ("rmse_att", "RMSE att [rad]")]
+"""Metrics with interval estimates (whole-run RMSE: defined for every run, failed ones too)."""
+STATS_SEED = 0
+"""Seed of the bootstrap (each table cell draws from its own generator derived from it)."""
+STATS_METHOD = (
+    "Interval estimates after Agarwal et al., *Deep Reinforcement Learning at the Edge of the "
+    "Statistical Precipice*, NeurIPS 2021 (arXiv:2108.13264), computed by `baselines.stats`: "
+    "IQM = interquartile mean (25 % trimmed mean) of every run (training seeds x evaluation "
+    "episodes); [95 % CI] = percentile interval of 2000 stratified bootstrap replicates "
+    "(strata: the evaluation episode, the same initial state and disturbance draw for every "
+    "controller; the training seeds are resampled within it); P(better than expert-tanh) = "
+    "probability of improvement, P(X < Y) + P(X = Y) / 2 for a run X of the row and a run Y of "
+    "the tanh expert on the same episode (errors: lower is better), with its bootstrap "
+    "interval. A classical controller is one deterministic run per episode: its interval is a "
+    "point.")
 
 
 def order() -> tuple[str, ...]:
@@ -121,13 +153,19 @@ def per_controller(table: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
     return out.loc[rows]
 
 
-def budgets(models_dir) -> pd.DataFrame:
+def _run_name(cfg: dict) -> str:
+    """Table name of a shipped run from its ``config.json``: ``<algo>-resid`` or ``<algo>-pure``."""
+    kind = "resid" if cfg["env_id"] == "QuadSMC-Residual-v0" else "pure"
+    return f"{cfg['args']['algo']}-{kind}"
+
+
+def budgets(models_dir: Path) -> pd.DataFrame:
     """Training budget per learned controller: env steps and wall time per seed (mean)."""
     rows = []
     for cfg_path in sorted(models_dir.glob("*/config.json")):
         cfg = read_json(cfg_path, required=("args", "env_id"), what="run config")
         a, tr = cfg["args"], cfg.get("training", {})
-        name = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
+        name = _run_name(cfg)
         # total_*: a --trained-agent run counts its parents' steps and wall time too
         rows.append({"controller": name, "train_seed": int(a["seed"]),
                      "train_steps": tr.get("total_timesteps", tr.get("num_timesteps", math.nan)),
@@ -162,7 +200,8 @@ def _lead_cells(name: str, r: pd.Series) -> list[str]:
             "-" if not np.isfinite(wall) else f"{wall:.1f}"]
 
 
-def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "") -> str:
+def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "",
+             intervals: str = "") -> str:
     """The Markdown rendering of :func:`main`'s table."""
 
     def render(columns):
@@ -183,7 +222,8 @@ def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "") -> st
         "to the failure; its ITAE is left out (n/a if every seed failed); `inf` recovery: "
         "some axis never returns inside 0.01 for good.", "",
         *(["## Headline (also in README.md)", "", head, ""] if head else []),
-        "## Summary", "", render(MAIN_COLUMNS), "",
+        *([intervals, ""] if intervals else []),
+        "## Summary (mean ± std over training seeds)", "", render(MAIN_COLUMNS), "",
         "## RMSE per axis (whole run, m or rad)", "", render(AXIS_COLUMNS), "",
         provenance_markdown(prov)])
 
@@ -191,25 +231,61 @@ def markdown(tab: pd.DataFrame, scenario: str, prov: dict, head: str = "") -> st
 HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
 
 
-def headline(summary: pd.DataFrame, tab: pd.DataFrame, scenario: str,
+def _interval_cells(stats: pd.DataFrame, name: str, scenario: str,
+                   metric: str = "rmse_all") -> list[str]:
+    """``[IQM [95 % CI], P(improvement over the expert)]`` of ``name`` on ``scenario``."""
+    row = stats[(stats["controller"] == name) & (stats["scenario"] == scenario)
+                & (stats["metric"] == metric)]
+    if row.empty:
+        return ["n/a", "n/a"]
+    return list(markdown_cells(row.iloc[0]))
+
+
+def headline(summary: pd.DataFrame, tab: pd.DataFrame, stats: pd.DataFrame, scenario: str,
              nominal: str = "paper-nominal") -> str:
-    """The README's compact table: budget, RMSE over all six axes, the attitude RMSE during the
-    burst and the failure rate on ``scenario``, and RMSE / failure rate on ``nominal``."""
+    """The README's compact table on ``scenario`` and ``nominal``: budget, the IQM of the RMSE
+    over all six axes with its 95 % stratified bootstrap interval, the probability of
+    improvement over the tanh expert (:func:`baselines.stats.summarize`), the attitude RMSE
+    during the burst (mean ± std over seeds) and the failure rates."""
     nom = summary[summary["scenario"] == nominal]
     head = ["controller", "seeds", "train steps/seed", "wall min/seed",
-            f"RMSE all 6 ({scenario})", "RMSE att [10,15)", "failure rate",
-            f"RMSE all 6 ({nominal})", f"failure rate ({nominal})"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            f"RMSE all 6, IQM [95 % CI] ({scenario})", f"P(better than {REFERENCE})",
+            "RMSE att [10,15)", "failure rate",
+            f"RMSE all 6, IQM [95 % CI] ({nominal})", f"P(better than {REFERENCE}) ({nominal})",
+            f"failure rate ({nominal})"]
+    rows = []
     for name, r in tab.iterrows():
-        cells = _lead_cells(name, r) + [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3)
-                                        for c in ("rmse_all", "rmse_window_att", "failed")]
-        if name in nom.index:
-            n = nom.loc[name]
-            cells += [_fmt(n[f"{c}_mean"], n[f"{c}_std"], 3) for c in ("rmse_all", "failed")]
-        else:
-            cells += ["n/a", "n/a"]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        cells = _lead_cells(name, r) + _interval_cells(stats, name, scenario)
+        cells += [_fmt(r[f"{c}_mean"], r[f"{c}_std"], 3) for c in ("rmse_window_att", "failed")]
+        cells += _interval_cells(stats, name, nominal)
+        cells.append(_fmt(nom.loc[name, "failed_mean"], nom.loc[name, "failed_std"], 3)
+                     if name in nom.index else "n/a")
+        rows.append(cells)
+    return md_table(head, rows, align="l" + "r" * (len(head) - 1))
+
+
+def intervals_markdown(stats: pd.DataFrame, tab: pd.DataFrame, scenario: str) -> str:
+    """The section of ``abrupt_table.md`` with the interval estimates on ``scenario`` and the
+    method (Agarwal et al. 2021)."""
+    metrics = [m for m, _ in STAT_METRICS]
+    head = ["controller", "seeds x episodes"]
+    for _, label in STAT_METRICS:
+        head += [f"{label}, IQM [95 % CI]", f"P(better than {REFERENCE})"]
+    rows = []
+    for name in tab.index:
+        part = stats[(stats["controller"] == name) & (stats["scenario"] == scenario)]
+        if part.empty:
+            continue
+        first = part.iloc[0]
+        cells = [name, f"{int(first['n_seeds'])} x {int(first['n_episodes'])}"]
+        for m in metrics:
+            cells += _interval_cells(stats, name, scenario, m)
+        rows.append(cells)
+    return "\n".join([
+        "## Interval estimates", "",
+        STATS_METHOD, "",
+        md_table(head, rows, align="l" + "r" * (len(head) - 1)), "",
+        f"Performance profile (every run on {scenario}): `figures/performance_profile.png`."])
 
 
 def replace_headline(text: str, table: str) -> str:
@@ -221,12 +297,10 @@ def replace_headline(text: str, table: str) -> str:
 
 
 # ---- figures --------------------------------------------------------------------------------
-def error_figure(ts: pd.DataFrame, out, prov) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
+def error_figure(ts: pd.DataFrame, out: Path, prov: dict) -> None:
+    """``out`` (PNG) and its CSV: the position and attitude error norms vs time of every
+    controller (learned: mean over training seeds), one row of panels each
+    (:func:`experiments._figures.error_panels`)."""
     ts = ts.copy()
     ts["e_pos_norm"] = np.sqrt((ts[[f"e_{a}" for a in POS_AXES]] ** 2).sum(axis=1))
     ts["e_att_norm"] = np.sqrt((ts[[f"e_{a}" for a in ATT_AXES]] ** 2).sum(axis=1))
@@ -237,46 +311,25 @@ def error_figure(ts: pd.DataFrame, out, prov) -> None:
     write_csv_atomic(data, out.with_suffix(".csv"), prov,
                      notes={"columns": "norms of the position / attitude error [m, rad]; mean "
                                        "over training seeds for learned controllers"})
-    fig = Figure(figsize=(10, 6.5), layout="constrained")
-    axes = fig.subplots(2, 1, sharex=True)
-    names = [c for c in order() if c in set(data["controller"])]
-    for name in names:
-        d = data[data["controller"] == name]
-        style = "-" if name in LEARNED_ORDER else "--"
-        for ax, col in zip(axes, ("e_pos_norm", "e_att_norm"), strict=True):
-            ax.semilogy(d["t"], np.maximum(d[col], 1e-6), style, lw=1.0, label=name)
-    for ax, lab in zip(axes, ("|E_pos| [m]", "|E_att| [rad]"), strict=True):
-        ax.axvspan(10, 15, color="0.9", zorder=0)
-        ax.set_ylabel(lab)
-        ax.set_ylim(1e-4, None)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(ncol=5, fontsize=7, loc="upper right")
-    axes[1].set_xlabel("t [s]  (shaded: abrupt disturbance 2.5 sin 2t)")
-    fig.suptitle("paper-abrupt at 100 Hz: tracking error norms")
-    save_figure(fig, out, prov)
+    save_figure(error_panels(data, reference=REFERENCE), out, prov)
 
 
-def learning_figure(models_dir, expert_rmse: dict[str, float], out, prov) -> bool:
-    """Learning curves of the shipped runs; ``expert_rmse`` maps a scenario to the tanh expert's
-    RMSE (all 6) there, drawn in each panel at the scenario its curves were evaluated on."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
+def learning_figure(models_dir: Path, expert_rmse: dict[str, float], out: Path,
+                    prov: dict) -> bool:
+    """Learning curves of the shipped runs (:func:`experiments._figures.learning_curves`) and
+    their CSV; ``expert_rmse`` maps a scenario to the tanh expert's RMSE (all 6) there, drawn
+    in each panel at the scenario its curves were evaluated on.  False if no run has a curve."""
     frames = []
     for path in sorted(models_dir.glob("*/learning_curve.csv")):
         cfg = read_json(path.parent / "config.json", required=("args", "env_id"), what="run config")
-        a = cfg["args"]
         df = pd.read_csv(path, comment="#")
-        df["controller"] = f"{a['algo']}-{'resid' if cfg['env_id'] == 'QuadSMC-Residual-v0' else 'pure'}"
-        df["train_seed"] = int(a["seed"])
+        df["controller"] = _run_name(cfg)
+        df["train_seed"] = int(cfg["args"]["seed"])
         df["eval_scenario"] = (cfg.get("env_kwargs") or {}).get("scenario", "paper-abrupt")
         frames.append(df)
     if not frames:
         return False
-    curves = pd.concat(frames, ignore_index=True)
-    curves["rmse_all"] = np.sqrt((curves[[f"rmse_{a}" for a in AXES]] ** 2).mean(axis=1))
+    curves = add_rmse_all(pd.concat(frames, ignore_index=True), AXES)
     curves["expert_tanh_rmse_all"] = curves["eval_scenario"].map(expert_rmse)
     keep = ["controller", "train_seed", "eval_scenario", "timesteps", "mean_reward", "mean_length",
             "rmse_all", *[f"rmse_{a}" for a in AXES], "expert_tanh_rmse_all"]
@@ -288,53 +341,35 @@ def learning_figure(models_dir, expert_rmse: dict[str, float], out, prov) -> boo
                                        "episode includes its diverging state); "
                                        "expert_tanh_rmse_all: the tanh expert on eval_scenario, "
                                        "results/eval/summary.csv"})
-    names = [c for c in order() if c in set(curves["controller"])]
-    fig = Figure(figsize=(max(5.0 * len(names), 8.0), 7.0), layout="constrained")
-    axes = np.atleast_2d(fig.subplots(2, len(names), squeeze=False))
-    cap = 10.0  # diverged episodes reach 1e100: the RMSE panel is clipped there
-    for k, name in enumerate(names):
-        ax, axl = axes[0, k], axes[1, k]
-        c = curves[curves["controller"] == name]
-        sc = ", ".join(sorted(set(c["eval_scenario"])))
-        for _, d in c.groupby("train_seed"):
-            ax.semilogy(d["timesteps"], d["rmse_all"].clip(upper=cap), color="C0", alpha=0.3, lw=0.8)
-            axl.plot(d["timesteps"], d["mean_length"] / 100.0, color="C1", alpha=0.3, lw=0.8)
-        g = c.groupby("timesteps")
-        med = g["rmse_all"].median().clip(upper=cap)
-        ax.semilogy(med.index, med.values, color="C0", lw=2, label="median over seeds")
-        axl.plot(g["mean_length"].median().index, g["mean_length"].median().values / 100.0,
-                 color="C1", lw=2, label="median over seeds")
-        for j, scen in enumerate(sorted(set(c["eval_scenario"]))):
-            if scen in expert_rmse:
-                ax.axhline(expert_rmse[scen], color="k", ls=("--", ":")[j % 2], lw=1,
-                           label=f"tanh expert ({scen})")
-        ax.set_title(f"{name} ({c['train_seed'].nunique()} seeds; eval on {sc})")
-        axl.set_xlabel("training env steps")
-        for a_ in (ax, axl):
-            a_.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-            a_.grid(True, which="both", alpha=0.3)
-        axl.set_ylim(0, 21)
-    axes[0, 0].set_ylabel(f"eval RMSE over 6 axes (clipped at {cap:g})")
-    axes[1, 0].set_ylabel("eval episode flown [s] (20 = no failure)")
-    for ax in axes[0]:
-        ax.legend(fontsize=8)
-    save_figure(fig, out, prov)
+    save_figure(learning_curves(curves[keep]), out, prov)
     return True
 
 
-def _print_written(paths) -> None:
-    for p in paths:
-        print(f"wrote {p}", flush=True)
+def profile_figure(table: pd.DataFrame, scenario: str, out: Path, prov: dict) -> None:
+    """``out`` (PNG) and its CSV: the performance profile of the RMSE over all six axes of every
+    run on ``scenario`` (:func:`baselines.stats.performance_profile`)."""
+    prof = performance_profile(table, "rmse_all", scenario=scenario, seed=STATS_SEED)
+    write_csv_atomic(prof, out.with_suffix(".csv"), prov, notes={
+        "scenario": scenario, "metric": "rmse_all (RMS over the six axes and time)",
+        "columns": "fraction of a controller's runs with rmse_all <= tau; ci_low/ci_high: "
+                   "pointwise 95 % stratified bootstrap band (strata: episode)"})
+    save_figure(performance_profiles(prof), out, prov)
 
 
 def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
-    """Write the table, the summary and the two figures; return the table."""
-    if not isinstance(args, TabulateArgs):
-        args = parse(args)
+    """Write the tables, the summaries and the figures; return the table.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
+    return run_cli(TabulateArgs, _study, args)
+
+
+def _study(args: TabulateArgs) -> pd.DataFrame:
     eval_dir, models_dir, out_dir = (resolve_out(p) for p in (args.eval_dir, args.models_dir,
                                                               args.out_dir))
-    src = eval_dir / "metrics.csv"
-    table = aggregate(pd.read_csv(src, comment="#"))
+    src = require_file(eval_dir / "metrics.csv", "metrics table (python -m experiments.evaluate)")
+    table = aggregate(read_csv(src))
     header = read_csv_header(src)
     prov = provenance(command_line(MODULE, args), header.get("seeds", []))
     try:
@@ -343,7 +378,9 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
         shown = src
     prov["source"] = f"{shown} (commit {header.get('commit', '?')})"
     cols = sorted({c for c, _ in MAIN_COLUMNS + AXIS_COLUMNS} | {"rmse_all", "excursions",
-                  "effort_u_z", "chattering_u_z"} | {f"{m}_{a}" for m in ("rmse_window", "maxabs_window", "recovery", "itae") for a in AXES})
+                  "effort_u_z", "chattering_u_z"}
+                  | {f"{m}_{a}" for m in ("rmse_window", "maxabs_window", "recovery", "itae")
+                     for a in AXES})
     kinds = table.groupby("controller")["kind"].first()
     summaries = []
     for sc, part in table.groupby("scenario", sort=False):
@@ -352,39 +389,35 @@ def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
         summaries.append(s)
     summary = pd.concat(summaries)
     summary.insert(1, "kind", kinds.reindex(summary.index).values)
-    written = [write_csv_atomic(summary.reset_index(), eval_dir / "summary.csv", prov,
-                     notes={"rows": "one per (scenario, controller)"})]
+    write_csv_atomic(summary.reset_index(), eval_dir / "summary.csv", prov,
+                     notes={"rows": "one per (scenario, controller)"})
+    stats = summarize(table, [m for m, _ in STAT_METRICS], reference=REFERENCE, seed=STATS_SEED)
+    write_csv_atomic(stats, eval_dir / "intervals.csv", prov, notes={
+        "rows": "one per (controller, scenario, metric)", "method": STATS_METHOD})
     tab = summary[summary["scenario"] == args.scenario].drop(columns="scenario")
     tab = tab.join(budgets(models_dir))
-    written.append(write_csv_atomic(tab.reset_index(), out_dir / "abrupt_table.csv", prov,
+    write_csv_atomic(tab.reset_index(), out_dir / "abrupt_table.csv", prov,
                      notes={"scenario": args.scenario, "control_rate_hz": 100,
-                            "definitions": "experiments/tabulate.py module docstring"}))
-    head = headline(summary, tab, args.scenario)
-    written.append(write_text_atomic(out_dir / "abrupt_table.md",
-                                     markdown(tab, args.scenario, prov, head)))
+                            "definitions": "experiments/tabulate.py module docstring"})
+    head = headline(summary, tab, stats, args.scenario)
+    write_text_atomic(out_dir / "abrupt_table.md",
+                      markdown(tab, args.scenario, prov, head,
+                               intervals_markdown(stats, tab, args.scenario)))
     if args.readme:
         readme = resolve_out("README.md")
-        written.append(write_text_atomic(readme, replace_headline(readme.read_text(encoding="utf-8"),
-                                                                  head)))
+        write_text_atomic(readme, replace_headline(readme.read_text(encoding="utf-8"), head))
+    figures = out_dir / "figures"
+    if (table["scenario"] == args.scenario).any():
+        profile_figure(table, args.scenario, figures / "performance_profile.png", prov)
     ts_path = eval_dir / "abrupt_timeseries.csv"
     if ts_path.exists():
-        fig_path = out_dir / "figures" / "abrupt_error.png"
-        error_figure(pd.read_csv(ts_path, comment="#"), fig_path, prov)
-        written += [fig_path.with_suffix(".csv"), fig_path]
-    expert = summary[summary.index == "expert-tanh"]
+        error_figure(read_csv(ts_path), figures / "abrupt_error.png", prov)
+    expert = summary[summary.index == REFERENCE]
     if len(expert):
         levels = dict(zip(expert["scenario"], expert["rmse_all_mean"].astype(float), strict=True))
-        fig_path = out_dir / "figures" / "learning_curves.png"
-        if learning_figure(models_dir, levels, fig_path, prov):
-            written += [fig_path.with_suffix(".csv"), fig_path]
-    if not args.quiet:
-        _print_written(written)
+        learning_figure(models_dir, levels, figures / "learning_curves.png", prov)
     return tab
 
 
-def parse(argv: Sequence[str] | None) -> TabulateArgs:
-    return parse_dataclass_args(TabulateArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse(sys.argv[1:]))
+    main()

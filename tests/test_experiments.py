@@ -21,7 +21,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from experiments import _provenance as prov_mod
-from experiments import claims, control_rate, reproduce_paper
+from experiments import _report, claims, control_rate, reproduce_paper
 from experiments._provenance import (
     command_line,
     parse_dataclass_args,
@@ -183,16 +183,17 @@ def test_save_figure_embeds_provenance(tmp_path):
 
 
 def test_parse_dataclass_args_and_command_line_round_trip():
+    Rp = reproduce_paper.ReproduceArgs
     args = parse_dataclass_args(control_rate.ControlRateArgs,
                                 ["--rates", "200", "50", "--duration", "3", "--blocks", "saturated"],
                                 prog="x")
     assert args.rates == (200, 50) and args.duration == 3.0 and args.blocks == ("saturated",)
     cmd = command_line(control_rate.MODULE, args)
     assert cmd.startswith("python -m experiments.control_rate ")
-    assert control_rate.parse_args(shlex.split(cmd)[3:]) == args
-    rp = reproduce_paper.parse_args(["--no-compare-tanh", "--switching", "tanh"])
+    assert parse_dataclass_args(control_rate.ControlRateArgs, shlex.split(cmd)[3:]) == args
+    rp = parse_dataclass_args(Rp, ["--no-compare-tanh", "--switching", "tanh"])
     assert rp.compare_tanh is False and rp.switching == "tanh"
-    assert reproduce_paper.parse_args(shlex.split(command_line(reproduce_paper.MODULE, rp))[3:]) == rp
+    assert parse_dataclass_args(Rp, shlex.split(command_line(reproduce_paper.MODULE, rp))[3:]) == rp
     assert command_line(claims.MODULE, claims.ClaimsArgs()) == "python -m experiments.claims"
 
 
@@ -200,8 +201,10 @@ def test_parse_dataclass_args_and_command_line_round_trip():
                                   ["--params", "nope"]])
 def test_bad_arguments_exit_with_a_message(argv, capsys):
     with pytest.raises(SystemExit):
-        reproduce_paper.parse_args(argv)
-    assert "must be" in capsys.readouterr().err
+        parse_dataclass_args(reproduce_paper.ReproduceArgs, argv)
+    err = capsys.readouterr().err
+    assert "must be" in err
+    assert "python -m experiments.reproduce_paper" in err  # prog from the defining module
 
 
 def test_bad_rate_is_rejected():
@@ -212,21 +215,21 @@ def test_bad_rate_is_rejected():
 # ---- analysis helpers ---------------------------------------------------------------------------
 def test_decimate_keeps_first_sample_and_envelope():
     ts = pd.DataFrame({"t": np.arange(7) * 0.1, "a": [0.0, 5, -1, 2, 2, 9, 4], "b": np.arange(7.0)})
-    d = reproduce_paper.decimate(ts, ["a", "b"], 3, envelope=["a"])
+    d = _report.decimate(ts, ["a", "b"], 3, envelope=["a"])
     np.testing.assert_allclose(d["t"], [0.0, 0.3, 0.6])
     np.testing.assert_allclose(d["b"], [0.0, 3.0, 6.0])  # first sample of each bin
     np.testing.assert_allclose(d["a"], [4 / 3, 13 / 3, 4.0])  # bin mean
     np.testing.assert_allclose(d["a_min"], [-1, 2, 4])
     np.testing.assert_allclose(d["a_max"], [5, 9, 4])
     assert "b_min" not in d
-    same = reproduce_paper.decimate(ts, ["a"], 1, envelope=["a"])
+    same = _report.decimate(ts, ["a"], 1, envelope=["a"])
     np.testing.assert_allclose(same["a"], ts["a"])
     assert list(same.columns) == ["t", "a"]
 
 
 def test_entry_time():
     t = np.arange(5) * 0.5
-    f = reproduce_paper.entry_time
+    f = _report.entry_time
     assert f(t, np.array([1, 1, 1, 1, 1], bool), 0.5) == 0.0
     assert f(t, np.array([0, 1, 0, 1, 1], bool), 0.5) == 1.5
     assert f(t, np.array([1, 1, 1, 1, 0], bool), 0.5) == math.inf
@@ -397,3 +400,43 @@ def test_an_installed_copy_inside_another_repository_records_no_commit(tmp_path,
     monkeypatch.chdir(tmp_path)
     assert mod.resolve_out("results") == tmp_path / "results"
     assert prov_mod.git_state()[0] != "unknown" or not (ROOT / ".git").exists()
+
+
+def test_tabulate_reports_iqm_intervals_and_probability_of_improvement(tmp_path):
+    """The table and the headline carry the IQM with its bootstrap interval and the probability
+    of improvement over the tanh expert, computed from the metrics file (checked against a
+    direct computation), with the method and its reference stated; the performance profile,
+    error and learning-curve figures are written beside their CSVs."""
+    import shutil
+
+    import scipy.stats
+
+    from experiments import tabulate
+
+    shutil.copytree(ROOT / "results" / "eval", tmp_path / "eval")
+    tabulate.main(tabulate.TabulateArgs(eval_dir=str(tmp_path / "eval"), out_dir=str(tmp_path),
+                                        models_dir=str(ROOT / "results" / "models"), quiet=True))
+    metrics = tabulate.aggregate(read_csv(tmp_path / "eval" / "metrics.csv"))
+    stats = read_csv(tmp_path / "eval" / "intervals.csv").set_index(["controller", "scenario",
+                                                                    "metric"])
+    abrupt = metrics[metrics["scenario"] == "paper-abrupt"].set_index("controller")
+    ppo = abrupt.loc["ppo-resid", "rmse_all"].to_numpy()
+    expert = float(abrupt.loc["expert-tanh", "rmse_all"])
+    row = stats.loc[("ppo-resid", "paper-abrupt", "rmse_all")]
+    assert row["iqm"] == pytest.approx(scipy.stats.trim_mean(ppo, 0.25), rel=1e-6)
+    assert row["ci_low"] <= row["iqm"] <= row["ci_high"]
+    assert row["poi_vs_expert"] == pytest.approx(float(np.mean(ppo < expert)))
+    pid = stats.loc[("pid", "paper-abrupt", "rmse_all")]  # one deterministic run: a point
+    assert pid["ci_low"] == pid["iqm"] == pid["ci_high"]
+    assert pid["poi_vs_expert"] == float(float(abrupt.loc["pid", "rmse_all"]) < expert)
+    assert np.isnan(stats.loc[("expert-tanh", "paper-abrupt", "rmse_all"), "poi_vs_expert"])
+    md = (tmp_path / "abrupt_table.md").read_text()
+    assert "Agarwal et al." in md and "arXiv:2108.13264" in md
+    head = md.split("## Headline (also in README.md)\n\n", 1)[1].split("\n\n", 1)[0]
+    assert "IQM [95 % CI]" in head and "P(better than expert-tanh)" in head
+    ppo_line = next(line for line in head.splitlines() if line.startswith("| ppo-resid "))
+    assert f"{row['iqm']:.3g} [{row['ci_low']:.3g}, {row['ci_high']:.3g}]" in ppo_line
+    for name in ("performance_profile", "abrupt_error", "learning_curves"):
+        assert (tmp_path / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+        assert read_csv_header(tmp_path / "figures" / f"{name}.csv")["command"].startswith(
+            "python -m experiments.tabulate")

@@ -7,7 +7,7 @@ import pytest
 
 from baselines import controller_names
 from experiments import robustness
-from experiments._provenance import read_csv, read_csv_header
+from experiments._provenance import parse_dataclass_args, read_csv, read_csv_header
 
 
 def test_robustness_smoke(tmp_path):
@@ -15,7 +15,7 @@ def test_robustness_smoke(tmp_path):
                            "--duration", "0.3", "--mass-levels", "-0.1", "0", "0.2",
                            "--noise-levels", "0", "0.001", "0.005"])
     df = res["table"]
-    args = robustness.parse_args(["--episodes", "2", "--noise-episodes", "3",
+    args = parse_dataclass_args(robustness.RobustnessArgs, ["--episodes", "2", "--noise-episodes", "3",
                                   "--mass-levels", "-0.1", "0", "0.2",
                                   "--noise-levels", "0", "0.001", "0.005"])
     conds = robustness.conditions(args)
