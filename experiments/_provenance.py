@@ -52,6 +52,7 @@ __all__ = [
     "record_written",
     "report_written",
     "git_state",
+    "cpu_model",
     "package_versions",
     "provenance",
     "command_line",
@@ -191,15 +192,19 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; the platform's processor name elsewhere)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def _machine() -> str:
+    cpu = cpu_model()
     return f"{platform.system()} {platform.release()} {platform.machine()}; {cpu}; {os.cpu_count()} logical CPUs"
 
 
@@ -430,12 +435,12 @@ def command_line(module: str, args: Any) -> str:
     return shlex.join(parts)
 
 
-def _script_of(cls: type) -> tuple[str, str | None]:
-    """``(module name, module docstring)`` of the script defining ``cls`` (its import name, also
+def _script_of(obj: Any) -> tuple[str, str | None]:
+    """``(module name, module docstring)`` of the module defining ``obj`` (its import name, also
     when it runs as ``python -m``, where the module is ``__main__``)."""
-    mod = sys.modules.get(cls.__module__)
+    mod = sys.modules.get(obj.__module__)
     spec = getattr(mod, "__spec__", None)
-    name = spec.name if spec is not None and spec.name else cls.__module__
+    name = spec.name if spec is not None and spec.name else obj.__module__
     return name, getattr(mod, "__doc__", None)
 
 
@@ -473,7 +478,8 @@ def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | Non
     or ``None`` (``sys.argv[1:]``), parsed by :func:`parse_dataclass_args`.  ``study(args)``
     runs inside :func:`record_written`; afterwards :func:`report_written` prints every file it
     wrote and the wall time, unless the dataclass' ``quiet`` field is set.  Returns what
-    ``study`` returns.  A script is then::
+    ``study`` returns.  ``--help`` names the program ``python -m <module of study>`` and shows
+    that module's docstring.  A script is then::
 
         def main(args: MyArgs | Sequence[str] | None = None) -> dict:
             return run_cli(MyArgs, _study, args)
@@ -482,7 +488,8 @@ def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | Non
             main()
     """
     if not isinstance(args, cls):
-        args = parse_dataclass_args(cls, args)
+        module, doc = _script_of(study)
+        args = parse_dataclass_args(cls, args, prog=f"python -m {module}", description=doc)
     t0 = time.perf_counter()
     with record_written() as written:
         result = study(args)

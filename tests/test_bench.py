@@ -10,6 +10,8 @@ import re
 import pytest
 
 from experiments import bench
+from experiments._bench import child
+from experiments._provenance import parse_dataclass_args
 
 SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes", "1", "4",
          "--vector-env-steps", "200", "--sync-env-steps", "40", "--vector-repeats", "1",
@@ -106,14 +108,14 @@ def test_coldstart_cold_cache_costs_more_than_warm(smoke):
 def test_child_measurement_runs_in_a_fresh_interpreter():
     spec = {"what": "kernel", "n": 2, "scenario": "paper-abrupt", "calls": 5, "repeats": 2,
             "seed": 0, "threaded": False}
-    rates = bench._child(spec, {"OMP_WAIT_POLICY": "PASSIVE"})
+    rates = child._child(spec, {"OMP_WAIT_POLICY": "PASSIVE"})
     assert len(rates) == 2 and all(r > 0 for r in rates)
     with pytest.raises(RuntimeError, match="unknown child measurement"):
-        bench._child({"what": "nope"}, {})
+        child._child({"what": "nope"}, {})
     # the other measurements a fresh interpreter makes, here in-process
-    native = bench._child_main({"what": "native", "n": 2, "scenario": "paper-abrupt",
+    native = child._child_main({"what": "native", "n": 2, "scenario": "paper-abrupt",
                                 "steps": 5, "repeats": 1, "seed": 0})
-    expert = bench._child_main({"what": "expert", "scenario": "paper-abrupt", "episodes": 2,
+    expert = child._child_main({"what": "expert", "scenario": "paper-abrupt", "episodes": 2,
                                 "repeats": 1})
     assert len(native) == len(expert) == 1 and native[0] > 0 and 0 < expert[0] < 60
 
@@ -135,4 +137,6 @@ def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="expert_episodes"):
         bench.BenchArgs(expert_episodes=0)
     with pytest.raises(SystemExit):
-        bench.parse_args(["--sections", "nope"])
+        parse_dataclass_args(bench.BenchArgs, ["--sections", "nope"])
+    with pytest.raises(SystemExit):
+        bench.main(["--sections", "nope"])

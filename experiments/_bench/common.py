@@ -1,0 +1,167 @@
+"""What every benchmark section shares: the arguments, the measured rows, the targets and
+the timing loop of repeated calls."""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import quadsmc_gym  # noqa: F401  (registers QuadSMC-v0)
+
+from .._provenance import repo_root
+
+ROOT = repo_root()
+"""Repository root: the working folder of the fresh interpreters the benchmarks start."""
+
+EXPERT_TARGET_S = 10.0
+"""Target: 1,000 batched expert episodes of ``paper-abrupt`` within this wall time [s]."""
+VECTOR_TARGET = 1_000_000.0
+"""Target: native vector env env-steps/s at ``N = 4096``."""
+VECTOR_TARGET_RATIO = 20.0
+"""Target: native vector env over ``sync`` at the same ``N``."""
+COLDSTART_TARGET_S = 2.0
+"""Target: warm-cache cold start (fresh interpreter) [s]."""
+
+
+@dataclass
+class BenchArgs:
+    """Arguments of ``python -m experiments.bench``."""
+
+    sections: tuple[str, ...] = ("single", "layers", "vector", "expert", "coldstart",
+                                 "accuracy", "sb3")
+    """Benchmark sections to run, in order (keys of :data:`BENCHMARKS`)."""
+    steps: int = 20_000
+    """single/layers: timed env steps per repeat (per row)."""
+    repeats: int = 7
+    """single/layers: timed repeats per row; the median is reported (min and max alongside)."""
+    warmup: int = 2_000
+    """single/layers: untimed steps before the first repeat (JIT cache load, allocator)."""
+    seed: int = 0
+    """Seed of the action streams, the resets and the PPO runs."""
+    scenario: str = "paper-abrupt"
+    """QuadSMC scenario of the single, layers, vector and sb3 sections."""
+    vector_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
+    """vector: the batch sizes ``N``."""
+    vector_env_steps: int = 50_000
+    """vector: env-steps per repeat of the native vector env (``ceil(this / N)`` vector steps,
+    at least ``vector_min_steps``; the kernel alone gets four times as many)."""
+    sync_env_steps: int = 10_000
+    """vector: env-steps per repeat of the ``sync`` vector env (it is a rate: fewer steps)."""
+    vector_min_steps: int = 50
+    """vector: fewest vector steps per repeat of the native vector env and the kernel."""
+    sync_min_steps: int = 5
+    """vector: fewest vector steps per repeat of the ``sync`` vector env."""
+    vector_repeats: int = 3
+    """vector: timed repeats per row (interleaved native / sync / kernel), median reported."""
+    expert_episodes: int = 1000
+    """expert: batched episodes (rows of one simulator and one controller)."""
+    expert_scenario: str = "paper-abrupt"
+    """expert: scenario (20 s, 100 Hz control, 1 kHz RK4 for the registered ones)."""
+    expert_repeats: int = 2
+    """expert: timed batched runs (median reported), plus one profiled run."""
+    expert_controller: str = "expert-tanh"
+    """expert: the registered controller timed (one of :func:`bench_controllers`)."""
+    threading_variants: bool = True
+    """vector, expert: also measure in fresh interpreters with ``OMP_WAIT_POLICY=PASSIVE`` and
+    (expert) ``NUMBA_NUM_THREADS=1``: how much of the threaded kernel's time is spin-waiting
+    for a core when the machine is busy."""
+    coldstart_repeats: int = 3
+    """coldstart: fresh interpreters per warm-cache row (median reported)."""
+    cold_repeats: int = 1
+    """coldstart: fresh interpreters with an empty numba cache (each compiles everything)."""
+    accuracy_duration: float = 20.0
+    """accuracy: episode length [s] of ``paper-nominal``."""
+    sb3_timesteps: int = 8192
+    """sb3: PPO ``total_timesteps`` per run."""
+    sb3_n_steps: int = 512
+    """sb3: PPO ``n_steps`` (rollout length per env)."""
+    sb3_envs: int = 8
+    """sb3: number of envs of each ``VecEnv``."""
+    sb3_repeats: int = 2
+    """sb3: PPO runs per ``VecEnv`` (interleaved, seeds ``seed + r``), median reported."""
+    output: str = "results/bench.md"
+    """Markdown report (a relative path is relative to the working directory)."""
+    quiet: bool = False
+    """Print nothing but errors (no progress lines, no list of the files written)."""
+
+    def __post_init__(self) -> None:
+        from . import BENCHMARKS
+        from .expert import bench_controllers
+
+        if self.expert_controller not in bench_controllers():
+            raise ValueError(f"BenchArgs.expert_controller must be one of {bench_controllers()}, "
+                             f"got {self.expert_controller!r}")
+        unknown = [s for s in self.sections if s not in BENCHMARKS]
+        if unknown or not self.sections:
+            raise ValueError(f"BenchArgs.sections must be a non-empty subset of "
+                             f"{sorted(BENCHMARKS)}, got {list(self.sections)}")
+        positive = ("steps", "repeats", "vector_env_steps", "sync_env_steps", "vector_min_steps",
+                    "sync_min_steps",
+                    "vector_repeats", "expert_episodes", "expert_repeats", "coldstart_repeats",
+                    "sb3_timesteps", "sb3_n_steps", "sb3_envs", "sb3_repeats")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"BenchArgs.{name} must be an integer >= 1, got "
+                                 f"{getattr(self, name)!r}")
+        for name in ("warmup", "cold_repeats"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"BenchArgs.{name} must be an integer >= 0, got "
+                                 f"{getattr(self, name)!r}")
+        if not self.vector_sizes or min(self.vector_sizes) < 1:
+            raise ValueError(f"BenchArgs.vector_sizes must be integers >= 1, got "
+                             f"{list(self.vector_sizes)}")
+        if not (math.isfinite(self.accuracy_duration) and self.accuracy_duration >= 0.02):
+            raise ValueError(f"BenchArgs.accuracy_duration must be in [0.02, inf) s, got "
+                             f"{self.accuracy_duration!r}")
+
+
+@dataclass
+class Row:
+    """One measured case of a benchmark section."""
+
+    section: str
+    case: str
+    value: float
+    """Median over the repeats (or the single measurement)."""
+    low: float
+    high: float
+    unit: str = "steps/s"
+    reference: bool = False
+    """The row the section's ratios are taken against (by default)."""
+    vs: str = ""
+    """``case`` of the row this row's ratio is taken against; empty: the reference row."""
+    note: str = ""
+
+
+def measured(section: str, case: str, values: Sequence[float], unit: str, **kw) -> Row:
+    """A :class:`Row` of the median, min and max of ``values``."""
+    v = [float(x) for x in values]
+    return Row(section, case, statistics.median(v), min(v), max(v), unit, **kw)
+
+
+@dataclass
+class Timing:
+    rates: list[float] = field(default_factory=list)
+    episodes: list[int] = field(default_factory=list)
+
+    def row(self, section: str, case: str, *, reference: bool = False, note: str = "") -> Row:
+        ended = f"{statistics.median(self.episodes):g} episodes ended / repeat"
+        return measured(section, case, self.rates, "steps/s", reference=reference,
+                        note=f"{note}; {ended}" if note else ended)
+
+
+
+
+def _layer_run(fn: Callable[[], object], restore: Callable[[], object], n: int) -> float:
+    """Calls/s of ``n`` calls of ``fn``; ``restore()`` every 100 calls (in the timing; < 1 %
+    of it) keeps the state away from the limits so that no layer ever resets."""
+    restore()
+    t0 = time.perf_counter()
+    for j in range(n):
+        fn()
+        if j % 100 == 99:
+            restore()
+    return n / (time.perf_counter() - t0)
