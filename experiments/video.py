@@ -17,8 +17,6 @@ control rate, so its videos play in real time too.
 
 from __future__ import annotations
 
-import json
-import pickle
 import sys
 import time
 from collections.abc import Sequence
@@ -30,10 +28,10 @@ import numpy as np
 from experiments._provenance import (
     _atomic,
     command_line,
-    parse_dataclass_args,
     provenance,
     provenance_markdown,
     resolve_out,
+    run_cli,
     write_text_atomic,
 )
 
@@ -59,6 +57,8 @@ class VideoArgs:
     """Reset seed of the episodes."""
     out_dir: str = "results/video"
     """Folder of the GIFs and their Markdown note."""
+    quiet: bool = False
+    """Print nothing but errors (no progress lines, no list of the files written)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.seconds, (int, float)) and self.seconds > 0):
@@ -78,44 +78,26 @@ def _frame_ms(every: int, control_dt: float) -> int:
 
 
 def expert_policy(env):
-    """The tanh expert as a ``predict`` policy of ``env``."""
-    from baselines import BarrierAdaptiveNTSMC, ControllerPolicy, NTSMCGains
+    """The registered tanh expert (:mod:`baselines.registry`) as a ``predict`` policy of ``env``."""
+    from baselines import ControllerPolicy, make_controller
 
-    dt = env.unwrapped.scenario.control_dt
-    return ControllerPolicy(BarrierAdaptiveNTSMC("paper", NTSMCGains(switching="tanh"), dt=dt),
-                            env)
+    sc = env.unwrapped.scenario
+    return ControllerPolicy(make_controller("expert-tanh", sc.params, sc.control_dt), env)
 
 
-class ResidualPolicy:
-    """A shipped residual run loaded with stable-baselines3: deterministic
-    ``model.predict`` on the observation normalised with the run's frozen statistics."""
+def residual_policy(run_dir: Path):
+    """A shipped residual run through :func:`baselines.load_policy` (SB3's ``predict`` on its
+    env with the run's frozen observation normalisation); ``ValueError`` for a pure run."""
+    import torch
 
-    def __init__(self, run_dir: Path) -> None:
-        from baselines.runfiles import read_json, require_file
+    from baselines import load_policy
 
-        cfg = read_json(run_dir / "config.json")
-        if cfg.get("env_id") != "QuadSMC-Residual-v0":
-            raise ValueError(f"{run_dir / 'config.json'}: env_id is {cfg.get('env_id')!r}, "
-                             "not a residual run (QuadSMC-Residual-v0)")
-        import torch
-        from stable_baselines3 import PPO, SAC
-
-        torch.set_num_threads(1)
-        algo = cfg["args"]["algo"]
-        cls = {"ppo": PPO, "sac": SAC}[algo]
-        self.model = cls.load(str(require_file(run_dir / "model.zip")), device="cpu")
-        self.norm = None
-        if (run_dir / "vecnormalize.pkl").exists():
-            with open(run_dir / "vecnormalize.pkl", "rb") as fh:
-                self.norm = pickle.load(fh)
-        self.env_kwargs = json.loads(cfg["args"].get("env_kwargs") or "{}")
-        self.name = cfg.get("run", run_dir.name)
-
-    def predict(self, obs, episode_start=None):
-        o = np.asarray(obs, dtype=np.float32)
-        if self.norm is not None:
-            o = self.norm.normalize_obs(o).astype(np.float32)
-        return self.model.predict(o, deterministic=True)
+    torch.set_num_threads(1)
+    policy = load_policy(run_dir)
+    if policy.kind != "residual":
+        raise ValueError(f"{run_dir / 'config.json'}: env_id is {policy.env_id!r}, not a "
+                         "residual run (QuadSMC-Residual-v0)")
+    return policy
 
 
 def _frame(env, caption: str, scale: float):
@@ -166,23 +148,28 @@ def save_gif(frames: list, path: Path, frame_ms: int, comment: str) -> Path:
 
 
 def main(args: VideoArgs | Sequence[str] | None = None) -> list[Path]:
-    """Record the clips; return the written GIF paths."""
+    """Record the clips; return the written GIF paths.
+
+    Prints every file written (:func:`~experiments._provenance.report_written`) unless
+    ``args.quiet``.
+    """
+    return run_cli(VideoArgs, _study, args)
+
+
+def _study(args: VideoArgs) -> list[Path]:
     import gymnasium as gym
 
     import quadsmc_gym  # noqa: F401  (registers the envs)
 
-    if not isinstance(args, VideoArgs):
-        args = parse_dataclass_args(VideoArgs, args, prog=f"python -m {MODULE}",
-                                    description=__doc__)
     prov = provenance(command_line(MODULE, args), [args.seed])
     out_dir = resolve_out(args.out_dir)
-    jobs = [("expert-tanh", "QuadSMC-v0", None, {})]
+    jobs = [("expert-tanh", lambda **kw: gym.make("QuadSMC-v0", **kw), None)]
     if args.residual_run:
-        res = ResidualPolicy(resolve_out(args.residual_run))
-        jobs.append((res.name, "QuadSMC-Residual-v0", res, res.env_kwargs))
+        res = residual_policy(resolve_out(args.residual_run))
+        jobs.append((res.run, res.make_env, res))
     written, lines = [], []
-    for name, env_id, policy, kw in jobs:
-        env = gym.make(env_id, **{**kw, "scenario": args.scenario}, render_mode="rgb_array")
+    for name, make_env, policy in jobs:
+        env = make_env(scenario=args.scenario, render_mode="rgb_array")
         sc = env.unwrapped.scenario
         ms = _frame_ms(args.every, sc.control_dt)
         steps = int(round(min(args.seconds, sc.duration) / sc.control_dt))
@@ -196,7 +183,9 @@ def main(args: VideoArgs | Sequence[str] | None = None) -> list[Path]:
         lines.append(f"- `{path.name}`: {name} on `{args.scenario}`, {len(frames)} frames of "
                      f"{frames[0].width} x {frames[0].height} px, one per {args.every} control "
                      f"steps shown {ms} ms (real time), {path.stat().st_size / 1e6:.1f} MB")
-        print(f"{path}: {len(frames)} frames in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        if not args.quiet:
+            print(f"{path.name}: {len(frames)} frames in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
     text = (f"# Example videos: {args.scenario}\n\n" + "\n".join(lines) + "\n\n"
             + provenance_markdown(prov))
     write_text_atomic(out_dir / f"{args.scenario}.md", text)
