@@ -101,13 +101,11 @@ def residual_policy(run_dir: Path):
 
 
 def _frame(env, caption: str, scale: float):
-    from PIL import Image, ImageDraw
-
-    from quadsmc_gym.render import _font
+    from PIL import Image, ImageDraw, ImageFont
 
     img = Image.fromarray(env.render())
-    ImageDraw.Draw(img).text((img.width // 2, 6), caption, fill=(0, 0, 0), font=_font(16),
-                             anchor="ma")
+    ImageDraw.Draw(img).text((img.width // 2, 6), caption, fill=(0, 0, 0),
+                             font=ImageFont.load_default(size=16), anchor="ma")
     if scale != 1.0:
         size = (int(img.width * scale) // 2 * 2, int(img.height * scale) // 2 * 2)
         img = img.resize(size, Image.LANCZOS)
