@@ -39,6 +39,8 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from .metrics import group_rmse
+
 __all__ = [
     "iqm",
     "stratified_indices",
@@ -219,7 +221,7 @@ def add_rmse_all(df: pd.DataFrame, axes: Sequence[str] = ("x", "y", "z", "phi", 
     if missing:
         raise KeyError(f"metrics frame has no columns {missing}")
     out = df.copy()
-    out[name] = np.sqrt((out[cols] ** 2).mean(axis=1))
+    out[name] = group_rmse(out, "rmse", axes)
     return out
 
 

@@ -35,6 +35,7 @@ import dataclasses
 import datetime as _dt
 import importlib.metadata
 import json
+import math
 import os
 import platform
 import shlex
@@ -64,6 +65,11 @@ __all__ = [
     "save_figure",
     "parse_dataclass_args",
     "run_cli",
+    "open_study",
+    "check_positive",
+    "check_integers",
+    "check_choice",
+    "check_subset",
 ]
 
 #: Distributions whose versions every provenance record lists (``None`` if not installed).
@@ -466,6 +472,53 @@ def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None = None, *,
     except ValueError as exc:
         print(f"usage: {prog} [-h] [OPTIONS]\n{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+# ---- argument checks of the scripts' dataclasses -----------------------------------------------
+def check_positive(args: Any, *names: str) -> None:
+    """Each field ``names`` of the dataclass ``args`` is a finite number > 0, else
+    ``ValueError`` naming ``<Class>.<field>``, the range and the value."""
+    for name in names:
+        v = getattr(args, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{type(args).__name__}.{name} must be in (0, inf), got {v!r}")
+
+
+def check_integers(args: Any, minimum: int, *names: str) -> None:
+    """Each field ``names`` of ``args`` is an integer >= ``minimum``, else ``ValueError``."""
+    for name in names:
+        v = getattr(args, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            raise ValueError(f"{type(args).__name__}.{name} must be an integer >= {minimum}, "
+                             f"got {v!r}")
+
+
+def check_choice(args: Any, name: str, allowed: Iterable[Any]) -> None:
+    """The field ``name`` of ``args`` is one of ``allowed``, else ``ValueError``."""
+    allowed = tuple(allowed)
+    if getattr(args, name) not in allowed:
+        raise ValueError(f"{type(args).__name__}.{name} must be one of {allowed}, got "
+                         f"{getattr(args, name)!r}")
+
+
+def check_subset(args: Any, name: str, allowed: Iterable[Any]) -> None:
+    """The field ``name`` of ``args`` is a non-empty sequence of values in ``allowed``."""
+    allowed = tuple(allowed)
+    value = getattr(args, name)
+    if not value or any(v not in allowed for v in value):
+        raise ValueError(f"{type(args).__name__}.{name} must be a non-empty subset of {allowed}, "
+                         f"got {value!r}")
+
+
+# ---- the scripts' shared start and tail -------------------------------------------------------
+def open_study(module: str, args: Any, seeds: Iterable[int] | int | None,
+               out: str | os.PathLike | None = None) -> tuple[Path, dict[str, Any]]:
+    """``(output folder, provenance)`` of one run of the script ``module``: the folder
+    ``out`` (default the dataclass' ``out`` field) resolved against the working directory and
+    created, and the record of :func:`provenance` for the command that regenerates the run."""
+    folder = resolve_out(args.out if out is None else out)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder, provenance(command_line(module, args), seeds)
 
 
 R = TypeVar("R")

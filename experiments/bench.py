@@ -119,11 +119,7 @@ def render_report(results: dict[str, list[Row]], info: dict[str, str], prov: dic
 
 
 def main(args: BenchArgs | Sequence[str] | None = None) -> dict[str, list[Row]]:
-    """Run ``args.sections``, print each table, write ``args.output``; return the rows.
-
-    Prints the file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Run ``args.sections``, print each table, write ``args.output``; return the rows."""
     return run_cli(BenchArgs, _study, args)
 
 

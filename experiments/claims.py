@@ -53,10 +53,10 @@ from quadsmc_gym.disturbances import paper_nominal
 from quadsmc_gym.layout import AXES
 
 from ._provenance import (
-    command_line,
-    provenance,
+    check_choice,
+    check_positive,
+    open_study,
     provenance_markdown,
-    resolve_out,
     run_cli,
     save_figure,
     write_csv_atomic,
@@ -110,13 +110,9 @@ class ClaimsArgs:
     """Seed of the runner's per-episode generator (the scenarios here are deterministic)."""
 
     def __post_init__(self) -> None:
-        for name in ("control_dt", "sim_dt", "duration", "s_threshold", "qhat_tolerance",
-                     "timing_tolerance", "csv_rate"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ClaimsArgs.{name} must be in (0, inf), got {v!r}")
-        if self.switching not in SWITCHINGS:
-            raise ValueError(f"ClaimsArgs.switching must be one of {SWITCHINGS}, got {self.switching!r}")
+        check_positive(self, "control_dt", "sim_dt", "duration", "s_threshold", "qhat_tolerance",
+                       "timing_tolerance", "csv_rate")
+        check_choice(self, "switching", SWITCHINGS)
 
 
 class Ledger:
@@ -722,19 +718,13 @@ def render(args, a_res, b_res, c_res, d_res, figures, prov, wall) -> str:
 
 
 def main(args: ClaimsArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run every claim's simulations, write ``claims.md``, ``claims.csv`` and the figures.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Run every claim's simulations, write ``claims.md``, ``claims.csv`` and the figures."""
     return run_cli(ClaimsArgs, _study, args)
 
 
 def _study(args: ClaimsArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = resolve_out(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    prov = provenance(command_line(MODULE, args), [args.seed])
+    out, prov = open_study(MODULE, args, [args.seed])
     factor = decimation_factor(args.control_dt, args.csv_rate)
     led = Ledger()
 

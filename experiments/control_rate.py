@@ -46,10 +46,10 @@ from quadsmc_gym.layout import AXES, INPUT_NAMES
 from quadsmc_gym.scenarios import scenario_names
 
 from ._provenance import (
-    command_line,
-    provenance,
+    check_positive,
+    check_subset,
+    open_study,
     provenance_markdown,
-    resolve_out,
     run_cli,
     save_figure,
     write_csv_atomic,
@@ -92,21 +92,15 @@ class ControlRateArgs:
     """Seed of the runner's per-episode generator (the paper scenarios draw nothing from it)."""
 
     def __post_init__(self) -> None:
-        for name in ("h", "sim_dt", "duration"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ControlRateArgs.{name} must be in (0, inf), got {v!r}")
+        check_positive(self, "h", "sim_dt", "duration")
         for r in self.rates:
             n = 1.0 / (r * self.sim_dt) if r > 0 else 0.0
             if r <= 0 or abs(n - round(n)) > 1e-9 or round(n) < 1:
                 raise ValueError(f"ControlRateArgs.rates must be positive rates whose period is a "
                                  f"multiple of sim_dt = {self.sim_dt:g} s, got {r!r}")
-        for name, allowed in (("switchings", SWITCHINGS), ("blocks", BLOCKS),
-                              ("scenarios", tuple(scenario_names()))):
-            bad = [v for v in getattr(self, name) if v not in allowed]
-            if bad or not getattr(self, name):
-                raise ValueError(f"ControlRateArgs.{name} must be a non-empty subset of {allowed}, "
-                                 f"got {getattr(self, name)!r}")
+        check_subset(self, "switchings", SWITCHINGS)
+        check_subset(self, "blocks", BLOCKS)
+        check_subset(self, "scenarios", scenario_names())
 
 
 
@@ -297,19 +291,13 @@ def figure(df: pd.DataFrame) -> Figure:
 
 
 def main(args: ControlRateArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run the study; write ``control_rate.csv``, ``.md`` and ``.png``.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Run the study; write ``control_rate.csv``, ``.md`` and ``.png``."""
     return run_cli(ControlRateArgs, _study, args)
 
 
 def _study(args: ControlRateArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = resolve_out(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    prov = provenance(command_line(MODULE, args), [args.seed])
+    out, prov = open_study(MODULE, args, [args.seed])
     df = run_all(args)
     csv = write_csv_atomic(df, out / "control_rate.csv", prov, notes={
         "contents": "one row per block x rate x switching x scenario; columns in the docstring "

@@ -40,6 +40,7 @@ from baselines import LoadedPolicy, controller_names, evaluate, load_policy
 from baselines.evaluation import episode_seeds
 from baselines.runfiles import RunFileError
 from experiments._provenance import (
+    check_integers,
     command_line,
     provenance,
     resolve_out,
@@ -79,8 +80,7 @@ class EvalArgs:
     """Do not print a progress line per controller x scenario."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.episodes, int) and self.episodes >= 1):
-            raise ValueError(f"EvalArgs.episodes must be an integer >= 1, got {self.episodes!r}")
+        check_integers(self, 1, "episodes")
         allowed = [*controller_names(), "learned", "all"]
         for name in self.controllers:
             if name not in allowed:
@@ -145,11 +145,7 @@ def evaluate_entry(entry: Entry, scenario: str,
 
 
 def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
-    """Evaluate every entry on every scenario; write the CSVs; return the metrics table.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Evaluate every entry on every scenario; write the CSVs; return the metrics table."""
     return run_cli(EvalArgs, _study, args)
 
 

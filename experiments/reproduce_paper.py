@@ -45,10 +45,10 @@ from quadsmc_gym.layout import AXES, INPUT_NAMES
 from quadsmc_gym.params import PRESETS
 
 from ._provenance import (
-    command_line,
-    provenance,
+    check_choice,
+    check_positive,
+    open_study,
     provenance_markdown,
-    resolve_out,
     run_cli,
     save_figure,
     write_csv_atomic,
@@ -109,16 +109,10 @@ class ReproduceArgs:
     """Seed of the runner's per-episode generator (the paper scenarios draw nothing from it)."""
 
     def __post_init__(self) -> None:
-        for name in ("control_dt", "sim_dt", "duration", "h", "csv_rate"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ReproduceArgs.{name} must be in (0, inf), got {v!r}")
-        if self.switching not in SWITCHINGS:
-            raise ValueError(f"ReproduceArgs.switching must be one of {SWITCHINGS}, got {self.switching!r}")
-        if self.surface not in SURFACES:
-            raise ValueError(f"ReproduceArgs.surface must be one of {SURFACES}, got {self.surface!r}")
-        if self.params not in PRESETS:
-            raise ValueError(f"ReproduceArgs.params must be one of {sorted(PRESETS)}, got {self.params!r}")
+        check_positive(self, "control_dt", "sim_dt", "duration", "h", "csv_rate")
+        check_choice(self, "switching", SWITCHINGS)
+        check_choice(self, "surface", SURFACES)
+        check_choice(self, "params", sorted(PRESETS))
         if not 0.0 < self.switch_fraction <= 1.0:
             raise ValueError(f"ReproduceArgs.switch_fraction must be in (0, 1], got {self.switch_fraction!r}")
 
@@ -581,19 +575,13 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
 
 
 def main(args: ReproduceArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run the reproduction and write every output; returns the runs and the output paths.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Run the reproduction and write every output; returns the runs and the output paths."""
     return run_cli(ReproduceArgs, _study, args)
 
 
 def _study(args: ReproduceArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = resolve_out(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    prov = provenance(command_line(MODULE, args), [args.seed])
+    out, prov = open_study(MODULE, args, [args.seed])
     runs = run_all(args)
     factor = decimation_factor(args.control_dt, args.csv_rate)
     g = args.gains()

@@ -47,10 +47,8 @@ from baselines import controller_names, evaluate, get_controller, group_rmse
 from quadsmc_gym import REFERENCE
 
 from ._provenance import (
-    command_line,
-    provenance,
+    open_study,
     provenance_markdown,
-    resolve_out,
     run_cli,
     save_figure,
     write_csv_atomic,
@@ -279,20 +277,14 @@ def figure(df: pd.DataFrame) -> Figure:
 
 
 def main(args: RobustnessArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run the study; write ``robustness.csv``, ``robustness.md`` and ``robustness.png``.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Run the study; write ``robustness.csv``, ``robustness.md`` and ``robustness.png``."""
     return run_cli(RobustnessArgs, _study, args)
 
 
 def _study(args: RobustnessArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = resolve_out(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.seed, args.seed + max(args.episodes, args.noise_episodes))
-    prov = provenance(command_line(MODULE, args), list(seeds))
+    out, prov = open_study(MODULE, args, list(seeds))
     df = run_all(args)
     csv = write_csv_atomic(df, out / "robustness.csv", prov, notes={
         "contents": "one row per condition x controller x episode; columns in the docstring of "

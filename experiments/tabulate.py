@@ -49,7 +49,7 @@ import pandas as pd
 
 from baselines import controller_names, group_rmse
 from baselines.runfiles import read_json, require_file
-from baselines.stats import add_rmse_all, markdown_cells, performance_profile, summarize
+from baselines.stats import markdown_cells, performance_profile, summarize
 from experiments._figures import error_panels, learning_curves, performance_profiles
 from experiments._provenance import (
     command_line,
@@ -329,7 +329,8 @@ def learning_figure(models_dir: Path, expert_rmse: dict[str, float], out: Path,
         frames.append(df)
     if not frames:
         return False
-    curves = add_rmse_all(pd.concat(frames, ignore_index=True), AXES)
+    curves = pd.concat(frames, ignore_index=True)
+    curves["rmse_all"] = group_rmse(curves, "rmse", AXES)
     curves["expert_tanh_rmse_all"] = curves["eval_scenario"].map(expert_rmse)
     keep = ["controller", "train_seed", "eval_scenario", "timesteps", "mean_reward", "mean_length",
             "rmse_all", *[f"rmse_{a}" for a in AXES], "expert_tanh_rmse_all"]
@@ -357,11 +358,7 @@ def profile_figure(table: pd.DataFrame, scenario: str, out: Path, prov: dict) ->
 
 
 def main(args: TabulateArgs | Sequence[str] | None = None) -> pd.DataFrame:
-    """Write the tables, the summaries and the figures; return the table.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Write the tables, the summaries and the figures; return the table."""
     return run_cli(TabulateArgs, _study, args)
 
 

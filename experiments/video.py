@@ -146,11 +146,7 @@ def save_gif(frames: list, path: Path, frame_ms: int, comment: str) -> Path:
 
 
 def main(args: VideoArgs | Sequence[str] | None = None) -> list[Path]:
-    """Record the clips; return the written GIF paths.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
+    """Record the clips; return the written GIF paths."""
     return run_cli(VideoArgs, _study, args)
 
 

@@ -355,7 +355,7 @@ def test_control_rate_smoke(tmp_path):
 
 def test_provenance_module_is_shared_by_every_script():
     for mod in (reproduce_paper, claims, control_rate):
-        assert mod.provenance is prov_mod.provenance
+        assert mod.run_cli is prov_mod.run_cli and mod.open_study is prov_mod.open_study
         assert mod.write_csv_atomic is prov_mod.write_csv_atomic
     assert json.loads(json.dumps(provenance("c", [1])))  # JSON-serialisable record
     assert os.path.commonpath([repo_root(), Path(reproduce_paper.__file__)]) == str(ROOT)
@@ -440,3 +440,26 @@ def test_tabulate_reports_iqm_intervals_and_probability_of_improvement(tmp_path)
         assert (tmp_path / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert read_csv_header(tmp_path / "figures" / f"{name}.csv")["command"].startswith(
             "python -m experiments.tabulate")
+
+
+def test_run_cli_parses_runs_and_reports(tmp_path, capsys):
+    """The shared tail: an argv list is parsed into the dataclass (an instance is used as it
+    is), the study runs with its writes recorded, and the files are listed unless quiet."""
+    seen = []
+
+    def study(args):
+        seen.append(args)
+        write_text_atomic(tmp_path / "a.txt", "a")
+        return "result"
+
+    args = prov_mod.run_cli(control_rate.ControlRateArgs, study, ["--duration", "3"])
+    assert args == "result" and seen[-1].duration == 3.0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"wrote {tmp_path / 'a.txt'}" and out[1].startswith("1 file(s) in ")
+    given = control_rate.ControlRateArgs(quiet=True)
+    prov_mod.run_cli(control_rate.ControlRateArgs, study, given)
+    assert seen[-1] is given and capsys.readouterr().out == ""
+    with pytest.raises(ValueError, match="ControlRateArgs.duration must be in"):
+        control_rate.ControlRateArgs(duration=-1.0)
+    with pytest.raises(ValueError, match="ControlRateArgs.blocks must be a non-empty subset"):
+        control_rate.ControlRateArgs(blocks=())

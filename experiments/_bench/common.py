@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import quadsmc_gym  # noqa: F401  (registers QuadSMC-v0)
 
-from .._provenance import repo_root
+from .._provenance import check_choice, check_integers, check_subset, repo_root
 
 ROOT = repo_root()
 """Repository root: the working folder of the fresh interpreters the benchmarks start."""
@@ -91,25 +91,13 @@ class BenchArgs:
         from . import BENCHMARKS
         from .expert import bench_controllers
 
-        if self.expert_controller not in bench_controllers():
-            raise ValueError(f"BenchArgs.expert_controller must be one of {bench_controllers()}, "
-                             f"got {self.expert_controller!r}")
-        unknown = [s for s in self.sections if s not in BENCHMARKS]
-        if unknown or not self.sections:
-            raise ValueError(f"BenchArgs.sections must be a non-empty subset of "
-                             f"{sorted(BENCHMARKS)}, got {list(self.sections)}")
-        positive = ("steps", "repeats", "vector_env_steps", "sync_env_steps", "vector_min_steps",
-                    "sync_min_steps",
-                    "vector_repeats", "expert_episodes", "expert_repeats", "coldstart_repeats",
-                    "sb3_timesteps", "sb3_n_steps", "sb3_envs", "sb3_repeats")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"BenchArgs.{name} must be an integer >= 1, got "
-                                 f"{getattr(self, name)!r}")
-        for name in ("warmup", "cold_repeats"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"BenchArgs.{name} must be an integer >= 0, got "
-                                 f"{getattr(self, name)!r}")
+        check_choice(self, "expert_controller", bench_controllers())
+        check_subset(self, "sections", BENCHMARKS)
+        check_integers(self, 1, "steps", "repeats", "vector_env_steps", "sync_env_steps",
+                       "vector_min_steps", "sync_min_steps", "vector_repeats", "expert_episodes",
+                       "expert_repeats", "coldstart_repeats", "sb3_timesteps", "sb3_n_steps",
+                       "sb3_envs", "sb3_repeats")
+        check_integers(self, 0, "warmup", "cold_repeats")
         if not self.vector_sizes or min(self.vector_sizes) < 1:
             raise ValueError(f"BenchArgs.vector_sizes must be integers >= 1, got "
                              f"{list(self.vector_sizes)}")
