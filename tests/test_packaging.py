@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 PROJECT = PYPROJECT["project"]
 PACKAGES = ("quadsmc_gym", "baselines", "experiments")
-IMPORT_NAMES = {"pyyaml": "yaml", "stable-baselines3": "stable_baselines3"}
+IMPORT_NAMES = {"pyyaml": "yaml", "stable-baselines3": "stable_baselines3", "pillow": "PIL"}
 """Distribution name -> import name where they differ."""
 EXTRA_MODULES = {"quadsmc_gym/sb3.py": "rl"}
 """Modules whose purpose is an extra: their module-level imports may use it."""
