@@ -34,12 +34,13 @@ def compiled_step(sim, action: np.ndarray, *, threaded: bool = False,
                   normalized: bool = True) -> Callable[[], np.ndarray]:
     """A no-argument callable running one compiled control step of every row of ``sim`` in
     place (RK4 substeps, observation, reward; what :meth:`Simulator.step` calls after its
-    checks) with the fixed ``action`` batch ``(sim.num, 6)``; it returns the output rows
-    (layout :data:`quadsmc_gym.layout.OUT`).  ``threaded`` picks the parallel kernel (what the
-    simulator uses for large batches)."""
+    checks) with the fixed ``action`` batch ``(sim.num, sim.n_actions)``; it returns the output
+    rows (layout :data:`quadsmc_gym.layout.OUT`).  ``threaded`` picks the parallel kernel (what
+    the simulator uses for large batches).  For scenarios whose reference or disturbance is
+    tabulated from Python callables use :meth:`Simulator.step`, which refreshes those tables."""
     a = np.ascontiguousarray(action, dtype=np.float64)
-    if a.shape != (sim.num, 6):
-        raise ValueError(f"action must have shape ({sim.num}, 6), got {a.shape}")
+    if a.shape != (sim.num, sim.n_actions):
+        raise ValueError(f"action must have shape ({sim.num}, {sim.n_actions}), got {a.shape}")
     fn = _kernel.step_batch_parallel if threaded else _kernel.step_batch
     return lambda: fn(sim.z, sim.k, sim.integ, a, sim.cfg, normalized)
 
