@@ -524,7 +524,8 @@ def open_study(module: str, args: Any, seeds: Iterable[int] | int | None,
 R = TypeVar("R")
 
 
-def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | None = None) -> R:
+def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | None = None, *,
+            refusals: tuple[type[BaseException], ...] = ()) -> R:
     """The tail every experiment script shares: parse, run, report what was written.
 
     ``args`` is an instance of the argument dataclass ``cls`` (used as it is), an ``argv`` list
@@ -532,7 +533,10 @@ def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | Non
     runs inside :func:`record_written`; afterwards :func:`report_written` prints every file it
     wrote and the wall time, unless the dataclass' ``quiet`` field is set.  Returns what
     ``study`` returns.  ``--help`` names the program ``python -m <module of study>`` and shows
-    that module's docstring.  A script is then::
+    that module's docstring.  When ``args`` comes from the command line (not an instance), an
+    exception of ``refusals`` (e.g. :class:`baselines.runfiles.RunFileError`: a run that cannot
+    be loaded whole) prints ``python -m <module>: error: <message>`` and exits with status 2
+    instead of a traceback.  A script is then::
 
         def main(args: MyArgs | Sequence[str] | None = None) -> dict:
             return run_cli(MyArgs, _study, args)
@@ -540,12 +544,19 @@ def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | Non
         if __name__ == "__main__":
             main()
     """
-    if not isinstance(args, cls):
-        module, doc = _script_of(study)
+    module, doc = _script_of(study)
+    from_argv = not isinstance(args, cls)
+    if from_argv:
         args = parse_dataclass_args(cls, args, prog=f"python -m {module}", description=doc)
     t0 = time.perf_counter()
     with record_written() as written:
-        result = study(args)
+        try:
+            result = study(args)
+        except refusals as exc:
+            if not from_argv:
+                raise
+            print(f"python -m {module}: error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
     report_written(written, quiet=bool(getattr(args, "quiet", False)),
                    wall_s=time.perf_counter() - t0)
     return result

@@ -26,7 +26,6 @@ Learned policies act deterministically (the mean action).
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -146,7 +145,7 @@ def evaluate_entry(entry: Entry, scenario: str,
 
 def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
     """Evaluate every entry on every scenario; write the CSVs; return the metrics table."""
-    return run_cli(EvalArgs, _study, args)
+    return run_cli(EvalArgs, _study, args, refusals=(RunFileError,))
 
 
 def _study(args: EvalArgs) -> pd.DataFrame:
@@ -156,6 +155,9 @@ def _study(args: EvalArgs) -> pd.DataFrame:
 
         torch.set_num_threads(1)  # one small MLP per step: threads only add overhead
     todo = entries(args)  # loads every run first: an incomplete one stops here
+    if not todo:
+        raise RunFileError(resolve_out(args.models_dir), "holds no trained run (a folder with "
+                           "config.json and model.zip): nothing to evaluate")
     tables, abrupt = [], []
     t0 = time.perf_counter()
     all_seeds: set[int] = set()
@@ -197,16 +199,5 @@ def _study(args: EvalArgs) -> pd.DataFrame:
     return metrics_table
 
 
-def cli(argv: Sequence[str] | None = None) -> int:
-    """``main`` for the command line: a run that cannot be loaded whole is an error exit (2)
-    with the message naming the file."""
-    try:
-        main(list(sys.argv[1:] if argv is None else argv))
-    except RunFileError as exc:
-        print(f"{MODULE}: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(cli(sys.argv[1:]))
+    main()

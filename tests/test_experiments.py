@@ -463,3 +463,17 @@ def test_run_cli_parses_runs_and_reports(tmp_path, capsys):
         control_rate.ControlRateArgs(duration=-1.0)
     with pytest.raises(ValueError, match="ControlRateArgs.blocks must be a non-empty subset"):
         control_rate.ControlRateArgs(blocks=())
+
+
+def test_run_cli_turns_a_refusal_into_an_error_exit_on_the_command_line(tmp_path, capsys):
+    from baselines.runfiles import RunFileError
+    from experiments import evaluate
+
+    with pytest.raises(SystemExit) as exit_info:  # argv: exit status 2 and the message
+        evaluate.main(["--controllers", "learned", "--models-dir", str(tmp_path / "none"),
+                       "--out-dir", str(tmp_path / "eval")])
+    assert exit_info.value.code == 2
+    assert "python -m experiments.evaluate: error: " in capsys.readouterr().err
+    with pytest.raises(RunFileError, match="holds no trained run"):  # an instance: the error
+        evaluate.main(evaluate.EvalArgs(controllers=("learned",), out_dir=str(tmp_path / "e"),
+                                        models_dir=str(tmp_path / "none")))
