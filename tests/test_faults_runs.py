@@ -39,6 +39,12 @@ from baselines.runfiles import (  # noqa: E402
 )
 from experiments import train  # noqa: E402
 from experiments._provenance import repo_root  # noqa: E402
+from experiments._training.callbacks import hms, progress_line  # noqa: E402
+from experiments._training.hyperparams import (  # noqa: E402
+    EVAL_SECTION,
+    callback_kwargs,
+    remove_callback,
+)
 
 ROOT = repo_root()
 STEPS = 256
@@ -49,13 +55,17 @@ def _tiny_hyperparams(folder: Path) -> dict[str, Path]:
     out = {}
     for algo in ("ppo", "sac"):
         table = yaml.safe_load((train.HYPERPARAMS_DIR / f"{algo}.yml").read_text())
-        for block in table.values():
+        for env_id, block in table.items():
+            if env_id == EVAL_SECTION:
+                continue
             if algo == "ppo":
                 block.update(n_steps=64, batch_size=64, n_epochs=1)
             else:
-                block.update(buffer_size=2000, batch_size=32, warmstart_steps=64,
-                             learning_starts=64, actor_delay=0)
-                block.pop("actor_average", None)
+                block.update(buffer_size=2000, batch_size=32, learning_starts=64)
+                if callback_kwargs(block, "ExpertWarmStart") is not None:
+                    callback_kwargs(block, "ExpertWarmStart")["steps"] = 64
+                remove_callback(block, "ActorDelay")
+                remove_callback(block, "ActorAverage")
         path = folder / f"{algo}.yml"
         path.write_text(yaml.safe_dump(table))
         out[algo] = path
@@ -440,8 +450,8 @@ def test_training_prints_progress_unless_quiet(tmp_path, capsys):
 
 
 def test_progress_line_eta_is_the_remaining_steps_at_this_process_rate():
-    line = train.progress_line("r", 300, 1000, 100, 20.0, event="eval")
+    line = progress_line("r", 300, 1000, 100, 20.0, event="eval")
     # 200 steps in 20 s = 10 steps/s; 700 left -> 70 s
     assert line.startswith("r: 300/1000 steps (30%), 20.0s elapsed, ETA 1m10s, 10 steps/s [eval]")
-    assert "ETA ?" in train.progress_line("r", 100, 1000, 100, 5.0)
-    assert train._hms(3725) == "1h02m05s"
+    assert "ETA ?" in progress_line("r", 100, 1000, 100, 5.0)
+    assert hms(3725) == "1h02m05s"

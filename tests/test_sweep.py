@@ -19,6 +19,7 @@ pytest.importorskip("stable_baselines3")
 
 from experiments import evaluate, sweep, tabulate, train  # noqa: E402
 from experiments._provenance import read_csv, repo_root  # noqa: E402
+from experiments._training.hyperparams import EVAL_SECTION, callback_kwargs  # noqa: E402
 
 ROOT = repo_root()
 DURATION = 1.0  # s: env episodes (training and evaluation) of 100 control steps
@@ -27,14 +28,19 @@ DURATION = 1.0  # s: env episodes (training and evaluation) of 100 control steps
 def _tiny_hyperparams(tmp_path: Path, algo: str) -> str:
     """The shipped hyperparameters with tiny rollouts and buffers (same keys and code paths)."""
     table = yaml.safe_load((train.HYPERPARAMS_DIR / f"{algo}.yml").read_text())
-    for block in table.values():
+    for env_id, block in table.items():
+        if env_id == EVAL_SECTION:
+            continue
         block["n_envs"] = 1
         if algo == "ppo":
             block.update(n_steps=64, batch_size=64, n_epochs=1)
         else:
-            block.update(buffer_size=2000, batch_size=32, warmstart_steps=50,
-                         learning_starts=min(int(block.get("learning_starts", 0)), 50),
-                         actor_delay=min(int(block.get("actor_delay", 0)), 50))
+            block.update(buffer_size=2000, batch_size=32,
+                         learning_starts=min(int(block.get("learning_starts", 0)), 50))
+            for name in ("ExpertWarmStart", "ActorDelay"):
+                kw = callback_kwargs(block, name)
+                if kw is not None:
+                    kw["steps"] = min(int(kw["steps"]), 50)
     path = tmp_path / f"tiny-{algo}.yml"
     path.write_text(yaml.safe_dump(table))
     return str(path)

@@ -21,6 +21,8 @@ pytest.importorskip("stable_baselines3")
 from baselines.runfiles import RunFileError  # noqa: E402
 from experiments import evaluate, train  # noqa: E402
 from experiments._provenance import repo_root  # noqa: E402
+from experiments._training import callbacks, hyperparams  # noqa: E402
+from experiments._training.hyperparams import EVAL_SECTION, callback_kwargs  # noqa: E402
 
 ROOT = repo_root()
 
@@ -28,13 +30,18 @@ ROOT = repo_root()
 def _small_hyperparams(tmp_path: Path, algo: str) -> Path:
     """The shipped hyperparameters with tiny buffers/rollouts (same keys, same code paths)."""
     table = yaml.safe_load((train.HYPERPARAMS_DIR / f"{algo}.yml").read_text())
-    for block in table.values():
+    for env_id, block in table.items():
+        if env_id == EVAL_SECTION:
+            continue
         if algo == "ppo":
             block.update(n_steps=128, batch_size=64, n_epochs=2)
         else:
-            block.update(buffer_size=5000, batch_size=64, warmstart_steps=300,
-                         learning_starts=min(int(block.get("learning_starts", 0)), 200),
-                         actor_delay=min(int(block.get("actor_delay", 0)), 200))
+            block.update(buffer_size=5000, batch_size=64,
+                         learning_starts=min(int(block.get("learning_starts", 0)), 200))
+            for name, steps in (("ExpertWarmStart", 300), ("ActorDelay", 200)):
+                kw = callback_kwargs(block, name)
+                if kw is not None:
+                    kw["steps"] = min(int(kw["steps"]), steps) if name == "ActorDelay" else steps
     path = tmp_path / f"{algo}.yml"
     path.write_text(yaml.safe_dump(table))
     return path
@@ -86,7 +93,7 @@ def test_residual_init_starts_at_the_expert(tmp_path):
     for model, algo in ((ppo, "ppo"), (sac, "sac")):
         a0, _ = model.predict(obs, deterministic=True)
         assert np.any(a0 != 0)  # a fresh network does not output 0 by itself
-        train.residual_init(model, algo, log_std=-2.0)
+        callbacks.residual_init(model, algo, log_std=-2.0)
         a1, _ = model.predict(obs, deterministic=True)
         np.testing.assert_array_equal(a1, np.zeros(6, np.float32))
     import torch
@@ -159,13 +166,13 @@ def test_shipped_policy_matches_its_eval_row(kind):
 
 
 def test_linear_schedule_is_rl_zoo3s_lin_format():
-    sched = train._schedule("learning_rate", "lin_7.3e-4")
+    sched = hyperparams.schedule("learning_rate", "lin_7.3e-4")
     assert sched(1.0) == pytest.approx(7.3e-4) and sched(0.25) == pytest.approx(7.3e-4 / 4)
     assert sched(0.0) == 0.0
-    assert train._schedule("learning_rate", 3e-4) == 3e-4  # numbers pass through
+    assert hyperparams.schedule("learning_rate", 3e-4) == 3e-4  # numbers pass through
     for bad in ("lin_", "lin_-1", "exp_3e-4", "lin_nan", "3e-4x"):
         with pytest.raises(ValueError, match="learning_rate"):
-            train._schedule("learning_rate", bad)
+            hyperparams.schedule("learning_rate", bad)
 
 
 def test_scheduled_learning_rate_reaches_the_optimisers(tmp_path):
@@ -292,50 +299,78 @@ def test_trained_agent_continues_a_ppo_run_with_its_vecnormalize(tmp_path):
 
 
 def test_actor_average_is_the_uniform_mean_or_the_ema():
-    """``ActorAverage``: SWA is the arithmetic mean of the snapshots, an EMA follows its
-    recursion from the first snapshot, and a saved state continues exactly."""
+    """``ActorAverage`` (``torch.optim.swa_utils.AveragedModel``): SWA is the arithmetic mean
+    of the snapshots, an EMA follows its recursion from the first snapshot (numpy in float64,
+    float32 tolerance), and a saved state continues exactly, snapshot count included."""
     import torch
 
     layer = torch.nn.Linear(3, 2)
     rng = np.random.default_rng(0)
-    snaps = [rng.normal(size=(2, 3)).astype(np.float32) for _ in range(7)]
-    swa, ema = train.ActorAverage(None), train.ActorAverage(0.9)
-    resumed = train.ActorAverage(0.9)
-    for k, w in enumerate(snaps):
+    snaps = [(rng.normal(size=(2, 3)).astype(np.float32), rng.normal(size=2).astype(np.float32))
+             for _ in range(7)]
+    swa, ema = callbacks.ActorAverage(), callbacks.ActorAverage(decay=0.9)
+    resumed = callbacks.ActorAverage(decay=0.9)
+    for k, (w, b) in enumerate(snaps):
         with torch.no_grad():
             layer.weight.copy_(torch.as_tensor(w))
+            layer.bias.copy_(torch.as_tensor(b))
         swa.update(layer)
         ema.update(layer)
         if k == 3:  # a checkpoint: a fresh average loads the state and carries on
-            resumed.load_state_dict(ema.state_dict())
+            resumed.load_state_dict(ema.state_dict(), layer)
+            assert resumed.n == 4
         elif k > 3:
             resumed.update(layer)
-    np.testing.assert_allclose(swa.avg["weight"].numpy(), np.mean(snaps, axis=0), rtol=1e-6)
-    expect = snaps[0].astype(np.float64)
-    for w in snaps[1:]:
+    weights = np.array([w for w, _ in snaps], dtype=np.float64)
+    np.testing.assert_allclose(swa.average.module.weight.detach().numpy(), weights.mean(axis=0),
+                               rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(swa.average.module.bias.detach().numpy(),
+                               np.mean([b for _, b in snaps], axis=0, dtype=np.float64),
+                               rtol=1e-6, atol=1e-7)
+    expect = weights[0]
+    for w in weights[1:]:
         expect = 0.9 * expect + 0.1 * w
-    np.testing.assert_allclose(ema.avg["weight"].numpy(), expect, rtol=1e-5)
+    np.testing.assert_allclose(ema.average.module.weight.detach().numpy(), expect, rtol=1e-5,
+                               atol=1e-7)
     assert swa.n == ema.n == resumed.n == 7
-    for name in ema.avg:
-        assert torch.equal(ema.avg[name], resumed.avg[name])
+    for a, b in zip(ema.average.module.parameters(), resumed.average.module.parameters(),
+                    strict=True):
+        assert torch.equal(a, b)
     swa.copy_to(layer)
-    np.testing.assert_allclose(layer.weight.detach().numpy(), np.mean(snaps, axis=0), rtol=1e-6)
+    np.testing.assert_allclose(layer.weight.detach().numpy(), weights.mean(axis=0), rtol=1e-6,
+                               atol=1e-7)
     with pytest.raises(RuntimeError, match="no snapshot"):
-        train.ActorAverage().copy_to(layer)
-    with pytest.raises(ValueError, match=r"actor_average\.decay"):
-        train.ActorAverage(1.0)
-    with pytest.raises(ValueError, match=r"actor_average\.start"):
-        train.actor_average_spec({"start": -5})
-    with pytest.raises(ValueError, match="actor_average"):
-        train.actor_average_spec({"begin": 5})
-    for bad in ("many", True, 2.5):
-        with pytest.raises(ValueError, match=r"actor_average\.start"):
-            train.actor_average_spec({"start": bad})
-    with pytest.raises(ValueError, match=r"actor_average\.decay"):
-        train.actor_average_spec({"start": 0, "decay": "slow"})
-    assert train.actor_average_spec({"start": 0, "decay": "0.999"})["decay"] == 0.999
-    assert train.actor_average_spec(None) is None
-    assert train.actor_average_spec({"start": "3e5"}) == {"start": 300000, "decay": None}
+        callbacks.ActorAverage().copy_to(layer)
+    for bad in (1.0, 0.0, "slow", True):
+        with pytest.raises(ValueError, match=r"ActorAverage\.decay"):
+            callbacks.ActorAverage(decay=bad)
+    for bad in (-5, "many", True, 2.5):
+        with pytest.raises(ValueError, match=r"ActorAverage\.start"):
+            callbacks.ActorAverage(start=bad)
+    assert callbacks.ActorAverage(decay="0.999").decay == 0.999
+    assert callbacks.ActorAverage(start="3e5").start == 300000
+    with pytest.raises(TypeError):
+        callbacks.ActorAverage(begin=5)
+
+
+def test_averaged_model_against_the_former_running_mean():
+    """The former hand-written running mean ``avg += (p - avg) / (n + 1)`` (in float32, the
+    one the shipped pure SAC models were averaged with) and ``AveragedModel``'s agree to
+    float32 rounding over a long run of snapshots (they are not bit-identical)."""
+    import torch
+
+    layer = torch.nn.Linear(16, 16)
+    rng = np.random.default_rng(1)
+    avg = callbacks.ActorAverage()
+    mean = None
+    for k in range(2000):
+        with torch.no_grad():
+            layer.weight.copy_(torch.as_tensor(rng.normal(size=(16, 16)).astype(np.float32)))
+        avg.update(layer)
+        p = layer.weight.detach().clone()
+        mean = p if mean is None else mean + (p - mean) / (k + 1)
+    np.testing.assert_allclose(avg.average.module.weight.detach().numpy(), mean.numpy(),
+                               rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("algo", ["sac", "ppo"])
@@ -347,7 +382,8 @@ def test_actor_average_is_published_and_survives_a_resume(tmp_path, algo):
     from stable_baselines3 import PPO, SAC
 
     table = yaml.safe_load(_small_hyperparams(tmp_path, algo).read_text())
-    table[train.PURE_ENV]["actor_average"] = {"start": 256, "decay": None}
+    table[train.PURE_ENV]["callback"] = [
+        {"experiments._training.callbacks.ActorAverage": {"start": 256, "decay": None}}]
     hp = tmp_path / "avg.yml"
     hp.write_text(yaml.safe_dump(table))
     common = ["--algo", algo, "--no-residual", "--n-envs", "2", "--eval-freq", "100000",
@@ -363,9 +399,9 @@ def test_actor_average_is_published_and_survives_a_resume(tmp_path, algo):
     cls = SAC if algo == "sac" else PPO
     raw = cls.load(run / "final_model_raw.zip", device="cpu")
     pub = cls.load(tmp_path / "models" / f"{algo}-pure-s0" / "model.zip", device="cpu")
-    module = train.averaged_module
-    assert any(not torch.equal(a, b) for a, b in zip(module(raw, algo).parameters(),
-                                                     module(pub, algo).parameters(), strict=True))
+    module = callbacks.averaged_module
+    assert any(not torch.equal(a, b) for a, b in zip(module(raw).parameters(),
+                                                     module(pub).parameters(), strict=True))
     if algo == "sac":
         for a, b in zip(raw.critic.parameters(), pub.critic.parameters(), strict=True):
             assert torch.equal(a, b)
@@ -374,3 +410,116 @@ def test_actor_average_is_published_and_survives_a_resume(tmp_path, algo):
     (run / "checkpoints" / "rl_model_actor_average_1024_steps.pt").unlink()
     with pytest.raises(RunFileError, match="rl_model_actor_average_1024_steps.pt"):
         train.main(common + ["--timesteps", "1536", "--resume"])
+
+
+def _flat_resolution(block: dict) -> dict:
+    """The settings the former flat block format resolved to (its project keys at the top of
+    the block, wrappers as ``module:Class``), as ``experiments.train`` read it."""
+    from quadsmc_gym.wrappers import load_entry_point
+
+    hp = dict(block)
+    out = {"n_envs": int(hp.pop("n_envs", 1)), "timesteps": int(float(hp.pop("n_timesteps")))}
+    wrappers = hp.pop("env_wrapper", None)
+    out["env_wrapper"] = wrappers
+    out["eval_env_wrapper"] = hp.pop("eval_env_wrapper", wrappers)
+    out["env_kwargs"] = dict(hp.pop("env_kwargs", None) or {})
+    out["policy"] = hp.pop("policy", "MlpPolicy")
+    out["normalize"] = hyperparams.normalize_kwargs(hp)
+    hp.pop("normalize", None)
+    out["residual_init"] = bool(hp.pop("residual_init", False))
+    out["residual_log_std"] = hp.pop("residual_log_std", None)
+    out["warmstart_steps"] = int(hp.pop("warmstart_steps", 0))
+    out["actor_delay"] = int(hp.pop("actor_delay", 0))
+    out["warmstart_noise"] = float(hp.pop("warmstart_noise", 0.0))
+    spec = hp.pop("actor_average", None)
+    out["actor_average"] = None if not spec else {"start": int(float(spec["start"])),
+                                                  "decay": spec.get("decay")}
+    if isinstance(hp.get("policy_kwargs"), str):
+        hp["policy_kwargs"] = hyperparams.eval_expr(hp["policy_kwargs"])
+    for key in hyperparams.SCHEDULED_KEYS:
+        if key in hp:
+            hp[key] = hyperparams.schedule(key, hp[key])
+    out["algo_kwargs"] = hp
+    for key in ("env_wrapper", "eval_env_wrapper"):
+        out[key] = [(load_entry_point(name), kw) for name, kw in hyperparams.entries(out[key], key)]
+    return out
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+@pytest.mark.parametrize("env_id", ["QuadSMC-Residual-v0", "QuadSMC-v0"])
+def test_rlzoo_format_resolves_to_the_former_settings(algo, env_id):
+    """Every shipped block in rl-zoo3's callback format gives SB3 and the training the same
+    hyperparameters, wrappers (same classes and kwargs) and recipe settings as the former
+    flat format (tests/data/hyperparams-flat, the files the shipped models were trained with)."""
+    import dataclasses
+
+    old = yaml.safe_load((ROOT / "tests" / "data" / "hyperparams-flat" / f"{algo}.yml").read_text())
+    expect = _flat_resolution(old[env_id])
+    new = dataclasses.asdict(hyperparams.resolve(
+        hyperparams.load_block(hyperparams.HYPERPARAMS_DIR / f"{algo}.yml", env_id)))
+    assert new.pop("callbacks") == []
+    for key in ("env_wrapper", "eval_env_wrapper"):
+        new[key] = [(hyperparams.import_name(name, key), kw)
+                    for name, kw in hyperparams.entries(new[key], key) if name != hyperparams.MONITOR]
+    assert new == expect
+    assert expect["algo_kwargs"]  # the comparison saw the SB3 kwargs
+
+
+def test_hyperparameter_file_errors_name_the_entry(tmp_path):
+    """rl-zoo3 names only: a ``module:Class`` wrapper or callback, an unknown class, a bad
+    callback argument are ``ValueError``s naming the entry."""
+    block = {"n_timesteps": 10, "env_wrapper": ["quadsmc_gym.wrappers:TrackingReward"]}
+    with pytest.raises(ValueError, match=r"env_wrapper must be named 'module.Class'"):
+        hyperparams.resolve(block)
+    with pytest.raises(ValueError, match="quadsmc_gym.wrappers.NoSuchWrapper"):
+        hyperparams.resolve({"n_timesteps": 10, "env_wrapper": "quadsmc_gym.wrappers.NoSuchWrapper"})
+    with pytest.raises(ValueError, match=r"ExpertWarmStart\.steps"):
+        hyperparams.resolve({"n_timesteps": 10, "callback": [
+            {"experiments._training.callbacks.ExpertWarmStart": {"steps": -1}}]})
+    with pytest.raises(ValueError, match="callback entries"):
+        hyperparams.resolve({"n_timesteps": 10, "callback": [{"a.B": {}, "c.D": {}}]})
+    other = hyperparams.resolve({"n_timesteps": 10, "callback": [
+        "stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes"]})
+    assert other.callbacks == [("stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes", {})]
+    path = tmp_path / "both.yml"
+    path.write_text(yaml.safe_dump({"QuadSMC-v0": {"n_timesteps": 1, "eval_env_wrapper": None},
+                                    EVAL_SECTION: {"QuadSMC-v0": None}}))
+    with pytest.raises(RunFileError, match="both"):
+        hyperparams.load_block(path, "QuadSMC-v0")
+
+
+def test_recipe_callbacks_act_on_untrained_models_only():
+    """As rl-zoo3 runs them: ``ResidualInit`` zeroes a fresh policy at training start but not a
+    trained one; ``ExpertWarmStart`` fills an empty buffer with expert transitions and leaves
+    the envs where it stopped; ``ActorDelay`` freezes SAC's actor until its step."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import quadsmc_gym  # noqa: F401
+
+    venv = make_vec_env(lambda: gym.make("QuadSMC-Residual-v0", duration=0.2), n_envs=1, seed=0)
+    ppo = PPO("MlpPolicy", venv, seed=0, n_steps=64, batch_size=64, n_epochs=1)
+    sac = SAC("MlpPolicy", venv, seed=0, buffer_size=500, learning_starts=10_000)
+    obs = venv.reset()
+    for model in (ppo, sac):
+        cb = callbacks.ResidualInit(log_std=-1.5)
+        model._setup_learn(10)
+        cb.init_callback(model)
+        model._n_updates = 3  # a trained model: left alone
+        cb.on_training_start({}, {})
+        assert np.any(model.predict(obs, deterministic=True)[0] != 0)
+        model._n_updates = 0
+        cb.on_training_start({}, {})
+        np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0],
+                                      np.zeros((1, 6), np.float32))
+    warm = callbacks.ExpertWarmStart(steps=30, noise=0.3)
+    delay = callbacks.ActorDelay(steps=40)
+    sac.learn(35, callback=[warm, delay])
+    assert warm.taken == 30 and sac.replay_buffer.size() == 30 + 35
+    acts = sac.replay_buffer.actions[:30, 0]
+    assert np.all(acts[0::2] == 0) and np.all(np.abs(acts[1::2]).max(axis=-1) > 0)
+    assert not any(p.requires_grad for p in sac.actor.parameters())  # 35 < 40 steps
+    with torch.no_grad():
+        assert float(sac.actor.log_std.bias.mean()) == pytest.approx(-1.5)
