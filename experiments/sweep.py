@@ -9,8 +9,8 @@ working directory)::
     python -m experiments.sweep my.yaml --backend ray                           # local Ray instance
     python -m experiments.sweep my.yaml --backend ray --address ray://head:10001 --num-cpus 2
 
-A *trial* is one ``experiments.train`` run (:func:`experiments.train.main` with a
-:class:`~experiments.train.TrainArgs`) followed by the evaluation of the trained policy on the
+A *trial* is one ``experiments.train`` run (:func:`experiments._training.train` with a
+:class:`~experiments._training.TrainArgs`) followed by the evaluation of the trained policy on the
 listed scenarios through ``experiments.evaluate``'s one code path
 (:func:`~experiments.evaluate.learned_entries`, :func:`~experiments.evaluate.evaluate_entry`).
 Rerunning the same command skips the finished trials and resumes the interrupted ones.
@@ -65,7 +65,7 @@ Layout of ``<out>/``
   shared train fields, and the *content* of the hyperparameter block it trains with, so an
   edited hyperparameter file makes new trials):
 
-  - ``trial.json`` -- the trial's config, its :class:`~experiments.train.TrainArgs`, the
+  - ``trial.json`` -- the trial's config, its :class:`~experiments._training.TrainArgs`, the
     evaluation settings, the ``experiments.train`` command that retrains it (and, with
     ``then:``, the second stage's ``then_train_args`` / ``then_train_command``, added when
     that stage starts), and provenance (commit, versions, seeds;
@@ -245,7 +245,7 @@ class Trial:
     """Canonical config: ``algo, residual, seed, timesteps, env_kwargs`` and the other TrainArgs
     fields set by the file (hashed into ``trial_id`` together with the hyperparameters)."""
     hyperparams: dict[str, Any]
-    """The hyperparameter block the trial trains with (``experiments.train.load_hyperparams``)."""
+    """The hyperparameter block the trial trains with (``experiments._training.load_hyperparams``)."""
     evaluate: dict[str, Any]
     """``scenarios, episodes, first_seed`` of the evaluation."""
 
@@ -259,8 +259,8 @@ class Trial:
         return f"{self.config['algo']}-{self.kind}"
 
     def train_args(self, out: Path) -> Any:
-        """The :class:`~experiments.train.TrainArgs` of this trial under the sweep folder ``out``."""
-        from experiments.train import TrainArgs
+        """The :class:`~experiments._training.TrainArgs` of this trial under the sweep folder ``out``."""
+        from experiments._training import TrainArgs
 
         cfg = dict(self.config)
         cfg.pop("then", None)
@@ -329,7 +329,7 @@ def _canonical(obj: Any) -> str:
 
 
 def _hyperparams(config: dict[str, Any]) -> dict[str, Any]:
-    from experiments.train import TrainArgs, load_hyperparams
+    from experiments._training import TrainArgs, load_hyperparams
 
     kw = {k: config[k] for k in ("algo", "residual", "env_id", "hyperparams") if k in config}
     return load_hyperparams(TrainArgs(**kw))
@@ -341,7 +341,7 @@ def expand(spec: Mapping[str, Any], source: str = "<dict>") -> Sweep:
     Raises
     ------
     ValueError
-        For an unknown key, a bad value (every trial's :class:`~experiments.train.TrainArgs`
+        For an unknown key, a bad value (every trial's :class:`~experiments._training.TrainArgs`
         is built, so its validation runs here), ``residual_scale`` outside ``(0, 1]``, an
         empty grid or an axis without values.
     """
@@ -387,7 +387,7 @@ def expand(spec: Mapping[str, Any], source: str = "<dict>") -> Sweep:
 
 
 def _make_trial(point: dict[str, Any], ev: dict[str, Any]) -> Trial:
-    from experiments.train import TrainArgs
+    from experiments._training import TrainArgs
 
     point = copy.deepcopy(point)
     kwargs = dict(point.pop("env_kwargs", {}) or {})
@@ -694,7 +694,8 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
 
 
 def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> dict[str, Any]:
-    from experiments import evaluate, train
+    from experiments import _training as training
+    from experiments import evaluate
     from quadsmc_gym._layout import AXES, INPUT_NAMES
 
     tdir = root / trial.trial_id
@@ -704,21 +705,21 @@ def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> d
     if state in ("new", "resume"):
         first = _stage_state(args.run_dir)
         if first != "finished":
-            train.main(dataclasses.replace(args, resume=first == "resume"))
+            training.train(dataclasses.replace(args, resume=first == "resume"))
         if trial.config.get("then"):
             run_dir = args.run_dir
-            train.publish(dataclasses.replace(args, models_dir=str(tdir), run_name="stage1"),
+            training.publish(dataclasses.replace(args, models_dir=str(tdir), run_name="stage1"),
                           run_dir, read_json(run_dir / "config.json", what="config.json"),
                           read_json(run_dir / "progress.json", what="progress.json"))
             then = trial.then_args(root)
             _record_then_stage(root, trial, then)
-            train.main(dataclasses.replace(then, resume=_stage_state(then.run_dir) == "resume"))
+            training.train(dataclasses.replace(then, resume=_stage_state(then.run_dir) == "resume"))
     if trial.config.get("then"):
         args = trial.then_args(root)
     run_dir = args.run_dir
     config = read_json(run_dir / "config.json", what="config.json")
     progress = read_json(run_dir / "progress.json", what="progress.json")
-    dest = train.publish(dataclasses.replace(args, run_name=trial.trial_id), run_dir, config,
+    dest = training.publish(dataclasses.replace(args, run_name=trial.trial_id), run_dir, config,
                          progress)
     progress = read_json(dest / "config.json", required=("training",),
                          what="published config.json")["training"]  # with the totals

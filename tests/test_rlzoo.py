@@ -1,0 +1,113 @@
+"""rl-zoo3 runs the project's hyperparameter files as they are and loads exported runs.
+
+``python -m rl_zoo3.train --conf-file experiments/hyperparams/<algo>.yml`` on both envs (a
+short budget, ``-n``, and few envs), and ``rl_zoo3.enjoy --no-render`` on shipped runs
+exported by ``experiments.export_zoo``.  Needs ``rl_zoo3`` (the ``dev`` extra).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+pytest.importorskip("rl_zoo3")
+pytest.importorskip("stable_baselines3")
+
+from experiments import export_zoo  # noqa: E402
+from experiments._provenance import repo_root  # noqa: E402
+
+ROOT = repo_root()
+ENV = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+
+
+def _zoo(module: str, *argv: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    out = subprocess.run([sys.executable, "-m", module, *argv], cwd=ROOT, env=ENV,
+                         capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return out
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+@pytest.mark.parametrize("env_id", ["QuadSMC-Residual-v0", "QuadSMC-v0"])
+def test_rl_zoo3_trains_with_the_project_files(tmp_path, algo, env_id):
+    """rl-zoo3 reads the file's wrappers (``module.Class``), callbacks and kwargs and trains;
+    the saved config is the file's block."""
+    logs = tmp_path / "logs"
+    n_envs = "1" if (algo, env_id) == ("sac", "QuadSMC-Residual-v0") else "2"
+    _zoo("rl_zoo3.train", "--algo", algo, "--env", env_id, "--gym-packages", "quadsmc_gym",
+         "--conf-file", f"experiments/hyperparams/{algo}.yml", "-n", "2000",
+         "--eval-freq", "-1", "--seed", "0", "--num-threads", "1", "-f", str(logs),
+         "-params", f"n_envs:{n_envs}")
+    exp = logs / algo / f"{env_id}_1"
+    assert (exp / f"{env_id}.zip").is_file()
+    saved = yaml.unsafe_load((exp / env_id / "config.yml").read_text())
+    block = yaml.safe_load((ROOT / "experiments" / "hyperparams" / f"{algo}.yml").read_text())[env_id]
+    saved = dict(saved)
+    assert saved.pop("n_envs") == int(n_envs)
+    block.pop("n_envs")
+    assert saved == block
+    if (algo, env_id) == ("sac", "QuadSMC-Residual-v0"):
+        import torch
+        from stable_baselines3 import SAC
+
+        model = SAC.load(exp / f"{env_id}.zip", device="cpu")
+        # ResidualInit zeroed the mean layer and ActorDelay (5000 steps > 2000) kept it there
+        assert torch.count_nonzero(model.actor.mu.weight) == 0
+        assert torch.count_nonzero(model.actor.mu.bias) == 0
+        np.testing.assert_allclose(model.actor.log_std.bias.detach().numpy(), -1.5)
+        # ExpertWarmStart's 10000 steps went through the envs before the 2000 trained ones
+        monitor = pd.read_csv(next(exp.glob("*.monitor.csv")), skiprows=1)
+        assert monitor["l"].sum() >= 10_000
+
+
+def test_exported_shipped_runs_load_in_rl_zoo3_enjoy(tmp_path):
+    """``experiments.export_zoo`` writes rl-zoo3's layout; ``rl_zoo3.enjoy --no-render`` loads
+    a normalised residual PPO run and a pure SAC run and plays them."""
+    logs = tmp_path / "logs"
+    runs = [ROOT / "results" / "models" / r for r in ("ppo-resid-s0", "sac-pure-s0")]
+    dests = export_zoo.main([str(r) for r in runs] + ["--out", str(logs), "--quiet"])
+    ppo, sac = dests
+    assert ppo == logs / "ppo" / "QuadSMC-Residual-v0_1"
+    assert (ppo / "QuadSMC-Residual-v0" / "vecnormalize.pkl").is_file()
+    assert not (sac / "QuadSMC-v0" / "vecnormalize.pkl").exists()
+    cfg = yaml.safe_load((sac / "QuadSMC-v0" / "config.yml").read_text())
+    assert [next(iter(w)) for w in cfg["env_wrapper"]] == ["quadsmc_gym.wrappers.TrackingReward"]
+    assert not set(export_zoo.PROJECT_KEYS) & set(cfg)
+    args = yaml.safe_load((sac / "QuadSMC-v0" / "args.yml").read_text())
+    assert args["env_kwargs"] == {"scenario": "paper-nominal"} and args["algo"] == "sac"
+    for algo, env_id in (("ppo", "QuadSMC-Residual-v0"), ("sac", "QuadSMC-v0")):
+        out = _zoo("rl_zoo3.enjoy", "--algo", algo, "--env", env_id, "--gym-packages",
+                   "quadsmc_gym", "-f", str(logs), "--no-render", "-n", "50", timeout=300)
+        assert f"{env_id}_1" in out.stdout
+    # a second export takes the next id; an explicit existing id needs --overwrite
+    assert export_zoo.main([str(runs[1]), "--out", str(logs), "--quiet"])[0].name == "QuadSMC-v0_2"
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        export_zoo.main([str(runs[1]), "--out", str(logs), "--exp-id", "1", "--quiet"])
+    export_zoo.main([str(runs[1]), "--out", str(logs), "--exp-id", "1", "--overwrite", "--quiet"])
+
+
+def test_export_refuses_a_folder_without_a_model(tmp_path):
+    from baselines.runfiles import RunFileError
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with pytest.raises(RunFileError, match="config.json"):
+        export_zoo.export_run(run, tmp_path / "logs")
+    (run / "config.json").write_text('{"args": {"algo": "ppo", "seed": 0}, "env_id": "QuadSMC-v0"}')
+    with pytest.raises(RunFileError, match="final_model.zip"):
+        export_zoo.export_run(run, tmp_path / "logs")
+    assert export_zoo.cli([str(run), "--out", str(tmp_path / "logs")]) == 2
+    assert not (tmp_path / "logs").exists()
+
+
+def test_zoo_config_converts_the_former_wrapper_names():
+    cfg = {"hyperparams": {"env_wrapper": [{"quadsmc_gym.wrappers:EarlyTermination": {}}],
+                           "residual_init": True, "actor_average": {"start": 1}, "gamma": 0.9}}
+    assert export_zoo.zoo_config(cfg) == {
+        "env_wrapper": [{"quadsmc_gym.wrappers.EarlyTermination": {}}], "gamma": 0.9}
