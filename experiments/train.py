@@ -21,8 +21,8 @@ and ``--run-name`` change it; ``runs/`` is gitignored), and training writes noth
   deterministic), with the eval episode's tracking RMSE recorded from ``info["error"]``;
 * ``monitor/`` -- per-env ``Monitor`` CSVs; ``tb/`` -- TensorBoard logs;
 * ``final_model.zip`` (+ ``vecnormalize.pkl``) and ``progress.json`` (timesteps, wall time,
-  resumes).  With the ``actor_average`` hyperparameter the final model's policy is the average
-  of its weights (SWA or EMA, ``ActorAverage``; saved with every checkpoint as
+  resumes).  With the ``ActorAverage`` callback the final model's policy is the average of
+  its weights (SWA or EMA, ``torch.optim.swa_utils.AveragedModel``; saved with every checkpoint as
   ``rl_model_actor_average_<steps>_steps.pt``) and the raw last policy is
   ``final_model_raw.zip``; the learning curve is always the raw policy's.
 

@@ -111,3 +111,29 @@ def test_zoo_config_converts_the_former_wrapper_names():
                            "residual_init": True, "actor_average": {"start": 1}, "gamma": 0.9}}
     assert export_zoo.zoo_config(cfg) == {
         "env_wrapper": [{"quadsmc_gym.wrappers.EarlyTermination": {}}], "gamma": 0.9}
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_rl_zoo3_envs_count_the_episodes_early_termination_ends(algo):
+    """rl-zoo3 builds its envs with its ``Monitor`` innermost; the pure blocks' wrapper lists
+    end with a ``Monitor`` so that an episode ended by ``EarlyTermination`` is an episode (in
+    ``info["episode"]``, what rl-zoo3's evaluation and logs count)."""
+    import gymnasium as gym
+    from rl_zoo3.utils import get_wrapper_class
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import quadsmc_gym  # noqa: F401
+
+    block = yaml.safe_load((ROOT / "experiments" / "hyperparams" / f"{algo}.yml").read_text())["QuadSMC-v0"]
+    for kw in block["env_wrapper"]:  # a tight limit, so that the episode ends within steps
+        if isinstance(kw, dict) and "quadsmc_gym.wrappers.EarlyTermination" in kw:
+            kw["quadsmc_gym.wrappers.EarlyTermination"]["angular_rate"] = 0.3
+    venv = make_vec_env(lambda **k: gym.make("QuadSMC-v0", **k), n_envs=1, seed=0,
+                        env_kwargs=block["env_kwargs"], wrapper_class=get_wrapper_class(block))
+    venv.reset()
+    for k in range(300):  # noqa: B007 (k is read after the loop)
+        _, _, done, infos = venv.step(np.array([[0, 0, 0, 1, 0, 0]], np.float32))
+        if done[0]:
+            break
+    assert done[0] and k < 20 and infos[0]["termination_reason"].startswith("early termination")
+    assert infos[0]["episode"]["l"] == k + 1

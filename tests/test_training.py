@@ -355,8 +355,9 @@ def test_actor_average_is_the_uniform_mean_or_the_ema():
 
 def test_averaged_model_against_the_former_running_mean():
     """The former hand-written running mean ``avg += (p - avg) / (n + 1)`` (in float32, the
-    one the shipped pure SAC models were averaged with) and ``AveragedModel``'s agree to
-    float32 rounding over a long run of snapshots (they are not bit-identical)."""
+    one the shipped pure SAC models were averaged with) and ``AveragedModel``'s agree over a
+    long run of snapshots (on x86 CPUs bit for bit; the test allows float32 rounding, which
+    depends on the kernels)."""
     import torch
 
     layer = torch.nn.Linear(16, 16)

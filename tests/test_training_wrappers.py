@@ -126,10 +126,10 @@ def test_early_termination_bad_arguments_raise(kwargs, field):
 def test_training_venv_monitor_sees_wrapper_terminations():
     """experiments.train puts its Monitor outside the YAML wrappers: an episode ended by
     EarlyTermination is an episode for the Monitor (and so for EvalCallback)."""
-    from experiments.train import make_venv
+    from experiments._training import make_venv
 
-    spec = [{"quadsmc_gym.wrappers:EarlyTermination": {"angular_rate": 0.3}},
-            {"quadsmc_gym.wrappers:TrackingReward": {"termination_penalty": 5.0}}]
+    spec = [{"quadsmc_gym.wrappers.EarlyTermination": {"angular_rate": 0.3}},
+            {"quadsmc_gym.wrappers.TrackingReward": {"termination_penalty": 5.0}}]
     venv = make_venv(ENV_ID, {"scenario": "paper-nominal"}, spec, 1, 0, None)
     venv.reset()
     total = 0.0
