@@ -323,12 +323,33 @@ def _actor_average(args: TrainArgs, recipe: Recipe, model, ckpt_cb, latest):
     return avg
 
 
+def _finish(args: TrainArgs, recipe: Recipe, model, venv, eval_cb, avg, config: dict[str, Any],
+            progress: dict[str, Any]) -> None:
+    """Save the final model (the average, if ``avg``: the raw last policy is
+    ``final_model_raw.zip``), the normalisation statistics, the eval RMSE history and
+    ``progress.json`` (updated in place with the average's record)."""
+    from experiments._training.callbacks import averaged_module
+
+    run_dir = args.run_dir
+    if avg is not None:
+        # the raw last policy is kept in the run folder; the published model is the average
+        model.save(str(run_dir / "final_model_raw.zip"))
+        progress["actor_average"] = dict(recipe.actor_average, snapshots=avg.n)
+        if avg.n > 0:
+            avg.copy_to(averaged_module(model))
+    model.save(str(run_dir / "final_model.zip"))
+    if recipe.normalize is not None:
+        venv.save(str(run_dir / "vecnormalize.pkl"))
+    write_text_atomic(run_dir / "eval" / "rmse_history.json", json.dumps(eval_cb.rmse_history))
+    write_text_atomic(run_dir / "progress.json", json.dumps(progress, indent=2) + "\n")
+
+
 def train(args: TrainArgs) -> dict[str, Any]:
     """Train one run; returns ``progress.json``'s content."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
-    from experiments._training.callbacks import ActorDelay, ProgressLines, Say, averaged_module, hms
+    from experiments._training.callbacks import ActorDelay, ProgressLines, Say, hms
     from experiments._training.hyperparams import import_name
 
     torch.set_num_threads(args.torch_threads)
@@ -393,17 +414,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
     wall = time.perf_counter() - t_start
     progress.update(num_timesteps=int(model.num_timesteps), wall_time_s=progress["wall_time_s"] + wall,
                     n_envs=n_envs, timesteps_target=timesteps, finished=True)
-    if avg is not None:
-        # the raw last policy is kept in the run folder; the published model is the average
-        model.save(str(run_dir / "final_model_raw.zip"))
-        progress["actor_average"] = dict(recipe.actor_average, snapshots=avg.n)
-        if avg.n > 0:
-            avg.copy_to(averaged_module(model))
-    model.save(str(run_dir / "final_model.zip"))
-    if norm_kw is not None:
-        venv.save(str(run_dir / "vecnormalize.pkl"))
-    write_text_atomic(run_dir / "eval" / "rmse_history.json", json.dumps(eval_cb.rmse_history))
-    write_text_atomic(prog_path, json.dumps(progress, indent=2) + "\n")
+    _finish(args, recipe, model, venv, eval_cb, avg, config, progress)
     say(f"finished {args.name}: {progress['num_timesteps']} steps in {hms(wall)}")
     written = [p for p in (run_dir / "final_model.zip", run_dir / "final_model_raw.zip",
                            run_dir / "vecnormalize.pkl", run_dir / "eval" / "learning_curve.csv",

@@ -82,8 +82,7 @@ QuadSMC-v0:
   ent_coef: 'auto'
   policy_kwargs: "dict(net_arch=[256, 256])"
   callback:
-    # the published policy is the uniform average (SWA) of the actor over the last 40 % of the
-    # budget: the raw last policy is a draw (3 of 5 seeds fly), the average flies on all five
+    # publish the uniform average (SWA) of the last 40 %: the raw last policy is a draw, it is not
     - experiments._training.callbacks.ActorAverage:
         start: 300000
         decay: null
