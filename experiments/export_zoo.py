@@ -32,7 +32,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import tyro
 import yaml
@@ -55,7 +55,7 @@ PROJECT_KEYS = ("callback", "eval_env_wrapper", "residual_init", "residual_log_s
 class ExportArgs:
     """Arguments of ``python -m experiments.export_zoo``."""
 
-    runs: tyro.conf.Positional[tuple[str, ...]]
+    runs: tyro.conf.Positional[Annotated[tuple[str, ...], tyro.conf.arg(metavar="RUN")]]
     """Run folders: published (``results/models/<run>``: ``model.zip``) or ``experiments.train``
     run folders (``runs/<run>``: ``final_model.zip``)."""
     out: str = "logs"
