@@ -31,7 +31,6 @@ MONITOR = "stable_baselines3.common.monitor.Monitor"
 """A wrapper entry ``experiments.train`` skips: its own ``Monitor`` is already outermost
 (rl-zoo3 puts its ``Monitor`` innermost, so the files end a wrapper list that ends episodes
 early with this one)."""
-CALLBACKS_MODULE = "experiments._training.callbacks"
 SCHEDULED_KEYS = ("learning_rate", "clip_range")
 
 
