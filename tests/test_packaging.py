@@ -29,7 +29,7 @@ PROJECT = PYPROJECT["project"]
 PACKAGES = ("quadsmc_gym", "baselines", "experiments")
 IMPORT_NAMES = {"pyyaml": "yaml", "stable-baselines3": "stable_baselines3"}
 """Distribution name -> import name where they differ."""
-EXTRA_MODULES = {"quadsmc_gym/sb3.py": "rl"}
+EXTRA_MODULES = {"quadsmc_gym/sb3.py": "rl", "experiments/_training/callbacks.py": "rl"}
 """Modules whose purpose is an extra: their module-level imports may use it."""
 
 
