@@ -82,6 +82,8 @@ from ._layout import (
     P_KFA,
     P_KFD,
     P_MASS,
+    P_ODD_FRICTION,
+    P_SPIN_FLIP,
     R_A,
     R_HI,
     R_LO,
@@ -108,6 +110,9 @@ def derivative(z, u, delta, omega_bar, p, out):
     """Right-hand side of eq. (6): ``out = f(z, u, Delta)``, state in the paper's order.
 
     ``x'' = (-K_fd,x x' + u_z u_x)/M + Delta_x`` (eq. (1); eq. (4)/(6) misprint ``u_x/M u_x``).
+    The rotational friction is ``-K_fa w^2`` as printed or ``-K_fa w |w|`` if the parameter
+    vector's odd-friction flag is set (``QuadParams.friction``).  ``omega_bar`` enters the
+    gyroscopic terms as given (the spin convention is applied by the caller, :func:`gyro_speed`).
     """
     m = p[P_MASS]
     ixx = p[P_INERTIA]
@@ -123,16 +128,26 @@ def derivative(z, u, delta, omega_bar, p, out):
     out[3] = (-p[P_KFD + 1] * z[3] + u[2] * u[1]) / m + delta[1]
     out[4] = z[5]
     out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
+    # friction K_fa w * w as printed, or K_fa w * |w| (odd); the printed product is formed
+    # in the same order either way, so its value is unchanged bit for bit
+    if p[P_ODD_FRICTION] != 0.0:
+        fphi = abs(dphi)
+        fth = abs(dth)
+        fpsi = abs(dpsi)
+    else:
+        fphi = dphi
+        fth = dth
+        fpsi = dpsi
     out[6] = dphi
     out[7] = (
-        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * dphi - jr * omega_bar * dth + p[P_ARM] * u[3]
+        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * fphi - jr * omega_bar * dth + p[P_ARM] * u[3]
     ) / ixx + delta[3]
     out[8] = dth
     out[9] = (
-        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * dth + jr * omega_bar * dphi + p[P_ARM] * u[4]
+        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * fth + jr * omega_bar * dphi + p[P_ARM] * u[4]
     ) / iyy + delta[4]
     out[10] = dpsi
-    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * dpsi + p[P_CD] * u[5]) / izz + delta[5]
+    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * fpsi + p[P_CD] * u[5]) / izz + delta[5]
 
 
 @njit(**_JIT)
@@ -417,6 +432,16 @@ def mix_rotor(w, kp, u):
 
 
 @njit(**_JIT)
+def gyro_speed(omega_bar, p):
+    """The rotor speed sum of eq. (1)'s gyroscopic terms: ``omega_bar`` (the printed signs,
+    rotors 1 and 3 about +z) or ``-omega_bar`` if the parameter vector ``p`` has the
+    consistent-spin flag (rotors 1 and 3 about -z, as eq. (2)'s yaw torque implies)."""
+    if p[P_SPIN_FLIP] != 0.0:
+        return -omega_bar
+    return omega_bar
+
+
+@njit(**_JIT)
 def thrust_direction(z, u):
     """``u_x = cos phi sin theta cos psi + sin phi sin psi``,
     ``u_y = cos phi sin theta sin psi - sin phi cos psi`` of the state ``z`` into ``u[0:2]``."""
@@ -502,7 +527,7 @@ def integrate(z0, u, t0, cfg, n_sub, dt):
     ub = np.zeros(6)
     for i in range(n):
         if cfg[i, C_ROTOR_MODE] != 0.0:
-            ob = mix_rotor(u[i], cfg[i, C_LIFT], ub)
+            ob = gyro_speed(mix_rotor(u[i], cfg[i, C_LIFT], ub), cfg[i, C_PARAMS:])
             rk4_hold(z[i], ub, t0[i], cfg[i], n_sub, dt, work, ob)
         else:
             rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work, cfg[i, C_OMEGA_BAR])
@@ -655,7 +680,7 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
     rotor = cfg[C_ROTOR_MODE] != 0.0
     if rotor:
         nsat = map_rotor(a, cfg, normalized, w, abuf)
-        ob = mix_rotor(w, cfg[C_LIFT], u)
+        ob = gyro_speed(mix_rotor(w, cfg[C_LIFT], u), cfg[C_PARAMS:])
         thrust_direction(z, u)  # reported input: the thrust direction at t_k
     else:
         nsat = map_input(a, cfg, normalized, u, abuf)

@@ -45,7 +45,9 @@ P_INERTIA = 2  # 3 values
 P_KFD = 5  # 3 values
 P_KFA = 8  # 3 values
 P_ARM, P_JR, P_CD = 11, 12, 13
-N_PARAMS = 14
+P_ODD_FRICTION = 14  # 1: friction -K_fa w |w| (QuadParams.friction == "odd"); 0: -K_fa w^2
+P_SPIN_FLIP = 15  # 1: gyroscopic terms with -Omega_bar (QuadParams.rotor_spin == "consistent")
+N_PARAMS = 16
 
 # ---- disturbance block (at C_DIST, to the reference block): a term table and its data ----
 # [n_rows, row_0, ..., row_{n-1}, data...]; each row N_DROW floats; offsets into the data are
@@ -175,4 +177,6 @@ def pack_params(params) -> np.ndarray:
     p[P_ARM] = params.arm_length
     p[P_JR] = params.rotor_inertia
     p[P_CD] = params.yaw_coefficient
+    p[P_ODD_FRICTION] = 1.0 if params.friction == "odd" else 0.0
+    p[P_SPIN_FLIP] = 1.0 if params.rotor_spin == "consistent" else 0.0
     return p

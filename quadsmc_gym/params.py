@@ -25,7 +25,13 @@ import numpy as np
 
 from ._validate import real, reals
 
-__all__ = ["QuadParams", "PAPER", "REFERENCE", "PRESETS", "get_preset"]
+__all__ = ["QuadParams", "PAPER", "REFERENCE", "PRESETS", "get_preset", "FRICTION_FORMS",
+           "ROTOR_SPINS"]
+
+FRICTION_FORMS = ("printed", "odd")
+"""``QuadParams.friction``: eq. (1)'s ``-K_fa phi'^2`` as printed, or odd ``-K_fa phi'|phi'|``."""
+ROTOR_SPINS = ("printed", "consistent")
+"""``QuadParams.rotor_spin``: eq. (1)'s gyroscopic signs as printed, or consistent with eq. (2)."""
 
 
 def _positive(name: str, value, *, allow_zero: bool = False) -> float:
@@ -67,6 +73,19 @@ class QuadParams:
         ``K_p`` [N s^2/rad^2] of eq. (2); ``None`` if the preset gives none (``paper``).
     rotor_speed_limits : tuple of 2 floats or None
         ``(w_min, w_max)`` [rad/s] of each rotor, ``None`` if unknown.
+    friction : {"printed", "odd"}
+        Form of the rotational friction of eq. (1).  ``"printed"`` (the paper's, default):
+        ``-K_fa phi'^2``, a torque of one sign for both directions of rotation (it
+        accelerates a negative rate; on the ``paper`` preset a rate below
+        ``-sqrt(a_max I_xx / K_fa)`` = -1.854 rad/s outgrows a 50 rad/s^2 authority and runs
+        away).  ``"odd"``: ``-K_fa phi' |phi'|``, a drag that always opposes the rotation
+        (docs/derivation.md, "Two printed terms that are not physical").
+    rotor_spin : {"printed", "consistent"}
+        Spin directions behind the gyroscopic terms of eq. (1) (rotor mode only: in virtual
+        mode ``Omega_bar = 0``).  ``"printed"`` (default): eq. (1)'s signs, i.e. rotors 1 and
+        3 spinning about +z, ``Omega_bar = w1 - w2 + w3 - w4``.  ``"consistent"``: rotors 1
+        and 3 spin about -z, as eq. (2)'s yaw torque ``+(w1^2 - w2^2 + w3^2 - w4^2)`` (their
+        drag reaction) requires, so the gyroscopic terms use ``-Omega_bar``.
     name : str
         Preset name, for provenance.
     """
@@ -81,6 +100,8 @@ class QuadParams:
     yaw_coefficient: float = 3.2320e-2
     lift_factor: float | None = None
     rotor_speed_limits: tuple[float, float] | None = None
+    friction: str = "printed"
+    rotor_spin: str = "printed"
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -105,6 +126,10 @@ class QuadParams:
                     f"got {self.rotor_speed_limits!r}"
                 )
             set_(self, "rotor_speed_limits", (lo, hi))
+        for fname, allowed in (("friction", FRICTION_FORMS), ("rotor_spin", ROTOR_SPINS)):
+            if getattr(self, fname) not in allowed:
+                raise ValueError(f"QuadParams.{fname} must be one of {list(allowed)}, got "
+                                 f"{getattr(self, fname)!r}")
         if not isinstance(self.name, str):
             raise ValueError(f"QuadParams.name must be a str, got {self.name!r}")
 

@@ -1,15 +1,28 @@
-"""Named scenarios: model, reference, disturbance, initial state, duration and rates.
+"""Named scenarios: plant, nominal model, reference, disturbance, initial state, duration,
+rates and sensor noise.
 
-``paper-nominal`` and ``paper-abrupt`` are the paper's Section 5.1 and 5.2 (docs/design.md).  The others are held-out variations for generalisation experiments; none is used for
-training by default.  :func:`get_scenario` raises ``ValueError`` listing the valid names.
+``paper-nominal`` and ``paper-abrupt`` are the paper's Section 5.1 and 5.2 (docs/design.md).
+The others are held-out variations for generalisation experiments; none is used for training
+by default.  The ``paper-abrupt-*`` mismatch scenarios (``paper-abrupt-mass+15``, ...) run
+the plant with changed parameters while controllers, the action map and the residual env's
+expert keep the nominal model (:attr:`Scenario.model_params`).  Every named scenario uses the
+model forms of eq. (1) as printed (``QuadParams.friction == "printed"``, ``rotor_spin ==
+"printed"``; docs/derivation.md, "Two printed terms that are not physical").
+
+:func:`get_scenario` accepts a registered name, a :class:`Scenario`, a mapping
+(:meth:`Scenario.from_dict`) or the path of a YAML / JSON scenario file
+(:func:`load_scenario`), and raises ``ValueError`` listing the valid names.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,11 +30,12 @@ import numpy as np
 from . import disturbances as dist
 from . import references as refs
 from ._layout import N_STATE
-from ._validate import real, real_array
-from .params import QuadParams, get_preset
+from ._validate import real, real_array, reals
+from .params import PRESETS, QuadParams, get_preset
 
-__all__ = ["Scenario", "get_scenario", "register_scenario", "scenario_names", "check_rates",
-           "whole_steps"]
+__all__ = ["Scenario", "SensorNoise", "ScenarioFileError", "get_scenario", "register_scenario",
+           "scenario_names", "check_rates", "whole_steps", "load_scenario", "save_scenario",
+           "mismatch", "is_random"]
 
 
 def check_rates(sim_dt: float, control_dt: float) -> int:
@@ -52,14 +66,83 @@ def whole_steps(duration: float, control_dt: float) -> int:
 
 
 @dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of Gaussian noise on the measured state, per sensor and axis.
+
+    The measurement is ``z_m = z + n``, ``n`` drawn per control step from the env's
+    ``np_random`` (the runner: from each episode's generator); the observation's ``E``,
+    ``E'``, integral and attitude are all computed from ``z_m``, so they stay consistent.
+
+    Attributes
+    ----------
+    position : 3 floats (or one for all)  [m], on ``x, y, z``
+    velocity : 3 floats                   [m/s], on ``x', y', z'``
+    attitude : 3 floats                   [rad], on ``phi, theta, psi``
+    rate : 3 floats                       [rad/s], on ``phi', theta', psi'``
+    """
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("position", "velocity", "attitude", "rate"):
+            object.__setattr__(self, name, reals(f"SensorNoise.{name}", getattr(self, name), 3,
+                                                 low=0.0))
+
+    @property
+    def active(self) -> bool:
+        """Any standard deviation above zero."""
+        return any(v > 0.0 for v in self.std())
+
+    def std(self) -> np.ndarray:
+        """The 12 standard deviations in the state's order (``x, x', y, y', ...``)."""
+        out = np.empty(N_STATE)
+        out[0:6:2] = self.position
+        out[1:6:2] = self.velocity
+        out[6::2] = self.attitude
+        out[7::2] = self.rate
+        return out
+
+    def measure(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``z + std * N(0, 1)`` for a state ``z`` ``(..., 12)``: one draw of ``z.shape``
+        from ``rng``."""
+        return z + self.std() * rng.standard_normal(np.shape(z))
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {k: list(getattr(self, k)) for k in ("position", "velocity", "attitude", "rate")}
+
+
+def _sensor_noise(value) -> SensorNoise:
+    if value is None:
+        return SensorNoise()
+    if isinstance(value, SensorNoise):
+        return value
+    if isinstance(value, Mapping):
+        allowed = ["position", "velocity", "attitude", "rate"]
+        unknown = sorted(set(value) - set(allowed))
+        if unknown:
+            raise ValueError(f"Scenario.sensor_noise has unknown field(s) {unknown}; allowed: "
+                             f"{allowed}")
+        return SensorNoise(**dict(value))
+    raise ValueError("Scenario.sensor_noise must be a SensorNoise, a mapping of its fields "
+                     f"(position, velocity, attitude, rate) or None, got {value!r}")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything that defines an episode except the agent.
 
     Attributes
     ----------
     name : str
-    params : QuadParams
-        The plant.
+    params : QuadParams or preset name
+        The plant (what the simulator integrates).
+    model_params : QuadParams, preset name or None
+        The nominal model: what controllers (``run_closed_loop``'s factories, the residual
+        env's expert), the action map, the input bounds and the rotor-speed limits use.
+        ``None`` (default): the plant itself.  A different value is a model mismatch.
     reference : Reference
         Or a callable ``f(t) -> (q_d, q_d', q_d'')`` (the slow path).
     disturbance : Term, Disturbance, random family or callable
@@ -75,6 +158,9 @@ class Scenario:
         (``duration / control_dt`` within a relative ``1e-9``; else ``ValueError``).
     sim_dt, control_dt : float
         RK4 step and zero-order-hold interval [s]; ``control_dt`` a multiple of ``sim_dt``.
+    sensor_noise : SensorNoise, mapping or None
+        Noise on the measured state (:class:`SensorNoise`); ``None``: exact measurement.
+    description : str
     """
 
     name: str
@@ -87,12 +173,20 @@ class Scenario:
     sim_dt: float = 1e-3
     control_dt: float = 1e-2
     description: str = field(default="", compare=False)
+    model_params: QuadParams | None = None
+    sensor_noise: SensorNoise | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         if not isinstance(self.name, str):
             raise ValueError(f"Scenario.name must be a str, got {self.name!r}")
-        set_(self, "params", get_preset(self.params))
+        try:
+            set_(self, "params", get_preset(self.params))
+            set_(self, "model_params", self.params if self.model_params is None
+                 else get_preset(self.model_params))
+        except ValueError as exc:
+            raise ValueError(f"Scenario.params / model_params: {exc}") from None
+        set_(self, "sensor_noise", _sensor_noise(self.sensor_noise))
         z0 = real_array("Scenario.initial_state", self.initial_state, (N_STATE,))
         set_(self, "initial_state", tuple(float(v) for v in z0))
         set_(self, "initial_noise", real("Scenario.initial_noise", self.initial_noise, low=0.0))
@@ -122,6 +216,44 @@ class Scenario:
     def replace(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)
 
+    @property
+    def mismatched(self) -> bool:
+        """The plant differs from the nominal model."""
+        return self.model_params != self.params
+
+    @property
+    def random(self) -> bool:
+        """Episodes differ with the seed (see :func:`is_random`)."""
+        return is_random(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (str, numbers, lists, dicts) that :meth:`from_dict` reads back into an
+        equal scenario (YAML / JSON via :func:`save_scenario`).  A Python callable disturbance
+        or reference, or a random family other than the package's, raises ``ValueError``."""
+        out: dict[str, Any] = {"name": self.name}
+        if self.description:
+            out["description"] = self.description
+        out["params"] = _params_to_data(self.params)
+        if self.mismatched:
+            out["model_params"] = _params_to_data(self.model_params)
+        out["reference"] = _reference_to_data(self.reference)
+        out["disturbance"] = _disturbance_to_data(self.disturbance)
+        out["initial_state"] = list(self.initial_state)
+        out["initial_noise"] = self.initial_noise
+        out["duration"] = self.duration
+        out["sim_dt"] = self.sim_dt
+        out["control_dt"] = self.control_dt
+        if self.sensor_noise.active:
+            out["sensor_noise"] = self.sensor_noise.to_dict()
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, name: str | None = None) -> Scenario:
+        """A scenario from plain data (the keys of :meth:`to_dict`; see :func:`load_scenario`
+        for the format).  ``base: <registered name>`` starts from that scenario and replaces
+        the fields given.  Unknown keys and bad values raise ``ValueError`` naming the field."""
+        return _from_dict(data, name)
+
     def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
         z0 = np.array(self.initial_state)
         if self.initial_noise > 0:
@@ -135,28 +267,367 @@ _Z0_ABRUPT = (0.5, 0.1) * 6
 _REGISTRY: dict[str, Callable[[], Scenario]] = {}
 
 
-def register_scenario(name: str, factory: Callable[[], Scenario]) -> None:
-    """Register ``factory`` (no arguments, returns a :class:`Scenario`) under ``name``."""
-    _REGISTRY[name] = factory
+def register_scenario(name: str, factory: Callable[[], Scenario] | Scenario) -> None:
+    """Register a scenario under ``name``: a factory (no arguments, returns a
+    :class:`Scenario`, called at every :func:`get_scenario`) or a :class:`Scenario` (its
+    ``name`` is set to ``name``).  Registering a name again replaces it.
+
+    Example (the ``paper-abrupt`` vehicle under a square-wave burst on the roll axis)::
+
+        import gymnasium as gym
+        import quadsmc_gym  # registers QuadSMC-v0
+        from quadsmc_gym import disturbances as dist, references as refs
+        from quadsmc_gym.scenarios import Scenario, register_scenario
+
+        register_scenario("roll-burst", Scenario(
+            name="roll-burst", params="paper", reference=refs.paper(),
+            disturbance=dist.paper_nominal()
+                + dist.square([0, 0, 0, 3.0, 0, 0], period=0.5).during(8.0, 10.0),
+            initial_state=(0.5, 0.1) * 6, duration=12.0))
+        env = gym.make("QuadSMC-v0", scenario="roll-burst")
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"a scenario name must be a non-empty str, got {name!r}")
+    if isinstance(factory, Scenario):
+        sc = factory if factory.name == name else factory.replace(name=name)
+        _REGISTRY[name] = lambda: sc
+    elif callable(factory):
+        _REGISTRY[name] = factory
+    else:
+        raise ValueError(f"register_scenario({name!r}, ...) needs a Scenario or a factory "
+                         f"returning one, got {type(factory).__name__}")
 
 
 def scenario_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def get_scenario(name: str | Scenario, **overrides) -> Scenario:
-    """A registered scenario by name (or a :class:`Scenario` passed through), with field
-    overrides such as ``sim_dt=...``."""
+_FILE_SUFFIXES = (".yaml", ".yml", ".json")
+
+
+def get_scenario(name: str | os.PathLike | Scenario | Mapping, **overrides) -> Scenario:
+    """A scenario with field overrides such as ``sim_dt=...``: ``name`` is a registered name,
+    a :class:`Scenario` (passed through), a mapping (:meth:`Scenario.from_dict`) or the path
+    of a ``.yaml`` / ``.yml`` / ``.json`` scenario file (:func:`load_scenario`)."""
     if isinstance(name, Scenario):
         sc = name
+    elif isinstance(name, Mapping):
+        sc = Scenario.from_dict(name)
+    elif isinstance(name, os.PathLike) or (isinstance(name, str) and name not in _REGISTRY
+                                           and name.lower().endswith(_FILE_SUFFIXES)):
+        sc = load_scenario(name)
     else:
         try:
             sc = _REGISTRY[name]()
         except (KeyError, TypeError):
             raise ValueError(
-                f"scenario must be a Scenario or one of {scenario_names()}, got {name!r}"
+                f"scenario must be a Scenario, a mapping, a scenario file ({', '.join(_FILE_SUFFIXES)}) "
+                f"or one of {scenario_names()}, got {name!r}"
             ) from None
     return sc.replace(**overrides) if overrides else sc
+
+
+def is_random(scenario: Scenario, *, randomize: Mapping[str, float] | None = None,
+              obs_noise_std=0.0) -> bool:
+    """Whether episodes of ``scenario`` differ with the seed: a random disturbance family or
+    noise term, a noisy initial state, sensor noise, or -- given as the env's arguments --
+    plant randomisation (``randomize`` with a nonzero width) or observation noise."""
+    d = scenario.disturbance
+    if isinstance(d, dist.CallableDisturbance):
+        random_dist = False
+    elif isinstance(d, (dist.Term, dist.Disturbance)):
+        random_dist = dist.Disturbance(d.terms).random
+    else:  # a family with sample(rng)
+        random_dist = True
+    noisy_obs = bool(np.any(np.asarray(obs_noise_std, dtype=float) > 0))
+    randomized = bool(randomize) and any(float(v) > 0 for v in dict(randomize).values())
+    return (random_dist or scenario.initial_noise > 0 or scenario.sensor_noise.active
+            or randomized or noisy_obs)
+
+
+def mismatch(base: str | Scenario, *, mass: float = 0.0, inertia: float = 0.0,
+             drag: float = 1.0, name: str | None = None) -> Scenario:
+    """``base`` with its plant changed and its nominal model kept: mass ``M (1 + mass)``,
+    inertias ``I (1 + inertia)``, drags ``K_fd``, ``K_fa`` times ``drag``.  ``name`` defaults
+    to ``base``'s name with the changes appended (``paper-abrupt-mass+15``)."""
+    sc = get_scenario(base)
+    mass = real("mismatch mass (relative)", mass, low=-1.0, low_open=True)
+    inertia = real("mismatch inertia (relative)", inertia, low=-1.0, low_open=True)
+    drag = real("mismatch drag (factor)", drag, low=0.0)
+    p = sc.model_params
+    plant = dataclasses.replace(
+        p, mass=p.mass * (1.0 + mass), inertia=tuple(np.asarray(p.inertia) * (1.0 + inertia)),
+        k_fd=tuple(np.asarray(p.k_fd) * drag), k_fa=tuple(np.asarray(p.k_fa) * drag),
+        name=f"{p.name}-mismatch")
+    if name is None:
+        parts = [f"mass{100 * mass:+.4g}" if mass else "",
+                 f"inertia{100 * inertia:+.4g}" if inertia else "",
+                 f"drag-x{drag:g}" if drag != 1.0 else ""]
+        name = "-".join([sc.name] + [x for x in parts if x])
+    changes = ", ".join(x for x in (f"mass {mass:+.0%}" if mass else "",
+                                    f"inertia {inertia:+.0%}" if inertia else "",
+                                    f"drag x{drag:g}" if drag != 1.0 else "") if x)
+    return sc.replace(name=name, params=plant, model_params=p,
+                      description=f"{sc.name} with the plant changed ({changes or 'none'}); "
+                                  "controllers keep the nominal model")
+
+
+# ---- plain data and files -------------------------------------------------------------------
+class ScenarioFileError(ValueError):
+    """A scenario file is missing, unreadable or holds a bad field; ``path`` is the file and
+    the message always names it."""
+
+    def __init__(self, path: str | os.PathLike, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+_KEYS = ("base", "name", "description", "params", "model_params", "reference", "disturbance",
+         "initial_state", "initial_noise", "duration", "sim_dt", "control_dt", "sensor_noise")
+_PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(QuadParams))
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _params_to_data(p: QuadParams):
+    for key, preset in PRESETS.items():
+        if p == preset:
+            return key
+    return {f: _plain(getattr(p, f)) for f in _PARAM_FIELDS}
+
+
+def _params_from_data(field_name: str, data) -> QuadParams:
+    if isinstance(data, (str, QuadParams)):
+        return get_preset(data)
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{field_name} must be a preset name {sorted(PRESETS)} or a mapping of "
+                         f"QuadParams fields, got {data!r}")
+    data = dict(data)
+    base = get_preset(data.pop("preset", "paper"))
+    unknown = sorted(set(data) - set(_PARAM_FIELDS))
+    if unknown:
+        raise ValueError(f"{field_name} has unknown field(s) {unknown}; allowed: "
+                         f"{['preset', *_PARAM_FIELDS]}")
+    for key in ("inertia", "k_fd", "k_fa", "rotor_speed_limits"):
+        if isinstance(data.get(key), list):
+            data[key] = tuple(data[key])
+    return dataclasses.replace(base, **data)
+
+
+_WINDOW_DEFAULTS = {"t_on": -math.inf, "t_off": math.inf, "outside_window": False}
+
+
+def _disturbance_to_data(d):
+    if isinstance(d, (dist.Term, dist.Disturbance)):
+        out = []
+        for spec in dist.Disturbance(d.terms).to_spec():
+            out.append({k: _plain(v) for k, v in spec.items()
+                        if not (k in _WINDOW_DEFAULTS and v == _WINDOW_DEFAULTS[k])})
+        return out
+    for family, cls in _FAMILIES.items():
+        if type(d) is cls:
+            return {"family": family, **{f.name: _plain(getattr(d, f.name))
+                                         for f in dataclasses.fields(cls)}}
+    raise ValueError(f"Scenario.disturbance: a {type(d).__name__} cannot be written as plain "
+                     f"data (terms and the families {sorted(_FAMILIES)} can)")
+
+
+def _disturbance_from_data(data):
+    if isinstance(data, Mapping) and "family" in data:
+        kw = dict(data)
+        family = kw.pop("family")
+        if family not in _FAMILIES:
+            raise ValueError(f"disturbance family must be one of {sorted(_FAMILIES)}, got "
+                             f"{family!r}")
+        cls = _FAMILIES[family]
+        allowed = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(kw) - set(allowed))
+        if unknown:
+            raise ValueError(f"disturbance family {family!r}: unknown field(s) {unknown}; "
+                             f"allowed: {allowed}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+    if isinstance(data, str):
+        makers = {"zero": dist.zero, "paper-nominal": dist.paper_nominal,
+                  "paper-abrupt": dist.paper_abrupt}
+        if data not in makers:
+            raise ValueError(f"a disturbance given by name must be one of {sorted(makers)}, got "
+                             f"{data!r}")
+        return makers[data]()
+    if isinstance(data, list) and not data:
+        return dist.zero()
+    return dist.disturbance_from_spec(data)
+
+
+def _reference_to_data(r):
+    if isinstance(r, refs.CallableReference):
+        raise ValueError("Scenario.reference: a Python callable cannot be written as plain data")
+    if r.kind != "custom" and r.values:
+        return {"kind": r.kind, "values": list(r.values)}
+    out = []
+    for term in r.terms:
+        spec: dict[str, Any] = {"type": term.kind}
+        for f in dataclasses.fields(term):
+            spec[f.name] = _plain(getattr(term, f.name))
+        out.append(spec)
+    return out
+
+
+def _reference_from_data(data):
+    if isinstance(data, str):
+        if data not in refs._KINDS:
+            raise ValueError(f"a reference given by name must be one of {list(refs._KINDS)}, got "
+                             f"{data!r}")
+        return getattr(refs, data)()
+    if isinstance(data, Mapping) and "kind" in data:
+        unknown = sorted(set(data) - {"kind", "values"})
+        if unknown:
+            raise ValueError(f"reference: unknown field(s) {unknown}; allowed: ['kind', 'values']")
+        return refs.Reference(data["kind"], data.get("values", ()))
+    if isinstance(data, Mapping):
+        data = [data]
+    if not isinstance(data, list):
+        raise ValueError("reference must be a name, {kind, values} or a list of term mappings "
+                         f"with a 'type' in {sorted(refs.REF_TERM_TYPES)}, got {data!r}")
+    terms = []
+    for k, item in enumerate(data):
+        if not isinstance(item, Mapping) or item.get("type") not in refs.REF_TERM_TYPES:
+            raise ValueError(f"reference term {k} must be a mapping with a 'type' in "
+                             f"{sorted(refs.REF_TERM_TYPES)}, got {item!r}")
+        cls = refs.REF_TERM_TYPES[item["type"]]
+        kw = {key: v for key, v in item.items() if key != "type"}
+        allowed = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(kw) - set(allowed))
+        if unknown:
+            raise ValueError(f"reference term {k} ({item['type']}): unknown field(s) {unknown}; "
+                             f"allowed: {allowed}")
+        try:
+            terms.append(cls(**kw))
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"reference term {k}: {e}") from None
+    return refs.Reference(terms=terms)
+
+
+def _from_dict(data, name: str | None) -> Scenario:
+    if not isinstance(data, Mapping):
+        raise ValueError(f"a scenario must be a mapping with keys from {list(_KEYS)}, got "
+                         f"{type(data).__name__}")
+    unknown = [k for k in data if k not in _KEYS]
+    if unknown:
+        raise ValueError(f"scenario has unknown key(s) {unknown}; allowed: {list(_KEYS)}")
+    data = dict(data)
+    base = data.pop("base", None)
+    kw: dict[str, Any] = {}
+    readers = {"params": _params_from_data, "model_params": _params_from_data,
+               "reference": lambda f, v: _reference_from_data(v),
+               "disturbance": lambda f, v: _disturbance_from_data(v)}
+    for key, value in data.items():
+        try:
+            if key in readers:
+                value = readers[key](key, value)
+            elif key == "initial_state" and isinstance(value, list):
+                value = tuple(value)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"scenario field {key!r}: {exc}") from None
+        kw[key] = value
+    if name is not None and "name" not in kw:
+        kw["name"] = name
+    try:
+        if base is not None:
+            if base not in _REGISTRY:
+                raise ValueError(f"scenario field 'base' must be one of {scenario_names()}, got "
+                                 f"{base!r}")
+            sc = _REGISTRY[base]()
+            if "params" in kw and "model_params" not in kw:
+                kw["model_params"] = None  # a new vehicle: its own nominal model
+            return sc.replace(**kw)
+        missing = [k for k in ("reference", "disturbance", "initial_state") if k not in kw]
+        if missing:
+            raise ValueError(f"scenario lacks the key(s) {missing} (or give 'base': a registered "
+                             "scenario to start from)")
+        kw.setdefault("name", "custom")
+        kw.setdefault("params", "paper")
+        return Scenario(**kw)
+    except TypeError as exc:
+        raise ValueError(f"scenario: {exc}") from None
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """A scenario from a YAML (``.yaml``, ``.yml``) or JSON (``.json``) file holding one
+    mapping (:meth:`Scenario.from_dict`; the name defaults to the file's stem).
+
+    Format (every key but ``reference``, ``disturbance`` and ``initial_state`` optional, or
+    ``base: <registered name>`` and only the keys to change)::
+
+        name: paper-abrupt-mass+15
+        params: {preset: paper, mass: 0.5589}   # the plant (a preset name, or fields)
+        model_params: paper                     # the controllers' model (default: the plant)
+        reference: {kind: paper, values: [...]} # or paper, or a list of terms {type: ...}
+        disturbance:                            # a list of terms, or {family: ...}
+          - {type: harmonic, offset: 1.0, amplitude: -0.1, omega: 2.0, t_off: 10.0}
+        initial_state: [0.5, 0.1, 0.5, 0.1, 0.5, 0.1, 0.5, 0.1, 0.5, 0.1, 0.5, 0.1]
+        duration: 20.0
+        sensor_noise: {position: 0.001, attitude: 0.002}
+
+    A missing or unreadable file, invalid YAML / JSON, or a bad field raise
+    :class:`ScenarioFileError` (a ``ValueError``) naming the file and the field.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioFileError(p, "scenario file is missing" if not p.exists()
+                                else "scenario file is not a file")
+    suffix = p.suffix.lower()
+    if suffix not in _FILE_SUFFIXES:
+        raise ScenarioFileError(p, f"a scenario file must end in one of {list(_FILE_SUFFIXES)}")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioFileError(p, f"scenario file is not UTF-8 text ({exc.reason})") from None
+    if suffix == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ScenarioFileError(p, f"not valid JSON (line {exc.lineno}, column {exc.colno}: "
+                                       f"{exc.msg})") from None
+    else:
+        import yaml
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ScenarioFileError(p, f"not valid YAML: {' '.join(str(exc).split())}") from None
+    try:
+        return Scenario.from_dict(data, name=p.stem)
+    except ValueError as exc:
+        raise ScenarioFileError(p, str(exc)) from None
+
+
+def save_scenario(scenario: Scenario, path: str | os.PathLike) -> Path:
+    """Write :meth:`Scenario.to_dict` to ``path`` (YAML for ``.yaml`` / ``.yml``, JSON for
+    ``.json``) atomically (a temporary file renamed into place); return the path."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in _FILE_SUFFIXES:
+        raise ValueError(f"a scenario file must end in one of {list(_FILE_SUFFIXES)}, got {p}")
+    data = scenario.to_dict()
+    if suffix == ".json":
+        text = json.dumps(data, indent=2) + "\n"
+    else:
+        import yaml
+
+        text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
+    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, p)
+    return p
 
 
 def _paper(name: str, disturbance, z0, description: str, **kw) -> Scenario:
@@ -187,6 +658,12 @@ register_scenario("heldout-gust", lambda: _paper(
     "heldout-gust", dist.gust(2.5, t_on=10.0, duration=math.pi, base=dist._PAPER_BASE),
     _Z0_ABRUPT, "paper reference; nominal plus a 1-cosine gust 1.25 (1 - cos 2(t - 10)) on "
     "[10, 10 + pi) (peak 2.5), exact (same frequency as the nominal sine)"))
+# ---- model mismatch: the plant changed, the nominal model (controllers, action map) kept ----
+for _kw in ({"mass": 0.15}, {"mass": -0.15}, {"inertia": 0.25}, {"inertia": -0.25},
+            {"drag": 3.0}):
+    _sc = mismatch("paper-abrupt", **_kw)
+    register_scenario(_sc.name, (lambda kw: lambda: mismatch("paper-abrupt", **kw))(_kw))
+del _kw, _sc
 register_scenario("hover-nominal", lambda: Scenario(
     name="hover-nominal", params="paper", reference=refs.hover((0.0, 0.0, 1.0)),
     disturbance=dist.paper_nominal(), initial_state=(0.0,) * 12, initial_noise=0.05,
@@ -204,3 +681,6 @@ register_scenario("helix-step", lambda: Scenario(
     disturbance=dist.step(1.5, t_on=8.0, base=dist._PAPER_BASE),
     initial_state=(1.0, 0.0, 0.0, 0.5, 0.5, 0.05) + (0.0,) * 6,
     description="climbing helix, nominal disturbance plus a 1.5 step at t = 8 s"))
+
+_FAMILIES = {"random-sinusoid": dist.RandomSinusoid, "random-step": dist.RandomStep}
+"""Random disturbance families by their name in a scenario file (``{family: ..., fields}``)."""
