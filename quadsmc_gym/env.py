@@ -12,6 +12,7 @@ from gymnasium import error, spaces
 
 from ._layout import (
     N_OBS,
+    OBS,
     O_DDREF,
     O_DIST,
     O_DREF,
@@ -36,13 +37,19 @@ RENDER_MODES = ("rgb_array",)
 _REASONS = np.array([TERMINATION_REASONS[s] for s in range(len(TERMINATION_REASONS))], dtype=object)
 
 
-def build_scenario(scenario: str | Scenario, params: str | QuadParams | None,
+def build_scenario(scenario, params: str | QuadParams | None,
                    sim_dt: float | None, control_dt: float | None,
-                   duration: float | None) -> Scenario:
-    """The scenario with the env's overrides applied (each validated by ``Scenario``)."""
+                   duration: float | None, model_params: str | QuadParams | None = None
+                   ) -> Scenario:
+    """The scenario (a name, :class:`Scenario`, mapping or scenario file) with the env's
+    overrides applied (each validated by ``Scenario``).  ``params`` replaces the vehicle
+    (plant and nominal model), ``model_params`` then the nominal model alone."""
     over: dict[str, Any] = {}
     if params is not None:
         over["params"] = get_preset(params)
+        over["model_params"] = over["params"]
+    if model_params is not None:
+        over["model_params"] = get_preset(model_params)
     if duration is not None:
         over["duration"] = duration
     over["sim_dt"] = 1e-3 if sim_dt is None else sim_dt
@@ -165,9 +172,9 @@ def add_obs_noise(obs: np.ndarray, std: np.ndarray, high: np.ndarray,
 
 
 def hover_input(sim: Simulator) -> np.ndarray:
-    """The physical hover input of ``sim``'s nominal parameters: ``u = (0, 0, M g, 0, 0, 0)``,
+    """The physical hover input of ``sim``'s nominal model: ``u = (0, 0, M g, 0, 0, 0)``,
     or in rotor mode ``w_i = sqrt(M g / (4 K_p))``."""
-    params = sim.scenario.params
+    params = sim.scenario.model
     if sim.action_mode == "rotor":
         from .rotor import hover_rotor_speed
 
@@ -269,10 +276,12 @@ class QuadSMCEnv(gym.Env):
     ``gym.make("QuadSMC-v0", scenario="paper-abrupt", params=None, sim_dt=1e-3,
     control_dt=1e-2, duration=None, bounds=ActionBounds(), reward=RewardConfig(),
     limits=Limits(), action_mode="virtual", randomize=None, obs_noise_std=0.0,
-    input_delay=0, render_mode=None)``.
-    ``scenario`` is a registered name (:func:`~quadsmc_gym.scenarios.scenario_names`) or a
-    :class:`~quadsmc_gym.scenarios.Scenario`; ``params`` a preset name or
-    :class:`~quadsmc_gym.params.QuadParams` replacing the model (plant and action map).
+    input_delay=0, render_mode=None, model_params=None)``.
+    ``scenario`` is a registered name (:func:`~quadsmc_gym.scenarios.scenario_names`), a
+    :class:`~quadsmc_gym.scenarios.Scenario`, a mapping of its fields
+    (:meth:`~quadsmc_gym.scenarios.Scenario.from_dict`) or the path of a YAML / JSON scenario
+    file (:func:`~quadsmc_gym.scenarios.load_scenario`); ``params`` a preset name or
+    :class:`~quadsmc_gym.params.QuadParams` replacing the vehicle (plant and nominal model).
     ``bounds``, ``reward`` and ``limits`` also accept a dict of their fields (e.g.
     ``limits={"angular_rate": 10.0}``, so they can be set from YAML/JSON ``env_kwargs``); an
     unknown field raises ``ValueError``.  ``duration`` must be a whole number of control steps
@@ -293,6 +302,14 @@ class QuadSMCEnv(gym.Env):
     * ``obs_noise_std``: Gaussian noise of this standard deviation (a scalar or 33 values, in
       the observation's units) added to every observation (reset and step), drawn from
       ``self.np_random``, then clipped to the observation bounds.  ``info`` stays true.
+    * The scenario's ``sensor_noise`` (:class:`~quadsmc_gym.scenarios.SensorNoise`): Gaussian
+      noise on the measured state (position, velocity, attitude, rate), drawn from
+      ``self.np_random`` at reset and every step; ``E``, ``E'``, the error integral and the
+      attitude of the observation are all computed from that one measurement (the reward and
+      termination use the true state).  ``info["measured_state"]`` is the measurement.
+      ``obs_noise_std`` then adds its own noise on top.
+    * ``model_params``: the nominal model (action map, input bounds, hover input) when it
+      differs from the plant; default the scenario's (:attr:`Scenario.model`).
     * ``input_delay``: 0 or 1 control steps.  With 1 the action given at step ``k`` is applied
       over ``[t_{k+1}, t_{k+2})``; over the first interval the hover action is applied
       (``u_z = M g``, or ``w_h`` in rotor mode).  ``info["input"]`` is the applied input.
@@ -318,9 +335,11 @@ class QuadSMCEnv(gym.Env):
                  limits: Limits | Mapping | None = None, action_mode: str = "virtual",
                  randomize: dict[str, float] | None = None,
                  obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None,
+                 model_params: str | QuadParams | None = None) -> None:
         check_modes(action_mode, render_mode)
-        self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
+        self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration,
+                                       model_params)
         self.action_mode = action_mode
         self.render_mode = render_mode
         self.sim = Simulator(self.scenario, 1, bounds=bounds, reward=reward, limits=limits,
@@ -329,6 +348,9 @@ class QuadSMCEnv(gym.Env):
         self.observation_space, self.action_space = make_spaces(self.sim)
         self.obs_noise_std = check_obs_noise(obs_noise_std)
         self._noisy = bool(np.any(self.obs_noise_std > 0))
+        self._sensor = self.scenario.sensor_noise if self.scenario.sensor_noise.active else None
+        self._measured: np.ndarray | None = None
+        self._integ_m = np.zeros(6)
         self._obs_high = self.observation_space.high
         self.input_delay = check_input_delay(input_delay)
         self._hover_action = self.physical_to_action(hover_input(self.sim))
@@ -365,6 +387,7 @@ class QuadSMCEnv(gym.Env):
                            disturbance=options.get("disturbance"), params=options.get("params"),
                            start_step=options.get("start_step", 0))
         self._needs_reset = False
+        self._integ_m[:] = 0.0
         out = self.sim.observe()[0]
         self._last = out
         self._pending = self._hover_action.copy()
@@ -391,17 +414,41 @@ class QuadSMCEnv(gym.Env):
         self._needs_reset = terminated or truncated
         if self.render_mode is not None:
             self._history.append(self._record(out))
-        return (self._observation(out), float(out[O_REWARD]), terminated, truncated,
-                self._info(out))
+        return (self._observation(out, stepped=True), float(out[O_REWARD]), terminated,
+                truncated, self._info(out))
 
-    def _observation(self, out: np.ndarray) -> np.ndarray:
-        obs = observation(out)
+    def _observation(self, out: np.ndarray, stepped: bool = False) -> np.ndarray:
+        if self._sensor is not None:
+            obs = self._measured_observation(out, stepped)
+        else:
+            obs = observation(out)
         if self._noisy:
             obs = add_obs_noise(obs, self.obs_noise_std, self._obs_high, self.np_random)
         return obs
 
+    def _measured_observation(self, out: np.ndarray, stepped: bool) -> np.ndarray:
+        """The observation of the measured state ``z_m = z + n`` (``Scenario.sensor_noise``):
+        ``E``, ``E'``, the integral (the kernel's rectangle rule and clip, on the measured
+        ``E``) and the attitude all from ``z_m``."""
+        zm = self._sensor.measure(self.sim.z[0], self.np_random)
+        self._measured = zm
+        obs = out[O_OBS : O_OBS + N_OBS].copy()
+        e = zm[0::2] - out[O_REF : O_REF + 6]
+        if stepped:
+            lim = self.sim.limits.error_integral
+            self._integ_m = np.clip(self._integ_m + e * self._control_dt, -lim, lim)
+        obs[OBS["error"]] = e
+        obs[OBS["error_rate"]] = zm[1::2] - out[O_DREF : O_DREF + 6]
+        obs[OBS["error_integral"]] = self._integ_m
+        obs[OBS["attitude"]] = zm[6::2]
+        obs = np.nan_to_num(obs, nan=0.0)
+        return np.clip(obs, -self._obs_high, self._obs_high).astype(np.float32)
+
     def _info(self, out: np.ndarray) -> dict[str, Any]:
-        return info_from_output(out, self.time, self.sim.z[0].copy(), self._rotor)
+        info = info_from_output(out, self.time, self.sim.z[0].copy(), self._rotor)
+        if self._sensor is not None:
+            info["measured_state"] = self._measured.copy()
+        return info
 
     # ---- helpers for controllers and wrappers ---------------------------------------------------
     @property

@@ -142,7 +142,9 @@ class Scenario:
     model_params : QuadParams, preset name or None
         The nominal model: what controllers (``run_closed_loop``'s factories, the residual
         env's expert), the action map, the input bounds and the rotor-speed limits use.
-        ``None`` (default): the plant itself.  A different value is a model mismatch.
+        ``None`` (default, and what a model equal to the plant is stored as): the plant
+        itself, so ``replace(params=...)`` changes both.  A different value is a model
+        mismatch; :attr:`model` is the model in either case.
     reference : Reference
         Or a callable ``f(t) -> (q_d, q_d', q_d'')`` (the slow path).
     disturbance : Term, Disturbance, random family or callable
@@ -182,8 +184,9 @@ class Scenario:
             raise ValueError(f"Scenario.name must be a str, got {self.name!r}")
         try:
             set_(self, "params", get_preset(self.params))
-            set_(self, "model_params", self.params if self.model_params is None
-                 else get_preset(self.model_params))
+            model = None if self.model_params is None else get_preset(self.model_params)
+            # stored as None when it is the plant, so replace(params=...) moves both
+            set_(self, "model_params", None if model == self.params else model)
         except ValueError as exc:
             raise ValueError(f"Scenario.params / model_params: {exc}") from None
         set_(self, "sensor_noise", _sensor_noise(self.sensor_noise))
@@ -217,9 +220,14 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
     @property
+    def model(self) -> QuadParams:
+        """The nominal model: :attr:`model_params`, or the plant if that is ``None``."""
+        return self.params if self.model_params is None else self.model_params
+
+    @property
     def mismatched(self) -> bool:
         """The plant differs from the nominal model."""
-        return self.model_params != self.params
+        return self.model_params is not None
 
     @property
     def random(self) -> bool:
@@ -235,7 +243,7 @@ class Scenario:
             out["description"] = self.description
         out["params"] = _params_to_data(self.params)
         if self.mismatched:
-            out["model_params"] = _params_to_data(self.model_params)
+            out["model_params"] = _params_to_data(self.model)
         out["reference"] = _reference_to_data(self.reference)
         out["disturbance"] = _disturbance_to_data(self.disturbance)
         out["initial_state"] = list(self.initial_state)
@@ -354,7 +362,7 @@ def mismatch(base: str | Scenario, *, mass: float = 0.0, inertia: float = 0.0,
     mass = real("mismatch mass (relative)", mass, low=-1.0, low_open=True)
     inertia = real("mismatch inertia (relative)", inertia, low=-1.0, low_open=True)
     drag = real("mismatch drag (factor)", drag, low=0.0)
-    p = sc.model_params
+    p = sc.model
     plant = dataclasses.replace(
         p, mass=p.mass * (1.0 + mass), inertia=tuple(np.asarray(p.inertia) * (1.0 + inertia)),
         k_fd=tuple(np.asarray(p.k_fd) * drag), k_fa=tuple(np.asarray(p.k_fa) * drag),
@@ -546,8 +554,6 @@ def _from_dict(data, name: str | None) -> Scenario:
                 raise ValueError(f"scenario field 'base' must be one of {scenario_names()}, got "
                                  f"{base!r}")
             sc = _REGISTRY[base]()
-            if "params" in kw and "model_params" not in kw:
-                kw["model_params"] = None  # a new vehicle: its own nominal model
             return sc.replace(**kw)
         missing = [k for k in ("reference", "disturbance", "initial_state") if k not in kw]
         if missing:

@@ -242,7 +242,8 @@ class Simulator:
         self.reward = coerce_config(RewardConfig, reward, "reward")
         self.limits = coerce_config(Limits, limits, "limits")
         self.n_substeps = check_rates(scenario.sim_dt, scenario.control_dt)
-        self.u_lo, self.u_hi = self.bounds.physical(scenario.params)
+        model = scenario.model  # the action map and bounds: the nominal model's
+        self.u_lo, self.u_hi = self.bounds.physical(model)
         self._reference = _refs.as_reference(scenario.reference)
         self._ref_callable = isinstance(self._reference, _refs.CallableReference)
         self._source = _dist.as_disturbance(scenario.disturbance)
@@ -268,8 +269,9 @@ class Simulator:
         row[C_OMEGA_BAR] = 0.0  # virtual mode: no rotor speeds (docs/design.md)
         row[C_OBS_HIGH : C_OBS_HIGH + N_OBS] = self.limits.observation_high()
         if action_mode == "rotor":
-            kp, w_lo, w_hi = rotor_limits(scenario.params)
-            w_h = hover_rotor_speed(scenario.params)
+            _, w_lo, w_hi = rotor_limits(model)
+            w_h = hover_rotor_speed(model)
+            kp, _, _ = rotor_limits(scenario.params)  # the plant's lift factor
             row[C_ROTOR_MODE] = 1.0
             row[C_LIFT] = kp
             row[C_WMIN] = w_lo
@@ -291,7 +293,7 @@ class Simulator:
         self.integ = np.zeros((self.num, 6))
         self.disturbances: list = [None] * self.num
         self.plant_params: list[QuadParams] = [scenario.params] * self.num
-        """The plant parameters of each row (the scenario's unless set at reset)."""
+        """The plant parameters of each row (the scenario's plant unless set at reset)."""
         self._parallel = self.num >= 256
 
     # ---- time -------------------------------------------------------------------------------
@@ -317,8 +319,9 @@ class Simulator:
         """Reset row ``i``: set its plant, draw its disturbance and initial state from ``rng``
         (only).
 
-        The plant is ``params`` if given, else the scenario's parameters randomised by
-        :attr:`randomize` (drawn first, from ``rng``), else the scenario's parameters.
+        The plant is ``params`` if given, else the scenario's plant randomised by
+        :attr:`randomize` (drawn first, from ``rng``), else the scenario's plant
+        (:attr:`Scenario.params`; the action map keeps :attr:`Scenario.model`).
         ``start_step`` (``0 <= start_step < scenario.max_steps``) starts the episode at
         ``t = start_step * control_dt`` (reference and disturbance at that time); the episode
         still ends at the scenario's duration.
@@ -394,7 +397,8 @@ class Simulator:
         """Set the plant parameters of row ``i`` (model mismatch; controllers keep theirs).
 
         The action map and the input / rotor-speed bounds stay those of the scenario's
-        parameters; in rotor mode the lift factor is the plant's.
+        nominal model (:attr:`Scenario.model`); in rotor mode the lift factor is the
+        plant's.
         """
         if params is self.plant_params[i]:
             return
