@@ -59,7 +59,7 @@ def _resolve(controller, scenario: Scenario):
     if hasattr(controller, "reset") and not isinstance(controller, type):
         ctrl = controller
     elif callable(controller):
-        ctrl = controller(scenario.params, dt=scenario.control_dt)
+        ctrl = controller(scenario.model, dt=scenario.control_dt)
     else:
         raise ValueError(f"controller must be a controller or a factory(params, dt=...), "
                          f"got {controller!r}")
@@ -83,6 +83,7 @@ def run_closed_loop(
     record: bool = True,
     bounds: ActionBounds | None = None,
     limits: Limits | None = None,
+    measured: bool = True,
 ) -> pd.DataFrame:
     """Run ``n`` episodes of ``scenario`` under ``controller`` at once; return the time series.
 
@@ -91,11 +92,15 @@ def run_closed_loop(
     controller : controller or factory
         A controller instance (``reset(num)``, ``__call__(t, state, reference)``, ``dt``
         equal to ``control_dt``), or a factory called as ``factory(params, dt=control_dt)``
-        with the scenario's parameters as the nominal model -- e.g. the class
+        with the scenario's nominal model (:attr:`~quadsmc_gym.scenarios.Scenario.model`:
+        its ``model_params``, else its plant) -- e.g. the class
         :class:`~baselines.BarrierAdaptiveNTSMC` itself or
         ``functools.partial(BarrierAdaptiveNTSMC, gains=NTSMCGains(switching="tanh"))``.
-        For model mismatch pass a factory that ignores ``params``.
-    scenario : str or Scenario
+        Model mismatch is a scenario whose plant differs from its model (e.g.
+        ``"paper-abrupt-mass+15"``).
+    scenario : str, Scenario, mapping or path
+        A registered name, a :class:`~quadsmc_gym.scenarios.Scenario`, its plain data or a
+        YAML / JSON scenario file (:func:`~quadsmc_gym.scenarios.get_scenario`).
     control_dt : float, optional
         Controller period [s]; default the scenario's (``1e-2`` for the registered ones).
         The paper reproduction uses ``1e-3``.
@@ -117,6 +122,11 @@ def run_closed_loop(
     bounds, limits
         :class:`~quadsmc_gym.simulator.ActionBounds` (saturation and the saturation count)
         and :class:`~quadsmc_gym.simulator.Limits` (episode stop).
+    measured : bool
+        With the scenario's ``sensor_noise``: ``True`` (default) gives the controller the
+        measured state ``z + n`` (drawn per step from episode ``i``'s generator after its
+        reset draws, as the env draws its measurement), ``False`` the true state.  Without
+        sensor noise both are the true state.  The recorded state and errors are true.
 
     Returns
     -------
@@ -156,8 +166,10 @@ def run_closed_loop(
 
     ctrl = _resolve(controller, sc)
     sim = Simulator(sc, n, bounds=bounds, limits=limits, saturate=saturate)
+    rngs = [np.random.default_rng(s) for s in seeds]
     for i in range(n):
-        sim.reset_env(i, np.random.default_rng(seeds[i]))
+        sim.reset_env(i, rngs[i])
+    sensor = sc.sensor_noise if (measured and sc.sensor_noise.active) else None
     ctrl.reset(n)
     z_park = np.array(sc.initial_state)
     trim = sim.u_trim
@@ -186,7 +198,11 @@ def run_closed_loop(
             zbuf[:, k] = z
         else:
             np.subtract(z[:, POS], q_d[k], out=ebuf[:, k])
-        u = ctrl(t_grid[k], z, (q_d[k], dq_d[k], ddq_d[k]))
+        if sensor is not None:  # one draw per row from its own generator, as the env does
+            z_meas = np.stack([sensor.measure(z[i], rngs[i]) for i in range(n)])
+            u = ctrl(t_grid[k], z_meas, (q_d[k], dq_d[k], ddq_d[k]))
+        else:
+            u = ctrl(t_grid[k], z, (q_d[k], dq_d[k], ddq_d[k]))
         for s in signals:
             sbuf[s][:, k] = getattr(ctrl, s)
         finite = np.isfinite(u).all(axis=1)
