@@ -12,7 +12,6 @@ from gymnasium import error, spaces
 
 from ._layout import (
     N_OBS,
-    OBS,
     O_DDREF,
     O_DIST,
     O_DREF,
@@ -24,6 +23,7 @@ from ._layout import (
     O_ROTOR,
     O_STATUS,
     O_U,
+    OBS,
     TERMINATION_REASONS,
 )
 from ._validate import integer, real_array

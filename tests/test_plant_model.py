@@ -122,7 +122,7 @@ def test_sensor_noise_observation_is_one_consistent_measurement():
     obs, info = env.reset(seed=3)
     integ = np.zeros(6)
     rng = np.random.default_rng(99)
-    for k in range(30):
+    for _ in range(30):
         zm = info["measured_state"]
         assert not np.array_equal(zm, info["state"])
         np.testing.assert_allclose(obs[OBS["error"]], zm[0::2] - info["reference"], atol=1e-6)
