@@ -106,14 +106,8 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 # Dynamics, eq. (1) (equivalently eq. (6) with the rho/q coefficients of eq. (3))
 # =============================================================================================
 @njit(**_JIT)
-def derivative(z, u, delta, omega_bar, p, out):
-    """Right-hand side of eq. (6): ``out = f(z, u, Delta)``, state in the paper's order.
-
-    ``x'' = (-K_fd,x x' + u_z u_x)/M + Delta_x`` (eq. (1); eq. (4)/(6) misprint ``u_x/M u_x``).
-    The rotational friction is ``-K_fa w^2`` as printed or ``-K_fa w |w|`` if the parameter
-    vector's odd-friction flag is set (``QuadParams.friction``).  ``omega_bar`` enters the
-    gyroscopic terms as given (the spin convention is applied by the caller, :func:`gyro_speed`).
-    """
+def _derivative(z, u, delta, omega_bar, p, out, odd):
+    """:func:`derivative` with the friction form as a scalar flag ``odd``."""
     m = p[P_MASS]
     ixx = p[P_INERTIA]
     iyy = p[P_INERTIA + 1]
@@ -122,22 +116,17 @@ def derivative(z, u, delta, omega_bar, p, out):
     dphi = z[7]
     dth = z[9]
     dpsi = z[11]
+    # friction (K_fa w) * w as printed, or (K_fa w) * |w| (odd): the printed product is formed
+    # in the same order either way, so its value is unchanged bit for bit
+    fphi = abs(dphi) if odd else dphi
+    fth = abs(dth) if odd else dth
+    fpsi = abs(dpsi) if odd else dpsi
     out[0] = z[1]
     out[1] = (-p[P_KFD] * z[1] + u[2] * u[0]) / m + delta[0]
     out[2] = z[3]
     out[3] = (-p[P_KFD + 1] * z[3] + u[2] * u[1]) / m + delta[1]
     out[4] = z[5]
     out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
-    # friction K_fa w * w as printed, or K_fa w * |w| (odd); the printed product is formed
-    # in the same order either way, so its value is unchanged bit for bit
-    if p[P_ODD_FRICTION] != 0.0:
-        fphi = abs(dphi)
-        fth = abs(dth)
-        fpsi = abs(dpsi)
-    else:
-        fphi = dphi
-        fth = dth
-        fpsi = dpsi
     out[6] = dphi
     out[7] = (
         (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * fphi - jr * omega_bar * dth + p[P_ARM] * u[3]
@@ -148,6 +137,19 @@ def derivative(z, u, delta, omega_bar, p, out):
     ) / iyy + delta[4]
     out[10] = dpsi
     out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * fpsi + p[P_CD] * u[5]) / izz + delta[5]
+
+
+@njit(**_JIT)
+def derivative(z, u, delta, omega_bar, p, out):
+    """Right-hand side of eq. (6): ``out = f(z, u, Delta)``, state in the paper's order.
+
+    ``x'' = (-K_fd,x x' + u_z u_x)/M + Delta_x`` (eq. (1); eq. (4)/(6) misprint ``u_x/M u_x``).
+    The rotational friction is ``-K_fa w^2`` as printed or ``-K_fa w |w|`` if the parameter
+    vector's odd-friction flag is set (``QuadParams.friction``; the product is formed as
+    ``(K_fa w) w`` or ``(K_fa w) |w|``).  ``omega_bar`` enters the gyroscopic terms as given
+    (the spin convention is applied by the caller, :func:`gyro_speed`).
+    """
+    _derivative(z, u, delta, omega_bar, p, out, p[P_ODD_FRICTION] != 0.0)
 
 
 @njit(**_JIT)
@@ -195,6 +197,13 @@ def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
     table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
     summed in order."""
+    _disturbance(t, d, out, False)
+
+
+@njit(inline="always", **_JIT)
+def _disturbance(t, d, out, skip_recurrent):
+    """:func:`disturbance`; ``skip_recurrent``: leave out the harmonic rows flagged for the
+    recurrence (:func:`disturbance_grid` adds them)."""
     for i in range(6):
         out[i] = 0.0
     n = int(d[0])
@@ -213,6 +222,8 @@ def disturbance(t, d, out):
                 out[i] += d[a + i]
             continue
         if typ == DT_HARMONIC:
+            if skip_recurrent and d[p + 2] != 0.0:
+                continue
             s = math.sin(d[p] * t + d[p + 1])
             o = b + D_B
             if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
@@ -277,6 +288,128 @@ def disturbance(t, d, out):
             s = math.nan
         for i in range(lo, hi):
             out[i] += d[a + i] * s
+
+
+@njit(**_JIT)
+def recurrence_rows(d):
+    """Number of harmonic rows of the block ``d`` flagged for the recurrence."""
+    n_rec = 0
+    for r in range(int(d[0])):
+        b = 1 + r * N_DROW
+        if int(d[b + D_TYPE]) == DT_HARMONIC and d[b + D_P + 2] != 0.0:
+            n_rec += 1
+    return n_rec
+
+
+@njit(**_JIT)
+def disturbance_grid(t0, dt, n_sub, d, grid):
+    """``Delta`` at the RK4 times of one control step into ``grid`` ``(2 n_sub + 1, 6)``: row
+    ``2 j`` at the node ``t0 + j dt``, row ``2 j + 1`` at the midpoint ``t0 + j dt + dt/2``
+    (the times :func:`rk4_hold` uses).  Flagged harmonic rows by the angle-addition
+    recurrence over the equally spaced times (module doc of ``disturbances``), the other rows
+    directly."""
+    n_rec = recurrence_rows(d)
+    m_all = 2 * n_sub + 1
+    _grid_into(t0, dt, n_sub, d, grid, np.empty((n_rec, m_all)), np.empty((n_rec, 6)))
+
+
+@njit(**_JIT)
+def _grid_into(t0, dt, n_sub, d, grid, sines, amp):
+    """:func:`disturbance_grid` with the scratch ``sines`` ``(n_rec, 2 n_sub + 1)`` and
+    ``amp`` ``(n_rec, 6)`` given."""
+    half = 0.5 * dt
+    m_all = 2 * n_sub + 1
+    n = int(d[0])
+    direct = n - sines.shape[0]  # rows evaluated directly
+    if direct > 0:
+        for m in range(m_all):
+            t = t0 + (m // 2) * dt
+            if m % 2 == 1:
+                t = t + half
+            _disturbance(t, d, grid[m], True)
+    else:
+        for m in range(m_all):
+            for i in range(6):
+                grid[m, i] = 0.0
+    t_end = t0 + n_sub * dt
+    # rows active over the whole step: their sines in a table (row r, time m), their
+    # amplitudes in amp, their offsets summed in off0..off5; then one pass over the times
+    off0 = off1 = off2 = off3 = off4 = off5 = 0.0
+    k = 0
+    for r in range(n):
+        b = 1 + r * N_DROW
+        if int(d[b + D_TYPE]) != DT_HARMONIC or d[b + D_P + 2] == 0.0:
+            continue
+        on = d[b + D_T_ON]
+        t_off = d[b + D_T_OFF]
+        inside_flag = d[b + D_INSIDE] != 0.0
+        everywhere = t0 >= on and t_end < t_off
+        nowhere = t_end < on or t0 >= t_off
+        if (everywhere and not inside_flag) or (nowhere and inside_flag):
+            continue
+        w = d[b + D_P]
+        arg = w * t0 + d[b + D_P + 1]
+        sn = math.sin(arg)
+        cs = math.cos(arg)
+        sh = math.sin(w * half)
+        ch = math.cos(w * half)
+        lo = int(d[b + D_LO])
+        hi = int(d[b + D_HI])
+        if everywhere or nowhere:
+            for m in range(m_all):
+                sines[k, m] = sn
+                nsn = sn * ch + cs * sh
+                cs = cs * ch - sn * sh
+                sn = nsn
+            for i in range(6):
+                amp[k, i] = d[b + D_A + i] if lo <= i < hi else 0.0
+            if lo <= 0 < hi:
+                off0 += d[b + D_B]
+            if lo <= 1 < hi:
+                off1 += d[b + D_B + 1]
+            if lo <= 2 < hi:
+                off2 += d[b + D_B + 2]
+            if lo <= 3 < hi:
+                off3 += d[b + D_B + 3]
+            if lo <= 4 < hi:
+                off4 += d[b + D_B + 4]
+            if lo <= 5 < hi:
+                off5 += d[b + D_B + 5]
+            k += 1
+        else:  # a window edge inside the step: time by time
+            for m in range(m_all):
+                t = t0 + (m // 2) * dt
+                if m % 2 == 1:
+                    t = t + half
+                if (t >= on and t < t_off) == inside_flag:
+                    for i in range(lo, hi):
+                        grid[m, i] += d[b + D_B + i] + d[b + D_A + i] * sn
+                nsn = sn * ch + cs * sh
+                cs = cs * ch - sn * sh
+                sn = nsn
+    if k == 0:
+        return
+    for m in range(m_all):
+        g0 = off0
+        g1 = off1
+        g2 = off2
+        g3 = off3
+        g4 = off4
+        g5 = off5
+        for r in range(k):
+            s = sines[r, m]
+            g0 += amp[r, 0] * s
+            g1 += amp[r, 1] * s
+            g2 += amp[r, 2] * s
+            g3 += amp[r, 3] * s
+            g4 += amp[r, 4] * s
+            g5 += amp[r, 5] * s
+        grid[m, 0] += g0
+        grid[m, 1] += g1
+        grid[m, 2] += g2
+        grid[m, 3] += g3
+        grid[m, 4] += g4
+        grid[m, 5] += g5
 
 
 @njit(**_JIT)
@@ -476,6 +609,26 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     d = cfg[C_DIST:]
     ob = omega_bar
     rotor = cfg[C_ROTOR_MODE] != 0.0
+    us = work[6, 0:6]  # the input of the stage
+    for i in range(6):
+        us[i] = u[i]
+    n_rec = recurrence_rows(d)
+    grid = work  # (unused by the direct evaluation)
+    if n_rec > 0:
+        m_all = 2 * n_sub + 1
+        buf = np.empty(m_all * (6 + n_rec) + 6 * n_rec)  # one allocation: grid and scratch
+        grid = buf[: 6 * m_all].reshape((m_all, 6))
+        sines = buf[6 * m_all : m_all * (6 + n_rec)].reshape((n_rec, m_all))
+        amp = buf[m_all * (6 + n_rec) :].reshape((n_rec, 6))
+        _grid_into(t0, dt, n_sub, d, grid, sines, amp)
+    _rk4(z, us, t0, p, d, grid, n_rec > 0, p[P_ODD_FRICTION] != 0.0, rotor, n_sub, dt, work, ob)
+
+
+@njit(**_JIT)
+def _rk4(z, us, t0, p, d, grid, use_grid, odd, rotor, n_sub, dt, work, ob):
+    """The RK4 loop of :func:`rk4_hold`; ``use_grid``: the disturbance from ``grid``
+    (:func:`disturbance_grid`) instead of evaluated; ``odd``: odd friction.  The flags are
+    scalars, read once (the compiler moves the branches out of the loop)."""
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
@@ -483,33 +636,42 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     zs = work[4]
     dn = work[5, 0:6]  # Delta at the current node t_j (overwritten by Delta(t_{j+1}) for k4)
     dm = work[5, 6:12]  # Delta at the midpoint t_j + dt/2
-    us = work[6, 0:6]  # the input of the stage
-    for i in range(6):
-        us[i] = u[i]
     half = 0.5 * dt
-    disturbance(t0, d, dn)
+    if use_grid:
+        for i in range(6):
+            dn[i] = grid[0, i]
+    else:
+        disturbance(t0, d, dn)
     for j in range(n_sub):
         t = t0 + j * dt
         if rotor:
             thrust_direction(z, us)
-        derivative(z, us, dn, ob, p, k1)
+        _derivative(z, us, dn, ob, p, k1, odd)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k1[i]
-        disturbance(t + half, d, dm)
+        if use_grid:
+            for i in range(6):
+                dm[i] = grid[2 * j + 1, i]
+        else:
+            disturbance(t + half, d, dm)
         if rotor:
             thrust_direction(zs, us)
-        derivative(zs, us, dm, ob, p, k2)
+        _derivative(zs, us, dm, ob, p, k2, odd)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k2[i]
         if rotor:
             thrust_direction(zs, us)
-        derivative(zs, us, dm, ob, p, k3)
+        _derivative(zs, us, dm, ob, p, k3, odd)
         for i in range(N_STATE):
             zs[i] = z[i] + dt * k3[i]
-        disturbance(t0 + (j + 1) * dt, d, dn)
+        if use_grid:
+            for i in range(6):
+                dn[i] = grid[2 * j + 2, i]
+        else:
+            disturbance(t0 + (j + 1) * dt, d, dn)
         if rotor:
             thrust_direction(zs, us)
-        derivative(zs, us, dn, ob, p, k4)
+        _derivative(zs, us, dn, ob, p, k4, odd)
         for i in range(N_STATE):
             z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 

@@ -846,7 +846,24 @@ def _pack_rows(terms) -> np.ndarray:
                 size += p.size
             else:
                 row[D_P + j] = p
+    harmonic = block_rows[:, D_TYPE] == DT_HARMONIC
+    if np.count_nonzero(harmonic) >= RECURRENCE_MIN_ROWS:
+        block_rows[harmonic, D_P + 2] = 1.0  # the kernel's recurrence flag
     return np.concatenate([[float(n)], block_rows.ravel(), *data])
+
+
+RECURRENCE_MIN_ROWS = 7
+"""Harmonic kernel rows from which the compiled RK4 step evaluates the sines by angle addition.
+
+Within a control step the disturbance is needed at the ``2 n_sub + 1`` equally spaced RK4 times
+``t_0 + m dt/2``; with at least this many harmonic rows (one row per distinct ``(omega,
+phase)``; more than any named scenario has, so those are evaluated directly and stay bit for
+bit as they were) each row's ``sin(omega t_m + phase)`` is advanced from one ``sin``/``cos`` at
+``t_0`` by ``s_{m+1} = s_m cos(omega dt/2) + c_m sin(omega dt/2)``, ``c_{m+1} = c_m cos(omega
+dt/2) - s_m sin(omega dt/2)``: four trigonometric calls per row and control step instead of
+``2 n_sub + 1``.  The values agree with the direct evaluation to about ``1e-15`` relative (the
+test bounds them by ``1e-12``).  :meth:`Disturbance.evaluate` and the disturbance reported in
+``info`` are evaluated directly."""
 
 
 def zero() -> Disturbance:

@@ -432,3 +432,70 @@ def test_bad_reference_terms():
         refs.table([0.0, 1.0], [[0.0] * 6, [math.inf] * 6])
     with pytest.raises(ValueError, match="sinusoid.omega"):
         refs.Sinusoid(1.0, omega=math.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# Many harmonic rows: the angle-addition recurrence over the RK4 times of a step
+# ---------------------------------------------------------------------------------------------
+def _many_harmonics(seed: int, n: int = 8, per_axis: bool = False):
+    rng = np.random.default_rng(seed)
+    terms = []
+    for j in range(n):
+        omega = rng.uniform(0.2, 30.0, 6) if per_axis else rng.uniform(0.2, 30.0)
+        term = dist.Harmonic(rng.uniform(-1, 1, 6), rng.uniform(-3, 3, 6), omega,
+                             rng.uniform(0, 2 * np.pi))
+        if j % 3 == 1:  # windows with edges inside control steps, inside and outside
+            on = rng.uniform(0.0, 10.0)
+            term = term.during(on, on + rng.uniform(0.0005, 3.0)) if j % 2 else \
+                term.outside(on, on + rng.uniform(0.0005, 3.0))
+        terms.append(term)
+    return sum(terms[1:], dist.Disturbance((terms[0],))) + dist.square(0.5, period=0.3)
+
+
+@pytest.mark.parametrize("seed, per_axis", [(0, False), (1, True), (2, False)])
+def test_recurrence_grid_equals_direct_evaluation(seed, per_axis):
+    from quadsmc_gym import _kernel
+
+    d = _many_harmonics(seed, per_axis=per_axis)
+    block = d.pack()
+    assert _kernel.recurrence_rows(block) >= dist.RECURRENCE_MIN_ROWS
+    dt, n_sub = 1e-3, 10
+    grid = np.empty((2 * n_sub + 1, 6))
+    worst = 0.0
+    for k in range(0, 2000, 7):
+        t0 = k * 0.01
+        _kernel.disturbance_grid(t0, dt, n_sub, block, grid)
+        times = np.empty(2 * n_sub + 1)
+        nodes = t0 + np.arange(n_sub + 1) * dt
+        times[0::2] = nodes
+        times[1::2] = nodes[:-1] + 0.5 * dt
+        direct = d.evaluate(times)
+        worst = max(worst, float(np.abs(grid - direct).max()))
+    assert worst < 1e-12
+
+
+def test_recurrence_trajectory_equals_direct_and_paper_rows_are_direct():
+    from quadsmc_gym import _kernel
+    from quadsmc_gym._layout import C_DIST, D_P, D_TYPE, DT_HARMONIC, N_DROW
+
+    for name in scenario_names():  # no named scenario uses the recurrence (bit for bit)
+        d = dist.draw(get_scenario(name).disturbance, np.random.default_rng(0), 20.0)
+        assert _kernel.recurrence_rows(d.pack()) == 0, name
+    d = _many_harmonics(3)
+    sc = get_scenario("paper-abrupt").replace(disturbance=d, duration=3.0)
+    runs = []
+    for flag in (True, False):
+        sim = Simulator(sc, 1)
+        sim.reset([np.random.default_rng(0)])
+        if not flag:  # the same table with the recurrence flags cleared: direct evaluation
+            blk = sim.cfg[0, C_DIST:]
+            for r in range(int(blk[0])):
+                b = 1 + r * N_DROW
+                if int(blk[b + D_TYPE]) == DT_HARMONIC:
+                    blk[b + D_P + 2] = 0.0
+            assert _kernel.recurrence_rows(blk) == 0
+        rng = np.random.default_rng(5)
+        for _ in range(300):
+            sim.step(0.05 * rng.normal(size=(1, 6)))
+        runs.append(sim.z.copy())
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-10)
