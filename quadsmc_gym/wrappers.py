@@ -113,7 +113,8 @@ def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> 
     """Resolve ``expert`` (registered name, ``"module:attribute"`` entry point, class/factory,
     or instance) to a controller with :func:`baselines.registry.build_controller`.
 
-    A factory is called as ``factory(scenario.params, dt=scenario.control_dt, **kwargs)``.  A
+    A factory is called as ``factory(scenario.model, dt=scenario.control_dt, **kwargs)`` (the
+    scenario's nominal model, which differs from its plant in a mismatch scenario).  A
     ``gains`` keyword given as a dict is turned into the factory's ``gains_type`` (e.g.
     :class:`baselines.NTSMCGains`), so the whole expert is described by plain data.
     """
@@ -121,7 +122,7 @@ def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> 
 
     if isinstance(expert, str) and ":" in expert:
         expert = load_entry_point(expert)
-    ctrl = build_controller(expert, scenario.params, scenario.control_dt, kwargs=expert_kwargs,
+    ctrl = build_controller(expert, scenario.model, scenario.control_dt, kwargs=expert_kwargs,
                             what="expert", kwargs_name="expert_kwargs")
     if not callable(getattr(ctrl, "compute", None)):
         raise ValueError(f"expert must have a callable 'compute' (the baselines.Controller "

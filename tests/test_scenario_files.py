@@ -185,3 +185,48 @@ def test_files_keep_infinities_out_and_name_from_stem(tmp_path):
     p.write_text(yaml.safe_dump(data))
     assert load_scenario(p).name == "my-case"
     assert math.isfinite(load_scenario(p).duration)
+
+
+def test_evaluation_path_takes_mismatch_names_files_and_counts_randomness(tmp_path):
+    from baselines import evaluate
+    from baselines.evaluation import episode_seeds
+
+    sc = get_scenario("paper-abrupt").replace(duration=1.0, name="short-burst",
+                                              disturbance=BURST)
+    path = save_scenario(sc, tmp_path / "short-burst.yaml")
+    table = evaluate("expert-tanh", ["paper-abrupt-mass+15", str(path)], 0,
+                     env_kwargs={"duration": 1.0})
+    assert list(table.scenario) == ["paper-abrupt-mass+15", "short-burst"]
+    nominal = evaluate("expert-tanh", "paper-abrupt", 0, env_kwargs={"duration": 1.0})
+    assert table.rmse_x.iloc[0] != nominal.rmse_x.iloc[0]  # the plant really differs
+    # the same as the reset-option route (plant at reset, nominal model kept)
+    mm = get_scenario("paper-abrupt-mass+15")
+    via_reset = evaluate("expert-tanh", "paper-abrupt", 0, env_kwargs={"duration": 1.0},
+                         reset_options={"params": mm.params})
+    assert table.rmse_x.iloc[0] == via_reset.rmse_x.iloc[0]
+    assert episode_seeds("paper-abrupt-mass+15", 5, 100) == [100]
+    noisy = sc.replace(sensor_noise={"position": 0.001})
+    assert episode_seeds(noisy, 5, 100) == [100, 101, 102, 103, 104]
+    assert episode_seeds(path, 3) == [0]
+    assert len(episode_seeds("paper-abrupt", 4, env_kwargs={"obs_noise_std": 0.01})) == 4
+    assert len(episode_seeds("paper-abrupt", 4, env_kwargs={"randomize": {"mass": 0.1}})) == 4
+
+
+def test_residual_expert_uses_the_nominal_model():
+    env = gym.make("QuadSMC-Residual-v0", scenario="paper-abrupt-mass+15")
+    assert env.get_wrapper_attr("expert").params == PAPER
+    assert env.unwrapped.plant_params.mass == pytest.approx(1.15 * PAPER.mass)
+
+
+def test_evaluate_cli_takes_a_scenario_file(tmp_path):
+    from experiments import evaluate as ev
+
+    sc = get_scenario("paper-abrupt").replace(duration=0.5, name="cli-case")
+    path = save_scenario(sc, tmp_path / "cli-case.yaml")
+    table = ev.main(["--scenarios", str(path), "--controllers", "pid", "--out-dir",
+                     str(tmp_path / "out"), "--quiet"])
+    assert set(table.scenario) == {"cli-case"} and len(table) == 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: paper-abrupt\nduration: -1\n")
+    assert ev.cli(["--scenarios", str(bad), "--controllers", "pid", "--out-dir",
+                   str(tmp_path / "out"), "--quiet"]) == 2
