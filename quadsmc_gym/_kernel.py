@@ -616,10 +616,14 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     grid = work  # (unused by the direct evaluation)
     if n_rec > 0:
         m_all = 2 * n_sub + 1
-        buf = np.empty(m_all * (6 + n_rec) + 6 * n_rec)  # one allocation: grid and scratch
+        need = m_all * (6 + n_rec) + 6 * n_rec
+        if (work.shape[0] - 7) * N_STATE >= need:  # the caller's scratch rows (step_batch)
+            buf = work[7:].reshape(-1)
+        else:
+            buf = np.empty(need)  # one allocation: grid and scratch
         grid = buf[: 6 * m_all].reshape((m_all, 6))
         sines = buf[6 * m_all : m_all * (6 + n_rec)].reshape((n_rec, m_all))
-        amp = buf[m_all * (6 + n_rec) :].reshape((n_rec, 6))
+        amp = buf[m_all * (6 + n_rec) : need].reshape((n_rec, 6))
         _grid_into(t0, dt, n_sub, d, grid, sines, amp)
     _rk4(z, us, t0, p, d, grid, n_rec > 0, p[P_ODD_FRICTION] != 0.0, rotor, n_sub, dt, work, ob)
 
@@ -877,6 +881,20 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
 
 
 @njit(**_JIT)
+def work_rows(cfg):
+    """Rows of the ``(rows, 12)`` scratch of :func:`rk4_hold` for the config rows ``cfg``:
+    7, plus room for the recurrence grid when a row's disturbance has recurrence rows."""
+    extra = 0
+    for i in range(cfg.shape[0]):
+        n_rec = recurrence_rows(cfg[i, C_DIST:])
+        if n_rec > 0:
+            m_all = 2 * int(cfg[i, C_NSUB]) + 1
+            need = m_all * (6 + n_rec) + 6 * n_rec
+            extra = max(extra, (need + N_STATE - 1) // N_STATE)
+    return 7 + extra
+
+
+@njit(**_JIT)
 def _all_finite(a):
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
@@ -897,7 +915,7 @@ def step_batch(z, k, integ, a, cfg, normalized):
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    work = np.empty((7, N_STATE))
+    work = np.empty((work_rows(cfg), N_STATE))
     abuf = np.empty(6)
     for i in range(n):
         step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
@@ -919,8 +937,9 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized):
     # contiguous chunks of _ROWS_PER_CHUNK rows, each with its own scratch (allocating it per
     # row would serialise the threads on the allocator)
     n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+    w_rows = work_rows(cfg)
     for c in prange(n_chunks):
-        work = np.empty((7, N_STATE))
+        work = np.empty((w_rows, N_STATE))
         abuf = np.empty(6)
         for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
