@@ -143,6 +143,9 @@ class QuadSMCVectorEnv(VectorEnv):
         check_modes(action_mode, render_mode)
         self.num_envs = int(num_envs)
         self.scenario = build_scenario(scenario, params, sim_dt, control_dt, duration)
+        if self.scenario.sensor_noise.active:
+            raise ValueError("Scenario.sensor_noise is not supported by the vector env; use "
+                             "QuadSMC-v0 (or gymnasium's SyncVectorEnv of it)")
         self.action_mode = action_mode
         self.render_mode = render_mode
         self.autoreset_mode = mode

@@ -328,3 +328,12 @@ def test_printed_spin_shift_over_half_a_second():
     shift = np.abs(out["printed"] - out["consistent"])[:, 6::2].max(axis=0)
     assert 1.0 < shift[1] < 1.25 and 0.2 < shift[0] < 0.5 and shift[2] == 0.0
     assert np.abs(out["printed"][:, [6, 8]]).max() < 1.4  # no tumbling: within the tilt limit
+
+
+def test_vector_env_refuses_sensor_noise_instead_of_ignoring_it():
+    from quadsmc_gym.vector import QuadSMCVectorEnv
+
+    sc = get_scenario("paper-abrupt").replace(sensor_noise={"position": 0.01})
+    with pytest.raises(ValueError, match="sensor_noise"):
+        QuadSMCVectorEnv(2, sc)
+    QuadSMCVectorEnv(2, "paper-abrupt-mass+15").close()  # a mismatch scenario is fine
