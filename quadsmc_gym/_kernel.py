@@ -106,8 +106,8 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 # Dynamics, eq. (1) (equivalently eq. (6) with the rho/q coefficients of eq. (3))
 # =============================================================================================
 @njit(**_JIT)
-def _derivative(z, u, delta, omega_bar, p, out, odd):
-    """:func:`derivative` with the friction form as a scalar flag ``odd``."""
+def _derivative_printed(z, u, delta, omega_bar, p, out):
+    """:func:`derivative` with the printed friction ``(K_fa w) w`` (no flag read)."""
     m = p[P_MASS]
     ixx = p[P_INERTIA]
     iyy = p[P_INERTIA + 1]
@@ -116,11 +116,6 @@ def _derivative(z, u, delta, omega_bar, p, out, odd):
     dphi = z[7]
     dth = z[9]
     dpsi = z[11]
-    # friction (K_fa w) * w as printed, or (K_fa w) * |w| (odd): the printed product is formed
-    # in the same order either way, so its value is unchanged bit for bit
-    fphi = abs(dphi) if odd else dphi
-    fth = abs(dth) if odd else dth
-    fpsi = abs(dpsi) if odd else dpsi
     out[0] = z[1]
     out[1] = (-p[P_KFD] * z[1] + u[2] * u[0]) / m + delta[0]
     out[2] = z[3]
@@ -129,14 +124,56 @@ def _derivative(z, u, delta, omega_bar, p, out, odd):
     out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
     out[6] = dphi
     out[7] = (
-        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * fphi - jr * omega_bar * dth + p[P_ARM] * u[3]
+        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * dphi - jr * omega_bar * dth + p[P_ARM] * u[3]
     ) / ixx + delta[3]
     out[8] = dth
     out[9] = (
-        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * fth + jr * omega_bar * dphi + p[P_ARM] * u[4]
+        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * dth + jr * omega_bar * dphi + p[P_ARM] * u[4]
     ) / iyy + delta[4]
     out[10] = dpsi
-    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * fpsi + p[P_CD] * u[5]) / izz + delta[5]
+    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * dpsi + p[P_CD] * u[5]) / izz + delta[5]
+
+
+@njit(**_JIT)
+def _derivative_odd(z, u, delta, omega_bar, p, out):
+    """:func:`derivative` with the odd friction ``(K_fa w) |w|`` (no flag read)."""
+    m = p[P_MASS]
+    ixx = p[P_INERTIA]
+    iyy = p[P_INERTIA + 1]
+    izz = p[P_INERTIA + 2]
+    jr = p[P_JR]
+    dphi = z[7]
+    dth = z[9]
+    dpsi = z[11]
+    out[0] = z[1]
+    out[1] = (-p[P_KFD] * z[1] + u[2] * u[0]) / m + delta[0]
+    out[2] = z[3]
+    out[3] = (-p[P_KFD + 1] * z[3] + u[2] * u[1]) / m + delta[1]
+    out[4] = z[5]
+    out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
+    out[6] = dphi
+    out[7] = (
+        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * abs(dphi) - jr * omega_bar * dth
+        + p[P_ARM] * u[3]
+    ) / ixx + delta[3]
+    out[8] = dth
+    out[9] = (
+        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * abs(dth) + jr * omega_bar * dphi
+        + p[P_ARM] * u[4]
+    ) / iyy + delta[4]
+    out[10] = dpsi
+    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * abs(dpsi) + p[P_CD] * u[5]) \
+        / izz + delta[5]
+
+
+@njit(**_JIT)
+def _derivative(z, u, delta, omega_bar, p, out, odd):
+    """:func:`derivative` with the friction form as a scalar flag ``odd`` (one branch per
+    call to one of two straight-line bodies)."""
+    if odd:
+        _derivative_odd(z, u, delta, omega_bar, p, out)
+    else:
+        _derivative_printed(z, u, delta, omega_bar, p, out)
 
 
 @njit(**_JIT)
@@ -625,14 +662,18 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
         sines = buf[6 * m_all : m_all * (6 + n_rec)].reshape((n_rec, m_all))
         amp = buf[m_all * (6 + n_rec) : need].reshape((n_rec, 6))
         _grid_into(t0, dt, n_sub, d, grid, sines, amp)
-    _rk4(z, us, t0, p, d, grid, n_rec > 0, p[P_ODD_FRICTION] != 0.0, rotor, n_sub, dt, work, ob)
+    if p[P_ODD_FRICTION] != 0.0:
+        _rk4_odd(z, us, t0, p, d, grid, n_rec > 0, rotor, n_sub, dt, work, ob)
+    else:
+        _rk4(z, us, t0, p, d, grid, n_rec > 0, rotor, n_sub, dt, work, ob)
 
 
 @njit(**_JIT)
-def _rk4(z, us, t0, p, d, grid, use_grid, odd, rotor, n_sub, dt, work, ob):
-    """The RK4 loop of :func:`rk4_hold`; ``use_grid``: the disturbance from ``grid``
-    (:func:`disturbance_grid`) instead of evaluated; ``odd``: odd friction.  The flags are
-    scalars, read once (the compiler moves the branches out of the loop)."""
+def _rk4(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob):
+    """The RK4 loop of :func:`rk4_hold` (printed friction); ``use_grid``: the disturbance
+    from ``grid`` (:func:`disturbance_grid`) instead of evaluated.  :func:`_rk4_odd` is the
+    same loop with the odd friction (two straight-line copies: a friction branch inside the
+    right-hand side costs about 10 % of a paper-abrupt step)."""
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
@@ -650,7 +691,7 @@ def _rk4(z, us, t0, p, d, grid, use_grid, odd, rotor, n_sub, dt, work, ob):
         t = t0 + j * dt
         if rotor:
             thrust_direction(z, us)
-        _derivative(z, us, dn, ob, p, k1, odd)
+        _derivative_printed(z, us, dn, ob, p, k1)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k1[i]
         if use_grid:
@@ -660,12 +701,12 @@ def _rk4(z, us, t0, p, d, grid, use_grid, odd, rotor, n_sub, dt, work, ob):
             disturbance(t + half, d, dm)
         if rotor:
             thrust_direction(zs, us)
-        _derivative(zs, us, dm, ob, p, k2, odd)
+        _derivative_printed(zs, us, dm, ob, p, k2)
         for i in range(N_STATE):
             zs[i] = z[i] + half * k2[i]
         if rotor:
             thrust_direction(zs, us)
-        _derivative(zs, us, dm, ob, p, k3, odd)
+        _derivative_printed(zs, us, dm, ob, p, k3)
         for i in range(N_STATE):
             zs[i] = z[i] + dt * k3[i]
         if use_grid:
@@ -675,7 +716,57 @@ def _rk4(z, us, t0, p, d, grid, use_grid, odd, rotor, n_sub, dt, work, ob):
             disturbance(t0 + (j + 1) * dt, d, dn)
         if rotor:
             thrust_direction(zs, us)
-        _derivative(zs, us, dn, ob, p, k4, odd)
+        _derivative_printed(zs, us, dn, ob, p, k4)
+        for i in range(N_STATE):
+            z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(**_JIT)
+def _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob):
+    """:func:`_rk4` with the odd friction (:func:`_derivative_odd`)."""
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    zs = work[4]
+    dn = work[5, 0:6]  # Delta at the current node t_j (overwritten by Delta(t_{j+1}) for k4)
+    dm = work[5, 6:12]  # Delta at the midpoint t_j + dt/2
+    half = 0.5 * dt
+    if use_grid:
+        for i in range(6):
+            dn[i] = grid[0, i]
+    else:
+        disturbance(t0, d, dn)
+    for j in range(n_sub):
+        t = t0 + j * dt
+        if rotor:
+            thrust_direction(z, us)
+        _derivative_odd(z, us, dn, ob, p, k1)
+        for i in range(N_STATE):
+            zs[i] = z[i] + half * k1[i]
+        if use_grid:
+            for i in range(6):
+                dm[i] = grid[2 * j + 1, i]
+        else:
+            disturbance(t + half, d, dm)
+        if rotor:
+            thrust_direction(zs, us)
+        _derivative_odd(zs, us, dm, ob, p, k2)
+        for i in range(N_STATE):
+            zs[i] = z[i] + half * k2[i]
+        if rotor:
+            thrust_direction(zs, us)
+        _derivative_odd(zs, us, dm, ob, p, k3)
+        for i in range(N_STATE):
+            zs[i] = z[i] + dt * k3[i]
+        if use_grid:
+            for i in range(6):
+                dn[i] = grid[2 * j + 2, i]
+        else:
+            disturbance(t0 + (j + 1) * dt, d, dn)
+        if rotor:
+            thrust_direction(zs, us)
+        _derivative_odd(zs, us, dn, ob, p, k4)
         for i in range(N_STATE):
             z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
