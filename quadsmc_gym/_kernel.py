@@ -328,6 +328,20 @@ def _disturbance(t, d, out, skip_recurrent):
 
 
 @njit(**_JIT)
+def cos_half(w, dt):
+    """``cos(w dt/2)`` as :func:`disturbance_grid` computes it (for the simulator's cache)."""
+    half = 0.5 * dt
+    return math.cos(w * half)
+
+
+@njit(**_JIT)
+def sin_half(w, dt):
+    """``sin(w dt/2)`` as :func:`disturbance_grid` computes it (for the simulator's cache)."""
+    half = 0.5 * dt
+    return math.sin(w * half)
+
+
+@njit(**_JIT)
 def recurrence_rows(d):
     """Number of harmonic rows of the block ``d`` flagged for the recurrence."""
     n_rec = 0
@@ -388,8 +402,12 @@ def _grid_into(t0, dt, n_sub, d, grid, sines, amp):
         arg = w * t0 + d[b + D_P + 1]
         sn = math.sin(arg)
         cs = math.cos(arg)
-        sh = math.sin(w * half)
-        ch = math.cos(w * half)
+        if d[b + D_P + 5] == dt:  # cached by the simulator for this RK4 step
+            ch = d[b + D_P + 3]
+            sh = d[b + D_P + 4]
+        else:
+            sh = math.sin(w * half)
+            ch = math.cos(w * half)
         lo = int(d[b + D_LO])
         hi = int(d[b + D_HI])
         if everywhere or nowhere:

@@ -866,6 +866,20 @@ test bounds them by ``1e-12``).  :meth:`Disturbance.evaluate` and the disturbanc
 ``info`` are evaluated directly."""
 
 
+def cache_recurrence(block: np.ndarray, dt: float) -> None:
+    """Store ``cos(omega dt/2)``, ``sin(omega dt/2)`` and ``dt`` in the parameter slots 3..5 of
+    each recurrence row of the kernel block ``block`` (in place; the kernel computes them
+    itself for any other ``dt``)."""
+    n = int(block[0])
+    for r in range(n):
+        b = 1 + r * N_DROW
+        if int(block[b + D_TYPE]) == DT_HARMONIC and block[b + D_P + 2] != 0.0:
+            w = block[b + D_P]
+            block[b + D_P + 3] = _kernel.cos_half(w, dt)
+            block[b + D_P + 4] = _kernel.sin_half(w, dt)
+            block[b + D_P + 5] = dt
+
+
 def zero() -> Disturbance:
     return Disturbance(name="zero")
 

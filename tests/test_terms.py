@@ -499,3 +499,13 @@ def test_recurrence_trajectory_equals_direct_and_paper_rows_are_direct():
             sim.step(0.05 * rng.normal(size=(1, 6)))
         runs.append(sim.z.copy())
     np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-10)
+    # the simulator's cache of cos / sin(omega dt/2) changes nothing, bit for bit
+    block = d.pack()
+    cached = block.copy()
+    dist.cache_recurrence(cached, 1e-3)
+    assert not np.array_equal(cached, block)
+    g1, g2 = np.empty((21, 6)), np.empty((21, 6))
+    for t0 in (0.0, 1.23, 17.5):
+        _kernel.disturbance_grid(t0, 1e-3, 10, block, g1)
+        _kernel.disturbance_grid(t0, 1e-3, 10, cached, g2)
+        np.testing.assert_array_equal(g1, g2)
