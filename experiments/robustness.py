@@ -33,7 +33,6 @@ limits or non-finite state).
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,16 +48,14 @@ from baselines import controller_names, evaluate, get_controller, group_rmse
 from quadsmc_gym.scenarios import Scenario, mismatch
 
 from ._provenance import (
-    command_line,
-    parse_dataclass_args,
-    provenance,
+    open_study,
     provenance_markdown,
-    resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
 )
-from .reproduce_paper import md_table
+from ._report import md_table
 
 MODULE = "experiments.robustness"
 SCENARIO = "paper-abrupt-reference"
@@ -282,30 +279,21 @@ def figure(df: pd.DataFrame) -> Figure:
 
 def main(args: RobustnessArgs | Sequence[str] | None = None) -> dict[str, Any]:
     """Run the study; write ``robustness.csv``, ``robustness.md`` and ``robustness.png``."""
-    if not isinstance(args, RobustnessArgs):
-        args = parse_args(args)
+    return run_cli(RobustnessArgs, _study, args)
+
+
+def _study(args: RobustnessArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = resolve_out(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.seed, args.seed + max(args.episodes, args.noise_episodes))
-    prov = provenance(command_line(MODULE, args), list(seeds))
+    out, prov = open_study(MODULE, args, list(seeds))
     df = run_all(args)
     csv = write_csv_atomic(df, out / "robustness.csv", prov, notes={
         "contents": "one row per condition x controller x episode; columns in the docstring of "
                     "experiments/robustness.py"})
     md = write_text_atomic(out / "robustness.md", render(df, args, prov, time.perf_counter() - t0))
     png = save_figure(figure(df), out / "robustness.png", prov)
-    if not args.quiet:
-        for path in (csv, md, png):
-            print(f"wrote {path}", flush=True)
     return {"table": df, "files": [csv, md, png]}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> RobustnessArgs:
-    """``argv`` -> :class:`RobustnessArgs`."""
-    return parse_dataclass_args(RobustnessArgs, argv, prog=f"python -m {MODULE}",
-                                description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]))
+    main()

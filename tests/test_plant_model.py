@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import quadsmc_gym  # noqa: F401  (registers QuadSMC-v0)
-from quadsmc_gym import _kernel
 from quadsmc_gym import disturbances as dist
-from quadsmc_gym._layout import N_STATE, OBS, P_ODD_FRICTION, P_SPIN_FLIP
+from quadsmc_gym.diagnostics import plant_rhs
+from quadsmc_gym.layout import N_STATE, OBS
 from quadsmc_gym.params import PAPER, REFERENCE, QuadParams
 from quadsmc_gym.scenarios import (
     Scenario,
@@ -206,10 +206,15 @@ def test_sensor_noise_bad_input():
 # Odd friction
 # ---------------------------------------------------------------------------------------------
 def _rates_derivative(params: QuadParams, rate: float) -> np.ndarray:
-    z = np.zeros((1, N_STATE))
-    z[0, 7] = z[0, 9] = z[0, 11] = rate
-    return _kernel.derivative_batch(z, np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1),
-                                    params.to_array())[0, 7::2]
+    """The kernel's phi'', theta'', psi'' at rates ``rate`` (all else zero, no input, no
+    disturbance)."""
+    sc = Scenario(name="rhs", params=params, reference=get_scenario("paper-abrupt").reference,
+                  disturbance=dist.zero(), initial_state=(0.0,) * 12)
+    sim = Simulator(sc, 1)
+    sim.reset([np.random.default_rng(0)])
+    z = np.zeros(N_STATE)
+    z[7] = z[9] = z[11] = rate
+    return plant_rhs(sim)(0.0, z, np.zeros(6))[7::2]
 
 
 @pytest.mark.parametrize("w", [0.3, 1.0, 2.5, 17.0])
@@ -222,7 +227,7 @@ def test_odd_friction_is_odd_and_printed_is_even(w):
     np.testing.assert_array_equal(_rates_derivative(odd, w), _rates_derivative(printed, w))
     expected = -np.array(odd.k_fa) * w * w / 1e-3
     np.testing.assert_allclose(_rates_derivative(odd, w), expected, rtol=1e-14)
-    assert odd.to_array()[P_ODD_FRICTION] == 1.0 and printed.to_array()[P_ODD_FRICTION] == 0.0
+    assert not np.array_equal(odd.to_array(), printed.to_array())
 
 
 def test_model_option_fields_validated():
@@ -292,7 +297,8 @@ def _rotor_step(spin: str, w: np.ndarray, z0: np.ndarray, sim_dt: float = 1e-3) 
 
 
 def test_consistent_spin_flips_only_the_gyroscopic_terms():
-    assert dataclasses.replace(REFERENCE, rotor_spin="consistent").to_array()[P_SPIN_FLIP] == 1.0
+    assert not np.array_equal(dataclasses.replace(REFERENCE, rotor_spin="consistent").to_array(),
+                              REFERENCE.to_array())
     z0 = np.zeros(N_STATE)
     z0[7], z0[9] = 0.3, -0.2  # phi', theta'
     # equal rotor speeds: Omega_bar = 0, the two conventions agree bit for bit

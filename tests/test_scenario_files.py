@@ -218,7 +218,7 @@ def test_residual_expert_uses_the_nominal_model():
     assert env.unwrapped.plant_params.mass == pytest.approx(1.15 * PAPER.mass)
 
 
-def test_evaluate_cli_takes_a_scenario_file(tmp_path):
+def test_evaluate_cli_takes_a_scenario_file(tmp_path, capsys):
     from experiments import evaluate as ev
 
     sc = get_scenario("paper-abrupt").replace(duration=0.5, name="cli-case")
@@ -228,5 +228,9 @@ def test_evaluate_cli_takes_a_scenario_file(tmp_path):
     assert set(table.scenario) == {"cli-case"} and len(table) == 1
     bad = tmp_path / "bad.yaml"
     bad.write_text("base: paper-abrupt\nduration: -1\n")
-    assert ev.cli(["--scenarios", str(bad), "--controllers", "pid", "--out-dir",
-                   str(tmp_path / "out"), "--quiet"]) == 2
+    with pytest.raises(SystemExit) as exit_:
+        ev.main(["--scenarios", str(bad), "--controllers", "pid", "--out-dir",
+                 str(tmp_path / "out"), "--quiet"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "duration" in err
