@@ -20,7 +20,11 @@ Outputs (``results/eval/``):
 Scenarios: ``paper-abrupt`` (primary), ``paper-nominal`` and the held-out
 ``heldout-random-sinusoid``, ``heldout-random-step`` (random disturbances drawn at reset from
 the episode seed) and ``circle-abrupt`` (another reference).  Deterministic scenarios are
-run for one episode, random ones for ``episodes`` seeds (:func:`baselines.evaluation.episode_seeds`).
+run for one episode, random ones (any source of randomness: disturbance, initial state,
+sensor noise) for ``episodes`` seeds (:func:`baselines.evaluation.episode_seeds`).
+``--scenarios`` also takes the mismatch scenarios (``paper-abrupt-mass+15``, ...) and
+scenario files (``--scenarios paper-abrupt my-case.yaml``); a bad file is an error exit (2)
+naming the file and the field.
 Learned policies act deterministically (the mean action).
 """
 
@@ -47,6 +51,7 @@ from experiments._provenance import (
     write_csv_atomic,
 )
 from quadsmc_gym.layout import AXES, INPUT_NAMES
+from quadsmc_gym.scenarios import ScenarioFileError
 
 MODULE = "experiments.evaluate"
 SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid", "heldout-random-step",
@@ -61,9 +66,13 @@ class EvalArgs:
     """Arguments of ``python -m experiments.evaluate``."""
 
     scenarios: tuple[str, ...] = SCENARIOS
-    """Scenarios to evaluate on (the first is the primary one, recorded as a time series)."""
+    """Scenarios to evaluate on (the first is the primary one, recorded as a time series):
+    registered names (e.g. the mismatch case ``paper-abrupt-mass+15``) or YAML / JSON scenario
+    files (``path.yaml``; :func:`quadsmc_gym.scenarios.load_scenario`), listed in the
+    ``scenario`` column by their names."""
     episodes: int = 5
-    """Episode seeds per controller on scenarios with a random disturbance or initial state."""
+    """Episode seeds per controller on scenarios whose episodes differ with the seed (a random
+    disturbance or noise term, a noisy initial state, sensor noise)."""
     first_seed: int = 100
     """Episode seeds are ``first_seed, first_seed + 1, ...`` (held out from training)."""
     controllers: tuple[str, ...] = ("all",)
@@ -145,7 +154,7 @@ def evaluate_entry(entry: Entry, scenario: str,
 
 def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
     """Evaluate every entry on every scenario; write the CSVs; return the metrics table."""
-    return run_cli(EvalArgs, _study, args, refusals=(RunFileError,))
+    return run_cli(EvalArgs, _study, args, refusals=(RunFileError, ScenarioFileError))
 
 
 def _study(args: EvalArgs) -> pd.DataFrame:
