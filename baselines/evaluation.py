@@ -359,13 +359,19 @@ def rollout(env: gym.Env, policy, seed: int, episode: int = 0,
     return df
 
 
-def episode_seeds(scenario: str, episodes: int, first_seed: int = 0) -> list[int]:
-    """``first_seed`` alone for a deterministic scenario (fixed disturbance and initial state),
-    ``first_seed .. first_seed + episodes - 1`` for one drawn at reset."""
-    from quadsmc_gym.scenarios import get_scenario
+def episode_seeds(scenario, episodes: int, first_seed: int = 0,
+                  env_kwargs: Mapping[str, Any] | None = None) -> list[int]:
+    """``first_seed`` alone for a deterministic scenario, ``first_seed .. first_seed +
+    episodes - 1`` when episodes differ with the seed: a random disturbance family or noise
+    term, a noisy initial state, sensor noise, or -- in ``env_kwargs`` -- plant randomisation
+    (``randomize``) or observation noise (``obs_noise_std``)
+    (:func:`quadsmc_gym.scenarios.is_random`).  ``scenario``: a name, a
+    :class:`~quadsmc_gym.scenarios.Scenario`, its plain data or a scenario file."""
+    from quadsmc_gym.scenarios import get_scenario, is_random
 
-    sc = get_scenario(scenario)
-    random = (not hasattr(sc.disturbance, "evaluate")) or float(getattr(sc, "initial_noise", 0.0)) > 0
+    kw = dict(env_kwargs or {})
+    random = is_random(get_scenario(scenario), randomize=kw.get("randomize"),
+                       obs_noise_std=kw.get("obs_noise_std", 0.0))
     return [int(first_seed) + i for i in range(episodes if random else 1)]
 
 
@@ -398,7 +404,7 @@ def _subject(obj, name: str | None, env_id: str) -> _Subject:
 
         def build(env, spec=spec):
             sc = env.unwrapped.scenario
-            return _classical_policy(spec.build(sc.params, sc.control_dt), env)
+            return _classical_policy(spec.build(sc.model, sc.control_dt), env)
 
         return _Subject(name or spec.name, "classical",
                         lambda scenario=None, **kw: gym.make(env_id, **{**mode, **kw,
@@ -408,7 +414,7 @@ def _subject(obj, name: str | None, env_id: str) -> _Subject:
 
         def build(env, obj=obj):
             sc = env.unwrapped.scenario
-            return _classical_policy(build_controller(obj, sc.params, sc.control_dt), env)
+            return _classical_policy(build_controller(obj, sc.model, sc.control_dt), env)
 
         return _Subject(name or getattr(obj, "__name__", type(obj).__name__), "classical",
                         lambda scenario=None, **kw: gym.make(env_id, **{**kw, "scenario": scenario}),
@@ -449,12 +455,16 @@ def evaluate(policy_or_name: Any, scenarios: str | Iterable[str] = "paper-abrupt
     policy_or_name : str, LoadedPolicy, controller, factory or policy
         A registered controller name (:func:`baselines.controller_names`), a run folder (a
         path, loaded with :func:`load_policy`), a :class:`LoadedPolicy`, a controller instance
-        or ``factory(params, dt=...)`` (built with the scenario's parameters as its nominal
-        model), or any object with an SB3-style ``predict`` (stepped on ``env_id``, or on its
+        or ``factory(params, dt=...)`` (built with the scenario's nominal model,
+        :attr:`~quadsmc_gym.scenarios.Scenario.model`), or any object with an SB3-style ``predict`` (stepped on ``env_id``, or on its
         own ``make_env(scenario, **kw)`` if it has one).
-    scenarios : str or iterable of str
-        Registered scenario names.
-    seeds : int, sequence of int, or mapping scenario -> seeds
+    scenarios : scenario or iterable of scenarios
+        Registered names, :class:`~quadsmc_gym.scenarios.Scenario` s, their plain data or
+        YAML / JSON scenario files (:func:`quadsmc_gym.scenarios.get_scenario`); the
+        ``scenario`` column holds each one's name.  Model mismatch is a scenario whose plant
+        differs from its nominal model (``paper-abrupt-mass+15``, ...): a classical
+        controller is built on the model.
+    seeds : int, sequence of int, or mapping scenario name -> seeds
         Episode seeds (``env.reset(seed=...)``); one episode per seed.
         :func:`episode_seeds` gives the benchmark's choice (one seed for a deterministic
         scenario).
@@ -481,16 +491,24 @@ def evaluate(policy_or_name: Any, scenarios: str | Iterable[str] = "paper-abrupt
         and ``chattering`` (sum of ``chattering_u / half``) in normalised action units
         (``half`` = each input's half-range).
     """
+    from quadsmc_gym.scenarios import Scenario, get_scenario
+
     subject = _subject(policy_or_name, name, env_id)
-    if isinstance(scenarios, str):
+    if isinstance(scenarios, (str, os.PathLike, Scenario, Mapping)):
         scenarios = [scenarios]
     scenarios = list(scenarios)
     if not scenarios:
         raise ValueError("scenarios must name at least one scenario, got []")
     tables, series = [], []
-    for scenario in scenarios:
+    for item in scenarios:
+        # a registered name goes to the env as it is; anything else as the Scenario it gives
+        if isinstance(item, str) and not item.lower().endswith((".yaml", ".yml", ".json")):
+            scenario, target = item, item
+        else:
+            target = get_scenario(item)
+            scenario = target.name
         sc_seeds = _seeds_for(seeds, scenario)
-        env = subject.make_env(scenario, **dict(env_kwargs or {}))
+        env = subject.make_env(target, **dict(env_kwargs or {}))
         try:
             policy = subject.make_policy(env)
             rows = []

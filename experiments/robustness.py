@@ -9,8 +9,10 @@ saturated as in the env.  Controllers: every one registered in :mod:`baselines.r
 inputs, and the ``cascade`` on the four rotor speeds, ``action_mode="rotor"``,
 docs/derivation.md section 8), each with the nominal ``reference`` model (the scenario's).
 
-The plant conditions (one at a time): mass, inertia and drag mismatch given to the plant at
-reset (the controllers keep the nominal model), observation noise, a one-step input delay,
+The plant conditions (one at a time): mass, inertia and drag mismatch as scenarios whose
+plant differs from their nominal model (:func:`quadsmc_gym.scenarios.mismatch`, e.g.
+``paper-abrupt-reference-mass+10``; the controllers are built on the nominal model),
+observation noise, a one-step input delay,
 a randomised plant, and a held-out gust (``heldout-gust``: the nominal disturbance plus
 ``1.25 (1 - cos 2(t - 10))`` on [10, 10 + pi), :func:`quadsmc_gym.disturbances.gust`)
 on the same ``reference`` vehicle (``params="reference"``), so only the disturbance differs.
@@ -31,7 +33,6 @@ limits or non-finite state).
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ from matplotlib.ticker import NullLocator
 
 import quadsmc_gym  # noqa: F401
 from baselines import controller_names, evaluate, get_controller, group_rmse
-from quadsmc_gym import REFERENCE
+from quadsmc_gym.scenarios import Scenario, mismatch
 
 from ._provenance import (
     open_study,
@@ -114,25 +115,24 @@ class RobustnessArgs:
 
 
 def conditions(args: RobustnessArgs) -> list[dict[str, Any]]:
-    """Every condition: ``name, factor, level, scenario, env`` (env kwargs), ``params`` (the
-    plant given at reset, ``None``: the scenario's) and ``seeds``."""
-    r = REFERENCE
+    """Every condition: ``name, factor, level, scenario, env`` (env kwargs), ``params`` (a
+    plant given at reset, ``None`` for all: a plant mismatch is a scenario whose plant differs
+    from its nominal model, :func:`quadsmc_gym.scenarios.mismatch`) and ``seeds``."""
     one = [args.seed]
 
-    def cond(name, factor, level, env=None, params=None, seeds=one, scenario=SCENARIO):
+    def cond(name, factor, level, env=None, seeds=one, scenario=SCENARIO):
         return dict(name=name, factor=factor, level=float(level), scenario=scenario,
-                    env=env or {}, params=params, seeds=list(seeds))
+                    env=env or {}, params=None, seeds=list(seeds))
 
     noisy = range(args.seed, args.seed + args.noise_episodes)
     out = [cond("nominal", "nominal", 0.0)]
-    out += [cond(f"mass {m:+.0%}", "mass", m, params=dataclasses.replace(r, mass=r.mass * (1 + m)))
+    out += [cond(f"mass {m:+.0%}", "mass", m, scenario=mismatch(SCENARIO, mass=m))
             for m in sorted(args.mass_levels) if m != 0]
     out += [
         cond(f"inertia {args.inertia_error:+.0%}", "inertia", args.inertia_error,
-             params=dataclasses.replace(r, inertia=tuple(np.array(r.inertia) * (1 + args.inertia_error)))),
+             scenario=mismatch(SCENARIO, inertia=args.inertia_error)),
         cond(f"drag x{args.drag_factor:g}", "drag", args.drag_factor,
-             params=dataclasses.replace(r, k_fd=tuple(np.array(r.k_fd) * args.drag_factor),
-                                        k_fa=tuple(np.array(r.k_fa) * args.drag_factor))),
+             scenario=mismatch(SCENARIO, drag=args.drag_factor)),
     ]
     out += [cond(f"obs noise {n:g}", "noise", n, env={"obs_noise_std": n}, seeds=noisy)
             for n in sorted(args.noise_levels) if n != 0]
@@ -147,11 +147,12 @@ def conditions(args: RobustnessArgs) -> list[dict[str, Any]]:
 
 
 def run_condition(controller: str, env_kwargs: dict, params, seeds: Sequence[int],
-                  duration: float, scenario: str = SCENARIO) -> list[dict[str, Any]]:
+                  duration: float, scenario: str | Scenario = SCENARIO) -> list[dict[str, Any]]:
     """One row per episode of ``controller`` (a registered name) under one condition.
 
-    ``params`` is the plant given at reset (``None``: the scenario's); the controller keeps the
-    scenario's parameters as its nominal model.
+    ``scenario`` is a name or a :class:`~quadsmc_gym.scenarios.Scenario` (the mismatch
+    conditions: plant changed, nominal model kept; the controller is built on the model).
+    ``params`` is a plant given at reset (``None``: the scenario's plant).
     """
     table = evaluate(controller, scenario, list(seeds), env_kwargs={**env_kwargs,
                                                                     "duration": duration},
@@ -171,13 +172,13 @@ def run_condition(controller: str, env_kwargs: dict, params, seeds: Sequence[int
     return rows
 
 
-def get_scenario_dt(scenario: str) -> float:
+def get_scenario_dt(scenario: str | Scenario) -> float:
     """Control period of ``scenario`` [s]."""
     return quadsmc_gym.get_scenario(scenario).control_dt
 
 
 def run_episode(controller: str, env_kwargs: dict, params, seed: int,
-                duration: float, scenario: str = SCENARIO) -> dict[str, Any]:
+                duration: float, scenario: str | Scenario = SCENARIO) -> dict[str, Any]:
     """One episode's row (:func:`run_condition` with one seed)."""
     return run_condition(controller, env_kwargs, params, [seed], duration, scenario)[0]
 
