@@ -11,19 +11,39 @@ loop over the envs.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-from gymnasium import error, logger
-from gymnasium.utils import seeding
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
+# numba's OpenMP threads spin-wait between parallel regions by default; on shared cores the
+# spinning threads steal the time the other processes (and the Python part of a step) need.
+# Passive waiting keeps the threaded kernel at or above its single-thread rate under load.
+# Read when numba first starts its thread pool; a value set by the user wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from . import _kernel
-from ._layout import N_STATE, O_REWARD, O_STATUS
-from ._validate import integer, real_array
-from .env import (
+import numpy as np  # noqa: E402
+from gymnasium import error, logger  # noqa: E402
+from gymnasium.utils import seeding  # noqa: E402
+from gymnasium.vector import AutoresetMode, VectorEnv  # noqa: E402
+from gymnasium.vector.utils import batch_space  # noqa: E402
+
+from . import _kernel  # noqa: E402
+from . import disturbances as _dist  # noqa: E402
+from ._layout import (  # noqa: E402
+    N_STATE,
+    O_DDREF,
+    O_DIST,
+    O_DREF,
+    O_ERR,
+    O_NSAT,
+    O_REF,
+    O_REWARD,
+    O_ROTOR,
+    O_STATUS,
+    O_U,
+)
+from ._validate import integer, real_array  # noqa: E402
+from .env import (  # noqa: E402
     RENDER_MODES,
     RESET_OPTIONS,
     add_obs_noise,
@@ -39,13 +59,29 @@ from .env import (
     observation,
     render_record,
     spec_with_horizon,
+    termination_reason,
 )
-from .params import QuadParams
-from .rotor import rotor_limits
-from .scenarios import Scenario
-from .simulator import ActionBounds, Limits, RewardConfig, Simulator, check_start_step
+from .params import QuadParams  # noqa: E402
+from .rotor import rotor_limits  # noqa: E402
+from .scenarios import Scenario  # noqa: E402
+from .simulator import (  # noqa: E402
+    ActionBounds,
+    Limits,
+    RewardConfig,
+    Simulator,
+    check_start_step,
+)
 
-__all__ = ["QuadSMCVectorEnv"]
+__all__ = ["QuadSMCVectorEnv", "INFO_KEYS"]
+
+INFO_KEYS = ("time", "state", "reference", "reference_velocity", "reference_acceleration",
+             "input", "error", "disturbance", "saturation_fraction", "termination_reason")
+"""The keys of the single env's ``info`` (rotor mode adds ``"rotor_speeds"``)."""
+
+_OUT_SLICES = {"reference": slice(O_REF, O_REF + 6), "reference_velocity": slice(O_DREF, O_DREF + 6),
+               "reference_acceleration": slice(O_DDREF, O_DDREF + 6), "input": slice(O_U, O_U + 6),
+               "error": slice(O_ERR, O_ERR + 6), "disturbance": slice(O_DIST, O_DIST + 6),
+               "rotor_speeds": slice(O_ROTOR, O_ROTOR + 4)}
 
 
 class QuadSMCVectorEnv(VectorEnv):
@@ -86,7 +122,18 @@ class QuadSMCVectorEnv(VectorEnv):
     Info
         The single env's keys, each an array with a leading ``N`` axis, and for each key
         ``k`` a boolean mask ``info["_" + k]`` of the envs that report it (all of them, except
-        in a ``reset_mask`` reset) -- Gymnasium's vector info format.
+        in a ``reset_mask`` reset) -- Gymnasium's vector info format.  ``info_keys`` limits
+        the keys to those asked for (``()``: an empty ``info``, the leanest step); only the
+        keys asked for are computed.
+
+    Speed
+        Ended envs are reset together: for scenarios whose reset draws nothing but the
+        initial-state noise (a deterministic disturbance, no ``randomize``) the reset is one
+        scatter of the initial states, with each env's noise drawn from its own generator, so
+        the draws are those of the single env's reset.  Other scenarios reset row by row.
+        ``N >= 256`` steps the kernel on numba's threads (``NUMBA_NUM_THREADS``); this module
+        sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is set, so idle OpenMP threads sleep instead
+        of spinning on shared cores (docs/performance.md).
 
     Reset options
         ``"state"``: an initial state ``(12,)`` for all envs or ``(N, 12)`` (row ``i`` for env
@@ -114,6 +161,11 @@ class QuadSMCVectorEnv(VectorEnv):
         env starts again from the hover action).
     autoreset_mode : AutoresetMode or str
         See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
+    info_keys : sequence of str, optional
+        The ``info`` keys to return (a subset of :data:`INFO_KEYS`, plus ``"rotor_speeds"``
+        in rotor mode); default all of them, as ``vectorization_mode="sync"``.  The
+        ``final_obs`` / ``final_info`` entries of a same-step autoreset are always returned
+        (``final_info`` with these keys).
     max_episode_steps : int >= 1, optional
         What ``gym.make_vec(..., max_episode_steps=N)`` passes: each sub-env is truncated
         ``N`` steps after its reset, exactly as ``gym.make``'s ``TimeLimit`` does to each env
@@ -134,7 +186,8 @@ class QuadSMCVectorEnv(VectorEnv):
                  obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
                  render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                 max_episode_steps: int | None = None) -> None:
+                 max_episode_steps: int | None = None,
+                 info_keys: Sequence[str] | None = None) -> None:
         if isinstance(num_envs, bool) or not (isinstance(num_envs, (int, np.integer))
                                               and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
@@ -162,6 +215,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self._seeds: list[int | None] = [None] * n
         self._ready = np.zeros(n, dtype=np.bool_)  # reset at least once
         self._ended = np.zeros(n, dtype=np.bool_)  # terminated or truncated at the last step
+        self._all_ready = False
+        self._any_ended = False
         self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
         self.obs_noise_std = check_obs_noise(obs_noise_std)
         self._noisy = bool(np.any(self.obs_noise_std > 0))
@@ -170,6 +225,9 @@ class QuadSMCVectorEnv(VectorEnv):
         self._hover_action = self.physical_to_action(hover_input(self.sim))
         self._pending = np.tile(self._hover_action, (n, 1))
         self._history: list[list[np.ndarray]] = [[] for _ in range(n)]
+        self.info_keys = check_info_keys(info_keys, self._rotor)
+        """The ``info`` keys returned (``None``: all of the single env's)."""
+        self._static_reset = _draws_only_initial_noise(self.sim)
 
     @property
     def max_episode_steps(self) -> int:
@@ -245,25 +303,31 @@ class QuadSMCVectorEnv(VectorEnv):
         seeded = {i: seeding.np_random(seeds[i]) for i in rows if seeds[i] is not None}
         for i, (rng, s) in seeded.items():
             self._rngs[i], self._seeds[i] = rng, s
-        for i in rows:
-            self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i],
-                               params=plant[i], start_step=start[i])
+        plain = all(v is None for v in (*state, *dist, *plant)) and not any(start)
+        if plain:
+            self._reset_rows(rows)
+        else:
+            for i in rows:
+                self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i],
+                                   params=plant[i], start_step=start[i])
         self._ready[rows] = True
+        self._all_ready = bool(self._ready.all())
         self._ended[rows] = False
+        self._any_ended = bool(self._ended.any())
         self._elapsed[rows] = 0
         self._pending[rows] = self._hover_action
         out = self._observe(rows)
         self._obs[rows] = self._noisy_obs(observation(out), rows)
-        info = info_from_output(out, self.sim.time[rows], self.sim.z[rows], self._rotor)
+        info = self._info(out, rows)
         if self.render_mode is not None:
             self._record(rows, out, reset=True)
         return self._obs.copy(), _scatter(info, rows, n)
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      dict[str, Any]]:
-        if not np.all(self._ready):
+        if not self._all_ready:
             raise error.ResetNeeded("Cannot call step() before calling reset() on every env")
-        if self.autoreset_mode == AutoresetMode.DISABLED and np.any(self._ended):
+        if self._any_ended and self.autoreset_mode == AutoresetMode.DISABLED:
             raise RuntimeError(
                 f"autoreset_mode=DISABLED: envs {np.flatnonzero(self._ended).tolist()} ended; "
                 "reset them with reset(options={'reset_mask': mask}) before stepping")
@@ -283,35 +347,89 @@ class QuadSMCVectorEnv(VectorEnv):
         if self._time_limit is not None:  # gym.make's TimeLimit(max_episode_steps), per env
             truncated |= self._elapsed >= self._time_limit
         extra: dict[str, Any] = {}
+        rows = _NO_ROWS
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            rows = np.flatnonzero(self._ended)
-            reward[rows] = 0.0
-            terminated[rows] = False
-            truncated[rows] = False
+            if self._any_ended:
+                rows = np.flatnonzero(self._ended)
+                reward[rows] = 0.0
+                terminated[rows] = False
+                truncated[rows] = False
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
-            rows = np.flatnonzero(terminated | truncated)
-            if rows.size:
+            ended = terminated | truncated
+            if ended.any():
+                rows = np.flatnonzero(ended)
                 last = out[rows]
-                extra = _final(self._noisy_obs(observation(last), rows), info_from_output(
-                    last, self.sim.time[rows], self.sim.z[rows], self._rotor), rows, n)
-        else:
-            rows = np.zeros(0, dtype=np.intp)
+                extra = _final(self._noisy_obs(observation(last), rows), self._info(last, rows),
+                               rows, n)
         if self.render_mode is not None:
             self._record(np.arange(n), out)  # the histories of reset rows restart below
-        for i in rows:
-            self.sim.reset_env(i, self._rng(i))
         if rows.size:
+            self._reset_rows(rows)
             out[rows] = self._observe(rows)
             self._pending[rows] = self._hover_action
             self._elapsed[rows] = 0
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
         self._ended = terminated | truncated
-        self._obs = self._noisy_obs(observation(out), np.arange(n))
-        info = info_from_output(out, self.sim.time, self.sim.z.copy(), self._rotor)
-        vinfo = _scatter(info, np.arange(n), n)
+        self._any_ended = bool(self._ended.any())
+        obs = observation(out)
+        if self._noisy:
+            obs = self._noisy_obs(obs, np.arange(n))
+        self._obs = obs
+        vinfo = _scatter(self._info(out, None), None, n)
         vinfo.update(extra)
-        return self._obs.copy(), reward, terminated, truncated, vinfo
+        return obs.copy(), reward, terminated, truncated, vinfo
+
+    def _info(self, out: np.ndarray, rows: np.ndarray | None) -> dict[str, Any]:
+        """The batched single-env ``info`` of output rows ``out`` of envs ``rows`` (``None``:
+        all), restricted to :attr:`info_keys`."""
+        sim = self.sim
+        keys = self.info_keys
+        if keys is None:
+            z = sim.z.copy() if rows is None else sim.z[rows]
+            time = sim.time if rows is None else sim.time[rows]
+            return info_from_output(out, time, z, self._rotor)
+        info: dict[str, Any] = {}
+        for key in keys:
+            if key == "time":
+                info[key] = sim.time if rows is None else sim.time[rows]
+            elif key == "state":
+                info[key] = sim.z.copy() if rows is None else sim.z[rows]
+            elif key == "saturation_fraction":
+                info[key] = out[:, O_NSAT] / (4.0 if self._rotor else 6.0)
+            elif key == "termination_reason":
+                info[key] = termination_reason(out[:, O_STATUS])
+            else:
+                info[key] = out[:, _OUT_SLICES[key]]
+        return info
+
+    def _reset_rows(self, rows: np.ndarray) -> None:
+        """Reset envs ``rows`` without options, each from its own generator: what
+        ``sim.reset_env(i, rng_i)`` does row by row, as one scatter when the scenario's reset
+        draws nothing but the initial-state noise."""
+        sim = self.sim
+        if not self._static_reset:
+            for i in rows:
+                sim.reset_env(i, self._rng(i))
+            return
+        sc = sim.scenario
+        source = sim._source
+        # rows whose plant or disturbance a reset option changed: reset_env restores them
+        changed = [i for i in rows.tolist()
+                   if sim.plant_params[i] is not sc.params or sim.disturbances[i] is not source]
+        if changed:
+            for i in changed:
+                sim.reset_env(i, self._rng(i))
+            rows = np.setdiff1d(rows, changed)
+            if rows.size == 0:
+                return
+        if sc.initial_noise > 0:  # each env's draw from its own generator, in row order
+            z0 = np.stack([sc.sample_initial_state(self._rng(i)) for i in rows.tolist()])
+        else:
+            z0 = sc.sample_initial_state(None)
+        sim.z[rows] = z0
+        sim.k[rows] = 0
+        sim.integ[rows] = 0.0
 
     def _noisy_obs(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``obs`` of envs ``rows`` with each env's observation noise (from its generator)."""
@@ -366,6 +484,41 @@ class QuadSMCVectorEnv(VectorEnv):
         self._history = [[] for _ in range(self.num_envs)]
 
 
+_NO_ROWS = np.zeros(0, dtype=np.intp)
+
+
+def check_info_keys(info_keys, rotor: bool = False) -> tuple[str, ...] | None:
+    """``info_keys`` as a tuple of known keys (or ``None`` for all); ``ValueError`` naming
+    an unknown key or a bare string."""
+    if info_keys is None:
+        return None
+    allowed = (*INFO_KEYS, "rotor_speeds") if rotor else INFO_KEYS
+    if isinstance(info_keys, str):
+        raise ValueError(f"info_keys must be a sequence of keys (or None), got the string "
+                         f"{info_keys!r}; allowed keys: {list(allowed)}")
+    keys = tuple(info_keys)
+    unknown = [k for k in keys if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown info_keys {unknown}; allowed keys: {list(allowed)}")
+    return tuple(dict.fromkeys(keys))
+
+
+def _draws_only_initial_noise(sim: Simulator) -> bool:
+    """Whether a reset of ``sim`` without options draws nothing but the scenario's
+    initial-state noise: no plant randomisation, a deterministic disturbance term table (its
+    draw is itself), no Python callables."""
+    if sim.randomize or sim._ref_callable:
+        return False
+    source = sim._source
+    if isinstance(source, _dist.CallableDisturbance):
+        return False
+    sc = sim.scenario
+    try:
+        return _dist.draw(source, None, sc.max_steps * sc.control_dt) is source
+    except Exception:  # a random family needs a generator
+        return False
+
+
 def _autoreset_mode(value) -> AutoresetMode:
     """An :class:`AutoresetMode`, its value (``"SameStep"``) or its name in any case
     (``"same_step"``)."""
@@ -406,10 +559,18 @@ def _per_env(value, n: int, name: str, is_batch) -> list:
     return list(value)
 
 
-def _scatter(info: dict[str, Any], rows: np.ndarray, n: int) -> dict[str, Any]:
+def _scatter(info: dict[str, Any], rows: np.ndarray | None, n: int) -> dict[str, Any]:
     """Vector info (Gymnasium's format: ``key`` arrays and ``_key`` masks) of ``n`` envs from
-    the batched ``info`` of envs ``rows``, exactly as ``VectorEnv._add_info`` builds it from the
-    single envs' infos: rows not in ``rows`` hold zeros (``None`` for objects), masks False."""
+    the batched ``info`` of envs ``rows`` (``None``: all), exactly as ``VectorEnv._add_info``
+    builds it from the single envs' infos: rows not in ``rows`` hold zeros (``None`` for
+    objects), masks False."""
+    if rows is None:
+        out: dict[str, Any] = {}
+        every = np.ones(n, dtype=np.bool_)
+        for key, value in info.items():
+            out[key] = value if isinstance(value, np.ndarray) else np.asarray(value)
+            out[f"_{key}"] = every.copy()
+        return out
     mask = np.zeros(n, dtype=np.bool_)
     mask[rows] = True
     full = rows.size == n
