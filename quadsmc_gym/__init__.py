@@ -45,4 +45,5 @@ if "QuadSMC-Residual-v0" not in registry:
     register(
         id="QuadSMC-Residual-v0",
         entry_point="quadsmc_gym.wrappers:make_residual_env",
+        vector_entry_point="quadsmc_gym.residual_vector:QuadSMCResidualVectorEnv",
     )

@@ -109,6 +109,83 @@ def load_entry_point(name: str) -> Any:
     return obj
 
 
+def check_residual_config(residual_scale, residual_weight, include_qhat, signal_bound,
+                          expert_kwargs) -> tuple[float, float, bool, float]:
+    """The residual env's settings validated (``ValueError`` naming the field):
+    ``(residual_scale, residual_weight, include_qhat, signal_bound)``."""
+    residual_scale = real("residual_scale", residual_scale, low=0.0, low_open=True, high=1.0)
+    residual_weight = real("residual_weight", residual_weight, low=0.0)
+    signal_bound = real("signal_bound", signal_bound, low=0.0, low_open=True)
+    include_qhat = boolean("include_qhat", include_qhat)
+    if expert_kwargs is not None and not isinstance(expert_kwargs, Mapping):
+        raise ValueError(f"expert_kwargs must be a mapping of keyword arguments or None, got "
+                         f"{type(expert_kwargs).__name__} {expert_kwargs!r}")
+    return float(residual_scale), float(residual_weight), bool(include_qhat), float(signal_bound)
+
+
+def residual_observation_space(base_space: spaces.Box, include_qhat: bool,
+                               signal_bound: float) -> spaces.Box:
+    """The residual observation space (module docstring): the base bounds, ``[-1, 1]`` for
+    the expert action, ``+-signal_bound`` for ``s`` and ``sigma``, ``[0, signal_bound]`` for
+    ``Qhat``."""
+    sb = float(signal_bound)
+    n_sig = 12 + (6 if include_qhat else 0)
+    low = np.concatenate([base_space.low, -np.ones(6), np.full(12, -sb),
+                          np.zeros(n_sig - 12)]).astype(np.float32)
+    high = np.concatenate([base_space.high, np.ones(6), np.full(n_sig, sb)]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def expert_step(expert, obs: np.ndarray, physical_to_action: Callable[[np.ndarray], np.ndarray],
+                space: spaces.Box, include_qhat: bool, signal_bound: float
+                ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """One call of the batched ``expert`` on base observations ``obs`` ``(N, 33)``.
+
+    The expert sees what :class:`baselines.ControllerPolicy` gives it: ``E, E'``, the
+    velocities ``E' + q_d'``, ``phi, theta`` and ``q_d''`` of the (float32) observation, in
+    float64.  Returns the augmented observations ``(N, 57)`` (float32, clipped to ``space``),
+    the expert's clipped float32 actions ``a_E`` ``(N, 6)`` (a non-finite input maps to the
+    hover action) and its signals ``s, sigma, Qhat`` ``(N, 6)`` (zeros for those it lacks).
+    Every operation is elementwise per row, so a batch gives each row the bits a batch of
+    one gives it (the residual env and the residual vector env share this function).
+    """
+    o = np.asarray(obs, dtype=np.float64)
+    n = o.shape[0]
+    err = o[:, OBS["error"]]
+    derr = o[:, OBS["error_rate"]]
+    att = o[:, OBS["attitude"]]
+    u = expert.compute(err, derr, derr + o[:, OBS["ref_velocity"]],
+                       np.ascontiguousarray(att[:, 0]), np.ascontiguousarray(att[:, 1]),
+                       o[:, OBS["ref_acceleration"]])
+    a = np.asarray(physical_to_action(np.asarray(u).reshape(n, 6)))
+    a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0)  # non-finite u: hover action
+    a_e = np.clip(a, -1.0, 1.0).astype(np.float32)
+    sig = {name: np.asarray(getattr(expert, name, np.zeros((n, 6))), dtype=float).reshape(n, 6)
+           for name in (*_SIGNALS, "Qhat")}
+    parts = [o.astype(np.float32).astype(np.float64), a_e.astype(np.float64),
+             sig["s"], sig["sigma"]]
+    if include_qhat:
+        parts.append(sig["Qhat"])
+    out = np.concatenate(parts, axis=1)
+    out = np.nan_to_num(out, nan=0.0, posinf=signal_bound, neginf=-signal_bound)
+    return np.clip(out, space.low, space.high).astype(np.float32), a_e, sig
+
+
+def sum_squares(a: np.ndarray) -> np.ndarray:
+    """``sum_i a_i^2`` over the last axis (six entries), summed left to right: the same bits
+    for one row and for a batch (unlike ``np.dot``, whose BLAS kernel may reorder)."""
+    q = a * a
+    return q[..., 0] + q[..., 1] + q[..., 2] + q[..., 3] + q[..., 4] + q[..., 5]
+
+
+def build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> Any:
+    """The residual env's expert: :func:`_build_expert`, with the default expert's keyword
+    arguments when ``expert`` is :data:`DEFAULT_EXPERT` and none are given."""
+    if isinstance(expert, str) and expert == DEFAULT_EXPERT and expert_kwargs is None:
+        expert_kwargs = DEFAULT_EXPERT_KWARGS
+    return _build_expert(expert, expert_kwargs, scenario)
+
+
 def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> Any:
     """Resolve ``expert`` (registered name, ``"module:attribute"`` entry point, class/factory,
     or instance) to a controller with :func:`baselines.registry.build_controller`.
@@ -163,35 +240,20 @@ class ResidualEnv(gym.Env):
                  signal_bound: float = 100.0) -> None:
         if not isinstance(env, gym.Env):
             raise ValueError(f"env must be a gymnasium.Env (QuadSMC-v0), got {type(env).__name__}")
-        residual_scale = real("residual_scale", residual_scale, low=0.0, low_open=True, high=1.0)
-        residual_weight = real("residual_weight", residual_weight, low=0.0)
-        signal_bound = real("signal_bound", signal_bound, low=0.0, low_open=True)
-        include_qhat = boolean("include_qhat", include_qhat)
-        if expert_kwargs is not None and not isinstance(expert_kwargs, Mapping):
-            raise ValueError(f"expert_kwargs must be a mapping of keyword arguments or None, got "
-                             f"{type(expert_kwargs).__name__} {expert_kwargs!r}")
+        cfg = check_residual_config(residual_scale, residual_weight, include_qhat, signal_bound,
+                                    expert_kwargs)
         if getattr(env.unwrapped, "action_mode", "virtual") != "virtual" or env.action_space.shape != (6,):
             raise ValueError("ResidualEnv needs the six virtual inputs (action_mode='virtual'), "
                              f"got action_mode={getattr(env.unwrapped, 'action_mode', None)!r}")
         base_space = env.observation_space
         if not (isinstance(base_space, spaces.Box) and base_space.shape == (N_OBS,)):
             raise ValueError(f"env must have the ({N_OBS},) QuadSMC-v0 observation, got {base_space}")
-        if isinstance(expert, str) and expert == DEFAULT_EXPERT and expert_kwargs is None:
-            expert_kwargs = DEFAULT_EXPERT_KWARGS
         self.base_env = env
         """The composed ``QuadSMC-v0`` env (as passed, possibly wrapped)."""
-        self.expert = _build_expert(expert, expert_kwargs, env.unwrapped.scenario)
-        self.residual_scale = float(residual_scale)
-        self.residual_weight = float(residual_weight)
-        self.signal_bound = float(signal_bound)
-        self.include_qhat = bool(include_qhat)
-        sb = self.signal_bound
-        n_sig = 12 + (6 if self.include_qhat else 0)
-        low = np.concatenate([base_space.low, -np.ones(6), np.full(12, -sb),
-                              np.zeros(n_sig - 12)]).astype(np.float32)
-        high = np.concatenate([base_space.high, np.ones(6),
-                               np.full(n_sig, sb)]).astype(np.float32)
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.expert = build_expert(expert, expert_kwargs, env.unwrapped.scenario)
+        self.residual_scale, self.residual_weight, self.include_qhat, self.signal_bound = cfg
+        self.observation_space = residual_observation_space(base_space, self.include_qhat,
+                                                            self.signal_bound)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
         self._a_expert = np.zeros(6, dtype=np.float32)
         self._signals: dict[str, np.ndarray] = {}
@@ -295,25 +357,12 @@ class ResidualEnv(gym.Env):
     def _expert_step(self, obs: np.ndarray) -> np.ndarray:
         """Call the expert on ``obs`` (as :class:`baselines.ControllerPolicy` does), store its
         clipped float32 action and signals, return the augmented observation."""
-        o = np.asarray(obs, dtype=np.float64).reshape(1, N_OBS)
-        err = o[:, OBS["error"]]
-        derr = o[:, OBS["error_rate"]]
-        att = o[:, OBS["attitude"]]
-        u = self.expert.compute(err, derr, derr + o[:, OBS["ref_velocity"]], att[:, 0],
-                                att[:, 1], o[:, OBS["ref_acceleration"]])
-        a = np.asarray(self._base.physical_to_action(np.asarray(u).reshape(6)))
-        a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0)  # non-finite u: hover action
-        self._a_expert = np.clip(a, -1.0, 1.0).astype(np.float32)
-        sig = {name: np.asarray(getattr(self.expert, name, np.zeros((1, 6))), dtype=float).reshape(6)
-               for name in (*_SIGNALS, "Qhat")}
-        self._signals = sig
-        parts = [np.asarray(obs, dtype=np.float32), self._a_expert,
-                 sig["s"], sig["sigma"]]
-        if self.include_qhat:
-            parts.append(sig["Qhat"])
-        out = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
-        out = np.nan_to_num(out, nan=0.0, posinf=self.signal_bound, neginf=-self.signal_bound)
-        return np.clip(out, self.observation_space.low, self.observation_space.high).astype(np.float32)
+        aug, a_e, sig = expert_step(self.expert, np.asarray(obs).reshape(1, N_OBS),
+                                    self._base.physical_to_action, self.observation_space,
+                                    self.include_qhat, self.signal_bound)
+        self._a_expert = a_e[0]
+        self._signals = {name: v[0] for name, v in sig.items()}
+        return aug[0]
 
     # ---- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -332,7 +381,7 @@ class ResidualEnv(gym.Env):
         a_env = np.clip(a_e + self.residual_scale * a_r, -1.0, 1.0).astype(np.float32)
         sig = self._signals
         obs, reward, terminated, truncated, info = self.base_env.step(a_env)
-        reward = float(reward) - self.residual_weight * float(np.dot(a_r, a_r))
+        reward = float(reward) - self.residual_weight * float(sum_squares(a_r))
         info = dict(info)
         info["expert_action"] = a_e.copy()
         info["residual_action"] = a_r.astype(np.float32)
