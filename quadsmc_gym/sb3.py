@@ -1,4 +1,4 @@
-"""Stable-Baselines3 ``VecEnv`` over the native vector env (needs ``stable-baselines3``).
+"""Stable-Baselines3 ``VecEnv`` over the native vector envs (needs ``stable-baselines3``).
 
 This module imports stable-baselines3 (and so torch); ``import quadsmc_gym`` never imports it.
 Use it as::
@@ -6,9 +6,12 @@ Use it as::
     from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
     venv = QuadSMCSB3VecEnv(num_envs=64, scenario="paper-abrupt")
     model = PPO("MlpPolicy", venv)
+    # residual RL: N QuadSMC-Residual-v0 envs, one kernel call and one expert call a step
+    venv = QuadSMCSB3VecEnv(num_envs=64, residual=True, scenario="paper-abrupt")
 
 It steps all envs in one kernel call and follows SB3's ``VecEnv`` semantics exactly as
-``DummyVecEnv([lambda: gym.make("QuadSMC-v0", ...)] * N)`` does (``tests/test_vector.py``):
+``DummyVecEnv([lambda: gym.make("QuadSMC-v0", ...)] * N)`` does (``tests/test_vector.py``;
+``QuadSMC-Residual-v0``: ``tests/test_residual_vector.py``):
 ``reset()`` returns only observations (infos in :attr:`reset_infos`), seeds set by
 :meth:`seed` and options by :meth:`set_options` are used once at the next ``reset()``, ended
 envs are reset inside ``step`` with the last observation in ``infos[i]["terminal_observation"]``
@@ -30,25 +33,31 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
+from .residual_vector import QuadSMCResidualVectorEnv
 from .vector import QuadSMCVectorEnv
 
 __all__ = ["QuadSMCSB3VecEnv"]
 
 
 class QuadSMCSB3VecEnv(VecEnv):
-    """SB3 ``VecEnv`` of ``N`` ``QuadSMC-v0`` envs on one :class:`QuadSMCVectorEnv`.
+    """SB3 ``VecEnv`` of ``N`` ``QuadSMC-v0`` (or ``QuadSMC-Residual-v0``) envs on one native
+    vector env (:class:`QuadSMCVectorEnv`, :class:`QuadSMCResidualVectorEnv`).
 
     Parameters
     ----------
-    env : QuadSMCVectorEnv, optional
+    env : QuadSMCVectorEnv or QuadSMCResidualVectorEnv, optional
         A native vector env built with ``autoreset_mode="same_step"``; if omitted one is built
         from ``**kwargs`` (``num_envs``, ``scenario`` and the other arguments of
-        :class:`~quadsmc_gym.env.QuadSMCEnv`).
+        :class:`~quadsmc_gym.env.QuadSMCEnv`, and of the residual env with ``residual``).
+    residual : bool
+        Without ``env``: build a :class:`QuadSMCResidualVectorEnv` (``QuadSMC-Residual-v0``)
+        instead of a :class:`QuadSMCVectorEnv`.
     info_keys : sequence of str, optional
         The single env's ``info`` keys copied into each ``infos[i]`` (default: all of them,
         as ``DummyVecEnv``).  Building ``N`` dicts per step costs about a microsecond per env
         and key; pass a subset (or ``()``) for large ``N``.  ``terminal_observation`` and
-        ``TimeLimit.truncated`` are always set.
+        ``TimeLimit.truncated`` are always set.  When the adapter builds the vector env, the
+        vector env computes only these keys too.
     **kwargs
         Arguments of :class:`QuadSMCVectorEnv` when ``env`` is omitted.
 
@@ -61,14 +70,18 @@ class QuadSMCSB3VecEnv(VecEnv):
     episode statistics.
     """
 
-    def __init__(self, env: QuadSMCVectorEnv | None = None, *,
-                 info_keys: Sequence[str] | None = None, **kwargs: Any) -> None:
+    def __init__(self, env: QuadSMCVectorEnv | QuadSMCResidualVectorEnv | None = None, *,
+                 info_keys: Sequence[str] | None = None, residual: bool = False,
+                 **kwargs: Any) -> None:
         if env is None:
-            env = QuadSMCVectorEnv(autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
-        elif kwargs:
-            raise ValueError(f"pass either env or its keyword arguments, got both (kwargs {sorted(kwargs)})")
-        if not isinstance(env, QuadSMCVectorEnv):
-            raise ValueError(f"env must be a QuadSMCVectorEnv, got {type(env).__name__}")
+            cls = QuadSMCResidualVectorEnv if residual else QuadSMCVectorEnv
+            env = cls(autoreset_mode=AutoresetMode.SAME_STEP, info_keys=info_keys, **kwargs)
+        elif kwargs or residual:
+            raise ValueError(f"pass either env or the keyword arguments that build one, got both "
+                             f"(kwargs {sorted(kwargs) + (['residual'] if residual else [])})")
+        if not isinstance(env, (QuadSMCVectorEnv, QuadSMCResidualVectorEnv)):
+            raise ValueError(f"env must be a QuadSMCVectorEnv or a QuadSMCResidualVectorEnv, got "
+                             f"{type(env).__name__}")
         if env.metadata["autoreset_mode"] != AutoresetMode.SAME_STEP:
             raise ValueError("env must use autoreset_mode='same_step' (SB3 resets inside step), "
                              f"got {env.metadata['autoreset_mode']!r}")

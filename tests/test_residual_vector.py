@@ -213,3 +213,45 @@ def test_time_limit_and_observation_noise_equal_sync():
         assert_same(out_native, out_sync)
         truncations += int(out_native[3].sum())
     assert truncations >= N
+
+
+# ---- SB3 adapter -----------------------------------------------------------------------------
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_sb3_adapter_equals_dummy_vec_env(scenario):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    from test_vector import _assert_same_infos
+
+    from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
+
+    kw = dict(scenario=scenario, **KW)
+    adapter = QuadSMCSB3VecEnv(num_envs=N, residual=True, **kw)
+    dummy = DummyVecEnv([lambda: gym.make(ENV, **kw) for _ in range(N)])
+    assert adapter.observation_space == dummy.observation_space
+    assert adapter.seed(21) == dummy.seed(21)
+    assert adapter.reset().tobytes() == dummy.reset().tobytes()
+    _assert_same_infos(adapter.reset_infos, dummy.reset_infos)
+    rng = np.random.default_rng(9)
+    n_done = n_time_limit = 0
+    for _ in range(N_STEPS):
+        a = residuals(rng)
+        obs_a, rew_a, done_a, infos_a = adapter.step(a)
+        obs_d, rew_d, done_d, infos_d = dummy.step(a)
+        for x, y in ((obs_a, obs_d), (rew_a, rew_d), (done_a, done_d)):
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
+        _assert_same_infos(infos_a, infos_d)
+        n_done += int(done_a.sum())
+        n_time_limit += sum(i["TimeLimit.truncated"] for i in infos_a)
+    assert n_done >= 2 * N and 0 < n_time_limit < n_done
+    z0 = np.full(12, 0.05)
+    for venv in (adapter, dummy):
+        venv.seed(4)
+        venv.set_options([{"state": z0}] + [{}] * (N - 1))
+    assert adapter.reset().tobytes() == dummy.reset().tobytes()
+    _assert_same_infos(adapter.reset_infos, dummy.reset_infos)
+    lean = QuadSMCSB3VecEnv(num_envs=2, residual=True, info_keys=(), scenario=scenario)
+    lean.reset()
+    _, _, _, infos = lean.step(np.zeros((2, 6), np.float32))
+    assert [set(i) for i in infos] == [{"TimeLimit.truncated"}] * 2
+    with pytest.raises(ValueError, match="either env"):
+        QuadSMCSB3VecEnv(lean.env, residual=True)
