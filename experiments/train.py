@@ -277,15 +277,37 @@ def _wrapper_factory(spec):
 
 # ---- environments -----------------------------------------------------------------------------
 def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int, seed: int,
-              monitor_dir: Path | None, append_monitor: bool = False):
+              monitor_dir: Path | None, append_monitor: bool = False, vec_env: str = "native"):
     """``n_envs`` ``gym.make(env_id, **env_kwargs)`` in a ``DummyVecEnv``, each wrapped by the
     rl-zoo3 ``env_wrapper`` spec and then a ``Monitor`` (outermost: it records the episodes and
-    rewards the agent sees), seeded ``seed, seed + 1, ...``."""
+    rewards the agent sees), seeded ``seed, seed + 1, ...``.
+
+    ``vec_env="native"`` (the default; hyperparameter ``vec_env``) builds the same envs, when
+    no ``env_wrapper`` is given and ``env_id`` is ``QuadSMC-v0`` or ``QuadSMC-Residual-v0``,
+    as one native vector env (:class:`quadsmc_gym.sb3.QuadSMCSB3VecEnv`, equal to the
+    ``DummyVecEnv`` bit for bit) in a ``VecMonitor``; ``"dummy"`` always builds the
+    ``DummyVecEnv``."""
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import quadsmc_gym  # noqa: F401
+
+    if vec_env not in ("native", "dummy"):
+        raise ValueError(f"vec_env must be 'native' or 'dummy', got {vec_env!r}")
+    if vec_env == "native" and not wrapper_spec and env_id in (RESIDUAL_ENV, PURE_ENV):
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
+
+        venv = QuadSMCSB3VecEnv(num_envs=n_envs, residual=env_id == RESIDUAL_ENV, **env_kwargs)
+        venv.seed(seed)
+        filename = None
+        if monitor_dir is not None:  # never overwrite the file of an earlier (resumed) run
+            monitor_dir.mkdir(parents=True, exist_ok=True)
+            k = len(list(monitor_dir.glob("vec*.monitor.csv"))) if append_monitor else 0
+            filename = str(monitor_dir / (f"vec-{k}.monitor.csv" if k else "vec.monitor.csv"))
+        return VecMonitor(venv, filename=filename)
 
     wrap = _wrapper_factory(wrapper_spec)
 
@@ -754,6 +776,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     timesteps = args.timesteps or int(float(hp.pop("n_timesteps")))
     hp.pop("n_timesteps", None)
     wrapper_spec = hp.pop("env_wrapper", None)
+    vec_env = str(hp.pop("vec_env", "native"))
     eval_wrapper_spec = hp.pop("eval_env_wrapper", wrapper_spec)
     env_kwargs = {**dict(hp.pop("env_kwargs", None) or {}), **json.loads(args.env_kwargs)}
     policy = hp.pop("policy", "MlpPolicy")
@@ -799,7 +822,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     write_text_atomic(run_dir / "config.json", json.dumps(config, indent=2, default=str) + "\n")
 
     venv = make_venv(args.env, env_kwargs, wrapper_spec, n_envs, args.seed, run_dir / "monitor",
-                     append_monitor=args.resume)
+                     append_monitor=args.resume, vec_env=vec_env)
     eval_env = make_venv(args.env, env_kwargs, eval_wrapper_spec, 1, args.seed + 10_000, None)
     algo_cls = PPO if args.algo == "ppo" else SAC
     t_start = time.perf_counter()

@@ -255,3 +255,31 @@ def test_sb3_adapter_equals_dummy_vec_env(scenario):
     assert [set(i) for i in infos] == [{"TimeLimit.truncated"}] * 2
     with pytest.raises(ValueError, match="either env"):
         QuadSMCSB3VecEnv(lean.env, residual=True)
+
+
+def test_training_venv_native_trains_the_dummy_vec_env_model(tmp_path):
+    """experiments.train's native residual venv (the default) and its DummyVecEnv give the
+    same transitions, hence the same PPO model, parameter for parameter."""
+    pytest.importorskip("stable_baselines3")
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from experiments.train import make_venv
+
+    kw = {"scenario": "paper-abrupt", "duration": 0.4, "residual_scale": 1.0}
+    params = []
+    for vec_env in ("native", "dummy"):
+        venv = make_venv(ENV, kw, None, 4, 3, tmp_path / vec_env, vec_env=vec_env)
+        assert isinstance(venv, VecMonitor) == (vec_env == "native")
+        torch.manual_seed(0)
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=2, seed=0,
+                    device="cpu")
+        model.learn(256)
+        params.append([p.detach().clone() for p in model.policy.parameters()])
+        assert len(model.ep_info_buffer) >= 4  # the monitors saw the 40-step episodes
+    for a, b in zip(*params, strict=True):
+        assert torch.equal(a, b)
+    assert (tmp_path / "native" / "vec.monitor.csv").is_file()
+    with pytest.raises(ValueError, match="vec_env"):
+        make_venv(ENV, kw, None, 1, 0, None, vec_env="subproc")
