@@ -33,6 +33,18 @@ Sections (DESIGN.md section 8):
 ``sb3``
     Stable-Baselines3 PPO training throughput on :class:`~quadsmc_gym.sb3.QuadSMCSB3VecEnv`
     against ``DummyVecEnv`` of single envs.
+``steady``
+    the native vector env on random actions with autoresets in steady state, at each ``N``
+    of ``steady_sizes``, with and without ``info``, against the single env.
+``residual``
+    the native residual vector env (expert included) against ``sync`` at each ``N`` of
+    ``residual_sizes``.
+``load``
+    the native vector env at ``N = load_size``, threaded and on one thread, on the machine as
+    it is and with one busy process per core.
+``profile``
+    where a vector env step and a residual vector env step go (kernel, observation, reward,
+    autoreset, info, expert, Python).
 
 To add a section: write ``def bench_x(args) -> list[Row]`` and add it to :data:`BENCHMARKS`;
 the table, ratios, machine header and the smoke test (``tests/test_bench.py``) come for free.
@@ -88,6 +100,12 @@ VECTOR_TARGET_RATIO = 20.0
 """Issue 5 target: native vector env over ``sync`` at the same ``N``."""
 COLDSTART_TARGET_S = 2.0
 """Issue 5 target: warm-cache cold start (fresh interpreter) [s]."""
+STEADY_TARGET = 1_500_000.0
+"""Target: native vector env env-steps/s at ``N = 4096`` on random actions (steady state)."""
+RESIDUAL_TARGET = 300_000.0
+"""Target: native residual vector env env-steps/s at ``N = 1024``, expert included."""
+RESIDUAL_TARGET_RATIO = 20.0
+"""Target: native residual vector env over ``sync`` at ``N = 1024``."""
 
 
 @dataclass
@@ -95,7 +113,7 @@ class BenchArgs:
     """Arguments of ``python -m experiments.bench``."""
 
     sections: tuple[str, ...] = ("single", "layers", "vector", "expert", "coldstart",
-                                 "accuracy", "sb3")
+                                 "accuracy", "sb3", "steady", "residual", "load", "profile")
     """Benchmark sections to run, in order (keys of :data:`BENCHMARKS`)."""
     steps: int = 20_000
     """single/layers: timed env steps per repeat (per row)."""
@@ -120,6 +138,17 @@ class BenchArgs:
     """vector: fewest vector steps per repeat of the ``sync`` vector env."""
     vector_repeats: int = 3
     """vector: timed repeats per row (interleaved native / sync / kernel), median reported."""
+    steady_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
+    """steady, profile: the batch sizes ``N`` of the vector env on random actions."""
+    residual_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
+    """residual: the batch sizes ``N`` of the residual vector env (and its ``sync`` twin)."""
+    steady_steps: int = 200
+    """steady, residual, load: timed vector steps per repeat (random actions)."""
+    steady_warmup: int = 200
+    """steady, residual, load, profile: untimed vector steps first, so that autoresets are
+    in steady state."""
+    load_size: int = 4096
+    """load: ``N`` of the vector env timed idle and with a busy process per core."""
     expert_episodes: int = 1000
     """expert: batched episodes (rows of one simulator and one controller)."""
     expert_scenario: str = "paper-abrupt"
@@ -161,13 +190,17 @@ class BenchArgs:
                              f"{sorted(BENCHMARKS)}, got {list(self.sections)}")
         positive = ("steps", "repeats", "vector_env_steps", "sync_env_steps", "vector_min_steps",
                     "sync_min_steps",
-                    "vector_repeats", "expert_episodes", "expert_repeats", "coldstart_repeats",
+                    "vector_repeats", "steady_steps", "load_size", "expert_episodes", "expert_repeats", "coldstart_repeats",
                     "sb3_timesteps", "sb3_n_steps", "sb3_envs", "sb3_repeats")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"BenchArgs.{name} must be an integer >= 1, got "
                                  f"{getattr(self, name)!r}")
-        for name in ("warmup", "cold_repeats"):
+        for name in ("steady_sizes", "residual_sizes"):
+            if not getattr(self, name) or min(getattr(self, name)) < 1:
+                raise ValueError(f"BenchArgs.{name} must be integers >= 1, got "
+                                 f"{list(getattr(self, name))}")
+        for name in ("warmup", "cold_repeats", "steady_warmup"):
             if getattr(self, name) < 0:
                 raise ValueError(f"BenchArgs.{name} must be an integer >= 0, got "
                                  f"{getattr(self, name)!r}")
@@ -535,6 +568,9 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
     if what == "kernel":
         return _kernel_rates(spec["n"], spec["scenario"], spec["calls"], spec["repeats"],
                              spec["seed"], spec["threaded"])
+    if what == "steady":
+        return _steady_rates(spec["n"], spec["scenario"], spec["steps"], spec["warmup"],
+                             spec["repeats"], spec["seed"])[0]
     if what == "native":
         return _native_rates(spec["n"], spec["scenario"], spec["steps"], spec["repeats"],
                              spec["seed"])
@@ -946,6 +982,323 @@ def bench_sb3(args: BenchArgs) -> list[Row]:
     return rows
 
 
+# =============================================================================================
+# Sections steady, residual, load, profile (random actions, autoresets in steady state)
+# =============================================================================================
+def _random_batches(n: int, seed: int, k: int = 16) -> np.ndarray:
+    """``k`` batches of ``n`` uniform random actions in ``[-1, 1]^6`` (float32), drawn before
+    timing and cycled through by :func:`_steady_run`."""
+    return np.random.default_rng(seed).uniform(-1.0, 1.0, (k, n, 6)).astype(np.float32)
+
+
+def _steady_run(env, batches: np.ndarray, steps: int) -> tuple[float, int]:
+    """``steps`` vector steps cycling through the pre-drawn ``batches`` (autoreset inside);
+    returns the elapsed time and the number of episodes ended."""
+    step = env.step
+    k = batches.shape[0]
+    ended = 0
+    t0 = time.perf_counter()
+    for j in range(steps):
+        _, _, terminated, truncated, _ = step(batches[j % k])
+        ended += int(np.count_nonzero(terminated | truncated))
+    return time.perf_counter() - t0, ended
+
+
+def _steady_rates(n: int, scenario: str, steps: int, warmup: int, repeats: int, seed: int,
+                  env_id: str = "QuadSMC-v0", **kwargs: Any) -> tuple[list[float], list[int]]:
+    """Env-steps/s of the native vector env ``env_id`` at ``N = n`` on random actions after
+    ``warmup`` untimed steps (autoresets in steady state), and the episodes ended per repeat."""
+    env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
+                       scenario=scenario, **kwargs)
+    env.reset(seed=seed)
+    batches = _random_batches(n, seed)
+    _steady_run(env, batches, warmup)
+    rates, ended = [], []
+    for _ in range(repeats):
+        elapsed, e = _steady_run(env, batches, steps)
+        rates.append(n * steps / elapsed)
+        ended.append(e)
+    env.close()
+    return rates, ended
+
+
+def bench_steady(args: BenchArgs) -> list[Row]:
+    """The native vector env (``gym.make_vec("QuadSMC-v0", N, vectorization_mode=
+    "vector_entry_point")``) on uniform random actions at each ``N`` of ``steady_sizes``:
+    ``steady_warmup`` untimed steps first, so that episodes end (and are autoreset) at their
+    steady-state rate -- random actions end an episode within ~10-20 steps -- then
+    ``steady_steps`` timed steps, ``vector_repeats`` interleaved repeats, median reported.
+    Each ``N`` is timed with the full ``info`` (as ``sync``) and with ``info_keys=()`` (no
+    ``info``, what a training loop that reads none needs).  The reference row is the single
+    env (``gym.make``, the same random actions, reset on episode end): the vector env at
+    ``N = 1`` should not be slower."""
+    rows: list[Row] = []
+    reps = args.vector_repeats
+    single = gym.make("QuadSMC-v0", scenario=args.scenario)
+    acts = action_stream(single.action_space, args.steps, "random", args.seed)
+    _timed_run(single, acts[: args.warmup or 1], args.seed)
+    envs = {}
+    for n in args.steady_sizes:
+        for lean in (False, True):
+            env = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                               scenario=args.scenario, info_keys=() if lean else None)
+            env.reset(seed=args.seed)
+            batches = _random_batches(n, args.seed)
+            _steady_run(env, batches, args.steady_warmup)
+            envs[(n, lean)] = (env, batches)
+    single_t = Timing()
+    rates: dict[tuple[int, bool], list[float]] = {key: [] for key in envs}
+    ended: dict[tuple[int, bool], list[int]] = {key: [] for key in envs}
+    for r in range(reps):
+        elapsed, e = _timed_run(single, acts, args.seed + r)
+        single_t.rates.append(args.steps / elapsed)
+        single_t.episodes.append(e)
+        for key, (env, batches) in envs.items():
+            elapsed, e = _steady_run(env, batches, args.steady_steps)
+            rates[key].append(key[0] * args.steady_steps / elapsed)
+            ended[key].append(e)
+    single_label = "single env (`gym.make`), random actions"
+    rows.append(single_t.row("steady", single_label, reference=True,
+                             note=f"{args.steps} steps x {reps}"))
+    for (n, lean), (env, _) in envs.items():
+        env.close()
+        full_label = f"vector env, N = {n}"
+        label = f"{full_label}, info_keys=()" if lean else full_label
+        row = measured("steady", label, rates[(n, lean)], "env-steps/s",
+                       vs=full_label if lean else single_label)
+        per_step = statistics.median(ended[(n, lean)]) / args.steady_steps
+        note = (f"{args.steady_warmup} warm-up + {args.steady_steps} steps x {reps}; "
+                f"{per_step:.1f} episodes end / step ({per_step / n:.1%} of the rows); "
+                f"{1e6 / row.value:.2f} us/env-step")
+        if n == 1 and not lean:
+            note += (f"; target: no slower than the single env: "
+                     f"{'met' if row.value >= statistics.median(single_t.rates) else 'NOT met'}")
+        if n == 4096 and not lean:
+            note += (f"; target >= {STEADY_TARGET:,.0f} env-steps/s: "
+                     f"{'met' if row.value >= STEADY_TARGET else 'NOT met'}")
+        row.note = note
+        rows.append(row)
+    single.close()
+    return rows
+
+
+def bench_residual(args: BenchArgs) -> list[Row]:
+    """``QuadSMC-Residual-v0`` as a native vector env (``gym.make_vec(...,
+    vectorization_mode="vector_entry_point")``: one kernel call and one batched expert call a
+    step) against Gymnasium's ``sync`` vector env of ``N`` residual envs (one expert call per
+    env), at each ``N`` of ``residual_sizes``, expert included: uniform random residual
+    actions (pre-drawn batches), ``steady_warmup`` untimed steps of the native env, then
+    ``steady_steps`` timed steps (the ``sync`` env: ``sync_env_steps`` env-steps, at least
+    ``sync_min_steps`` steps, after two untimed steps), ``vector_repeats`` interleaved
+    repeats, median reported.  Each native row's ratio is against the ``sync`` row of the same
+    ``N``; the last row is the native env at the largest ``N`` without ``info``
+    (``info_keys=()``)."""
+    rows: list[Row] = []
+    reps = args.vector_repeats
+    env_id = "QuadSMC-Residual-v0"
+    for n in args.residual_sizes:
+        native = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
+                              scenario=args.scenario)
+        sync = gym.make_vec(env_id, num_envs=n, vectorization_mode="sync",
+                            scenario=args.scenario)
+        batches = _random_batches(n, args.seed)
+        steps_s = _vector_steps(args.sync_env_steps, n, args.sync_min_steps)
+        for env, warm in ((native, args.steady_warmup), (sync, 2)):
+            env.reset(seed=args.seed)
+            _steady_run(env, batches, warm)
+        rates: dict[str, list[float]] = {"native": [], "sync": []}
+        ended: dict[str, list[int]] = {"native": [], "sync": []}
+        for _ in range(reps):
+            for key, env, steps in (("native", native, args.steady_steps),
+                                    ("sync", sync, steps_s)):
+                elapsed, e = _steady_run(env, batches, steps)
+                rates[key].append(n * steps / elapsed)
+                ended[key].append(e)
+        native.close()
+        sync.close()
+        sync_label = f"sync, N = {n}"
+        native_row = measured("residual", f"native, N = {n}", rates["native"], "env-steps/s",
+                              vs=sync_label)
+        sync_row = measured("residual", sync_label, rates["sync"], "env-steps/s",
+                            reference=(n == args.residual_sizes[0]))
+        ratio = native_row.value / sync_row.value
+        note = (f"{args.steady_warmup} warm-up + {args.steady_steps} steps x {reps}; "
+                f"{statistics.median(ended['native']):g} episodes ended / repeat; "
+                f"{1e6 / native_row.value:.2f} us/env-step")
+        if n == 1024:
+            note += (f"; targets >= {RESIDUAL_TARGET:,.0f} env-steps/s: "
+                     f"{'met' if native_row.value >= RESIDUAL_TARGET else 'NOT met'}, >= "
+                     f"{RESIDUAL_TARGET_RATIO:g}x sync: "
+                     f"{'met' if ratio >= RESIDUAL_TARGET_RATIO else 'NOT met'}")
+        native_row.note = note
+        sync_row.note = (f"{steps_s} steps x {reps}; {statistics.median(ended['sync']):g} "
+                         f"episodes ended / repeat; {1e6 / sync_row.value:.2f} us/env-step")
+        rows += [native_row, sync_row]
+    n = max(args.residual_sizes)
+    r, _ = _steady_rates(n, args.scenario, args.steady_steps, args.steady_warmup, reps,
+                         args.seed, env_id, info_keys=())
+    rows.append(measured("residual", f"native, N = {n}, info_keys=()", r, "env-steps/s",
+                         vs=f"native, N = {n}",
+                         note=f"{args.steady_warmup} warm-up + {args.steady_steps} steps x {reps}"))
+    return rows
+
+
+def _busy(k: int) -> list[subprocess.Popen]:
+    """``k`` processes that each keep one core busy (a pure-Python loop) until stopped."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+            for _ in range(k)]
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def bench_load(args: BenchArgs) -> list[Row]:
+    """The native vector env at ``N = load_size`` on random actions (as section ``steady``)
+    with numba's threads (``NUMBA_NUM_THREADS`` = the number of cores, the default) and with
+    one thread (``NUMBA_NUM_THREADS=1``), each in a fresh interpreter, first on the machine as
+    it is ("idle") and then with one busy process per core (pure-Python loops started and
+    stopped by this benchmark), ``vector_repeats`` interleaved repeats, median reported.  The
+    threaded env should never be slower than its own single-thread rate when the cores are
+    shared: each threaded row's ratio is against the one-thread row of the same load."""
+    n = args.load_size
+    cores = os.cpu_count() or 1
+    spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": args.steady_steps,
+            "warmup": args.steady_warmup, "repeats": 1, "seed": args.seed}
+    variants = {"threaded": {"NUMBA_NUM_THREADS": str(cores)},
+                "1 thread": {"NUMBA_NUM_THREADS": "1"}}
+    rates: dict[tuple[str, str], list[float]] = {}
+    for load in ("idle", "busy"):
+        procs = _busy(cores) if load == "busy" else []
+        try:
+            for _ in range(args.vector_repeats):
+                for name, env in variants.items():
+                    rates.setdefault((load, name), []).extend(_child(spec, env))
+        finally:
+            _stop(procs)
+    rows = []
+    for (load, name), r in rates.items():
+        what = "machine as it is" if load == "idle" else f"{cores} busy processes"
+        label = f"N = {n}, {name}, {what}"
+        one = f"N = {n}, 1 thread, {what}"
+        row = measured("load", label, r, "env-steps/s", vs="" if name == "1 thread" else one,
+                       reference=(load == "idle" and name == "1 thread"))
+        row.note = (f"{args.steady_warmup} warm-up + {args.steady_steps} steps x "
+                    f"{args.vector_repeats}; {1e6 / row.value:.2f} us/env-step")
+        if name == "threaded":
+            ok = row.value >= statistics.median(rates[(load, "1 thread")])
+            row.note += f"; threaded >= 1 thread: {'met' if ok else 'NOT met'}"
+        rows.append(row)
+    return rows
+
+
+def _best_time(fn: Callable[[], object], restore: Callable[[], object] | None, calls: int,
+               repeats: int = 5) -> float:
+    """Smallest mean time of ``calls`` calls of ``fn`` over ``repeats`` (``restore()`` before
+    each call, untimed)."""
+    best = math.inf
+    for _ in range(repeats):
+        total = 0.0
+        for _ in range(calls):
+            if restore is not None:
+                restore()
+            t0 = time.perf_counter()
+            fn()
+            total += time.perf_counter() - t0
+        best = min(best, total / calls)
+    return best
+
+
+def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
+                 seed: int = 0, warmup: int = 200, calls: int = 20) -> dict[str, float]:
+    """Where a native vector env step goes, in seconds per step (best of 5): the whole step,
+    and its parts timed one by one on the same states -- the kernel (``Simulator.step``), the
+    observation, reward and flags, the autoreset of the rows ended in a steady-state step,
+    the ``info``, (residual) the expert; ``python`` is the rest (argument checks, masks,
+    copies, the interpreter).  Random actions, after ``warmup`` steps."""
+    from quadsmc_gym._layout import O_REWARD, O_STATUS
+    from quadsmc_gym.env import observation
+    from quadsmc_gym.vector import _scatter
+
+    env_id = "QuadSMC-Residual-v0" if residual else "QuadSMC-v0"
+    env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
+                       scenario=scenario)
+    env.reset(seed=seed)
+    batches = _random_batches(n, seed)
+    _steady_run(env, batches, warmup)
+    base = env.base_env if residual else env
+    sim = base.sim
+    ended = max(1, round(_steady_run(env, batches, 20)[1] / 20))  # rows reset per step
+    saved = {}
+
+    def save():
+        saved.update(z=sim.z.copy(), k=sim.k.copy(), integ=sim.integ.copy())
+
+    def restore():
+        sim.z[:] = saved["z"]
+        sim.k[:] = saved["k"]
+        sim.integ[:] = saved["integ"]
+
+    save()
+    a = np.asarray(batches[0], dtype=np.float64)
+    out = sim.step(a)
+    restore()
+    rows = np.arange(min(ended, n))
+    parts = {
+        "step": _best_time(lambda: env.step(batches[0]), None, calls),
+        "kernel": _best_time(lambda: sim.step(a), restore, calls),
+        "observation": _best_time(lambda: observation(out), None, calls),
+        "reward and flags": _best_time(lambda: (out[:, O_REWARD].copy(), out[:, O_STATUS] != 0,
+                                                sim.k >= base._max_steps), None, calls),
+        "autoreset": _best_time(lambda: (base._reset_rows(rows), base._observe(rows)), restore,
+                                calls),
+        "info": _best_time(lambda: _scatter(base._info(out, None), None, n), None, calls),
+    }
+    if residual:
+        from quadsmc_gym.wrappers import expert_step
+
+        obs = observation(out)
+        parts["expert"] = _best_time(lambda: expert_step(
+            env.expert, obs, base.physical_to_action, env.single_observation_space,
+            env.include_qhat, env.signal_bound), None, calls)
+    parts["python"] = max(0.0, parts["step"] - sum(v for k, v in parts.items() if k != "step"))
+    parts["rows reset per step"] = float(ended)
+    env.close()
+    return parts
+
+
+def bench_profile(args: BenchArgs) -> list[Row]:
+    """Where a step of the native vector env goes (:func:`step_profile`) at the smallest and
+    the largest ``N`` of ``steady_sizes`` and of the residual vector env at ``N = 1024``:
+    each part's time per step, best of 5; the ratios are fractions of the whole step.  The
+    parts are timed separately, so they need not add up to the step exactly (``python`` is the
+    remainder, never below 0); the kernel is the rate the env can at most reach."""
+    rows: list[Row] = []
+    cases = [(min(args.steady_sizes), False), (max(args.steady_sizes), False),
+             (min(1024, max(args.residual_sizes)), True)]
+    for n, residual in dict.fromkeys(cases):
+        parts = step_profile(n, args.scenario, residual, args.seed, args.steady_warmup)
+        name = f"{'residual vector env' if residual else 'vector env'}, N = {n}"
+        whole = f"{name}: whole step"
+        rows.append(Row("profile", whole, parts["step"] * 1e6, parts["step"] * 1e6,
+                        parts["step"] * 1e6, "us", reference=not rows,
+                        note=f"{parts['rows reset per step']:g} rows reset per step"))
+        for part, v in parts.items():
+            if part in ("step", "rows reset per step"):
+                continue
+            rows.append(Row("profile", f"{name}: {part}", v * 1e6, v * 1e6, v * 1e6, "us",
+                            vs=whole))
+    return rows
+
+
 BENCHMARKS: dict[str, Callable[[BenchArgs], list[Row]]] = {
     "single": bench_single,
     "layers": bench_layers,
@@ -954,6 +1307,10 @@ BENCHMARKS: dict[str, Callable[[BenchArgs], list[Row]]] = {
     "coldstart": bench_coldstart,
     "accuracy": bench_accuracy,
     "sb3": bench_sb3,
+    "steady": bench_steady,
+    "residual": bench_residual,
+    "load": bench_load,
+    "profile": bench_profile,
 }
 """Section name -> benchmark function."""
 

@@ -26,16 +26,19 @@ from gymnasium import error, logger  # noqa: E402
 from gymnasium.utils import seeding  # noqa: E402
 from gymnasium.vector import AutoresetMode, VectorEnv  # noqa: E402
 from gymnasium.vector.utils import batch_space  # noqa: E402
+from numba import njit  # noqa: E402
 
 from . import _kernel  # noqa: E402
 from . import disturbances as _dist  # noqa: E402
 from ._layout import (  # noqa: E402
+    N_OBS,
     N_STATE,
     O_DDREF,
     O_DIST,
     O_DREF,
     O_ERR,
     O_NSAT,
+    O_OBS,
     O_REF,
     O_REWARD,
     O_ROTOR,
@@ -340,39 +343,33 @@ class QuadSMCVectorEnv(VectorEnv):
         # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
         # are autoreset now are then overwritten by their reset
         out = self.sim.step(a)
-        reward = out[:, O_REWARD].copy()
-        terminated = out[:, O_STATUS] != 0
-        truncated = ~terminated & (self.sim.k >= self._max_steps)
-        self._elapsed += 1
-        if self._time_limit is not None:  # gym.make's TimeLimit(max_episode_steps), per env
-            truncated |= self._elapsed >= self._time_limit
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        limit = 0 if self._time_limit is None else self._time_limit
+        # reward, flags (gym.make's TimeLimit per env; next-step resets report 0 / False),
+        # the steps since reset and the float32 observation, in one compiled pass
+        reward, terminated, truncated, ended, obs, n_ended = _finish_step(
+            out, self.sim.k, self._max_steps, self._elapsed, limit, self._ended, next_step)
         extra: dict[str, Any] = {}
         rows = _NO_ROWS
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+        if next_step:
             if self._any_ended:
                 rows = np.flatnonzero(self._ended)
-                reward[rows] = 0.0
-                terminated[rows] = False
-                truncated[rows] = False
-        elif self.autoreset_mode == AutoresetMode.SAME_STEP:
-            ended = terminated | truncated
-            if ended.any():
-                rows = np.flatnonzero(ended)
-                last = out[rows]
-                extra = _final(self._noisy_obs(observation(last), rows), self._info(last, rows),
-                               rows, n)
+        elif self.autoreset_mode == AutoresetMode.SAME_STEP and n_ended:
+            rows = np.flatnonzero(ended)
+            last = out[rows]
+            extra = _final(self._noisy_obs(obs[rows], rows), self._info(last, rows), rows, n)
         if self.render_mode is not None:
             self._record(np.arange(n), out)  # the histories of reset rows restart below
         if rows.size:
             self._reset_rows(rows)
             out[rows] = self._observe(rows)
+            obs[rows] = observation(out[rows])
             self._pending[rows] = self._hover_action
             self._elapsed[rows] = 0
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
-        self._ended = terminated | truncated
-        self._any_ended = bool(self._ended.any())
-        obs = observation(out)
+        self._ended = ended
+        self._any_ended = n_ended > 0
         if self._noisy:
             obs = self._noisy_obs(obs, np.arange(n))
         self._obs = obs
@@ -485,6 +482,41 @@ class QuadSMCVectorEnv(VectorEnv):
 
 
 _NO_ROWS = np.zeros(0, dtype=np.intp)
+
+
+@njit(cache=True, nogil=True)
+def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step):
+    """Per row of the kernel's output ``out``: the reward, ``terminated`` (a status),
+    ``truncated`` (the scenario's end, or ``elapsed >= time_limit`` when ``time_limit > 0``,
+    as ``TimeLimit``), in next-step mode 0 / False / False for the rows that ended at the last
+    step (``prev_ended``: they are reset now); ``elapsed += 1``; the float32 observation.
+    Returns ``(reward, terminated, truncated, ended, obs, number ended)``."""
+    n = out.shape[0]
+    reward = np.empty(n)
+    terminated = np.empty(n, dtype=np.bool_)
+    truncated = np.empty(n, dtype=np.bool_)
+    ended = np.empty(n, dtype=np.bool_)
+    obs = np.empty((n, N_OBS), dtype=np.float32)
+    count = 0
+    for i in range(n):
+        elapsed[i] += 1
+        term = out[i, O_STATUS] != 0
+        trunc = (not term) and k[i] >= max_steps
+        if time_limit > 0 and elapsed[i] >= time_limit:
+            trunc = True
+        r = out[i, O_REWARD]
+        if next_step and prev_ended[i]:
+            r = 0.0
+            term = False
+            trunc = False
+        reward[i] = r
+        terminated[i] = term
+        truncated[i] = trunc
+        ended[i] = term or trunc
+        count += term or trunc
+        for j in range(N_OBS):
+            obs[i, j] = np.float32(out[i, O_OBS + j])
+    return reward, terminated, truncated, ended, obs, count
 
 
 def check_info_keys(info_keys, rotor: bool = False) -> tuple[str, ...] | None:
