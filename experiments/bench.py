@@ -1168,12 +1168,16 @@ def bench_load(args: BenchArgs) -> list[Row]:
     it is ("idle") and then with one busy process per core (pure-Python loops started and
     stopped by this benchmark), ``vector_repeats`` interleaved repeats, median reported.  The
     threaded env should never be slower than its own single-thread rate when the cores are
-    shared: each threaded row's ratio is against the one-thread row of the same load."""
+    shared: each threaded row's ratio is against the one-thread row of the same load.  The
+    vector env sets ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP threads sleep) unless it is set;
+    the ``ACTIVE`` rows show what spinning threads cost."""
     n = args.load_size
     cores = os.cpu_count() or 1
     spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": args.steady_steps,
             "warmup": args.steady_warmup, "repeats": 1, "seed": args.seed}
     variants = {"threaded": {"NUMBA_NUM_THREADS": str(cores)},
+                "threaded, OMP_WAIT_POLICY=ACTIVE": {"NUMBA_NUM_THREADS": str(cores),
+                                                     "OMP_WAIT_POLICY": "ACTIVE"},
                 "1 thread": {"NUMBA_NUM_THREADS": "1"}}
     rates: dict[tuple[str, str], list[float]] = {}
     for load in ("idle", "busy"):
@@ -1196,6 +1200,8 @@ def bench_load(args: BenchArgs) -> list[Row]:
         if name == "threaded":
             ok = row.value >= statistics.median(rates[(load, "1 thread")])
             row.note += f"; threaded >= 1 thread: {'met' if ok else 'NOT met'}"
+        elif name != "1 thread":
+            row.note += "; spinning OpenMP threads (the vector env's default is PASSIVE)"
         rows.append(row)
     return rows
 
@@ -1268,7 +1274,7 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
         obs = observation(out)
         parts["expert"] = _best_time(lambda: expert_step(
             env.expert, obs, base.physical_to_action, env.single_observation_space,
-            env.include_qhat, env.signal_bound), None, calls)
+            env.include_qhat), None, calls)
     parts["python"] = max(0.0, parts["step"] - sum(v for k, v in parts.items() if k != "step"))
     parts["rows reset per step"] = float(ended)
     env.close()
@@ -1280,7 +1286,8 @@ def bench_profile(args: BenchArgs) -> list[Row]:
     the largest ``N`` of ``steady_sizes`` and of the residual vector env at ``N = 1024``:
     each part's time per step, best of 5; the ratios are fractions of the whole step.  The
     parts are timed separately, so they need not add up to the step exactly (``python`` is the
-    remainder, never below 0); the kernel is the rate the env can at most reach."""
+    remainder, left out when the parts add up to more than the step); the kernel is the rate
+    the env can at most reach."""
     rows: list[Row] = []
     cases = [(min(args.steady_sizes), False), (max(args.steady_sizes), False),
              (min(1024, max(args.residual_sizes)), True)]
@@ -1292,7 +1299,7 @@ def bench_profile(args: BenchArgs) -> list[Row]:
                         parts["step"] * 1e6, "us", reference=not rows,
                         note=f"{parts['rows reset per step']:g} rows reset per step"))
         for part, v in parts.items():
-            if part in ("step", "rows reset per step"):
+            if part in ("step", "rows reset per step") or v <= 0:  # (no remainder: noise)
                 continue
             rows.append(Row("profile", f"{name}: {part}", v * 1e6, v * 1e6, v * 1e6, "us",
                             vs=whole))

@@ -277,8 +277,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
     def _expert_all(self, obs: np.ndarray) -> np.ndarray:
         """Call the expert on every row's base observation; keep its actions and signals."""
         aug, a_e, sig = expert_step(self.expert, obs, self.base_env.physical_to_action,
-                                    self.single_observation_space, self.include_qhat,
-                                    self.signal_bound)
+                                    self.single_observation_space, self.include_qhat)
         self._a_expert = a_e
         self._signals = sig
         return aug
@@ -291,8 +290,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         spare = self._spare
         spare.reset(rows.size)
         aug, a_e, sig = expert_step(spare, obs, self.base_env.physical_to_action,
-                                    self.single_observation_space, self.include_qhat,
-                                    self.signal_bound)
+                                    self.single_observation_space, self.include_qhat)
         ex = self.expert
         for name in self._state_names:
             getattr(ex, name)[rows] = getattr(spare, name)

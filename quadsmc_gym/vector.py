@@ -136,7 +136,8 @@ class QuadSMCVectorEnv(VectorEnv):
         the draws are those of the single env's reset.  Other scenarios reset row by row.
         ``N >= 256`` steps the kernel on numba's threads (``NUMBA_NUM_THREADS``); this module
         sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is set, so idle OpenMP threads sleep instead
-        of spinning on shared cores (docs/performance.md).
+        of spinning on shared cores (``python -m experiments.bench --sections load`` measures
+        both, idle and with every core busy).
 
     Reset options
         ``"state"``: an initial state ``(12,)`` for all envs or ``(N, 12)`` (row ``i`` for env

@@ -137,13 +137,14 @@ def residual_observation_space(base_space: spaces.Box, include_qhat: bool,
 
 
 def expert_step(expert, obs: np.ndarray, physical_to_action: Callable[[np.ndarray], np.ndarray],
-                space: spaces.Box, include_qhat: bool, signal_bound: float
+                space: spaces.Box, include_qhat: bool
                 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """One call of the batched ``expert`` on base observations ``obs`` ``(N, 33)``.
 
     The expert sees what :class:`baselines.ControllerPolicy` gives it: ``E, E'``, the
     velocities ``E' + q_d'``, ``phi, theta`` and ``q_d''`` of the (float32) observation, in
-    float64.  Returns the augmented observations ``(N, 57)`` (float32, clipped to ``space``),
+    float64.  Returns the augmented observations ``(N, 57)`` (float32, clipped to ``space``:
+    the signal bound; a NaN signal is 0),
     the expert's clipped float32 actions ``a_E`` ``(N, 6)`` (a non-finite input maps to the
     hover action) and its signals ``s, sigma, Qhat`` ``(N, 6)`` (zeros for those it lacks).
     Every operation is elementwise per row, so a batch gives each row the bits a batch of
@@ -158,8 +159,8 @@ def expert_step(expert, obs: np.ndarray, physical_to_action: Callable[[np.ndarra
                        np.ascontiguousarray(att[:, 0]), np.ascontiguousarray(att[:, 1]),
                        o[:, OBS["ref_acceleration"]])
     a = np.asarray(physical_to_action(np.asarray(u).reshape(n, 6)))
-    a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0)  # non-finite u: hover action
-    a_e = np.clip(a, -1.0, 1.0).astype(np.float32)
+    # NaN -> 0 (the hover action), +-inf -> +-1 by the clip
+    a_e = np.clip(np.where(np.isnan(a), 0.0, a), -1.0, 1.0).astype(np.float32)
     sig = {name: np.asarray(getattr(expert, name, np.zeros((n, 6))), dtype=float).reshape(n, 6)
            for name in (*_SIGNALS, "Qhat")}
     parts = [o.astype(np.float32).astype(np.float64), a_e.astype(np.float64),
@@ -167,7 +168,7 @@ def expert_step(expert, obs: np.ndarray, physical_to_action: Callable[[np.ndarra
     if include_qhat:
         parts.append(sig["Qhat"])
     out = np.concatenate(parts, axis=1)
-    out = np.nan_to_num(out, nan=0.0, posinf=signal_bound, neginf=-signal_bound)
+    np.copyto(out, 0.0, where=np.isnan(out))  # NaN -> 0; +-inf -> the bounds by the clip
     return np.clip(out, space.low, space.high).astype(np.float32), a_e, sig
 
 
@@ -359,7 +360,7 @@ class ResidualEnv(gym.Env):
         clipped float32 action and signals, return the augmented observation."""
         aug, a_e, sig = expert_step(self.expert, np.asarray(obs).reshape(1, N_OBS),
                                     self._base.physical_to_action, self.observation_space,
-                                    self.include_qhat, self.signal_bound)
+                                    self.include_qhat)
         self._a_expert = a_e[0]
         self._signals = {name: v[0] for name, v in sig.items()}
         return aug[0]

@@ -16,7 +16,9 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--vector-min-steps", "5",
          "--expert-episodes", "4", "--no-threading-variants", "--coldstart-repeats", "1",
          "--cold-repeats", "1", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
-         "--sb3-n-steps", "16", "--sb3-envs", "2", "--sb3-repeats", "1"]
+         "--sb3-n-steps", "16", "--sb3-envs", "2", "--sb3-repeats", "1",
+         "--steady-sizes", "1", "4", "--residual-sizes", "1", "4", "--steady-steps", "5",
+         "--steady-warmup", "5", "--load-size", "4"]
 
 
 def _tables(text: str) -> dict[str, list[dict[str, str]]]:
@@ -70,6 +72,38 @@ def test_native_vector_env_rows_compare_with_sync_at_the_same_n(smoke):
         assert rows[f"native, N = {n}"].vs == f"sync, N = {n}"
         assert rows[f"native, N = {n}"].unit == "env-steps/s"
     assert any(c.startswith("kernel alone, N = 4, 1 thread") for c in rows)
+
+
+def test_steady_residual_and_load_rows_compare_what_they_name(smoke):
+    steady = {r.case: r for r in smoke[0]["steady"]}
+    single = next(r for c, r in steady.items() if c.startswith("single env"))
+    assert single.reference
+    for n in (1, 4):
+        assert steady[f"vector env, N = {n}"].vs == single.case
+        assert steady[f"vector env, N = {n}, info_keys=()"].vs == f"vector env, N = {n}"
+    assert "target: no slower than the single env" in steady["vector env, N = 1"].note
+    residual = {r.case: r for r in smoke[0]["residual"]}
+    for n in (1, 4):
+        assert residual[f"native, N = {n}"].vs == f"sync, N = {n}"
+    assert residual["native, N = 4, info_keys=()"].vs == "native, N = 4"
+    load = smoke[0]["load"]
+    assert len(load) == 6 and sum("busy processes" in r.case for r in load) == 3
+    for r in load:
+        if ", threaded" in r.case:
+            assert r.vs == r.case.split(", threaded")[0] + ", 1 thread, " + r.case.split(", ")[-1]
+
+
+def test_step_profile_parts_are_a_split_of_the_step(smoke):
+    rows = smoke[0]["profile"]
+    wholes = [r for r in rows if r.case.endswith("whole step")]
+    assert len(wholes) == 3  # vector env at the smallest and largest N, the residual env
+    for whole in wholes:
+        parts = [r for r in rows if r.vs == whole.case]
+        names = {r.case.split(": ")[1] for r in parts}
+        assert {"kernel", "observation", "info", "autoreset"} <= names
+        assert ("expert" in names) == whole.case.startswith("residual")
+        named = [r for r in parts if not r.case.endswith("python")]
+        assert all(r.value > 0 for r in named)
 
 
 def test_accuracy_rk4_is_fourth_order_and_tiny_at_1_ms(smoke):

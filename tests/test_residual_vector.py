@@ -141,12 +141,12 @@ def test_expert_step_is_row_independent():
     big = make_controller("expert-tanh", "paper", 0.01)
     big.reset(64)
     aug, a_e, sig = expert_step(big, base, env.physical_to_action,
-                                env.single_observation_space, True, 100.0)
+                                env.single_observation_space, True)
     for i in (0, 5, 17, 63):
         one = make_controller("expert-tanh", "paper", 0.01)
         one.reset(1)
         aug1, a1, sig1 = expert_step(one, base[i : i + 1], env.physical_to_action,
-                                     env.single_observation_space, True, 100.0)
+                                     env.single_observation_space, True)
         assert aug1[0].tobytes() == aug[i].tobytes()
         assert a1[0].tobytes() == a_e[i].tobytes()
     q = rng.normal(size=(5, 6))
