@@ -277,7 +277,8 @@ def _wrapper_factory(spec):
 
 # ---- environments -----------------------------------------------------------------------------
 def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int, seed: int,
-              monitor_dir: Path | None, append_monitor: bool = False, vec_env: str = "native"):
+              monitor_dir: Path | None, append_monitor: bool = False, vec_env: str = "native",
+              stagger: bool = False):
     """``n_envs`` ``gym.make(env_id, **env_kwargs)`` in a ``DummyVecEnv``, each wrapped by the
     rl-zoo3 ``env_wrapper`` spec and then a ``Monitor`` (outermost: it records the episodes and
     rewards the agent sees), seeded ``seed, seed + 1, ...``.
@@ -286,7 +287,11 @@ def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int
     no ``env_wrapper`` is given and ``env_id`` is ``QuadSMC-v0`` or ``QuadSMC-Residual-v0``,
     as one native vector env (:class:`quadsmc_gym.sb3.QuadSMCSB3VecEnv`, equal to the
     ``DummyVecEnv`` bit for bit) in a ``VecMonitor``; ``"dummy"`` always builds the
-    ``DummyVecEnv``."""
+    ``DummyVecEnv``.  ``stagger`` (native only; hyperparameter ``stagger_starts``): the first
+    episode of env ``i`` starts on the reference at step ``i * max_steps // n_envs`` (its
+    state ``q_d, q_d'`` there), so that the envs, which would otherwise fly the same
+    deterministic episode in lockstep, cover the whole episode in every rollout; their later
+    episodes start from the scenario's ``t = 0`` as usual."""
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -302,6 +307,8 @@ def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int
 
         venv = QuadSMCSB3VecEnv(num_envs=n_envs, residual=env_id == RESIDUAL_ENV, **env_kwargs)
         venv.seed(seed)
+        if stagger:
+            venv.set_options(staggered_starts(venv.env.scenario, n_envs))
         filename = None
         if monitor_dir is not None:  # never overwrite the file of an earlier (resumed) run
             monitor_dir.mkdir(parents=True, exist_ok=True)
@@ -322,6 +329,21 @@ def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int
                         monitor_dir=None if monitor_dir is None else str(monitor_dir),
                         monitor_kwargs={"override_existing": not append_monitor},
                         vec_env_cls=DummyVecEnv)
+
+
+def staggered_starts(scenario, n_envs: int) -> list[dict[str, Any]]:
+    """Reset options of :func:`make_venv`'s ``stagger``: env ``i`` starts at step
+    ``k_i = i * max_steps // n_envs`` in the reference's state there."""
+    import numpy as np
+
+    out = []
+    for i in range(n_envs):
+        k = i * scenario.max_steps // n_envs
+        q, dq, _ = scenario.reference.evaluate(k * scenario.control_dt)
+        z = np.empty(12)
+        z[0::2], z[1::2] = q, dq
+        out.append({"start_step": k, "state": z} if k else {})
+    return out
 
 
 def _normalize_kwargs(hp: dict[str, Any]) -> dict[str, Any] | None:
@@ -777,6 +799,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     hp.pop("n_timesteps", None)
     wrapper_spec = hp.pop("env_wrapper", None)
     vec_env = str(hp.pop("vec_env", "native"))
+    stagger = bool(hp.pop("stagger_starts", False))
     eval_wrapper_spec = hp.pop("eval_env_wrapper", wrapper_spec)
     env_kwargs = {**dict(hp.pop("env_kwargs", None) or {}), **json.loads(args.env_kwargs)}
     policy = hp.pop("policy", "MlpPolicy")
@@ -822,7 +845,7 @@ def main(args: TrainArgs | Sequence[str] | None = None) -> dict[str, Any]:
     write_text_atomic(run_dir / "config.json", json.dumps(config, indent=2, default=str) + "\n")
 
     venv = make_venv(args.env, env_kwargs, wrapper_spec, n_envs, args.seed, run_dir / "monitor",
-                     append_monitor=args.resume, vec_env=vec_env)
+                     append_monitor=args.resume, vec_env=vec_env, stagger=stagger)
     eval_env = make_venv(args.env, env_kwargs, eval_wrapper_spec, 1, args.seed + 10_000, None)
     algo_cls = PPO if args.algo == "ppo" else SAC
     t_start = time.perf_counter()

@@ -1,0 +1,289 @@
+"""Wall time to a tracking target: ``python -m experiments.time_to_target``.
+
+Trains a residual PPO recipe (a hyperparameter file of ``experiments/hyperparams``, its
+``QuadSMC-Residual-v0`` block, on :func:`experiments.train.make_venv`'s venv) for
+``budget_s`` seconds of training wall time per seed and evaluates the deterministic policy
+every ``eval_every_s`` seconds of training time -- the clock stops while it evaluates -- on
+one ``paper-abrupt`` episode: the tracking RMSE over all six axes and the whole 20 s,
+``sqrt(mean_a rmse_a^2)`` (:func:`baselines.evaluation.rollout`, :func:`baselines.metrics`,
+:func:`baselines.group_rmse`), the figure of the results table.  At the end of each run the
+final policy also flies ``paper-nominal``; a failed episode on either is reported.
+
+Writes ``<output>.csv`` (one row per recipe, seed and evaluation: training seconds, env
+steps, RMSE, failed) and ``<output>.md`` (per recipe: the wall time to each target per seed
+and its median, the final RMSE); the learning curves are the CSV's rows.  Wall-clock figures
+mean something only on an otherwise idle machine; the report states the load before and
+after.
+
+    python -m experiments.time_to_target                              # both recipes, 5 seeds
+    python -m experiments.time_to_target --recipes ppo-fast --seeds 0 --budget-s 20
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._provenance import (
+    command_line,
+    parse_dataclass_args,
+    provenance,
+    provenance_markdown,
+    report_written,
+    resolve_out,
+    write_csv_atomic,
+    write_text_atomic,
+)
+
+MODULE = "experiments.time_to_target"
+ENV_ID = "QuadSMC-Residual-v0"
+SUPPORTED_KEYS = ("env_wrapper", "vec_env", "stagger_starts", "n_envs", "n_timesteps", "policy",
+                  "normalize", "residual_init", "residual_log_std", "n_steps", "batch_size",
+                  "n_epochs", "gamma", "gae_lambda", "learning_rate", "clip_range", "target_kl",
+                  "ent_coef", "vf_coef", "max_grad_norm", "policy_kwargs", "env_kwargs")
+"""Keys of a recipe this script understands (PPO only); any other key is refused."""
+
+
+@dataclass
+class TimeArgs:
+    """Arguments of ``python -m experiments.time_to_target``."""
+
+    recipes: tuple[str, ...] = ("ppo-fast", "ppo")
+    """Hyperparameter files (``experiments/hyperparams/<name>.yml``, or a path), PPO."""
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """Seeds of each recipe (model, env resets)."""
+    budget_s: float = 60.0
+    """Training wall time per run [s] (evaluations excluded)."""
+    eval_every_s: float = 5.0
+    """Training wall time between evaluations [s] (and one at 0 s: the expert)."""
+    targets: tuple[float, ...] = (0.050, 0.041)
+    """RMSE targets (all six axes, ``paper-abrupt``) whose wall time is reported."""
+    torch_threads: int = 1
+    """``torch.set_num_threads``."""
+    output: str = "results/time_to_target"
+    """Output stem: ``<output>.csv`` and ``<output>.md`` (relative to the working directory)."""
+    quiet: bool = False
+    """Print nothing but errors."""
+
+    def __post_init__(self) -> None:
+        if not self.recipes or not self.seeds:
+            raise ValueError("TimeArgs.recipes and TimeArgs.seeds must be non-empty")
+        for name in ("budget_s", "eval_every_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"TimeArgs.{name} must be in (0, inf) seconds, got {v!r}")
+        if not self.targets or not all(math.isfinite(t) and t > 0 for t in self.targets):
+            raise ValueError(f"TimeArgs.targets must be RMSE values in (0, inf), got "
+                             f"{list(self.targets)}")
+        if self.torch_threads < 1:
+            raise ValueError(f"TimeArgs.torch_threads must be >= 1, got {self.torch_threads!r}")
+
+
+def recipe_path(name: str):
+    """``experiments/hyperparams/<name>.yml``, or ``name`` itself if it is a file."""
+    from .train import HYPERPARAMS_DIR
+
+    path = resolve_out(name)
+    return path if path.is_file() else HYPERPARAMS_DIR / f"{name}.yml"
+
+
+def load_recipe(name: str) -> dict[str, Any]:
+    """The ``QuadSMC-Residual-v0`` block of recipe ``name``; ``ValueError`` for a key this
+    script does not implement (it would be ignored silently otherwise)."""
+    from .train import TrainArgs, load_hyperparams
+
+    hp = load_hyperparams(TrainArgs(algo="ppo", residual=True, hyperparams=str(recipe_path(name))))
+    unknown = sorted(set(hp) - set(SUPPORTED_KEYS))
+    if unknown:
+        raise ValueError(f"recipe {name!r}: keys {unknown} are not supported by {MODULE} "
+                         f"(supported: {list(SUPPORTED_KEYS)})")
+    if hp.get("env_wrapper"):
+        raise ValueError(f"recipe {name!r}: env_wrapper is not supported by {MODULE}")
+    return hp
+
+
+class _NormalizedPolicy:
+    """``predict`` of ``model`` on observations normalised by the training ``VecNormalize``."""
+
+    def __init__(self, model, vecnorm) -> None:
+        self.model, self.vecnorm = model, vecnorm
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        o = np.asarray(obs, dtype=np.float32)
+        if self.vecnorm is not None:
+            o = self.vecnorm.normalize_obs(o)
+        return self.model.predict(o, deterministic=True)
+
+
+def evaluate_rmse(policy, scenario: str = "paper-abrupt", seed: int = 0) -> tuple[float, bool]:
+    """RMSE over all six axes of one deterministic episode of ``policy`` on ``scenario`` and
+    whether it failed."""
+    import gymnasium as gym
+
+    import quadsmc_gym  # noqa: F401
+    from baselines import group_rmse, metrics
+    from baselines.evaluation import rollout
+    from quadsmc_gym import AXES
+
+    env = gym.make(ENV_ID, scenario=scenario)
+    frame = rollout(env, policy, seed)
+    env.close()
+    m = metrics(frame).iloc[0]
+    return float(group_rmse(m, "rmse", AXES)), bool(m["failed"])
+
+
+def train_run(recipe: str, seed: int, args: TimeArgs) -> list[dict[str, Any]]:
+    """One timed run of ``recipe``: the evaluation rows ``(train_s, steps, rmse, failed)``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .train import (
+        _eval_expr,
+        _normalize_kwargs,
+        _schedule,
+        make_venv,
+        residual_init,
+    )
+
+    torch.set_num_threads(args.torch_threads)
+    hp = load_recipe(recipe)
+    norm_kw = _normalize_kwargs(hp)
+    n_envs = int(hp.pop("n_envs", 1))
+    env_kwargs = dict(hp.pop("env_kwargs", None) or {})
+    venv = make_venv(ENV_ID, env_kwargs, None, n_envs, seed, None,
+                     vec_env=str(hp.pop("vec_env", "native")),
+                     stagger=bool(hp.pop("stagger_starts", False)))
+    for key in ("env_wrapper", "n_timesteps", "normalize"):
+        hp.pop(key, None)
+    do_init = bool(hp.pop("residual_init", False))
+    log_std = hp.pop("residual_log_std", None)
+    policy = hp.pop("policy", "MlpPolicy")
+    if isinstance(hp.get("policy_kwargs"), str):
+        hp["policy_kwargs"] = _eval_expr(hp["policy_kwargs"])
+    for key in ("learning_rate", "clip_range"):
+        if key in hp:
+            hp[key] = _schedule(key, hp[key])
+    vecnorm = None
+    if norm_kw is not None:
+        venv = vecnorm = VecNormalize(venv, **norm_kw)
+    model = PPO(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
+    if do_init:
+        residual_init(model, "ppo", log_std)
+    pol = _NormalizedPolicy(model, vecnorm)
+    rows: list[dict[str, Any]] = []
+
+    def record(train_s: float) -> None:
+        if vecnorm is not None:
+            vecnorm.training = False
+        rmse, failed = evaluate_rmse(pol, "paper-abrupt", seed)
+        if vecnorm is not None:
+            vecnorm.training = True
+        rows.append({"recipe": recipe, "seed": seed, "train_s": train_s,
+                     "steps": int(model.num_timesteps), "rmse": rmse, "failed": failed})
+
+    class Clock(BaseCallback):
+        """Stops training after ``budget_s`` of training time; evaluates on a schedule."""
+
+        def _on_training_start(self) -> None:
+            self.paused = 0.0
+            self.t0 = time.perf_counter()
+            self.next_eval = args.eval_every_s
+
+        def elapsed(self) -> float:
+            return time.perf_counter() - self.t0 - self.paused
+
+        def _on_step(self) -> bool:
+            t = self.elapsed()
+            if t >= self.next_eval or t >= args.budget_s:
+                t_pause = time.perf_counter()
+                record(t)
+                self.paused += time.perf_counter() - t_pause
+                self.next_eval += args.eval_every_s
+            return t < args.budget_s
+
+    record(0.0)  # the zero-initialised residual: the expert
+    model.learn(total_timesteps=10**12, callback=Clock())
+    rmse_n, failed_n = evaluate_rmse(pol, "paper-nominal", seed)
+    rows[-1]["nominal_rmse"] = rmse_n
+    rows[-1]["nominal_failed"] = failed_n
+    venv.close()
+    return rows
+
+
+def time_to(rows: list[dict[str, Any]], target: float) -> float:
+    """Training seconds of the first evaluation at or below ``target`` (``inf`` if none)."""
+    return next((r["train_s"] for r in rows if r["rmse"] <= target and not r["failed"]),
+                math.inf)
+
+
+def render_report(by_run: dict[tuple[str, int], list[dict[str, Any]]], args: TimeArgs,
+                  prov: dict[str, Any], before: str, after: str) -> str:
+    def fmt(v: float) -> str:
+        return "not reached" if math.isinf(v) else f"{v:.1f} s"
+
+    out = ["# Wall time to a tracking target", "",
+           f"Regenerate with `{prov['command']}`.  RMSE over all six axes of one deterministic "
+           "`paper-abrupt` episode, every "
+           f"{args.eval_every_s:g} s of training time (evaluations excluded), "
+           f"{args.budget_s:g} s per run, torch threads {args.torch_threads}.", "",
+           f"- machine load before: {before}", f"- machine load after: {after}", ""]
+    for recipe in args.recipes:
+        runs = {s: by_run[(recipe, s)] for s in args.seeds}
+        out += [f"## {recipe}", "",
+                "| seed | " + " | ".join(f"time to {t:g}" for t in args.targets)
+                + " | final RMSE | steps | paper-nominal RMSE | failed |",
+                "|---|" + "---:|" * (len(args.targets) + 4)]
+        for s, rows in runs.items():
+            last = rows[-1]
+            failed = last["failed"] or last.get("nominal_failed", False)
+            out.append(f"| {s} | " + " | ".join(fmt(time_to(rows, t)) for t in args.targets)
+                       + f" | {last['rmse']:.4f} | {last['steps']} | "
+                       f"{last.get('nominal_rmse', math.nan):.4f} | {'yes' if failed else 'no'} |")
+        med = [statistics.median(time_to(r, t) for r in runs.values()) for t in args.targets]
+        out += ["| median | " + " | ".join(fmt(v) for v in med) + " | "
+                + f"{statistics.median(r[-1]['rmse'] for r in runs.values()):.4f} | | | |", ""]
+    out.append(provenance_markdown(prov))
+    return "\n".join(out)
+
+
+def main(args: TimeArgs | Sequence[str] | None = None) -> dict[tuple[str, int], list[dict]]:
+    """Run every recipe and seed, write the CSV and the report; return the rows by run."""
+    import pandas as pd
+
+    from .bench import machine_state
+
+    if not isinstance(args, TimeArgs):
+        args = parse_dataclass_args(TimeArgs, args, prog=f"python -m {MODULE}",
+                                    description=__doc__)
+    for recipe in args.recipes:  # refuse a bad recipe before anything is trained
+        load_recipe(recipe)
+    before = machine_state()
+    by_run: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for seed in args.seeds:  # seeds outermost: the recipes see the same load
+        for recipe in args.recipes:
+            by_run[(recipe, seed)] = rows = train_run(recipe, seed, args)
+            if not args.quiet:
+                print(f"{recipe} seed {seed}: " + ", ".join(
+                    f"{r['train_s']:.0f}s {r['rmse']:.4f}" for r in rows), flush=True)
+    after = machine_state()
+    prov = provenance(command_line(MODULE, args), list(args.seeds))
+    stem = resolve_out(args.output)
+    frame = pd.DataFrame([r for rows in by_run.values() for r in rows])
+    csv = write_csv_atomic(frame, stem.with_suffix(".csv"), prov)
+    md = write_text_atomic(stem.with_suffix(".md"),
+                           render_report(by_run, args, prov, before, after))
+    report_written([csv, md], quiet=args.quiet)
+    return by_run
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
