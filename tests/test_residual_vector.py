@@ -283,3 +283,27 @@ def test_training_venv_native_trains_the_dummy_vec_env_model(tmp_path):
     assert (tmp_path / "native" / "vec.monitor.csv").is_file()
     with pytest.raises(ValueError, match="vec_env"):
         make_venv(ENV, kw, None, 1, 0, None, vec_env="subproc")
+
+
+def test_training_venv_staggered_starts():
+    """stagger_starts: env i starts on the reference at step i * max_steps // n; the next
+    episodes start at t = 0 again."""
+    pytest.importorskip("stable_baselines3")
+    from experiments.train import make_venv
+
+    kw = {"scenario": "paper-abrupt", "duration": 0.4}
+    venv = make_venv(ENV, kw, None, 4, 0, None, stagger=True)
+    venv.reset()
+    env = venv.venv.env if hasattr(venv, "venv") else venv.env
+    sc = env.scenario
+    k = np.arange(4) * sc.max_steps // 4
+    assert np.array_equal(env.sim.k, k)
+    q, dq, _ = sc.reference.evaluate(k[1:] * sc.control_dt)
+    assert np.array_equal(env.state[1:, 0::2], q) and np.array_equal(env.state[1:, 1::2], dq)
+    assert np.array_equal(env.state[0], sc.initial_state)
+    zero = np.zeros((4, 6), np.float32)
+    dones = np.zeros(4, dtype=int)
+    for _ in range(sc.max_steps - k[-1]):
+        dones += venv.step(zero)[2]
+    assert dones.tolist() == [0, 0, 0, 1]  # the last env ended first, and was reset to t = 0
+    assert env.sim.k[3] == 0 and np.array_equal(env.state[3], sc.initial_state)
