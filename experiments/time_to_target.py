@@ -161,7 +161,7 @@ def train_run(recipe: str, seed: int, args: TimeArgs) -> list[dict[str, Any]]:
     env_kwargs = dict(hp.pop("env_kwargs", None) or {})
     venv = make_venv(ENV_ID, env_kwargs, None, n_envs, seed, None,
                      vec_env=str(hp.pop("vec_env", "native")),
-                     stagger=bool(hp.pop("stagger_starts", False)))
+                     stagger=bool(hp.pop("stagger_starts", False)), info_keys=())
     for key in ("env_wrapper", "n_timesteps", "normalize"):
         hp.pop(key, None)
     do_init = bool(hp.pop("residual_init", False))

@@ -278,7 +278,7 @@ def _wrapper_factory(spec):
 # ---- environments -----------------------------------------------------------------------------
 def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int, seed: int,
               monitor_dir: Path | None, append_monitor: bool = False, vec_env: str = "native",
-              stagger: bool = False):
+              stagger: bool = False, info_keys: Sequence[str] | None = None):
     """``n_envs`` ``gym.make(env_id, **env_kwargs)`` in a ``DummyVecEnv``, each wrapped by the
     rl-zoo3 ``env_wrapper`` spec and then a ``Monitor`` (outermost: it records the episodes and
     rewards the agent sees), seeded ``seed, seed + 1, ...``.
@@ -291,7 +291,8 @@ def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int
     episode of env ``i`` starts on the reference at step ``i * max_steps // n_envs`` (its
     state ``q_d, q_d'`` there), so that the envs, which would otherwise fly the same
     deterministic episode in lockstep, cover the whole episode in every rollout; their later
-    episodes start from the scenario's ``t = 0`` as usual."""
+    episodes start from the scenario's ``t = 0`` as usual.  ``info_keys`` (native only): the
+    ``info`` keys of each step (default all; ``()`` for none, when nothing reads them)."""
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -305,7 +306,8 @@ def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int
 
         from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
 
-        venv = QuadSMCSB3VecEnv(num_envs=n_envs, residual=env_id == RESIDUAL_ENV, **env_kwargs)
+        venv = QuadSMCSB3VecEnv(num_envs=n_envs, residual=env_id == RESIDUAL_ENV,
+                                info_keys=info_keys, **env_kwargs)
         venv.seed(seed)
         if stagger:
             venv.set_options(staggered_starts(venv.env.scenario, n_envs))

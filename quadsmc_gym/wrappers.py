@@ -1,9 +1,9 @@
-r"""Residual RL on top of a classical controller: ``QuadSMC-Residual-v0`` (DESIGN.md section 10).
+r"""Residual RL on top of a classical controller: ``QuadSMC-Residual-v0`` (docs/design.md).
 
 The residual env :class:`ResidualEnv` (also importable as ``ResidualWrapper``, its former name)
 is a :class:`gymnasium.Env` that *composes* a :class:`~quadsmc_gym.env.QuadSMCEnv`: it owns the
 base env as :attr:`ResidualEnv.base_env` and drives it through its public API, re-implementing
-none of its dynamics, reward or termination (a wrapper in the sense of STYLE.md 8, not a fork).
+none of its dynamics, reward or termination (a wrapper by composition, not a fork).
 It is not a :class:`gymnasium.Wrapper` because the residual problem is an MDP of its own (its
 own observation and action spaces and reward): ``env.unwrapped`` of a residual env is the
 residual env itself, so :func:`gymnasium.utils.env_checker.check_env` checks the residual MDP
@@ -15,6 +15,11 @@ The attributes that code reads through ``env.unwrapped`` of a QuadSMC env -- ``s
 ``a``, not the residual ``a_R``); ``reset(seed=..., options=...)``, ``render()``, ``close()``,
 ``render_mode``, ``metadata`` and the random generator ``np_random`` are the base env's too
 (the residual env draws no random numbers of its own).
+
+``gym.make_vec("QuadSMC-Residual-v0", N, vectorization_mode="vector_entry_point")`` is its
+native vector env, :class:`quadsmc_gym.residual_vector.QuadSMCResidualVectorEnv` (one kernel
+call and one batched expert call per step), equal to ``vectorization_mode="sync"`` bit for
+bit; both envs share :func:`expert_step` and :func:`sum_squares`.
 
 At every control step the *expert* (by default the
 paper's barrier-function adaptive NTSMC with ``tanh(sigma / h)`` switching, ``h = 0.01``,
@@ -335,7 +340,7 @@ class ResidualEnv(gym.Env):
 
     # The residual env draws no random numbers: its generator is the base env's, seeded by
     # ``reset(seed=...)`` there (so ``env.unwrapped.np_random`` is the generator in use, as
-    # the checker and DESIGN.md 7 expect).
+    # the checker and docs/design.md expect).
     @property
     def np_random(self) -> np.random.Generator:
         """The base env's generator."""
