@@ -143,7 +143,10 @@ class BenchArgs:
     residual_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
     """residual: the batch sizes ``N`` of the residual vector env (and its ``sync`` twin)."""
     steady_steps: int = 200
-    """steady, residual, load: timed vector steps per repeat (random actions)."""
+    """steady, residual, load: fewest timed vector steps per repeat (random actions)."""
+    steady_env_steps: int = 20_000
+    """steady, residual: timed env-steps per repeat of a native env (``ceil(this / N)`` vector
+    steps, at least ``steady_steps``: small ``N`` are timed long enough to average the load)."""
     steady_warmup: int = 200
     """steady, residual, load, profile: untimed vector steps first, so that autoresets are
     in steady state."""
@@ -190,7 +193,8 @@ class BenchArgs:
                              f"{sorted(BENCHMARKS)}, got {list(self.sections)}")
         positive = ("steps", "repeats", "vector_env_steps", "sync_env_steps", "vector_min_steps",
                     "sync_min_steps",
-                    "vector_repeats", "steady_steps", "load_size", "expert_episodes", "expert_repeats", "coldstart_repeats",
+                    "vector_repeats", "steady_steps", "steady_env_steps", "load_size",
+                    "expert_episodes", "expert_repeats", "coldstart_repeats",
                     "sb3_timesteps", "sb3_n_steps", "sb3_envs", "sb3_repeats")
         for name in positive:
             if getattr(self, name) < 1:
@@ -1027,7 +1031,8 @@ def bench_steady(args: BenchArgs) -> list[Row]:
     "vector_entry_point")``) on uniform random actions at each ``N`` of ``steady_sizes``:
     ``steady_warmup`` untimed steps first, so that episodes end (and are autoreset) at their
     steady-state rate -- random actions end an episode within ~10-20 steps -- then
-    ``steady_steps`` timed steps, ``vector_repeats`` interleaved repeats, median reported.
+    ``steady_env_steps`` timed env-steps (at least ``steady_steps`` steps),
+    ``vector_repeats`` interleaved repeats, median reported.
     Each ``N`` is timed with the full ``info`` (as ``sync``) and with ``info_keys=()`` (no
     ``info``, what a training loop that reads none needs).  The reference row is the single
     env (``gym.make``, the same random actions, reset on episode end): the vector env at
@@ -1049,13 +1054,15 @@ def bench_steady(args: BenchArgs) -> list[Row]:
     single_t = Timing()
     rates: dict[tuple[int, bool], list[float]] = {key: [] for key in envs}
     ended: dict[tuple[int, bool], list[int]] = {key: [] for key in envs}
+    steps = {n: _vector_steps(args.steady_env_steps, n, args.steady_steps)
+             for n in args.steady_sizes}
     for r in range(reps):
         elapsed, e = _timed_run(single, acts, args.seed + r)
         single_t.rates.append(args.steps / elapsed)
         single_t.episodes.append(e)
         for key, (env, batches) in envs.items():
-            elapsed, e = _steady_run(env, batches, args.steady_steps)
-            rates[key].append(key[0] * args.steady_steps / elapsed)
+            elapsed, e = _steady_run(env, batches, steps[key[0]])
+            rates[key].append(key[0] * steps[key[0]] / elapsed)
             ended[key].append(e)
     single_label = "single env (`gym.make`), random actions"
     rows.append(single_t.row("steady", single_label, reference=True,
@@ -1066,9 +1073,9 @@ def bench_steady(args: BenchArgs) -> list[Row]:
         label = f"{full_label}, info_keys=()" if lean else full_label
         row = measured("steady", label, rates[(n, lean)], "env-steps/s",
                        vs=full_label if lean else single_label)
-        per_step = statistics.median(ended[(n, lean)]) / args.steady_steps
-        note = (f"{args.steady_warmup} warm-up + {args.steady_steps} steps x {reps}; "
-                f"{per_step:.1f} episodes end / step ({per_step / n:.1%} of the rows); "
+        per_step = statistics.median(ended[(n, lean)]) / steps[n]
+        note = (f"{args.steady_warmup} warm-up + {steps[n]} steps x {reps}; "
+                f"{per_step:.3g} episodes end / step ({per_step / n:.1%} of the rows); "
                 f"{1e6 / row.value:.2f} us/env-step")
         if n == 1 and not lean:
             note += (f"; target: no slower than the single env: "
@@ -1088,9 +1095,9 @@ def bench_residual(args: BenchArgs) -> list[Row]:
     step) against Gymnasium's ``sync`` vector env of ``N`` residual envs (one expert call per
     env), at each ``N`` of ``residual_sizes``, expert included: uniform random residual
     actions (pre-drawn batches), ``steady_warmup`` untimed steps of the native env, then
-    ``steady_steps`` timed steps (the ``sync`` env: ``sync_env_steps`` env-steps, at least
-    ``sync_min_steps`` steps, after two untimed steps), ``vector_repeats`` interleaved
-    repeats, median reported.  Each native row's ratio is against the ``sync`` row of the same
+    ``steady_env_steps`` timed env-steps (at least ``steady_steps`` steps; the ``sync`` env:
+    ``sync_env_steps`` env-steps, at least ``sync_min_steps`` steps, after two untimed steps),
+    ``vector_repeats`` interleaved repeats, median reported.  Each native row's ratio is against the ``sync`` row of the same
     ``N``; the last row is the native env at the largest ``N`` without ``info``
     (``info_keys=()``)."""
     rows: list[Row] = []
@@ -1106,10 +1113,11 @@ def bench_residual(args: BenchArgs) -> list[Row]:
         for env, warm in ((native, args.steady_warmup), (sync, 2)):
             env.reset(seed=args.seed)
             _steady_run(env, batches, warm)
+        steps_n = _vector_steps(args.steady_env_steps, n, args.steady_steps)
         rates: dict[str, list[float]] = {"native": [], "sync": []}
         ended: dict[str, list[int]] = {"native": [], "sync": []}
         for _ in range(reps):
-            for key, env, steps in (("native", native, args.steady_steps),
+            for key, env, steps in (("native", native, steps_n),
                                     ("sync", sync, steps_s)):
                 elapsed, e = _steady_run(env, batches, steps)
                 rates[key].append(n * steps / elapsed)
@@ -1122,7 +1130,7 @@ def bench_residual(args: BenchArgs) -> list[Row]:
         sync_row = measured("residual", sync_label, rates["sync"], "env-steps/s",
                             reference=(n == args.residual_sizes[0]))
         ratio = native_row.value / sync_row.value
-        note = (f"{args.steady_warmup} warm-up + {args.steady_steps} steps x {reps}; "
+        note = (f"{args.steady_warmup} warm-up + {steps_n} steps x {reps}; "
                 f"{statistics.median(ended['native']):g} episodes ended / repeat; "
                 f"{1e6 / native_row.value:.2f} us/env-step")
         if n == 1024:
