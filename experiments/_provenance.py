@@ -1,5 +1,6 @@
 """Shared helpers of the experiment scripts: output paths, provenance, atomic writes, the
-report of the files a script wrote, and the ``argv -> dataclass`` parser.
+report of the files a script wrote, the ``argv -> dataclass`` parser and the shared
+``parse -> run -> report`` tail of every script (:func:`run_cli`).
 
 Paths: a relative output or input path given to a script (``--out results``, a sweep file)
 is relative to the current working directory (:func:`resolve_out`), as for any command-line
@@ -34,12 +35,14 @@ import dataclasses
 import datetime as _dt
 import importlib.metadata
 import json
+import math
 import os
 import platform
 import shlex
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -50,6 +53,7 @@ __all__ = [
     "record_written",
     "report_written",
     "git_state",
+    "cpu_model",
     "package_versions",
     "provenance",
     "command_line",
@@ -60,6 +64,12 @@ __all__ = [
     "provenance_markdown",
     "save_figure",
     "parse_dataclass_args",
+    "run_cli",
+    "open_study",
+    "check_positive",
+    "check_integers",
+    "check_choice",
+    "check_subset",
 ]
 
 #: Distributions whose versions every provenance record lists (``None`` if not installed).
@@ -188,15 +198,19 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; the platform's processor name elsewhere)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def _machine() -> str:
+    cpu = cpu_model()
     return f"{platform.system()} {platform.release()} {platform.machine()}; {cpu}; {os.cpu_count()} logical CPUs"
 
 
@@ -427,17 +441,30 @@ def command_line(module: str, args: Any) -> str:
     return shlex.join(parts)
 
 
-def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None, *, prog: str,
-                         description: str | None = None) -> T:
+def _script_of(obj: Any) -> tuple[str, str | None]:
+    """``(module name, module docstring)`` of the module defining ``obj`` (its import name, also
+    when it runs as ``python -m``, where the module is ``__main__``)."""
+    mod = sys.modules.get(obj.__module__)
+    spec = getattr(mod, "__spec__", None)
+    name = spec.name if spec is not None and spec.name else obj.__module__
+    return name, getattr(mod, "__doc__", None)
+
+
+def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None = None, *,
+                         prog: str | None = None, description: str | None = None) -> T:
     """Parse ``argv`` into the dataclass ``cls`` with `tyro <https://brentyi.github.io/tyro/>`_.
 
     One ``--flag`` per field (``_`` -> ``-``), typed by the field's annotation; ``bool`` fields
     get ``--flag/--no-flag``, tuple fields take one or more values; ``--help`` shows each
-    field's attribute docstring and default.  A ``ValueError`` raised by the dataclass'
-    validation becomes a usage error (exit status 2) naming the problem.
+    field's attribute docstring and default.  ``prog`` and ``description`` default to
+    ``python -m <module>`` and the docstring of the module defining ``cls``.  A ``ValueError``
+    raised by the dataclass' validation becomes a usage error (exit status 2) naming the problem.
     """
     import tyro
 
+    module, doc = _script_of(cls)
+    prog = f"python -m {module}" if prog is None else prog
+    description = doc if description is None else description
     args = list(sys.argv[1:] if argv is None else argv)
     try:
         return tyro.cli(cls, args=args, prog=prog, description=description,
@@ -445,3 +472,91 @@ def parse_dataclass_args(cls: type[T], argv: Sequence[str] | None, *, prog: str,
     except ValueError as exc:
         print(f"usage: {prog} [-h] [OPTIONS]\n{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+# ---- argument checks of the scripts' dataclasses -----------------------------------------------
+def check_positive(args: Any, *names: str) -> None:
+    """Each field ``names`` of the dataclass ``args`` is a finite number > 0, else
+    ``ValueError`` naming ``<Class>.<field>``, the range and the value."""
+    for name in names:
+        v = getattr(args, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{type(args).__name__}.{name} must be in (0, inf), got {v!r}")
+
+
+def check_integers(args: Any, minimum: int, *names: str) -> None:
+    """Each field ``names`` of ``args`` is an integer >= ``minimum``, else ``ValueError``."""
+    for name in names:
+        v = getattr(args, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            raise ValueError(f"{type(args).__name__}.{name} must be an integer >= {minimum}, "
+                             f"got {v!r}")
+
+
+def check_choice(args: Any, name: str, allowed: Iterable[Any]) -> None:
+    """The field ``name`` of ``args`` is one of ``allowed``, else ``ValueError``."""
+    allowed = tuple(allowed)
+    if getattr(args, name) not in allowed:
+        raise ValueError(f"{type(args).__name__}.{name} must be one of {allowed}, got "
+                         f"{getattr(args, name)!r}")
+
+
+def check_subset(args: Any, name: str, allowed: Iterable[Any]) -> None:
+    """The field ``name`` of ``args`` is a non-empty sequence of values in ``allowed``."""
+    allowed = tuple(allowed)
+    value = getattr(args, name)
+    if not value or any(v not in allowed for v in value):
+        raise ValueError(f"{type(args).__name__}.{name} must be a non-empty subset of {allowed}, "
+                         f"got {value!r}")
+
+
+# ---- the scripts' shared start and tail -------------------------------------------------------
+def open_study(module: str, args: Any, seeds: Iterable[int] | int | None,
+               out: str | os.PathLike | None = None) -> tuple[Path, dict[str, Any]]:
+    """``(output folder, provenance)`` of one run of the script ``module``: the folder
+    ``out`` (default the dataclass' ``out`` field) resolved against the working directory and
+    created, and the record of :func:`provenance` for the command that regenerates the run."""
+    folder = resolve_out(args.out if out is None else out)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder, provenance(command_line(module, args), seeds)
+
+
+R = TypeVar("R")
+
+
+def run_cli(cls: type[T], study: Callable[[T], R], args: T | Sequence[str] | None = None, *,
+            refusals: tuple[type[BaseException], ...] = ()) -> R:
+    """The tail every experiment script shares: parse, run, report what was written.
+
+    ``args`` is an instance of the argument dataclass ``cls`` (used as it is), an ``argv`` list
+    or ``None`` (``sys.argv[1:]``), parsed by :func:`parse_dataclass_args`.  ``study(args)``
+    runs inside :func:`record_written`; afterwards :func:`report_written` prints every file it
+    wrote and the wall time, unless the dataclass' ``quiet`` field is set.  Returns what
+    ``study`` returns.  ``--help`` names the program ``python -m <module of study>`` and shows
+    that module's docstring.  When ``args`` comes from the command line (not an instance), an
+    exception of ``refusals`` (e.g. :class:`baselines.runfiles.RunFileError`: a run that cannot
+    be loaded whole) prints ``python -m <module>: error: <message>`` and exits with status 2
+    instead of a traceback.  A script is then::
+
+        def main(args: MyArgs | Sequence[str] | None = None) -> dict:
+            return run_cli(MyArgs, _study, args)
+
+        if __name__ == "__main__":
+            main()
+    """
+    module, doc = _script_of(study)
+    from_argv = not isinstance(args, cls)
+    if from_argv:
+        args = parse_dataclass_args(cls, args, prog=f"python -m {module}", description=doc)
+    t0 = time.perf_counter()
+    with record_written() as written:
+        try:
+            result = study(args)
+        except refusals as exc:
+            if not from_argv:
+                raise
+            print(f"python -m {module}: error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
+    report_written(written, quiet=bool(getattr(args, "quiet", False)),
+                   wall_s=time.perf_counter() - t0)
+    return result

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import functools
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -50,22 +49,20 @@ from matplotlib.figure import Figure
 from baselines import AdaptiveNTSMC, BarrierAdaptiveNTSMC, NTSMCGains, metrics, run_closed_loop
 from baselines.gains import SWITCHINGS
 from quadsmc_gym import get_scenario
-from quadsmc_gym._layout import AXES
 from quadsmc_gym.disturbances import paper_nominal
+from quadsmc_gym.layout import AXES
 
 from ._provenance import (
-    command_line,
-    parse_dataclass_args,
-    provenance,
+    check_choice,
+    check_positive,
+    open_study,
     provenance_markdown,
-    record_written,
-    report_written,
-    resolve_out,
+    run_cli,
     save_figure,
     write_csv_atomic,
     write_text_atomic,
 )
-from .reproduce_paper import (
+from ._report import (
     axis_panels,
     decimate,
     decimation_factor,
@@ -113,13 +110,9 @@ class ClaimsArgs:
     """Seed of the runner's per-episode generator (the scenarios here are deterministic)."""
 
     def __post_init__(self) -> None:
-        for name in ("control_dt", "sim_dt", "duration", "s_threshold", "qhat_tolerance",
-                     "timing_tolerance", "csv_rate"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ClaimsArgs.{name} must be in (0, inf), got {v!r}")
-        if self.switching not in SWITCHINGS:
-            raise ValueError(f"ClaimsArgs.switching must be one of {SWITCHINGS}, got {self.switching!r}")
+        check_positive(self, "control_dt", "sim_dt", "duration", "s_threshold", "qhat_tolerance",
+                       "timing_tolerance", "csv_rate")
+        check_choice(self, "switching", SWITCHINGS)
 
 
 class Ledger:
@@ -725,25 +718,13 @@ def render(args, a_res, b_res, c_res, d_res, figures, prov, wall) -> str:
 
 
 def main(args: ClaimsArgs | Sequence[str] | None = None) -> dict[str, Any]:
-    """Run every claim's simulations, write ``claims.md``, ``claims.csv`` and the figures.
-
-    Prints every file written (:func:`~experiments._provenance.report_written`) unless
-    ``args.quiet``.
-    """
-    if not isinstance(args, ClaimsArgs):
-        args = parse_args(args)
-    t0 = time.perf_counter()
-    with record_written() as written:
-        result = _study(args)
-    report_written(written, quiet=args.quiet, wall_s=time.perf_counter() - t0)
-    return result
+    """Run every claim's simulations, write ``claims.md``, ``claims.csv`` and the figures."""
+    return run_cli(ClaimsArgs, _study, args)
 
 
 def _study(args: ClaimsArgs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = resolve_out(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    prov = provenance(command_line(MODULE, args), [args.seed])
+    out, prov = open_study(MODULE, args, [args.seed])
     factor = decimation_factor(args.control_dt, args.csv_rate)
     led = Ledger()
 
@@ -774,10 +755,5 @@ def _study(args: ClaimsArgs) -> dict[str, Any]:
             + [out / f"{s}.{ext}" for s in figures.values() for ext in ("png", "csv")]}
 
 
-def parse_args(argv: Sequence[str] | None = None) -> ClaimsArgs:
-    """``argv`` -> :class:`ClaimsArgs`."""
-    return parse_dataclass_args(ClaimsArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
-
-
 if __name__ == "__main__":
-    main(parse_args(sys.argv[1:]))
+    main()

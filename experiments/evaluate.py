@@ -26,7 +26,6 @@ Learned policies act deterministically (the mean action).
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,13 +39,14 @@ from baselines import LoadedPolicy, controller_names, evaluate, load_policy
 from baselines.evaluation import episode_seeds
 from baselines.runfiles import RunFileError
 from experiments._provenance import (
+    check_integers,
     command_line,
-    parse_dataclass_args,
     provenance,
     resolve_out,
+    run_cli,
     write_csv_atomic,
 )
-from quadsmc_gym._layout import AXES, INPUT_NAMES
+from quadsmc_gym.layout import AXES, INPUT_NAMES
 
 MODULE = "experiments.evaluate"
 SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid", "heldout-random-step",
@@ -79,8 +79,7 @@ class EvalArgs:
     """Do not print a progress line per controller x scenario."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.episodes, int) and self.episodes >= 1):
-            raise ValueError(f"EvalArgs.episodes must be an integer >= 1, got {self.episodes!r}")
+        check_integers(self, 1, "episodes")
         allowed = [*controller_names(), "learned", "all"]
         for name in self.controllers:
             if name not in allowed:
@@ -144,21 +143,21 @@ def evaluate_entry(entry: Entry, scenario: str,
     return evaluate(entry.target, scenario, list(seeds), name=entry.name, timeseries=True)
 
 
-def _print_written(paths: Sequence[Path]) -> None:
-    for p in paths:
-        print(f"wrote {p}", flush=True)
-
-
 def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
     """Evaluate every entry on every scenario; write the CSVs; return the metrics table."""
-    if not isinstance(args, EvalArgs):
-        args = parse(args)
+    return run_cli(EvalArgs, _study, args, refusals=(RunFileError,))
+
+
+def _study(args: EvalArgs) -> pd.DataFrame:
     out_dir = resolve_out(args.out_dir)
     if set(args.controllers) & {"learned", "all"}:
         import torch
 
         torch.set_num_threads(1)  # one small MLP per step: threads only add overhead
     todo = entries(args)  # loads every run first: an incomplete one stops here
+    if not todo:
+        raise RunFileError(resolve_out(args.models_dir), "holds no trained run (a folder with "
+                           "config.json and model.zip): nothing to evaluate")
     tables, abrupt = [], []
     t0 = time.perf_counter()
     all_seeds: set[int] = set()
@@ -192,30 +191,13 @@ def main(args: EvalArgs | Sequence[str] | None = None) -> pd.DataFrame:
              "train_seed -1 for classical controllers",
              "definitions": "baselines.metrics (docs/design.md)",
              "policy_forward": POLICY_FORWARD}
-    written = [write_csv_atomic(metrics_table, out_dir / "metrics.csv", prov, notes=notes)]
+    write_csv_atomic(metrics_table, out_dir / "metrics.csv", prov, notes=notes)
     if abrupt:
-        written.append(write_csv_atomic(
-            pd.concat(abrupt, ignore_index=True), out_dir / "abrupt_timeseries.csv", prov,
-            notes={"scenario": args.scenarios[0],
-                   "rows": "one per (controller, train_seed, control step)"}))
-    _print_written(written)
+        write_csv_atomic(pd.concat(abrupt, ignore_index=True), out_dir / "abrupt_timeseries.csv",
+                         prov, notes={"scenario": args.scenarios[0],
+                                      "rows": "one per (controller, train_seed, control step)"})
     return metrics_table
 
 
-def parse(argv: Sequence[str] | None) -> EvalArgs:
-    return parse_dataclass_args(EvalArgs, argv, prog=f"python -m {MODULE}", description=__doc__)
-
-
-def cli(argv: Sequence[str] | None = None) -> int:
-    """``main`` for the command line: a run that cannot be loaded whole is an error exit (2)
-    with the message naming the file."""
-    try:
-        main(parse(argv))
-    except RunFileError as exc:
-        print(f"{MODULE}: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(cli(sys.argv[1:]))
+    main()

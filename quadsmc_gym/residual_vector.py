@@ -85,7 +85,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         ``input_delay``, ``render_mode``); ``action_mode`` must be ``"virtual"``.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25,
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, scenario="paper-abrupt", *,
@@ -114,7 +114,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         base = self.base_env
         self.num_envs = base.num_envs
         self.autoreset_mode = mode
-        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode,
+                         "render_fps": base.metadata["render_fps"]}
         self.residual_scale, self.residual_weight, self.include_qhat, self.signal_bound = cfg
         self.expert = build_expert(expert, expert_kwargs, base.scenario)
         """The batched expert (``N`` rows)."""

@@ -65,6 +65,7 @@ from .env import (  # noqa: E402
     termination_reason,
 )
 from .params import QuadParams  # noqa: E402
+from .render import render_fps  # noqa: E402
 from .rotor import rotor_limits  # noqa: E402
 from .scenarios import Scenario  # noqa: E402
 from .simulator import (  # noqa: E402
@@ -178,7 +179,7 @@ class QuadSMCVectorEnv(VectorEnv):
         (:attr:`max_episode_steps`, also ``spec.max_episode_steps``).
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25,
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, scenario: str | Scenario = "paper-abrupt", *,
@@ -202,7 +203,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self.action_mode = action_mode
         self.render_mode = render_mode
         self.autoreset_mode = mode
-        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode,
+                         "render_fps": render_fps(self.scenario.control_dt)}
         self.sim = Simulator(self.scenario, self.num_envs, bounds=bounds, reward=reward,
                              limits=limits, action_mode=action_mode, randomize=randomize)
         self._rotor = action_mode == "rotor"
@@ -476,7 +478,7 @@ class QuadSMCVectorEnv(VectorEnv):
             return tuple(None for _ in range(self.num_envs))
         from .render import render_rgb
 
-        return tuple(render_rgb(np.asarray(h), title=self.scenario.name) for h in self._history)
+        return tuple(render_rgb(np.asarray(h), scenario=self.scenario) for h in self._history)
 
     def close_extras(self, **kwargs: Any) -> None:
         self._history = [[] for _ in range(self.num_envs)]

@@ -17,8 +17,8 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import quadsmc_gym
 from quadsmc_gym import PAPER, ActionBounds, Limits, RewardConfig, scenario_names
-from quadsmc_gym._layout import N_OBS, OBS, TERMINATION_REASONS
 from quadsmc_gym.disturbances import zero
+from quadsmc_gym.layout import N_OBS, OBS, TERMINATION_REASONS
 
 ENV_ID = "QuadSMC-v0"
 INFO_KEYS = {"time", "state", "reference", "reference_velocity", "reference_acceleration",
@@ -396,10 +396,12 @@ def test_invalid_configuration_raises_naming_the_field(kwargs, field):
         gym.make(ENV_ID, **kwargs)
 
 
-def test_human_render_mode_is_rejected_by_the_env():
-    # (gym.make itself wraps an rgb_array env in HumanRendering for "human")
-    with pytest.raises(ValueError, match="render_mode"):
-        quadsmc_gym.QuadSMCEnv(render_mode="human")
+def test_human_render_mode_is_native():
+    # no pygame HumanRendering wrapper: the env draws its own window (tests/test_render.py)
+    env = gym.make(ENV_ID, render_mode="human")
+    assert env.unwrapped.render_mode == "human"
+    assert "HumanRendering" not in str(env)
+    env.close()
 
 
 def test_unknown_scenario_lists_valid_names():

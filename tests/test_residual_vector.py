@@ -278,6 +278,7 @@ def test_training_venv_native_trains_the_dummy_vec_env_model(tmp_path):
         model.learn(256)
         params.append([p.detach().clone() for p in model.policy.parameters()])
         assert len(model.ep_info_buffer) >= 4  # the monitors saw the 40-step episodes
+        venv.close()
     for a, b in zip(*params, strict=True):
         assert torch.equal(a, b)
     assert (tmp_path / "native" / "vec.monitor.csv").is_file()
@@ -307,3 +308,4 @@ def test_training_venv_staggered_starts():
         dones += venv.step(zero)[2]
     assert dones.tolist() == [0, 0, 0, 1]  # the last env ended first, and was reset to t = 0
     assert env.sim.k[3] == 0 and np.array_equal(env.state[3], sc.initial_state)
+    venv.close()
