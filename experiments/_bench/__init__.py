@@ -15,6 +15,7 @@ from .common import BenchArgs, Row, measured
 from .expert import bench_expert
 from .sb3 import bench_sb3
 from .single import bench_layers, bench_single
+from .steady import bench_load, bench_profile, bench_residual, bench_steady
 from .vector import bench_vector
 
 __all__ = ["BENCHMARKS", "BenchArgs", "Row", "measured"]
@@ -27,5 +28,9 @@ BENCHMARKS: dict[str, Callable[[BenchArgs], list[Row]]] = {
     "coldstart": bench_coldstart,
     "accuracy": bench_accuracy,
     "sb3": bench_sb3,
+    "steady": bench_steady,
+    "residual": bench_residual,
+    "load": bench_load,
+    "profile": bench_profile,
 }
 """Section name -> benchmark function (run in the order of ``BenchArgs.sections``)."""

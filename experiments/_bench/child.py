@@ -32,6 +32,11 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
     if what == "kernel":
         return _kernel_rates(spec["n"], spec["scenario"], spec["calls"], spec["repeats"],
                              spec["seed"], spec["threaded"])
+    if what == "steady":
+        from .steady import _steady_rates
+
+        return _steady_rates(spec["n"], spec["scenario"], spec["steps"], spec["warmup"],
+                             spec["repeats"], spec["seed"])[0]
     if what == "native":
         return _native_rates(spec["n"], spec["scenario"], spec["steps"], spec["repeats"],
                              spec["seed"])

@@ -31,7 +31,7 @@ class BenchArgs:
     """Arguments of ``python -m experiments.bench``."""
 
     sections: tuple[str, ...] = ("single", "layers", "vector", "expert", "coldstart",
-                                 "accuracy", "sb3")
+                                 "accuracy", "sb3", "steady", "residual", "load", "profile")
     """Benchmark sections to run, in order (keys of :data:`BENCHMARKS`)."""
     steps: int = 20_000
     """single/layers: timed env steps per repeat (per row)."""
@@ -56,6 +56,20 @@ class BenchArgs:
     """vector: fewest vector steps per repeat of the ``sync`` vector env."""
     vector_repeats: int = 3
     """vector: timed repeats per row (interleaved native / sync / kernel), median reported."""
+    steady_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
+    """steady, profile: the batch sizes ``N`` of the vector env on random actions."""
+    residual_sizes: tuple[int, ...] = (1, 64, 1024, 4096)
+    """residual: the batch sizes ``N`` of the residual vector env (and its ``sync`` twin)."""
+    steady_steps: int = 200
+    """steady, residual, load: fewest timed vector steps per repeat (random actions)."""
+    steady_env_steps: int = 20_000
+    """steady, residual: timed env-steps per repeat of a native env (``ceil(this / N)`` vector
+    steps, at least ``steady_steps``: small ``N`` are timed long enough to average the load)."""
+    steady_warmup: int = 200
+    """steady, residual, load, profile: untimed vector steps first, so that autoresets are
+    in steady state."""
+    load_size: int = 4096
+    """load: ``N`` of the vector env timed idle and with a busy process per core."""
     expert_episodes: int = 1000
     """expert: batched episodes (rows of one simulator and one controller)."""
     expert_scenario: str = "paper-abrupt"
@@ -96,8 +110,13 @@ class BenchArgs:
         check_integers(self, 1, "steps", "repeats", "vector_env_steps", "sync_env_steps",
                        "vector_min_steps", "sync_min_steps", "vector_repeats", "expert_episodes",
                        "expert_repeats", "coldstart_repeats", "sb3_timesteps", "sb3_n_steps",
-                       "sb3_envs", "sb3_repeats")
-        check_integers(self, 0, "warmup", "cold_repeats")
+                       "sb3_envs", "sb3_repeats", "steady_steps", "steady_env_steps",
+                       "load_size")
+        check_integers(self, 0, "warmup", "cold_repeats", "steady_warmup")
+        for name in ("steady_sizes", "residual_sizes"):
+            if not getattr(self, name) or min(getattr(self, name)) < 1:
+                raise ValueError(f"BenchArgs.{name} must be integers >= 1, got "
+                                 f"{list(getattr(self, name))}")
         if not self.vector_sizes or min(self.vector_sizes) < 1:
             raise ValueError(f"BenchArgs.vector_sizes must be integers >= 1, got "
                              f"{list(self.vector_sizes)}")
