@@ -259,7 +259,7 @@ def main(args: TimeArgs | Sequence[str] | None = None) -> dict[tuple[str, int], 
     """Run every recipe and seed, write the CSV and the report; return the rows by run."""
     import pandas as pd
 
-    from .bench import machine_state
+    from ._bench.machine import machine_state
 
     if not isinstance(args, TimeArgs):
         args = parse_dataclass_args(TimeArgs, args, prog=f"python -m {MODULE}",

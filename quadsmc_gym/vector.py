@@ -376,9 +376,13 @@ class QuadSMCVectorEnv(VectorEnv):
         if self._noisy:
             obs = self._noisy_obs(obs, np.arange(n))
         self._obs = obs
-        vinfo = _scatter(self._info(out, None), None, n)
+        vinfo = self._step_info(out)
         vinfo.update(extra)
         return obs.copy(), reward, terminated, truncated, vinfo
+
+    def _step_info(self, out: np.ndarray) -> dict[str, Any]:
+        """The vector ``info`` of a step's output rows ``out`` (every env reports)."""
+        return _scatter(self._info(out, None), None, self.num_envs)
 
     def _info(self, out: np.ndarray, rows: np.ndarray | None) -> dict[str, Any]:
         """The batched single-env ``info`` of output rows ``out`` of envs ``rows`` (``None``:

@@ -278,9 +278,10 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
     observation, reward and flags, the autoreset of the rows ended in a steady-state step,
     the ``info``, (residual) the expert; ``python`` is the rest (argument checks, masks,
     copies, the interpreter).  Random actions, after ``warmup`` steps."""
-    from quadsmc_gym._layout import O_REWARD, O_STATUS
     from quadsmc_gym.env import observation
-    from quadsmc_gym.vector import _scatter
+    from quadsmc_gym.layout import OUT
+
+    o_reward, o_status = OUT["reward"].start, OUT["status"].start
 
     env_id = "QuadSMC-Residual-v0" if residual else "QuadSMC-v0"
     env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
@@ -310,11 +311,11 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
         "step": _best_time(lambda: env.step(batches[0]), None, calls),
         "kernel": _best_time(lambda: sim.step(a), restore, calls),
         "observation": _best_time(lambda: observation(out), None, calls),
-        "reward and flags": _best_time(lambda: (out[:, O_REWARD].copy(), out[:, O_STATUS] != 0,
+        "reward and flags": _best_time(lambda: (out[:, o_reward].copy(), out[:, o_status] != 0,
                                                 sim.k >= base._max_steps), None, calls),
         "autoreset": _best_time(lambda: (base._reset_rows(rows), base._observe(rows)), restore,
                                 calls),
-        "info": _best_time(lambda: _scatter(base._info(out, None), None, n), None, calls),
+        "info": _best_time(lambda: base._step_info(out), None, calls),
     }
     if residual:
         from quadsmc_gym.wrappers import expert_step
