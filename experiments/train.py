@@ -19,7 +19,8 @@ and ``--run-name`` change it; ``runs/`` is gitignored), and training writes noth
 * ``eval/evaluations.npz`` and ``eval/learning_curve.csv`` -- ``EvalCallback`` on the training
   scenario every ``eval_freq`` steps (one deterministic episode: the paper scenarios are
   deterministic), with the eval episode's tracking RMSE recorded from ``info["error"]``;
-* ``monitor/`` -- per-env ``Monitor`` CSVs; ``tb/`` -- TensorBoard logs;
+* ``monitor/`` -- the episodes' ``Monitor`` CSVs (one ``vec.monitor.csv`` of the native vector
+  env, or one per env of a ``DummyVecEnv``); ``tb/`` -- TensorBoard logs;
 * ``final_model.zip`` (+ ``vecnormalize.pkl``) and ``progress.json`` (timesteps, wall time,
   resumes).  With the ``actor_average`` hyperparameter the final model's policy is the average
   of its weights (SWA or EMA, :class:`ActorAverage`; saved with every checkpoint as
