@@ -56,7 +56,16 @@ from .registry import (
 from .runfiles import RunFileError, load_sb3_model, read_json, read_pickle, require_keys
 
 __all__ = ["evaluate", "load_policy", "LoadedPolicy", "FrozenObservationNormalization",
-           "rollout", "episode_seeds", "ID_COLUMNS", "ALGORITHMS"]
+           "rollout", "episode_seeds", "ID_COLUMNS", "ALGORITHMS", "BENCHMARK_SCENARIOS",
+           "EPISODES", "FIRST_SEED"]
+
+BENCHMARK_SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid",
+                       "heldout-random-step", "circle-abrupt")
+"""The scenarios of the benchmark tables (the first, ``paper-abrupt``, is the primary one)."""
+EPISODES = 5
+"""Episodes per controller on a scenario whose episodes differ with the seed."""
+FIRST_SEED = 100
+"""First evaluation episode seed (training never uses seeds from 100 on for its resets)."""
 
 ID_COLUMNS = ("scenario", "run", "train_seed", "algo", "kind", "controller")
 """Identifying columns of an :func:`evaluate` table, before ``episode``, the metrics and
