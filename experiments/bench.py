@@ -33,6 +33,18 @@ Sections (``docs/design.md``):
 ``sb3``
     Stable-Baselines3 PPO training throughput on :class:`~quadsmc_gym.sb3.QuadSMCSB3VecEnv`
     against ``DummyVecEnv`` of single envs.
+``steady``
+    the native vector env on random actions with autoresets in steady state, at each ``N``
+    of ``steady_sizes``, with and without ``info``, against the single env.
+``residual``
+    the native residual vector env (expert included) against ``sync`` at each ``N`` of
+    ``residual_sizes``.
+``load``
+    the native vector env at ``N = load_size``, threaded and on one thread, on the machine as
+    it is and with one busy process per core.
+``profile``
+    where a vector env step and a residual vector env step go (kernel, observation, reward,
+    autoreset, info, expert, Python).
 
 To add a section: write ``def bench_x(args) -> list[Row]`` in a module of
 ``experiments/_bench/`` and add it to ``BENCHMARKS`` there; the table, ratios, machine header

@@ -40,7 +40,7 @@ import pandas as pd
 
 import quadsmc_gym  # noqa: F401  (registers the env ids)
 from baselines import LoadedPolicy, controller_names, evaluate, load_policy
-from baselines.evaluation import episode_seeds
+from baselines.evaluation import BENCHMARK_SCENARIOS, EPISODES, FIRST_SEED, episode_seeds
 from baselines.runfiles import RunFileError
 from experiments._provenance import (
     check_integers,
@@ -54,8 +54,7 @@ from quadsmc_gym.layout import AXES, INPUT_NAMES
 from quadsmc_gym.scenarios import ScenarioFileError
 
 MODULE = "experiments.evaluate"
-SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid", "heldout-random-step",
-             "circle-abrupt")
+SCENARIOS = BENCHMARK_SCENARIOS
 POLICY_FORWARD = ("stable-baselines3 model.predict (torch float32) on the run's frozen "
                   "VecNormalize observation statistics")
 """How the learned rows were computed (recorded in ``metrics.csv``)."""
@@ -70,10 +69,10 @@ class EvalArgs:
     registered names (e.g. the mismatch case ``paper-abrupt-mass+15``) or YAML / JSON scenario
     files (``path.yaml``; :func:`quadsmc_gym.scenarios.load_scenario`), listed in the
     ``scenario`` column by their names."""
-    episodes: int = 5
+    episodes: int = EPISODES
     """Episode seeds per controller on scenarios whose episodes differ with the seed (a random
     disturbance or noise term, a noisy initial state, sensor noise)."""
-    first_seed: int = 100
+    first_seed: int = FIRST_SEED
     """Episode seeds are ``first_seed, first_seed + 1, ...`` (held out from training)."""
     controllers: tuple[str, ...] = ("all",)
     """Registered classical controllers by name (:func:`baselines.controller_names`),

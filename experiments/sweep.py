@@ -12,7 +12,7 @@ working directory)::
 A *trial* is one ``experiments.train`` run (:func:`experiments._training.train` with a
 :class:`~experiments._training.TrainArgs`) followed by the evaluation of the trained policy on the
 listed scenarios through ``experiments.evaluate``'s one code path
-(:func:`~experiments.evaluate.learned_entries`, :func:`~experiments.evaluate.evaluate_entry`).
+(:func:`baselines.load_policy`, :func:`baselines.evaluate`).
 Rerunning the same command skips the finished trials and resumes the interrupted ones.
 
 Sweep file (YAML)
@@ -345,17 +345,18 @@ def expand(spec: Mapping[str, Any], source: str = "<dict>") -> Sweep:
         is built, so its validation runs here), ``residual_scale`` outside ``(0, 1]``, an
         empty grid or an axis without values.
     """
-    from experiments.evaluate import EvalArgs
+    from baselines.evaluation import BENCHMARK_SCENARIOS, EPISODES, FIRST_SEED
 
     spec = _check_keys("sweep file", spec, TOP_KEYS)
     name = str(spec.get("name") or Path(source).stem)
     shared = _check_keys("train", spec.get("train"), TRAIN_KEYS)
-    ev_defaults = EvalArgs()
-    ev = {k: getattr(ev_defaults, k) for k in EVAL_KEYS}
+    ev = {"scenarios": BENCHMARK_SCENARIOS, "episodes": EPISODES, "first_seed": FIRST_SEED}
     ev.update(_check_keys("evaluate", spec.get("evaluate"), EVAL_KEYS))
     ev["scenarios"] = [ev["scenarios"]] if isinstance(ev["scenarios"], str) else list(ev["scenarios"])
-    EvalArgs(scenarios=tuple(ev["scenarios"]), episodes=int(ev["episodes"]),
-             first_seed=int(ev["first_seed"]))  # validation
+    for key, low in (("episodes", 1), ("first_seed", 0)):
+        value = ev[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"evaluate.{key} must be an integer >= {low}, got {value!r}")
     if not ev["scenarios"]:
         raise ValueError("evaluate.scenarios must list at least one scenario, got []")
     import quadsmc_gym
@@ -694,9 +695,9 @@ def run_trial(trial: Trial, out: str, command: str = "") -> dict[str, Any]:
 
 
 def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> dict[str, Any]:
+    from baselines.evaluation import episode_seeds, evaluate, load_policy
     from experiments import _training as training
-    from experiments import evaluate
-    from quadsmc_gym._layout import AXES, INPUT_NAMES
+    from quadsmc_gym.layout import AXES, INPUT_NAMES
 
     tdir = root / trial.trial_id
     t0 = time.perf_counter()
@@ -725,16 +726,14 @@ def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> d
                          what="published config.json")["training"]  # with the totals
     t_train = time.perf_counter() - t0
 
-    (entry,) = [e for e in evaluate.learned_entries(root / "models") if e.run == trial.trial_id]
-    ev = evaluate.EvalArgs(scenarios=tuple(trial.evaluate["scenarios"]),
-                           episodes=int(trial.evaluate["episodes"]),
-                           first_seed=int(trial.evaluate["first_seed"]), controllers=("learned",))
+    policy = load_policy(dest)
     tables, series, seeds = [], None, {trial.config["seed"]}
     kw = trial.config["env_kwargs"]
-    for sc in ev.scenarios:
-        sc_seeds = evaluate.scenario_seeds(sc, ev)
+    for sc in trial.evaluate["scenarios"]:
+        sc_seeds = episode_seeds(sc, int(trial.evaluate["episodes"]),
+                                 int(trial.evaluate["first_seed"]))
         seeds.update(sc_seeds)
-        table, ts = evaluate.evaluate_entry(entry, sc, sc_seeds)
+        table, ts = evaluate(policy, sc, sc_seeds, name=policy.name, timeseries=True)
         table["trial"] = trial.trial_id
         table["residual_scale"] = (kw.get("residual_scale", _default_residual_scale())
                                    if trial.config["residual"] else math.nan)
@@ -745,8 +744,8 @@ def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> d
         if series is None:  # the first scenario, as experiments.evaluate keeps it
             keep = ["t", *[f"e_{a}" for a in AXES], *INPUT_NAMES, "status"]
             series = ts[keep].copy()
-            series.insert(0, "train_seed", entry.train_seed)
-            series.insert(0, "controller", entry.name)
+            series.insert(0, "train_seed", policy.train_seed)
+            series.insert(0, "controller", policy.name)
             series.insert(0, "trial", trial.trial_id)
     import pandas as pd
 
@@ -758,7 +757,7 @@ def _train_and_evaluate(trial: Trial, root: Path, state: str, command: str) -> d
                                     "plus trial, residual_scale, train_scenario, timesteps, "
                                     "env_kwargs"})
     write_csv_atomic(series, tdir / "timeseries.csv", prov,
-                     notes={"trial": trial.trial_id, "scenario": ev.scenarios[0]})
+                     notes={"trial": trial.trial_id, "scenario": trial.evaluate["scenarios"][0]})
     done = {"trial_id": trial.trial_id, "evaluate": trial.evaluate, "state_at_start": state,
             "num_timesteps": int(progress.get("total_timesteps", 0)),
             "train_wall_time_s": float(progress.get("total_wall_time_s", math.nan)),

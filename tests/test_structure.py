@@ -37,15 +37,11 @@ PRIVATE_TESTS = {
 }
 """Test files that test a private module of ``quadsmc_gym`` and may import it: file -> why."""
 
-KNOWN_SCRIPT_IMPORTS = {
-    ("experiments/sweep.py", "experiments.evaluate"),
-    ("experiments/sweep.py", "experiments.train"),
-}
-"""Script-to-script imports that remain until ``train``/``sweep`` are split (remove each entry
-with its import: the test fails on a stale entry as on a new import)."""
+KNOWN_SCRIPT_IMPORTS: set[tuple[str, str]] = set()
+"""Script-to-script imports allowed (none: the test fails on a stale entry as on a new import)."""
 
-KNOWN_PRIVATE_IMPORTS = {("experiments/sweep.py", "quadsmc_gym._layout")}
-"""Private imports that remain until ``sweep`` is refactored (same rule as above)."""
+KNOWN_PRIVATE_IMPORTS: set[tuple[str, str]] = set()
+"""Private imports allowed outside ``quadsmc_gym`` (none; same rule as above)."""
 
 
 def _imports(path: Path) -> set[str]:

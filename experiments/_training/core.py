@@ -15,6 +15,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -165,16 +166,45 @@ def resolve_recipe(args: TrainArgs) -> tuple[Recipe, dict[str, Any]]:
 
 # ---- environments -----------------------------------------------------------------------------
 def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int, seed: int,
-              monitor_dir: Path | None, append_monitor: bool = False):
+              monitor_dir: Path | None, append_monitor: bool = False, vec_env: str = "native",
+              stagger: bool = False, info_keys: Sequence[str] | None = None):
     """``n_envs`` ``gym.make(env_id, **env_kwargs)`` in a ``DummyVecEnv``, each wrapped by the
     rl-zoo3 ``env_wrapper`` spec and then a ``Monitor`` (outermost: it records the episodes and
-    rewards the agent sees), seeded ``seed, seed + 1, ...``."""
+    rewards the agent sees), seeded ``seed, seed + 1, ...``.
+
+    ``vec_env="native"`` (the default; the file's ``vec_env`` section) builds the same envs, when
+    no ``env_wrapper`` is given and ``env_id`` is ``QuadSMC-v0`` or ``QuadSMC-Residual-v0``,
+    as one native vector env (:class:`quadsmc_gym.sb3.QuadSMCSB3VecEnv`, equal to the
+    ``DummyVecEnv`` bit for bit) in a ``VecMonitor``; ``"dummy"`` always builds the
+    ``DummyVecEnv``.  ``stagger`` (native only): the first episode of env ``i`` starts on the
+    reference at step ``i * max_steps // n_envs`` (:func:`staggered_starts`), so that envs that
+    would otherwise fly the same deterministic episode in lockstep cover the whole episode in
+    every rollout.  ``info_keys`` (native only): the ``info`` keys of each step (default all)."""
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import quadsmc_gym  # noqa: F401
     from experiments._training.hyperparams import wrapper_factory
+
+    if vec_env not in ("native", "dummy"):
+        raise ValueError(f"vec_env must be 'native' or 'dummy', got {vec_env!r}")
+    if vec_env == "native" and not wrapper_spec and env_id in (RESIDUAL_ENV, PURE_ENV):
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from quadsmc_gym.sb3 import QuadSMCSB3VecEnv
+
+        venv = QuadSMCSB3VecEnv(num_envs=n_envs, residual=env_id == RESIDUAL_ENV,
+                                info_keys=info_keys, **env_kwargs)
+        venv.seed(seed)
+        if stagger:
+            venv.set_options(staggered_starts(venv.env.scenario, n_envs))
+        filename = None
+        if monitor_dir is not None:  # never overwrite the file of an earlier (resumed) run
+            monitor_dir.mkdir(parents=True, exist_ok=True)
+            k = len(list(monitor_dir.glob("vec*.monitor.csv"))) if append_monitor else 0
+            filename = str(monitor_dir / (f"vec-{k}.monitor.csv" if k else "vec.monitor.csv"))
+        return VecMonitor(venv, filename=filename)
 
     wrap = wrapper_factory(wrapper_spec)
 
@@ -189,6 +219,21 @@ def make_venv(env_id: str, env_kwargs: dict[str, Any], wrapper_spec, n_envs: int
                         monitor_dir=None if monitor_dir is None else str(monitor_dir),
                         monitor_kwargs={"override_existing": not append_monitor},
                         vec_env_cls=DummyVecEnv)
+
+
+def staggered_starts(scenario, n_envs: int) -> list[dict[str, Any]]:
+    """Reset options of :func:`make_venv`'s ``stagger``: env ``i`` starts at step
+    ``k_i = i * max_steps // n_envs`` in the reference's state there."""
+    import numpy as np
+
+    out = []
+    for i in range(n_envs):
+        k = i * scenario.max_steps // n_envs
+        q, dq, _ = scenario.reference.evaluate(k * scenario.control_dt)
+        z = np.empty(12)
+        z[0::2], z[1::2] = q, dq
+        out.append({"start_step": k, "state": z} if k else {})
+    return out
 
 
 # ---- the run -----------------------------------------------------------------------------------
@@ -360,7 +405,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
     prog_path = run_dir / "progress.json"
     say = Say(args.quiet)
     venv = make_venv(args.env, recipe.env_kwargs, recipe.env_wrapper, n_envs, args.seed,
-                     run_dir / "monitor", append_monitor=args.resume)
+                     run_dir / "monitor", append_monitor=args.resume, vec_env=recipe.vec_env,
+                     stagger=recipe.stagger_starts)
     eval_env = make_venv(args.env, recipe.env_kwargs, recipe.eval_env_wrapper, 1,
                          args.seed + 10_000, None)
     t_start = time.perf_counter()

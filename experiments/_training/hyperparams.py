@@ -5,9 +5,10 @@ A file maps env ids to blocks of rl-zoo3 hyperparameters (``n_envs``, ``n_timest
 keyword arguments), so ``python -m rl_zoo3.train --conf-file`` runs it as it stands.  Wrappers
 and callbacks are ``module.Class`` names, optionally with a kwargs dict.  The project's
 training recipes are callbacks of :mod:`experiments._training.callbacks`
-(``ResidualInit``, ``ExpertWarmStart``, ``ActorDelay``, ``ActorAverage``); the one setting
-rl-zoo3 has no key for, the evaluation env's wrappers, is a top-level ``eval_env_wrapper:``
-section keyed by env id, which rl-zoo3 ignores (it only reads the block of its ``--env``).
+(``ResidualInit``, ``ExpertWarmStart``, ``ActorDelay``, ``ActorAverage``); the settings
+rl-zoo3 has no key for, the evaluation env's wrappers and the vectorisation of the training envs,
+are top-level ``eval_env_wrapper:`` and ``vec_env:`` sections keyed by env id, which rl-zoo3
+ignores (it only reads the block of its ``--env``).
 
 :func:`resolve` turns a block into a :class:`Recipe`: what ``experiments.train`` builds the envs,
 the model and the callbacks from.
@@ -27,6 +28,11 @@ from baselines.runfiles import RunFileError, read_yaml
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 EVAL_SECTION = "eval_env_wrapper"
 """Top-level section of a hyperparameter file: env id -> the evaluation env's wrapper list."""
+VEC_SECTION = "vec_env"
+"""Top-level section of a hyperparameter file: env id -> ``{type: native | dummy,
+stagger_starts: bool}``, how ``experiments.train`` vectorises the training envs
+(:func:`experiments._training.core.make_venv`; default ``native``, not staggered)."""
+SECTIONS = (EVAL_SECTION, VEC_SECTION)
 MONITOR = "stable_baselines3.common.monitor.Monitor"
 """A wrapper entry ``experiments.train`` skips: its own ``Monitor`` is already outermost
 (rl-zoo3 puts its ``Monitor`` innermost, so the files end a wrapper list that ends episodes
@@ -47,7 +53,7 @@ def load_block(path: Path, env_id: str) -> dict[str, Any]:
     """The hyperparameter block of ``env_id`` in ``path`` (a copy), with the file's
     ``eval_env_wrapper`` entry for ``env_id`` (if any) added under that key."""
     table = read_table(path)
-    envs = sorted(k for k in table if k != EVAL_SECTION)
+    envs = sorted(k for k in table if k not in SECTIONS)
     if env_id not in envs:
         raise RunFileError(path, f"hyperparameter file has no entry for env id {env_id!r} "
                                  f"(has {envs})")
@@ -55,15 +61,16 @@ def load_block(path: Path, env_id: str) -> dict[str, Any]:
         raise RunFileError(path, f"hyperparameter block {env_id!r} must be a mapping, got "
                                  f"{type(table[env_id]).__name__}")
     block = dict(table[env_id])
-    section = table.get(EVAL_SECTION) or {}
-    if not isinstance(section, dict):
-        raise RunFileError(path, f"'{EVAL_SECTION}' must map env ids to wrapper lists, got "
-                                 f"{type(section).__name__}")
-    if env_id in section:
-        if EVAL_SECTION in block:
-            raise RunFileError(path, f"{env_id!r}: '{EVAL_SECTION}' is given both in the block "
-                                     f"and in the top-level section")
-        block[EVAL_SECTION] = section[env_id]
+    for name in SECTIONS:
+        section = table.get(name) or {}
+        if not isinstance(section, dict):
+            raise RunFileError(path, f"'{name}' must map env ids to entries, got "
+                                     f"{type(section).__name__}")
+        if env_id in section:
+            if name in block:
+                raise RunFileError(path, f"{env_id!r}: '{name}' is given both in the block "
+                                         f"and in the top-level section")
+            block[name] = section[env_id]
     return block
 
 
@@ -189,6 +196,10 @@ class Recipe:
     """``{"start": <env steps>, "decay": <float or None>}`` of ``ActorAverage``."""
     callbacks: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
     """Other ``callback`` entries, instantiated as rl-zoo3 does."""
+    vec_env: str = "native"
+    """``native`` (one native vector env where the env allows it) or ``dummy`` (``DummyVecEnv``)."""
+    stagger_starts: bool = False
+    """Start the first episode of training env ``i`` at step ``i * max_steps // n_envs``."""
 
 
 def resolve(block: dict[str, Any], *, timesteps: int = 0, n_envs: int = 0,
@@ -209,6 +220,13 @@ def resolve(block: dict[str, Any], *, timesteps: int = 0, n_envs: int = 0,
         env_wrapper=wrapper_spec, eval_env_wrapper=hp.pop(EVAL_SECTION, wrapper_spec),
         policy=hp.pop("policy", "MlpPolicy"), normalize=normalize_kwargs(hp), algo_kwargs={})
     hp.pop("normalize", None)
+    vec = hp.pop(VEC_SECTION, None) or {}
+    unknown = set(vec) - {"type", "stagger_starts"} if isinstance(vec, dict) else {"?"}
+    if unknown or vec.get("type", "native") not in ("native", "dummy"):
+        raise ValueError(f"{VEC_SECTION} must be {{type: native | dummy, stagger_starts: bool}}, "
+                         f"got {vec!r}")
+    recipe.vec_env = str(vec.get("type", "native"))
+    recipe.stagger_starts = bool(vec.get("stagger_starts", False))
     wrapper_factory(recipe.env_wrapper)  # every name imports, or a ValueError now
     wrapper_factory(recipe.eval_env_wrapper)
     for name, kw in entries(hp.pop("callback", None), "callback"):
