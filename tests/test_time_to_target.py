@@ -34,6 +34,7 @@ def test_bad_arguments_and_recipes_are_refused(tmp_path):
     with pytest.raises(ValueError, match="targets"):
         ttt.TimeArgs(targets=(-1.0,))
     bad = tmp_path / "bad.yml"
-    bad.write_text("QuadSMC-Residual-v0:\n  n_envs: 2\n  warmstart_steps: 10\n")
-    with pytest.raises(ValueError, match="warmstart_steps"):
+    bad.write_text("QuadSMC-Residual-v0:\n  n_envs: 2\n  n_timesteps: 100\n  callback:\n"
+                   "    - experiments._training.callbacks.ExpertWarmStart: {steps: 10}\n")
+    with pytest.raises(ValueError, match="only the ResidualInit callback"):
         ttt.load_recipe(str(bad))

@@ -459,6 +459,8 @@ def test_rlzoo_format_resolves_to_the_former_settings(algo, env_id):
     new = dataclasses.asdict(hyperparams.resolve(
         hyperparams.load_block(hyperparams.HYPERPARAMS_DIR / f"{algo}.yml", env_id)))
     assert new.pop("callbacks") == []
+    # the shipped recipes vectorise as before (native == DummyVecEnv bit for bit), unstaggered
+    assert (new.pop("vec_env"), new.pop("stagger_starts")) == ("native", False)
     for key in ("env_wrapper", "eval_env_wrapper"):
         new[key] = [(hyperparams.import_name(name, key), kw)
                     for name, kw in hyperparams.entries(new[key], key) if name != hyperparams.MONITOR]
@@ -487,6 +489,12 @@ def test_hyperparameter_file_errors_name_the_entry(tmp_path):
                                     EVAL_SECTION: {"QuadSMC-v0": None}}))
     with pytest.raises(RunFileError, match="both"):
         hyperparams.load_block(path, "QuadSMC-v0")
+    with pytest.raises(ValueError, match="n_timesteps"):
+        hyperparams.resolve({"n_envs": 2})
+    with pytest.raises(ValueError, match="vec_env"):
+        hyperparams.resolve({"n_timesteps": 10, "vec_env": {"type": "subproc"}})
+    with pytest.raises(ValueError, match="vec_env"):
+        hyperparams.resolve({"n_timesteps": 10, "vec_env": {"stagger": True}})
 
 
 def test_recipe_callbacks_act_on_untrained_models_only():

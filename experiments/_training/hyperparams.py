@@ -211,6 +211,9 @@ def resolve(block: dict[str, Any], *, timesteps: int = 0, n_envs: int = 0,
     hp = dict(block)
     n = n_envs or int(hp.pop("n_envs", 1))
     hp.pop("n_envs", None)
+    if not timesteps and "n_timesteps" not in hp:
+        raise ValueError("a hyperparameter block needs n_timesteps (the training budget in env "
+                         "steps), or pass --timesteps")
     total = timesteps or int(float(hp.pop("n_timesteps")))
     hp.pop("n_timesteps", None)
     wrapper_spec = hp.pop("env_wrapper", None)
