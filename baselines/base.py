@@ -22,7 +22,7 @@ psi    rho_10 phi' theta' + rho_11 psi'^2                  q_3
 
 (eq. (1): ``x'' = (-K_fd x' + u_z u_x)/M``; eq. (4)/(6) misprint ``u_x/M u_x``).  The input gain
 of ``x`` and ``y`` depends on the *current* thrust, so every controller computes ``u_z``
-first and then ``u_x, u_y`` (DESIGN.md 5.5; the paper writes ``u_z(t_bar)`` in eq. (27)).
+first and then ``u_x, u_y`` (docs/design.md; the paper writes ``u_z(t_bar)`` in eq. (27)).
 
 Thrust guard
     ``u_x = M v_x / u_z`` is undefined at ``u_z = 0``.  If ``|u_z| < thrust_floor * M g`` the
@@ -32,7 +32,7 @@ Thrust guard
     not guarded: it is ``>= cos(1.4)^2 = 0.029`` within the default
     :class:`~quadsmc_gym.simulator.Limits` and never exactly 0 for a finite float angle.
 
-A controller sees what a real one would (DESIGN.md section 3): the measured state, the
+A controller sees what a real one would (docs/design.md): the measured state, the
 reference and its derivatives, and its own internal states -- never the disturbance.  Its
 core, :meth:`Controller.compute`, depends only on ``(E, E', q', phi, theta, q_d'')``, so it
 runs unchanged from the env's observation (:class:`baselines.policy.ControllerPolicy`).
@@ -58,7 +58,7 @@ MODE_ADAPTIVE = 0
 MODE_BARRIER = 1
 """``mode``: barrier function eq. (30) after ``t_bar``."""
 MODE_REVERTED = 2
-"""``mode``: after ``t_bar`` but ``|sigma| >= eps``: adaptive law again (DESIGN.md 5.4)."""
+"""``mode``: after ``t_bar`` but ``|sigma| >= eps``: adaptive law again (docs/design.md)."""
 
 SIGNALS = ("s", "sigma", "Qhat", "mode", "excursions", "u_eq", "u_N")
 """Per-axis ``(N, 6)`` signals a sliding-mode controller exposes after each call."""

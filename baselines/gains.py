@@ -35,7 +35,7 @@ SURFACES = ("normalized", "literal")
 SWITCHINGS = ("sgn", "tanh")
 """``sgn(sigma)`` (eq. (16)/(27)) or ``tanh(sigma / h)`` (Remark 3)."""
 REVERT_GAINS = ("adaptive", "barrier")
-"""Gain the adaptive law restarts from when ``|sigma| >= eps`` after ``t_bar`` (DESIGN.md 5.4)."""
+"""Gain the adaptive law restarts from when ``|sigma| >= eps`` after ``t_bar`` (docs/design.md)."""
 
 Axis6 = Any  # a float or a sequence of 6 floats; stored as tuple[float, ...]
 
@@ -93,8 +93,8 @@ class _GainsBase:
 class NTSMCGains(_GainsBase):
     r"""Gains of the nonsingular terminal sliding-mode family (eq. (8), (11), (16), (27)-(30)).
 
-    Defaults are Table 3 of the paper; the options default to the decisions of DESIGN.md
-    section 5.
+    Defaults are Table 3 of the paper; the options default to the decisions recorded in docs/design.md
+    (the expert's design decisions).
 
     Attributes
     ----------
@@ -122,7 +122,7 @@ class NTSMCGains(_GainsBase):
     surface : {"normalized", "literal"}
         ``"normalized"`` (default): ``s = C2^-1 C1 E + E'``; with the printed laws (14), (16),
         (27) the closed loop is then exactly ``sigma' = Delta - (Qhat + mu) sgn(sigma)``
-        (DESIGN.md 5.1).  ``"literal"``: eq. (8) as printed, ``s = C1 E + C2 E'``, with the
+        (docs/design.md).  ``"literal"``: eq. (8) as printed, ``s = C1 E + C2 E'``, with the
         law re-derived for it so that ``sigma' = c2 Delta - (Qhat + mu) sgn(sigma)`` (see
         :mod:`baselines.ntsmc`).
     switching : {"sgn", "tanh"}
@@ -131,11 +131,11 @@ class NTSMCGains(_GainsBase):
         The adaptive phase of eq. (28) ends (``t_bar``) when ``|sigma|`` first drops below
         ``switch_fraction * eps`` (:attr:`switch_threshold`).  Default 0.5 (the original
         barrier-function method, Obeid et al. 2018, the paper's ref. [30]); 1.0 is the paper's
-        literal rule, where the barrier is unbounded at the switch (DESIGN.md 5.3).
+        literal rule, where the barrier is unbounded at the switch (docs/design.md).
     revert_gain : {"adaptive", "barrier"}
         After ``t_bar``, if ``|sigma| >= eps`` (possible in sampled time) the barrier is
         undefined and the adaptive law eq. (29) is used again until ``|sigma|`` is back below
-        :attr:`switch_threshold` (DESIGN.md 5.4).  ``"adaptive"`` (default): it resumes from
+        :attr:`switch_threshold` (docs/design.md).  ``"adaptive"`` (default): it resumes from
         the adaptive gain's own state ``Q_a`` (held while the barrier was in use);
         ``"barrier"``: from the last barrier value (unbounded near ``eps``; see
         :mod:`baselines.ntsmc` for the measured consequence).

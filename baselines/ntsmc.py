@@ -10,7 +10,7 @@ With ``E = q - q_d`` (eq. (7)), ``lambda = C2^-1 C1 = c1 / c2`` and ``kappa`` th
     s = \kappa\,(\lambda E + \dot E), \qquad
     \sigma = s + \alpha \int_0^t \mathrm{sig}(s)^{p/q}\,d\tau ,
 
-``kappa = 1`` for ``surface="normalized"`` (``s = C2^-1 C1 E + E'``, the default, DESIGN.md 5.1)
+``kappa = 1`` for ``surface="normalized"`` (``s = C2^-1 C1 E + E'``, the default, docs/design.md)
 and ``kappa = c2`` for ``surface="literal"`` (eq. (8) as printed, ``s = C1 E + C2 E'``).
 
 Control law (eq. (14)-(16), (27))
@@ -43,7 +43,7 @@ robust part by ``c2``; then only ``c2 Delta`` reaches ``sigma`` (with ``c2 = 0.5
 
 Gain schedules
 --------------
-* :class:`BarrierAdaptiveNTSMC` (eq. (28)-(30), DESIGN.md 5.3/5.4): per axis,
+* :class:`BarrierAdaptiveNTSMC` (eq. (28)-(30), docs/design.md): per axis,
   ``mode 0`` (adaptive, before ``t_bar``): ``Qhat = Q_a``, ``Q_a' = l |sigma|`` (eq. (29)).
   The first sample with ``|sigma| < switch_fraction * eps`` is ``t_bar``; from then on
   ``mode 1`` (barrier): ``Qhat = |sigma| / (eps - |sigma|)`` (eq. (30)).  If, in sampled time,
@@ -192,7 +192,7 @@ class BarrierAdaptiveNTSMC(_NTSMC):
     params : QuadParams or preset name
         Nominal model.
     gains : NTSMCGains, optional
-        Defaults to Table 3 with the DESIGN.md section 5 options (normalised surface, sgn,
+        Defaults to Table 3 with the docs/design.md options (normalised surface, sgn,
         switch at ``eps / 2``).
     dt : float
         Controller period [s] (forward Euler of the internal states, module docstring).

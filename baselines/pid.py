@@ -30,7 +30,7 @@ __all__ = ["PID"]
 
 
 class PID(Controller):
-    """PID with gravity feed-forward (DESIGN.md 5.7), batched over ``N`` rows.
+    """PID with gravity feed-forward (docs/design.md), batched over ``N`` rows.
 
     Parameters
     ----------

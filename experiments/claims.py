@@ -4,7 +4,7 @@ Each claim (issue 3, item 6) is measured, compared with its criterion, and writt
 number to ``results/claims.md`` and ``results/claims.csv`` (one row per measured quantity),
 with one figure per claim beside the CSV it was drawn from (``results/claims_<x>.png/.csv``).
 All runs: controller at 1 kHz on the 1 ms RK4 simulator, no input saturation (as the paper),
-Table 3 gains with the DESIGN.md section 5 options unless a claim changes one.
+Table 3 gains with the docs/design.md options unless a claim changes one.
 
 (a) **The barrier keeps sigma in its band** (eq. (28)-(30), ``docs/derivation.md`` section 4):
     defaults on ``paper-abrupt``: (a1) ``max |sigma| < eps`` after ``t_bar`` on every axis;
@@ -13,7 +13,7 @@ Table 3 gains with the DESIGN.md section 5 options unless a claim changes one.
 (b) **The adaptive law alone only grows** (eq. (29), ablation :class:`baselines.AdaptiveNTSMC`):
     (b1) its gain grows through ``[10, 15)`` and never comes down; (b2) the barrier gain stays
     bounded and returns towards 0 after the burst.  Figure: ``Qhat`` of both.
-(c) **Finite-time phase on sigma = 0 needs p/q < 1** (eq. (23)-(26), DESIGN.md 5.2): on the
+(c) **Finite-time phase on sigma = 0 needs p/q < 1** (eq. (23)-(26), docs/design.md): on the
     ``paper-abrupt`` initial state with the nominal disturbance (so no burst interrupts the
     phase), for p/q = 3/5 the time ``|s|`` needs to fall below ``s_threshold`` after sigma first
     reaches 0 is compared with the separable solution of ``s' = -alpha sig(s)^(p/q)`` and with
@@ -21,7 +21,7 @@ Table 3 gains with the DESIGN.md section 5 options unless a claim changes one.
     negative and ``|s|`` decays only algebraically (c2).  ``t = 0`` of eq. (26) is the first
     sample at which sigma changes sign (sigma starts at ``s(0)`` and reaches 0 at the end of the
     reaching phase), ``s0`` is ``s`` at that sample.  Figure: ``|s|`` on a log scale.
-(d) **Where the barrier switches on** (DESIGN.md 5.3): switching at ``|sigma| < eps`` (the
+(d) **Where the barrier switches on** (docs/design.md): switching at ``|sigma| < eps`` (the
     paper) versus ``eps/2`` (default): (d1) the paper's rule gives gain spikes and thrust peaks;
     (d2) ``eps/2`` keeps ``Qhat`` at the deficit and ``u_z`` below ``2 M g``.
 
@@ -634,7 +634,7 @@ def render(args, a_res, b_res, c_res, d_res, figures, prov, wall) -> str:
              f"Regenerate with `{prov['command']}` from the repository root ({wall:.0f} s). "
              f"All runs: controller at {1 / args.control_dt:g} Hz, RK4 at {1 / args.sim_dt:g} Hz, "
              f"{args.duration:g} s, `{args.switching}` switching, no input saturation, Table 3 "
-             "gains with the DESIGN.md section 5 options unless stated. Every number below is in "
+             "gains with the docs/design.md options unless stated. Every number below is in "
              "`claims.csv` (one row per quantity, with its criterion and verdict).", "",
              "| claim | statement | verdict |", "| :--- | :--- | :--- |",
              f"| a1 | max abs sigma < eps after t_bar (paper-abrupt, defaults) | {verdict(a_res['a1'])} |",

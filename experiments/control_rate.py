@@ -1,6 +1,6 @@
 """How the expert degrades with the control rate: ``python -m experiments.control_rate``.
 
-The expert (:class:`baselines.BarrierAdaptiveNTSMC`, Table 3 gains, DESIGN.md section 5
+The expert (:class:`baselines.BarrierAdaptiveNTSMC`, Table 3 gains, docs/design.md
 options) on both paper scenarios, with the controller at 1000, 500, 200, 100 and 50 Hz while the
 plant is integrated by RK4 at 1 kHz (zero-order hold of the input between control steps), with
 ``sgn`` and ``tanh(sigma / h)`` (``h = 0.01``, Remark 3) switching -- in two blocks: without
@@ -10,7 +10,7 @@ input saturation (as the paper) and clipped to the env's default
 Writes ``results/control_rate.csv`` (one row per rate x switching x scenario x block),
 ``results/control_rate.md`` (the same as tables, plus the findings), and
 ``results/control_rate.png`` (drawn from the CSV).  Columns (:func:`baselines.metrics`,
-DESIGN.md section 9):
+docs/design.md):
 
 * ``rmse_pos``, ``rmse_att``: RMSE over the whole run of the position axes (x, y, z) and of the
   attitude axes (phi, theta, psi), ``sqrt(mean over axes and samples of E^2)`` [m, rad];

@@ -1,6 +1,6 @@
 """Reproduce Section 5 of Alattas et al. (2022): ``python -m experiments.reproduce_paper``.
 
-Runs the expert (:class:`baselines.BarrierAdaptiveNTSMC`, Table 3 gains with the DESIGN.md
+Runs the expert (:class:`baselines.BarrierAdaptiveNTSMC`, Table 3 gains with the docs/design.md
 section 5 options) on ``paper-nominal`` (Section 5.1) and ``paper-abrupt`` (Section 5.2) with
 the controller at 1 kHz on the 1 ms RK4 simulator, without input saturation (the paper has
 none), and writes to ``results/paper/`` (relative to the repository root):
@@ -10,7 +10,7 @@ none), and writes to ``results/paper/`` (relative to the repository root):
   control inputs, and the gain ``Qhat`` (eq. (28)-(30)) -- as ``figNN_<scenario>_<what>.png``,
   plus ``extra_abrupt_errors.png`` (the paper shows no error plot for 5.2), each beside the
   CSV it was drawn from (same stem);
-* ``summary.md``: the metrics of both scenarios (:func:`baselines.metrics`, DESIGN.md
+* ``summary.md``: the metrics of both scenarios (:func:`baselines.metrics`, docs/design.md
   section 9) and a comparison with what the paper's text claims; ``summary.csv``: the same
   metrics, one row per (scenario, switching).
 
@@ -90,7 +90,7 @@ class ReproduceArgs:
     sim_dt: float = 1e-3
     """RK4 step [s]; ``control_dt`` must be a multiple of it."""
     duration: float = 20.0
-    """Simulated time [s] per scenario (the paper gives none; DESIGN.md section 6)."""
+    """Simulated time [s] per scenario (the paper gives none; docs/design.md)."""
     params: str = "paper"
     """Parameter preset of plant and controller (``paper`` = Table 2 as printed)."""
     switching: str = "sgn"
@@ -409,7 +409,7 @@ def render_summary(args: ReproduceArgs, runs, prov: dict[str, Any], figures: lis
         + f", barrier switch at |sigma| < {g.switch_fraction:g} eps; controller at "
         f"{1 / args.control_dt:g} Hz, RK4 at {1 / args.sim_dt:g} Hz, {args.duration:g} s, "
         f"parameter preset `{args.params}` (Table 2), **no input saturation** (as the paper). "
-        "Metrics: `baselines.metrics` (DESIGN.md section 9); the window is the abrupt interval "
+        "Metrics: `baselines.metrics` (docs/design.md); the window is the abrupt interval "
         "[10, 15) in both scenarios (in 5.1 it is just a steady-state window).",
         "",
     ]
@@ -529,7 +529,7 @@ def claim_lines(args: ReproduceArgs, runs) -> list[str]:
         f"{fmt(peak)} M g over both scenarios; {100 * outside:.3g} % of the samples of the worst "
         f"input lie outside the env's default action bounds. {inertia_txt} "
         f"(max |u_phi| = {fmt(max(mn['maxabs_u_phi'], ma['maxabs_u_phi']))} N, "
-        "DESIGN.md section 4 / erratum M5).")
+        "docs/design.md / erratum M5).")
     # 4. chattering-free barrier gain (Figs. 8, 14)
     qmax = max(float(ma[f"qhat_max_{a}"]) for a in AXES)
     deficit = 2.5 - mu

@@ -5,7 +5,7 @@ construction.  Model mismatch is made with :func:`dataclasses.replace`::
 
     plant = dataclasses.replace(PAPER, mass=0.55)
 
-Two presets exist (see ``docs/derivation.md`` section 1 and DESIGN.md section 4):
+Two presets exist (see ``docs/derivation.md`` section 1 and docs/design.md):
 
 ``paper``
     Table 2 of Alattas et al. (2022) exactly as printed.  No lift factor ``K_p`` is given
@@ -189,7 +189,7 @@ REFERENCE = QuadParams(
     rotor_speed_limits=(20.0, 283.0),  # hover ~200 rad/s, thrust-to-weight 2
     name="reference",
 )
-"""The consistent vehicle of the paper's references [34]-[36] (DESIGN.md section 4)."""
+"""The consistent vehicle of the paper's references [34]-[36] (docs/design.md)."""
 
 PRESETS: dict[str, QuadParams] = {"paper": PAPER, "reference": REFERENCE}
 

@@ -1,6 +1,6 @@
 """Shared fixtures of the environment-package tests.
 
-* ``preset``: both parameter presets of DESIGN.md section 4 (``paper``, ``reference``).
+* ``preset``: both parameter presets of docs/design.md (``paper``, ``reference``).
 * ``distinct_params``: a made-up parameter set in which every coefficient of eq. (3) has a
   different value (all three inertias, drags and friction factors differ), so that a swapped
   index or a wrong inertia in any coupling term changes the result.  Neither preset can do

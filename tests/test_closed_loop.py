@@ -370,7 +370,7 @@ def test_evaluate_policy_scores_every_controller(ctrl, length, min_return):
 
 
 def test_evaluate_policy_with_dummy_vec_env_and_sgn_chatters_at_100hz():
-    """DESIGN.md 6: at 100 Hz the sgn expert chatters, tanh(h = 0.01) is the residual base.
+    """docs/design.md: at 100 Hz the sgn expert chatters, tanh(h = 0.01) is the residual base.
     Measured action total variation per second (u_x): sgn 53, tanh 0.24; returns -97 / -41.8."""
     def make():
         return Monitor(gym.make("QuadSMC-v0", scenario="paper-abrupt"))

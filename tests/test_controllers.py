@@ -45,7 +45,7 @@ def test_gain_defaults_are_table_3():
     assert g.p == (5,) * 6 and g.q == (3,) * 6
     assert (g.surface, g.switching, g.switch_fraction) == ("normalized", "sgn", 0.5)
     np.testing.assert_allclose(g.switch_threshold, 0.015)
-    assert not g.finite_time_surface.any()  # 5/3 > 1 (DESIGN.md 5.2)
+    assert not g.finite_time_surface.any()  # 5/3 > 1 (docs/design.md)
     assert NTSMCGains(p=3, q=5).finite_time_surface.all()
 
 

@@ -1,4 +1,4 @@
-"""Gymnasium / SB3 contract of ``QuadSMC-v0`` (DESIGN.md section 7): checkers on every
+"""Gymnasium / SB3 contract of ``QuadSMC-v0`` (docs/design.md): checkers on every
 scenario with zero warnings, seeding, pickling, subprocess vectorisation, rendering,
 truncation, termination, and bad input."""
 

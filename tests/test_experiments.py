@@ -260,7 +260,7 @@ def test_separable_solution_solves_the_sigma_zero_phase(r):
 def test_diverging_run_is_a_failure_row_not_a_crash(monkeypatch):
     args = control_rate.ControlRateArgs(duration=3.0)
     row = control_rate.run_one(args, "paper-nominal", 50, "tanh", False)
-    assert row["failed"] and row["termination_reason"]  # 50 Hz tanh diverges (DESIGN.md 6)
+    assert row["failed"] and row["termination_reason"]  # 50 Hz tanh diverges (docs/design.md)
     assert math.isfinite(row["failure_time"]) and row["failure_time"] < 3.0
 
     def boom(*a, **k):

@@ -1,4 +1,4 @@
-"""Parameter presets (Table 2, DESIGN.md section 4), validation, and the eq. (3) coefficients."""
+"""Parameter presets (Table 2, docs/design.md), validation, and the eq. (3) coefficients."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def test_reference_preset_values():
 
 
 def test_reference_rotor_limits_are_consistent_with_hover_and_thrust_to_weight():
-    # 4 b w^2 = M g at hover (about 200 rad/s); 4 b w_max^2 about 2 M g (DESIGN.md section 4)
+    # 4 b w^2 = M g at hover (about 200 rad/s); 4 b w_max^2 about 2 M g (docs/design.md)
     w_hover = math.sqrt(REFERENCE.hover_thrust / (4 * REFERENCE.lift_factor))
     assert 195.0 < w_hover < 205.0
     w_max = REFERENCE.rotor_speed_limits[1]

@@ -1,4 +1,4 @@
-"""Property tests (hypothesis): the action map of DESIGN.md section 7 and the model's
+"""Property tests (hypothesis): the action map of docs/design.md and the model's
 behaviour over its documented range (eq. (1)/(6), :class:`~quadsmc_gym.simulator.Limits`,
 :class:`~quadsmc_gym.simulator.ActionBounds`)."""
 

@@ -1,4 +1,4 @@
-"""Named scenarios (paper Section 5, DESIGN.md section 6): contents, overrides, validation."""
+"""Named scenarios (paper Section 5, docs/design.md): contents, overrides, validation."""
 
 from __future__ import annotations
 
