@@ -1,8 +1,7 @@
 r"""Residual RL on top of a classical controller: ``QuadSMC-Residual-v0`` (docs/design.md).
 
-The residual env :class:`ResidualEnv` (also importable as ``ResidualWrapper``, its former name)
-is a :class:`gymnasium.Env` that *composes* a :class:`~quadsmc_gym.env.QuadSMCEnv`: it owns the
-base env as :attr:`ResidualEnv.base_env` and drives it through its public API, re-implementing
+The residual env :class:`ResidualEnv` is a :class:`gymnasium.Env` that *composes* a
+:class:`~quadsmc_gym.env.QuadSMCEnv`: it owns the base env as :attr:`ResidualEnv.base_env` and drives it through its public API, re-implementing
 none of its dynamics, reward or termination (a wrapper by composition, not a fork).
 It is not a :class:`gymnasium.Wrapper` because the residual problem is an MDP of its own (its
 own observation and action spaces and reward): ``env.unwrapped`` of a residual env is the
@@ -87,7 +86,7 @@ from ._validate import boolean, real
 from .env import check_action, spec_with_horizon
 from .simulator import RewardConfig
 
-__all__ = ["ResidualEnv", "ResidualWrapper", "SurvivalBonus", "TrackingReward", "EarlyTermination",
+__all__ = ["ResidualEnv", "SurvivalBonus", "TrackingReward", "EarlyTermination",
            "ReferenceStateInit", "ScenarioMix",
            "make_residual_env",
            "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
@@ -409,8 +408,6 @@ class ResidualEnv(gym.Env):
         self.base_env.close()
 
 
-ResidualWrapper = ResidualEnv
-"""Former name of :class:`ResidualEnv` (it was a :class:`gymnasium.Wrapper`), kept as an alias."""
 
 
 def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,

@@ -18,7 +18,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 import quadsmc_gym  # noqa: F401
 from baselines import PID, BarrierAdaptiveNTSMC, ControllerPolicy, NTSMCGains
 from quadsmc_gym import QuadSMCEnv
-from quadsmc_gym.wrappers import ResidualEnv, ResidualWrapper, SurvivalBonus, make_residual_env
+from quadsmc_gym.wrappers import ResidualEnv, SurvivalBonus, make_residual_env
 
 ID = "QuadSMC-Residual-v0"
 TANH = NTSMCGains(switching="tanh", h=0.01)
@@ -148,7 +148,6 @@ def test_checker_with_rendering_zero_warnings():
 def test_residual_env_delegates_to_the_base_env():
     """``unwrapped`` is the residual env; what callers read through it is the base env's
     (read-only); reset, seeding, options, render and close reach the base env."""
-    assert ResidualWrapper is ResidualEnv
     env = gym.make(ID, scenario="heldout-random-step", render_mode="rgb_array")
     res = env.unwrapped
     base = res.base_env
@@ -189,7 +188,7 @@ def test_residual_env_delegates_to_the_base_env():
     assert base._history == []
     env.close()  # closing twice is allowed
     # a wrapped base env (gym.make("QuadSMC-v0")) is composed the same way
-    wrapped = ResidualWrapper(gym.make("QuadSMC-v0", scenario="paper-nominal"))
+    wrapped = ResidualEnv(gym.make("QuadSMC-v0", scenario="paper-nominal"))
     assert wrapped.scenario.name == "paper-nominal" and wrapped.render_mode is None
     obs, _ = wrapped.reset(seed=2)
     assert obs.shape == (57,) and wrapped.np_random is wrapped.base_env.unwrapped.np_random
