@@ -7,6 +7,7 @@ exported by ``experiments.export_zoo``.  Needs ``rl_zoo3`` (the ``dev`` extra).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -16,7 +17,10 @@ import pandas as pd
 import pytest
 import yaml
 
-pytest.importorskip("rl_zoo3")
+# rl_zoo3 is not imported here: importing it replaces Gymnasium's TimeLimit process-wide
+# (rl_zoo3.gym_patches), which would change what every later test's gym.make builds
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None,
+                                reason="needs rl_zoo3 (the dev extra)")
 pytest.importorskip("stable_baselines3")
 
 from experiments import export_zoo  # noqa: E402
@@ -24,6 +28,28 @@ from experiments._provenance import repo_root  # noqa: E402
 
 ROOT = repo_root()
 ENV = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+
+
+@pytest.fixture
+def get_wrapper_class():
+    """``rl_zoo3.utils.get_wrapper_class``, with Gymnasium's ``TimeLimit`` restored afterwards
+    (importing rl_zoo3 patches it process-wide)."""
+    import gymnasium
+    import gymnasium.envs.registration as registration
+    import gymnasium.wrappers.common as common
+
+    modules = (gymnasium.wrappers, common, registration)
+    saved = [m.__dict__.get("TimeLimit", None) for m in modules]
+    from rl_zoo3.utils import get_wrapper_class
+
+    try:
+        yield get_wrapper_class
+    finally:
+        for module, value in zip(modules, saved, strict=True):
+            if value is None:
+                module.__dict__.pop("TimeLimit", None)
+            else:
+                module.TimeLimit = value
 
 
 def _zoo(module: str, *argv: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -114,12 +140,11 @@ def test_zoo_config_converts_the_former_wrapper_names():
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_rl_zoo3_envs_count_the_episodes_early_termination_ends(algo):
+def test_rl_zoo3_envs_count_the_episodes_early_termination_ends(algo, get_wrapper_class):
     """rl-zoo3 builds its envs with its ``Monitor`` innermost; the pure blocks' wrapper lists
     end with a ``Monitor`` so that an episode ended by ``EarlyTermination`` is an episode (in
     ``info["episode"]``, what rl-zoo3's evaluation and logs count)."""
     import gymnasium as gym
-    from rl_zoo3.utils import get_wrapper_class
     from stable_baselines3.common.env_util import make_vec_env
 
     import quadsmc_gym  # noqa: F401
