@@ -25,12 +25,19 @@ def test_short_run_writes_curve_and_report(tmp_path):
     text = (tmp_path / "ttt.md").read_text()
     assert "## ppo-fast" in text and "time to 0.041" in text and "| median |" in text
     assert (tmp_path / "ttt.csv").read_text().count("\n") > len(rows)
+    assert (tmp_path / "ttt.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "ppo-fast 2 s" in text
     assert ttt.time_to(rows, 1.0) == 0.0 and ttt.time_to(rows, 1e-6) == math.inf
 
 
 def test_bad_arguments_and_recipes_are_refused(tmp_path):
     with pytest.raises(ValueError, match="budget_s"):
-        ttt.TimeArgs(budget_s=0.0)
+        ttt.TimeArgs(budget_s=(0.0,))
+    with pytest.raises(ValueError, match="one value or one per recipe"):
+        ttt.TimeArgs(recipes=("ppo-fast", "ppo"), budget_s=(1.0, 2.0, 3.0))
+    both = ttt.TimeArgs(recipes=("ppo-fast", "ppo"), budget_s=(60.0, 300.0))
+    assert both.budget("ppo-fast") == 60.0 and both.budget("ppo") == 300.0
+    assert ttt.TimeArgs(recipes=("ppo-fast", "ppo"), budget_s=(5.0,)).budget("ppo") == 5.0
     with pytest.raises(ValueError, match="targets"):
         ttt.TimeArgs(targets=(-1.0,))
     bad = tmp_path / "bad.yml"
