@@ -14,6 +14,7 @@ from .coldstart import bench_coldstart
 from .common import BenchArgs, Row, measured
 from .expert import bench_expert
 from .sb3 import bench_sb3
+from .scenarios import bench_scenarios
 from .single import bench_layers, bench_single
 from .steady import bench_load, bench_profile, bench_residual, bench_steady
 from .vector import bench_vector
@@ -32,5 +33,6 @@ BENCHMARKS: dict[str, Callable[[BenchArgs], list[Row]]] = {
     "residual": bench_residual,
     "load": bench_load,
     "profile": bench_profile,
+    "scenarios": bench_scenarios,
 }
 """Section name -> benchmark function (run in the order of ``BenchArgs.sections``)."""

@@ -31,14 +31,16 @@ class BenchArgs:
     """Arguments of ``python -m experiments.bench``."""
 
     sections: tuple[str, ...] = ("single", "layers", "vector", "expert", "coldstart",
-                                 "accuracy", "sb3", "steady", "residual", "load", "profile")
+                                 "accuracy", "sb3", "steady", "residual", "load", "profile",
+                                 "scenarios")
     """Benchmark sections to run, in order (keys of :data:`BENCHMARKS`)."""
     steps: int = 20_000
     """single/layers: timed env steps per repeat (per row)."""
     repeats: int = 7
     """single/layers: timed repeats per row; the median is reported (min and max alongside)."""
     warmup: int = 2_000
-    """single/layers: untimed steps before the first repeat (JIT cache load, allocator)."""
+    """single/layers/scenarios: untimed steps before the first repeat (JIT cache load,
+    allocator)."""
     seed: int = 0
     """Seed of the action streams, the resets and the PPO runs."""
     scenario: str = "paper-abrupt"
@@ -96,6 +98,23 @@ class BenchArgs:
     """sb3: number of envs of each ``VecEnv``."""
     sb3_repeats: int = 2
     """sb3: PPO runs per ``VecEnv`` (interleaved, seeds ``seed + r``), median reported."""
+    reference_commit: str = "73ed600"
+    """scenarios: the git commit whose ``quadsmc_gym`` is the package before composable
+    disturbance terms; ``paper-abrupt`` is timed with it and with this code in the same run
+    (empty: no comparison)."""
+    scenario_size: int = 4096
+    """scenarios: ``N`` of the vector env and of the kernel alone."""
+    scenario_steps: int = 10_000
+    """scenarios: timed single-env steps per repeat (compiled disturbances and references)."""
+    scenario_slow_steps: int = 2_000
+    """scenarios: timed single-env steps per repeat with a Python callable (the slow path)."""
+    scenario_vector_steps: int = 100
+    """scenarios: timed vector steps, and kernel calls, per repeat at ``N = scenario_size``."""
+    scenario_vector_warmup: int = 50
+    """scenarios: untimed vector steps first, so that autoresets are in steady state."""
+    scenario_repeats: int = 3
+    """scenarios: timed repeats per row, interleaved (against ``reference_commit``: one fresh
+    interpreter per version and repeat), median reported."""
     output: str = "results/bench.md"
     """Markdown report (a relative path is relative to the working directory)."""
     quiet: bool = False
@@ -111,8 +130,14 @@ class BenchArgs:
                        "vector_min_steps", "sync_min_steps", "vector_repeats", "expert_episodes",
                        "expert_repeats", "coldstart_repeats", "sb3_timesteps", "sb3_n_steps",
                        "sb3_envs", "sb3_repeats", "steady_steps", "steady_env_steps",
-                       "load_size")
-        check_integers(self, 0, "warmup", "cold_repeats", "steady_warmup")
+                       "load_size", "scenario_size", "scenario_steps", "scenario_slow_steps",
+                       "scenario_vector_steps", "scenario_repeats")
+        check_integers(self, 0, "warmup", "cold_repeats", "steady_warmup",
+                       "scenario_vector_warmup")
+        c = self.reference_commit
+        if not isinstance(c, str) or c.startswith("-") or any(ch.isspace() for ch in c):
+            raise ValueError("BenchArgs.reference_commit must be a git revision (a commit hash "
+                             f"or name, no whitespace, not starting with '-') or empty, got {c!r}")
         for name in ("steady_sizes", "residual_sizes"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ValueError(f"BenchArgs.{name} must be integers >= 1, got "
