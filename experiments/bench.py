@@ -45,6 +45,10 @@ Sections (``docs/design.md``):
 ``profile``
     where a vector env step and a residual vector env step go (kernel, observation, reward,
     autoreset, info, expert, Python).
+``scenarios``
+    ``paper-abrupt`` single and vector env rates against the package before composable
+    disturbance terms (a git commit, in fresh interpreters), disturbances of 8 terms per axis
+    against ``paper-abrupt``, and the Python-callable slow path.
 
 To add a section: write ``def bench_x(args) -> list[Row]`` in a module of
 ``experiments/_bench/`` and add it to ``BENCHMARKS`` there; the table, ratios, machine header

@@ -20,7 +20,11 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--cold-repeats", "1", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
          "--sb3-n-steps", "16", "--sb3-envs", "2", "--sb3-repeats", "1",
          "--steady-sizes", "1", "4", "--residual-sizes", "1", "4", "--steady-steps", "5",
-         "--steady-warmup", "5", "--load-size", "4"]
+         "--steady-warmup", "5", "--load-size", "4", "--scenario-size", "4",
+         "--scenario-steps", "50", "--scenario-slow-steps", "20", "--scenario-vector-steps", "3",
+         "--scenario-vector-warmup", "2", "--scenario-kernel-calls", "3",
+         "--scenario-repeats", "1", "--reference-commit", ""]
+"""(The comparison with ``reference_commit`` is tested in ``tests/test_bench_scenarios.py``.)"""
 
 
 def _tables(text: str) -> dict[str, list[dict[str, str]]]:

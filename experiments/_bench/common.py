@@ -109,9 +109,12 @@ class BenchArgs:
     scenario_slow_steps: int = 2_000
     """scenarios: timed single-env steps per repeat with a Python callable (the slow path)."""
     scenario_vector_steps: int = 100
-    """scenarios: timed vector steps, and kernel calls, per repeat at ``N = scenario_size``."""
+    """scenarios: timed vector steps per repeat at ``N = scenario_size``."""
     scenario_vector_warmup: int = 50
     """scenarios: untimed vector steps first, so that autoresets are in steady state."""
+    scenario_kernel_calls: int = 25
+    """scenarios: timed calls of the compiled kernel alone per repeat (``N = scenario_size``
+    rows each)."""
     scenario_repeats: int = 3
     """scenarios: timed repeats per row, interleaved (against ``reference_commit``: one fresh
     interpreter per version and repeat), median reported."""
@@ -131,7 +134,7 @@ class BenchArgs:
                        "expert_repeats", "coldstart_repeats", "sb3_timesteps", "sb3_n_steps",
                        "sb3_envs", "sb3_repeats", "steady_steps", "steady_env_steps",
                        "load_size", "scenario_size", "scenario_steps", "scenario_slow_steps",
-                       "scenario_vector_steps", "scenario_repeats")
+                       "scenario_vector_steps", "scenario_kernel_calls", "scenario_repeats")
         check_integers(self, 0, "warmup", "cold_repeats", "steady_warmup",
                        "scenario_vector_warmup")
         c = self.reference_commit

@@ -349,8 +349,8 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
     Without git or the commit the section says why and skips these rows.
 
     *Terms* (this process, interleaved repeats): the single env (the same loop) and the
-    compiled kernel alone (one thread, ``N = scenario_size`` rows, a = 0, ``t`` in [0, 1) s:
-    the states are restored every 100 calls) on ``paper-abrupt`` (the reference row) and
+    compiled kernel alone (one thread, ``scenario_kernel_calls`` calls on ``N =
+    scenario_size`` rows, a = 0, ``t`` in [0, 1) s: the states are restored every 100 calls) on ``paper-abrupt`` (the reference row) and
     on disturbances of 8 terms per axis, each term active from ``t = 0`` with per-axis
     amplitudes: 8 terms of mixed types, 8 harmonics, and the 8 mixed types as 48 single-axis
     terms (target: at most 25 % more time per step than ``paper-abrupt``).  With random
@@ -401,7 +401,7 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
             tm.rates.append(len(acts) / elapsed)
             tm.episodes.append(ended)
         for (_, call, restore), kr in zip(kernels, k_rates, strict=True):
-            kr.append(n * _layer_run(call, restore, args.scenario_vector_steps))
+            kr.append(n * _layer_run(call, restore, args.scenario_kernel_calls))
     for e in envs:
         e.close()
     rows = [tm.row("scenarios", c.label, reference=(i == 0),
@@ -422,7 +422,7 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
         label = f"{c.label.split(', single env')[0]}, kernel alone, N = {n}, 1 thread"
         row = measured("scenarios", label, kr, "env-steps/s",
                        vs=k_rows[0].case if k_rows else label,
-                       note=f"{args.scenario_vector_steps} calls x {reps}")
+                       note=f"{args.scenario_kernel_calls} calls x {reps}")
         row.note += f"; {1e6 / row.value:.3g} us/env-step"
         if k_rows:
             row.note += "; " + _cost_note(row, k_rows[0])
