@@ -104,7 +104,7 @@ class BenchArgs:
     (empty: no comparison)."""
     scenario_size: int = 4096
     """scenarios: ``N`` of the vector env and of the kernel alone."""
-    scenario_steps: int = 10_000
+    scenario_steps: int = 20_000
     """scenarios: timed single-env steps per repeat (compiled disturbances and references)."""
     scenario_slow_steps: int = 2_000
     """scenarios: timed single-env steps per repeat with a Python callable (the slow path)."""
@@ -115,7 +115,7 @@ class BenchArgs:
     scenario_kernel_calls: int = 25
     """scenarios: timed calls of the compiled kernel alone per repeat (``N = scenario_size``
     rows each)."""
-    scenario_repeats: int = 3
+    scenario_repeats: int = 5
     """scenarios: timed repeats per row, interleaved (against ``reference_commit``: one fresh
     interpreter per version and repeat), median reported."""
     output: str = "results/bench.md"
