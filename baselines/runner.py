@@ -137,6 +137,9 @@ def run_closed_loop(
     if duration is not None:
         over["duration"] = duration
     sc = get_scenario(scenario, **over)
+    if sc.is_mixture or sc.input_delay:
+        raise ValueError(f"run_closed_loop does not run {'a mixture scenario' if sc.is_mixture else 'an input delay'} "
+                         f"({sc.name!r}); evaluate it through the env (baselines.evaluate)")
     if not (isinstance(n, (int, np.integer)) and n >= 1):
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if seeds is None:

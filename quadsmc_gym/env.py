@@ -120,8 +120,10 @@ def check_obs_noise(std) -> np.ndarray:
     return real_array("obs_noise_std", std, (N_OBS,), scalar=True, low=0.0)
 
 
-def check_input_delay(input_delay) -> int:
-    """``input_delay`` as 0 or 1 (control steps)."""
+def check_input_delay(input_delay) -> int | None:
+    """``input_delay`` as 0 or 1 (control steps), or ``None`` (the scenario's)."""
+    if input_delay is None:
+        return None
     return integer("input_delay (control steps)", input_delay, low=0, high=1)
 
 
@@ -280,7 +282,7 @@ class QuadSMCEnv(gym.Env):
     ``gym.make("QuadSMC-v0", scenario="paper-abrupt", params=None, sim_dt=1e-3,
     control_dt=1e-2, duration=None, bounds=ActionBounds(), reward=RewardConfig(),
     limits=Limits(), action_mode="virtual", randomize=None, obs_noise_std=0.0,
-    input_delay=0, render_mode=None, model_params=None)``.
+    input_delay=None, render_mode=None, model_params=None)``.
     ``scenario`` is a registered name (:func:`~quadsmc_gym.scenarios.scenario_names`), a
     :class:`~quadsmc_gym.scenarios.Scenario`, a mapping of its fields
     (:meth:`~quadsmc_gym.scenarios.Scenario.from_dict`) or the path of a YAML / JSON scenario
@@ -314,9 +316,11 @@ class QuadSMCEnv(gym.Env):
       ``obs_noise_std`` then adds its own noise on top.
     * ``model_params``: the nominal model (action map, input bounds, hover input) when it
       differs from the plant; default the scenario's (:attr:`Scenario.model`).
-    * ``input_delay``: 0 or 1 control steps.  With 1 the action given at step ``k`` is applied
-      over ``[t_{k+1}, t_{k+2})``; over the first interval the hover action is applied
-      (``u_z = M g``, or ``w_h`` in rotor mode).  ``info["input"]`` is the applied input.
+    * ``input_delay``: 0 or 1 control steps (``None``: the scenario's
+      :attr:`~quadsmc_gym.scenarios.Scenario.input_delay`, for a mixture the episode's
+      component's).  With 1 the action given at step ``k`` is applied over ``[t_{k+1},
+      t_{k+2})``; over the first interval the hover action is applied (``u_z = M g``, or
+      ``w_h`` in rotor mode).  ``info["input"]`` is the applied input.
 
     ``info`` (every step): ``time``, ``state`` (true, 12), ``reference``,
     ``reference_velocity``, ``reference_acceleration``, ``input`` (applied physical u),
@@ -340,7 +344,7 @@ class QuadSMCEnv(gym.Env):
                  reward: RewardConfig | Mapping | None = None,
                  limits: Limits | Mapping | None = None, action_mode: str = "virtual",
                  randomize: dict[str, float] | None = None,
-                 obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
+                 obs_noise_std: float | np.ndarray = 0.0, input_delay: int | None = None,
                  render_mode: str | None = None,
                  model_params: str | QuadParams | None = None) -> None:
         check_modes(action_mode, render_mode, ENV_RENDER_MODES)
@@ -361,7 +365,10 @@ class QuadSMCEnv(gym.Env):
         self._measured: np.ndarray | None = None
         self._integ_m = np.zeros(6)
         self._obs_high = self.observation_space.high
-        self.input_delay = check_input_delay(input_delay)
+        self._delay_arg = check_input_delay(input_delay)
+        self.input_delay = (self.scenario.input_delay if self._delay_arg is None
+                            else self._delay_arg)
+        """The input delay of the current episode [control steps]."""
         self._hover_action = self.physical_to_action(hover_input(self.sim))
         self._pending = self._hover_action.copy()
         self._max_steps = self.scenario.max_steps
@@ -397,6 +404,10 @@ class QuadSMCEnv(gym.Env):
                            disturbance=options.get("disturbance"), params=options.get("params"),
                            start_step=options.get("start_step", 0))
         self._needs_reset = False
+        if self._delay_arg is None:
+            self.input_delay = self.sim.episode_scenarios[0].input_delay
+        if self.scenario.is_mixture:  # the renderer draws the episode's reference
+            self._renderer = None
         self._integ_m[:] = 0.0
         out = self.sim.observe()[0]
         self._last = out
@@ -505,7 +516,7 @@ class QuadSMCEnv(gym.Env):
         if not self._history:
             raise gym.error.ResetNeeded("call reset() before render()")
         if self._renderer is None:
-            self._renderer = renderer_for(self.scenario)
+            self._renderer = renderer_for(self.sim.episode_scenarios[0])
         if self.render_mode == "human":
             if self._window is None:
                 self._window = HumanWindow(title=f"QuadSMC: {self.scenario.name}")

@@ -30,12 +30,13 @@ import numpy as np
 from . import disturbances as dist
 from . import references as refs
 from ._layout import N_STATE
-from ._validate import real, real_array, reals
+from ._validate import integer, real, real_array, reals
 from .params import PRESETS, QuadParams, get_preset
+from .randomization import check_randomize
 
 __all__ = ["Scenario", "SensorNoise", "ScenarioFileError", "get_scenario", "register_scenario",
            "scenario_names", "check_rates", "whole_steps", "load_scenario", "save_scenario",
-           "mismatch", "is_random"]
+           "mismatch", "is_random", "mixture"]
 
 
 def check_rates(sim_dt: float, control_dt: float) -> int:
@@ -162,6 +163,30 @@ class Scenario:
         RK4 step and zero-order-hold interval [s]; ``control_dt`` a multiple of ``sim_dt``.
     sensor_noise : SensorNoise, mapping or None
         Noise on the measured state (:class:`SensorNoise`); ``None``: exact measurement.
+    randomize : mapping, optional
+        A plant drawn per episode around :attr:`params` from the env's ``np_random``: relative
+        half-widths of uniform perturbations ``{"mass": w, "inertia": w, "drag": w}``, each
+        in ``[0, 1)`` (:mod:`quadsmc_gym.randomization`).  The nominal model
+        (:attr:`model`) stays fixed, so every episode is a model mismatch.  The env's
+        ``randomize`` argument adds to it (its keys win).  Stored as ``(key, width)`` pairs
+        in the order of :data:`~quadsmc_gym.randomization.RANDOMIZABLE`; ``dict(sc.randomize)``
+        is the mapping.
+    initial_spread : float or 12 floats
+        Half-widths of a uniform perturbation of ``z(0)``, per state in the paper's order
+        (``x, x', y, y', ...``), drawn at reset from the env's ``np_random`` after the
+        ``initial_noise`` draw (0: none).
+    input_delay : int
+        0 or 1 control steps of input delay (the env's ``input_delay``, which overrides it
+        when given).
+    components : tuple of Scenario
+        A mixture (:func:`mixture`): every episode first draws one component (with
+        probabilities :attr:`weights`, from the env's ``np_random``) and then runs it -- its
+        plant and ``randomize``, reference, disturbance, initial state and input delay.  The
+        components share the mixture's rates, duration and nominal model (checked), and have
+        no sensor noise and no components of their own.  The mixture's own ``reference``,
+        ``disturbance`` and ``initial_state`` are those of its first component.
+    weights : tuple of float
+        The components' probabilities (normalised; default equal).
     description : str
     """
 
@@ -177,6 +202,11 @@ class Scenario:
     description: str = field(default="", compare=False)
     model_params: QuadParams | None = None
     sensor_noise: SensorNoise | None = None
+    randomize: Any = ()
+    initial_spread: Any = 0.0
+    input_delay: int = 0
+    components: tuple[Scenario, ...] = ()
+    weights: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -205,6 +235,26 @@ class Scenario:
                 object.__setattr__(self, name, check(getattr(self, name)))
             except ValueError as exc:
                 raise ValueError(f"Scenario.{name}: {exc}") from None
+        width = self.randomize
+        if width is None or (isinstance(width, (tuple, list)) and not width):
+            width = {}
+        elif isinstance(width, (tuple, list)):
+            try:
+                width = dict(width)
+            except (TypeError, ValueError):
+                raise ValueError("Scenario.randomize must be a mapping of "
+                                 "('mass', 'inertia', 'drag') to relative half-widths in [0, 1), "
+                                 f"got {self.randomize!r}") from None
+        try:
+            set_(self, "randomize", tuple(check_randomize(width).items()))
+        except ValueError as exc:
+            raise ValueError(f"Scenario.randomize: {exc}") from None
+        spread = real_array("Scenario.initial_spread (half-widths of z(0))", self.initial_spread,
+                            (N_STATE,), scalar=True, low=0.0)
+        set_(self, "initial_spread", tuple(float(v) for v in spread))
+        set_(self, "input_delay", integer("Scenario.input_delay (control steps)",
+                                          self.input_delay, low=0, high=1))
+        _check_components(self)
 
     @property
     def n_substeps(self) -> int:
@@ -234,6 +284,16 @@ class Scenario:
         """Episodes differ with the seed (see :func:`is_random`)."""
         return is_random(self)
 
+    @property
+    def is_mixture(self) -> bool:
+        """Every episode draws one of :attr:`components` (:func:`mixture`)."""
+        return bool(self.components)
+
+    @property
+    def random_start(self) -> bool:
+        """``z(0)`` is drawn (``initial_noise`` or ``initial_spread`` above zero)."""
+        return self.initial_noise > 0 or any(v > 0 for v in self.initial_spread)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain data (str, numbers, lists, dicts) that :meth:`from_dict` reads back into an
         equal scenario (YAML / JSON via :func:`save_scenario`).  A Python callable disturbance
@@ -253,6 +313,15 @@ class Scenario:
         out["control_dt"] = self.control_dt
         if self.sensor_noise.active:
             out["sensor_noise"] = self.sensor_noise.to_dict()
+        if self.randomize:
+            out["randomize"] = dict(self.randomize)
+        if any(self.initial_spread):
+            out["initial_spread"] = list(self.initial_spread)
+        if self.input_delay:
+            out["input_delay"] = self.input_delay
+        if self.components:
+            out["components"] = [c.to_dict() for c in self.components]
+            out["weights"] = list(self.weights)
         return out
 
     @classmethod
@@ -263,10 +332,63 @@ class Scenario:
         return _from_dict(data, name)
 
     def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        """``z(0)``: :attr:`initial_state`, plus ``N(0, initial_noise^2)`` (12 draws), plus
+        ``U(-initial_spread, initial_spread)`` (12 draws), each drawn only when nonzero."""
         z0 = np.array(self.initial_state)
         if self.initial_noise > 0:
             z0 = z0 + rng.normal(0.0, self.initial_noise, size=N_STATE)
+        if any(v > 0 for v in self.initial_spread):
+            w = np.asarray(self.initial_spread)
+            z0 = z0 + w * rng.uniform(-1.0, 1.0, size=N_STATE)
         return z0
+
+    def draw_component(self, rng: np.random.Generator) -> tuple[int, Scenario]:
+        """The component of one episode of a mixture (index and scenario, one draw from
+        ``rng``); ``(0, self)`` for a scenario that is not a mixture (no draw)."""
+        if not self.components:
+            return 0, self
+        c = int(rng.choice(len(self.components), p=np.asarray(self.weights)))
+        return c, self.components[c]
+
+
+def _check_components(sc: Scenario) -> None:
+    """Validate and normalise a mixture's components and weights (in place, frozen)."""
+    comps = sc.components
+    if comps is None or (isinstance(comps, (tuple, list)) and not comps):
+        if sc.weights not in ((), [], None):
+            raise ValueError("Scenario.weights needs Scenario.components (a mixture)")
+        object.__setattr__(sc, "components", ())
+        object.__setattr__(sc, "weights", ())
+        return
+    if not isinstance(comps, (tuple, list)) or not all(isinstance(c, Scenario) for c in comps):
+        raise ValueError(f"Scenario.components must be a sequence of Scenario, got {comps!r}")
+    out = []
+    for k, c in enumerate(comps):
+        if c.components:
+            raise ValueError(f"Scenario.components[{k}] ({c.name!r}) is itself a mixture; "
+                             "flatten it")
+        if c.sensor_noise.active:
+            raise ValueError(f"Scenario.components[{k}] ({c.name!r}) has sensor noise, which a "
+                             "mixture does not support")
+        if isinstance(c.reference, refs.CallableReference):
+            raise ValueError(f"Scenario.components[{k}] ({c.name!r}) has a callable reference, "
+                             "which a mixture does not support")
+        if c.model != sc.model:
+            raise ValueError(f"Scenario.components[{k}] ({c.name!r}): every component must "
+                             f"have the mixture's nominal model ({sc.model.name!r}), got "
+                             f"{c.model.name!r}")
+        # the mixture's rates and duration apply to every component
+        if (c.sim_dt, c.control_dt, c.duration) != (sc.sim_dt, sc.control_dt, sc.duration):
+            c = c.replace(sim_dt=sc.sim_dt, control_dt=sc.control_dt, duration=sc.duration)
+        out.append(c)
+    w = sc.weights
+    if w in ((), [], None):
+        w = [1.0] * len(out)
+    w = real_array("Scenario.weights (component probabilities)", w, (len(out),), low=0.0)
+    if not w.sum() > 0:
+        raise ValueError(f"Scenario.weights must have a positive sum, got {list(w)}")
+    object.__setattr__(sc, "components", tuple(out))
+    object.__setattr__(sc, "weights", tuple(float(v) for v in w / w.sum()))
 
 
 _Z0_NOMINAL = (0.1,) * 12
@@ -338,8 +460,10 @@ def get_scenario(name: str | os.PathLike | Scenario | Mapping, **overrides) -> S
 def is_random(scenario: Scenario, *, randomize: Mapping[str, float] | None = None,
               obs_noise_std=0.0) -> bool:
     """Whether episodes of ``scenario`` differ with the seed: a random disturbance family or
-    noise term, a noisy initial state, sensor noise, or -- given as the env's arguments --
-    plant randomisation (``randomize`` with a nonzero width) or observation noise."""
+    noise term, a drawn initial state (``initial_noise``, ``initial_spread``), sensor noise,
+    a drawn plant (``Scenario.randomize``), a mixture of several components, or -- given as
+    the env's arguments -- plant randomisation (``randomize`` with a nonzero width) or
+    observation noise."""
     d = scenario.disturbance
     if isinstance(d, dist.CallableDisturbance):
         random_dist = False
@@ -349,8 +473,10 @@ def is_random(scenario: Scenario, *, randomize: Mapping[str, float] | None = Non
         random_dist = True
     noisy_obs = bool(np.any(np.asarray(obs_noise_std, dtype=float) > 0))
     randomized = bool(randomize) and any(float(v) > 0 for v in dict(randomize).values())
-    return (random_dist or scenario.initial_noise > 0 or scenario.sensor_noise.active
-            or randomized or noisy_obs)
+    if len(scenario.components) > 1 or any(is_random(c) for c in scenario.components):
+        return True
+    return (random_dist or scenario.random_start or scenario.sensor_noise.active
+            or bool(scenario.randomize) or randomized or noisy_obs)
 
 
 def mismatch(base: str | Scenario, *, mass: float = 0.0, inertia: float = 0.0,
@@ -392,7 +518,8 @@ class ScenarioFileError(ValueError):
 
 
 _KEYS = ("base", "name", "description", "params", "model_params", "reference", "disturbance",
-         "initial_state", "initial_noise", "duration", "sim_dt", "control_dt", "sensor_noise")
+         "initial_state", "initial_noise", "duration", "sim_dt", "control_dt", "sensor_noise",
+         "randomize", "initial_spread", "input_delay", "components", "weights")
 _PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(QuadParams))
 
 
@@ -536,12 +663,13 @@ def _from_dict(data, name: str | None) -> Scenario:
     kw: dict[str, Any] = {}
     readers = {"params": _params_from_data, "model_params": _params_from_data,
                "reference": lambda f, v: _reference_from_data(v),
-               "disturbance": lambda f, v: _disturbance_from_data(v)}
+               "disturbance": lambda f, v: _disturbance_from_data(v),
+               "components": lambda f, v: _components_from_data(v)}
     for key, value in data.items():
         try:
             if key in readers:
                 value = readers[key](key, value)
-            elif key == "initial_state" and isinstance(value, list):
+            elif key in ("initial_state", "initial_spread", "weights") and isinstance(value, list):
                 value = tuple(value)
         except (ValueError, TypeError) as exc:
             raise ValueError(f"scenario field {key!r}: {exc}") from None
@@ -566,6 +694,36 @@ def _from_dict(data, name: str | None) -> Scenario:
         raise ValueError(f"scenario: {exc}") from None
 
 
+def _components_from_data(data) -> tuple[Scenario, ...]:
+    if not isinstance(data, list) or not data:
+        raise ValueError("components must be a non-empty list of scenarios (registered names or "
+                         f"mappings), got {data!r}")
+    out = []
+    for k, item in enumerate(data):
+        try:
+            out.append(get_scenario(item) if isinstance(item, (str, Mapping)) else item)
+        except ValueError as exc:
+            raise ValueError(f"component {k}: {exc}") from None
+    return tuple(out)
+
+
+def mixture(name: str, components, weights=None, *, description: str = "") -> Scenario:
+    """A scenario whose every episode runs one of ``components`` (registered names or
+    :class:`Scenario` s), drawn with probabilities ``weights`` (default equal) from the env's
+    ``np_random``.  The first component gives the mixture's rates, duration, nominal model,
+    and its scenario-wide reference, disturbance and initial state
+    (:attr:`Scenario.components`)."""
+    comps = tuple(get_scenario(c) for c in components)
+    if not comps:
+        raise ValueError("mixture needs at least one component")
+    first = comps[0]
+    return Scenario(name=name, params=first.model, reference=first.reference,
+                    disturbance=first.disturbance, initial_state=first.initial_state,
+                    duration=first.duration, sim_dt=first.sim_dt, control_dt=first.control_dt,
+                    components=comps, weights=() if weights is None else tuple(weights),
+                    description=description)
+
+
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """A scenario from a YAML (``.yaml``, ``.yml``) or JSON (``.json``) file holding one
     mapping (:meth:`Scenario.from_dict`; the name defaults to the file's stem).
@@ -582,6 +740,11 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         initial_state: [0.5, 0.1, 0.5, 0.1, 0.5, 0.1, 0.5, 0.1, 0.5, 0.1, 0.5, 0.1]
         duration: 20.0
         sensor_noise: {position: 0.001, attitude: 0.002}
+        randomize: {mass: 0.15}                 # a plant drawn per episode (half-widths)
+        initial_spread: [1.5, 0, 1.5, 0, ...]   # uniform z(0) perturbation (12 half-widths)
+        input_delay: 1                          # control steps (0 or 1)
+        components: [suite-square, suite-mass]  # a mixture (names or mappings), and
+        weights: [0.5, 0.5]                     # its probabilities
 
     A missing or unreadable file, invalid YAML / JSON, or a bad field raise
     :class:`ScenarioFileError` (a ``ValueError``) naming the file and the field.

@@ -222,7 +222,13 @@ class Simulator:
     randomize : mapping, optional
         Relative half-widths of the plant's domain randomisation, e.g. ``{"mass": 0.1,
         "inertia": 0.2, "drag": 0.5}`` (:mod:`quadsmc_gym.randomization`), drawn in
-        :meth:`reset_env` from its generator.  ``None``: the scenario's parameters.
+        :meth:`reset_env` from its generator, on top of the scenario's own
+        :attr:`~quadsmc_gym.scenarios.Scenario.randomize` (these keys win).  ``None``: the
+        scenario's.
+
+    A mixture scenario (:attr:`~quadsmc_gym.scenarios.Scenario.components`) draws the
+    component of each episode first; the row then runs that component's plant, reference,
+    disturbance and initial state (:attr:`episode_scenarios`).
     """
 
     def __init__(self, scenario: Scenario, num: int = 1, *, bounds: ActionBounds | None = None,
@@ -235,7 +241,10 @@ class Simulator:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         self.action_mode = action_mode
         self.n_actions = N_ROTORS if action_mode == "rotor" else 6
-        self.randomize = check_randomize(randomize)
+        if randomize is not None:
+            check_randomize(randomize)  # the type and the widths, before the merge
+        self._randomize_arg = dict(randomize or {})
+        self.randomize = check_randomize({**dict(scenario.randomize), **self._randomize_arg})
         self.scenario = scenario
         self.num = int(num)
         self.bounds = coerce_config(ActionBounds, bounds, "bounds")
@@ -249,6 +258,13 @@ class Simulator:
         self._source = _dist.as_disturbance(scenario.disturbance)
         ref_block = (self._reference.pack_at(0.0) if self._ref_callable
                      else self._reference.pack())
+        # a mixture: each component's disturbance source, reference block and plant widths
+        self._components = [
+            (c, _dist.as_disturbance(c.disturbance), c.reference.pack(),
+             check_randomize({**dict(c.randomize), **self._randomize_arg}))
+            for c in scenario.components]
+        ref_cap = max([ref_block.size] + [b.size for _, _, b, _ in self._components])
+        ref_block = np.concatenate([ref_block, np.zeros(ref_cap - ref_block.size)])
         row = np.zeros(N_CFG)
         row[C_PARAMS : C_PARAMS + N_PARAMS] = scenario.params.to_array()
         row[C_ULO : C_ULO + 6] = self.u_lo
@@ -294,6 +310,13 @@ class Simulator:
         self.disturbances: list = [None] * self.num
         self.plant_params: list[QuadParams] = [scenario.params] * self.num
         """The plant parameters of each row (the scenario's plant unless set at reset)."""
+        self.episode_scenarios: list = [scenario] * self.num
+        """The scenario each row runs: the scenario, or for a mixture the component drawn at
+        the row's last reset."""
+        self.component = np.zeros(self.num, dtype=np.int64)
+        """The component index of each row's episode (0 for a scenario that is not a
+        mixture)."""
+        self._row_ref = [None] * self.num  # the component whose reference row i holds
         self._parallel = self.num >= 256
 
     # ---- time -------------------------------------------------------------------------------
@@ -337,10 +360,23 @@ class Simulator:
         if params is not None and not isinstance(params, QuadParams):
             raise ValueError("reset option 'params' must be a QuadParams, got "
                              f"{type(params).__name__}")
+        source, widths = self._source, self.randomize
+        if self._components:  # a mixture: the component first, then its draws
+            c, ep = sc.draw_component(rng)
+            _, source, ref_block, widths = self._components[c]
+            self.component[i] = c
+            self.episode_scenarios[i] = ep
+            if self._row_ref[i] != c:
+                start = int(self.cfg[i, C_REF_AT])
+                self.cfg[i, start:start + self._ref_size] = 0.0
+                self.cfg[i, start:start + ref_block.size] = ref_block
+                self._row_ref[i] = c
+            sc = ep
         if params is None:
-            params = sample_params(sc.params, self.randomize, rng)
+            params = sample_params(sc.params, widths, rng)
         self.set_params(i, params)
-        source = self._source if disturbance is None else _dist.as_disturbance(disturbance)
+        if disturbance is not None:
+            source = _dist.as_disturbance(disturbance)
         d = _dist.draw(source, rng, sc.max_steps * sc.control_dt)
         if d is not self.disturbances[i]:  # deterministic disturbances return themselves
             self.disturbances[i] = d

@@ -163,7 +163,8 @@ class QuadSMCVectorEnv(VectorEnv):
     randomize, render_mode
         As :class:`~quadsmc_gym.env.QuadSMCEnv`; ``randomize``, ``obs_noise_std`` and
         ``input_delay`` act per env as in the single env (each env's generator; an autoreset
-        env starts again from the hover action).
+        env starts again from the hover action; for a mixture scenario each env has the
+        delay of its episode's component unless ``input_delay`` is given).
     autoreset_mode : AutoresetMode or str
         See *Autoreset*; also ``"next_step"``, ``"same_step"``, ``"disabled"``.
     info_keys : sequence of str, optional
@@ -188,7 +189,7 @@ class QuadSMCVectorEnv(VectorEnv):
                  bounds: ActionBounds | None = None, reward: RewardConfig | None = None,
                  limits: Limits | None = None, action_mode: str = "virtual",
                  randomize: dict[str, float] | None = None,
-                 obs_noise_std: float | np.ndarray = 0.0, input_delay: int = 0,
+                 obs_noise_std: float | np.ndarray = 0.0, input_delay: int | None = None,
                  render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  max_episode_steps: int | None = None,
@@ -230,7 +231,13 @@ class QuadSMCVectorEnv(VectorEnv):
         self.obs_noise_std = check_obs_noise(obs_noise_std)
         self._noisy = bool(np.any(self.obs_noise_std > 0))
         self._obs_high = self.single_observation_space.high
-        self.input_delay = check_input_delay(input_delay)
+        self._delay_arg = check_input_delay(input_delay)
+        self.input_delay = (self.scenario.input_delay if self._delay_arg is None
+                            else self._delay_arg)
+        """The input delay [control steps] (for a mixture: the largest of its envs', see
+        :attr:`delays`)."""
+        self._delays = np.full(n, self.input_delay, dtype=np.bool_)
+        self._per_row_delay = self._delay_arg is None and self.scenario.is_mixture
         self._hover_action = self.physical_to_action(hover_input(self.sim))
         self._pending = np.tile(self._hover_action, (n, 1))
         self._history: list[list[np.ndarray]] = [[] for _ in range(n)]
@@ -319,6 +326,7 @@ class QuadSMCVectorEnv(VectorEnv):
             for i in rows:
                 self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i],
                                    params=plant[i], start_step=start[i])
+        self._update_delays(rows)
         self._ready[rows] = True
         self._all_ready = bool(self._ready.all())
         self._ended[rows] = False
@@ -345,7 +353,13 @@ class QuadSMCVectorEnv(VectorEnv):
         if self.input_delay:  # apply the previous actions, keep these for the next step
             if not np.all(np.isfinite(a)):
                 raise ValueError("actions contain NaN or inf; the state was not changed")
-            a, self._pending = self._pending, a.copy()
+            if self._per_row_delay:  # only the rows whose episode has the delay
+                d = self._delays
+                given = a.copy()
+                a[d] = self._pending[d]
+                self._pending[d] = given[d]
+            else:
+                a, self._pending = self._pending, a.copy()
         # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
         # are autoreset now are then overwritten by their reset
         out = self.sim.step(a)
@@ -368,6 +382,7 @@ class QuadSMCVectorEnv(VectorEnv):
             self._record(np.arange(n), out)  # the histories of reset rows restart below
         if rows.size:
             self._reset_rows(rows)
+            self._update_delays(rows)
             out[rows] = self._observe(rows)
             obs[rows] = observation(out[rows])
             self._pending[rows] = self._hover_action
@@ -430,13 +445,25 @@ class QuadSMCVectorEnv(VectorEnv):
             rows = np.setdiff1d(rows, changed)
             if rows.size == 0:
                 return
-        if sc.initial_noise > 0:  # each env's draw from its own generator, in row order
+        if sc.random_start:  # each env's draw from its own generator, in row order
             z0 = np.stack([sc.sample_initial_state(self._rng(i)) for i in rows.tolist()])
         else:
             z0 = sc.sample_initial_state(None)
         sim.z[rows] = z0
         sim.k[rows] = 0
         sim.integ[rows] = 0.0
+
+    @property
+    def delays(self) -> np.ndarray:
+        """The input delay of each env's current episode [control steps], ``(N,)``."""
+        return self._delays.astype(np.int64)
+
+    def _update_delays(self, rows: np.ndarray) -> None:
+        """The delays of envs ``rows`` after their reset (a mixture: their components')."""
+        if self._per_row_delay:
+            eps = self.sim.episode_scenarios
+            self._delays[rows] = [bool(eps[i].input_delay) for i in rows]
+            self.input_delay = int(self._delays.any())
 
     def _noisy_obs(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``obs`` of envs ``rows`` with each env's observation noise (from its generator)."""
@@ -549,7 +576,7 @@ def _draws_only_initial_noise(sim: Simulator) -> bool:
     """Whether a reset of ``sim`` without options draws nothing but the scenario's
     initial-state noise: no plant randomisation, a deterministic disturbance term table (its
     draw is itself), no Python callables."""
-    if sim.randomize or sim._ref_callable:
+    if sim.randomize or sim._ref_callable or sim.scenario.is_mixture:
         return False
     source = sim._source
     if isinstance(source, _dist.CallableDisturbance):
