@@ -13,6 +13,9 @@ control steps (2000 by default); the env truncates itself there and reports the 
 cut longer scenarios).  ``gym.make(..., max_episode_steps=N)`` adds Gymnasium's ``TimeLimit``
 (episodes of ``min(N, duration / control_dt)`` steps).
 
+The held-out generalisation suite (``suite-*`` scenarios, :data:`SUITE`) and its training
+mixture ``suite-train`` are in :mod:`quadsmc_gym.suite`.
+
 The names of the state, input, observation and output layouts (``AXES``, ``OBS``, ``POS``,
 ...) are in :mod:`quadsmc_gym.layout`.
 """
@@ -21,12 +24,13 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from . import disturbances, layout, references, rotor
+from . import disturbances, layout, references, rotor, suite
 from .env import QuadSMCEnv
 from .layout import AXES, INPUT_NAMES, OBS, POS, STATE_NAMES, VEL
 from .params import PAPER, PRESETS, REFERENCE, QuadParams, get_preset
 from .scenarios import Scenario, get_scenario, register_scenario, scenario_names
 from .simulator import ActionBounds, Limits, RewardConfig, Simulator
+from .suite import SUITE
 
 __version__ = "0.1.0"
 
@@ -34,7 +38,7 @@ __all__ = [
     "AXES", "INPUT_NAMES", "OBS", "POS", "STATE_NAMES", "VEL", "QuadSMCEnv", "PAPER", "PRESETS",
     "REFERENCE", "QuadParams", "get_preset", "Scenario", "get_scenario", "register_scenario",
     "scenario_names", "ActionBounds", "Limits", "RewardConfig", "Simulator", "disturbances",
-    "layout", "references", "rotor", "__version__",
+    "layout", "references", "rotor", "suite", "SUITE", "__version__",
 ]
 
 if "QuadSMC-v0" not in registry:

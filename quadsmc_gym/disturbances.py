@@ -37,7 +37,7 @@ The paper's cases are written in these terms (``paper_nominal``: ``Harmonic(1, -
 ``paper_abrupt``: the same outside ``[10, 15)`` plus ``Harmonic(0, 2.5, 2)`` on it) and give
 the same numbers, bit for bit, as the fixed "base harmonic plus windowed burst" they replace.
 
-Random families (:class:`RandomSinusoid`, :class:`RandomStep`) draw a :class:`Disturbance`
+Random families (:class:`RandomSinusoid`, :class:`RandomStep`, :class:`RandomBurst`) draw a :class:`Disturbance`
 with ``sample(rng)`` from the generator they are given (the env's ``np_random``) and from
 nothing else; so does a disturbance with :class:`Noise` terms.  Deterministic disturbances
 return themselves from ``sample``.
@@ -96,6 +96,8 @@ __all__ = [
     "CallableDisturbance",
     "RandomSinusoid",
     "RandomStep",
+    "RandomBurst",
+    "BURST_SHAPES",
     "as_disturbance",
     "disturbance_from_spec",
     "TERM_TYPES",
@@ -1106,3 +1108,122 @@ class RandomStep:
         mag = rng.uniform(*self.magnitude, size=6) * rng.choice([-1.0, 1.0], size=6)
         t_on = float(rng.uniform(*self.t_on))
         return Disturbance(step(mag, t_on=t_on, base=_PAPER_BASE).terms, name="random-step")
+
+
+BURST_SHAPES = ("harmonic", "square", "ramp-hold", "step", "pulse", "gust", "noise")
+"""The shapes of :class:`RandomBurst`."""
+
+
+def _check_ranges(owner: str, value, name: str) -> tuple[float, float]:
+    try:
+        lo_hi = tuple(value)
+    except TypeError:
+        raise ValueError(f"{owner}.{name} must be a (low, high) pair, got {value!r}") from None
+    if len(lo_hi) != 2 or not all(isinstance(v, (int, float, np.integer, np.floating))
+                                  and not isinstance(v, bool) for v in lo_hi):
+        raise ValueError(f"{owner}.{name} must be a (low, high) pair of numbers, got {value!r}")
+    return _check_range(owner, name, lo_hi)
+
+
+@dataclass(frozen=True)
+class RandomBurst:
+    r"""One disturbance shape with its amplitude and timing drawn per episode, on top of the
+    paper's nominal ``1 - 0.1 sin 2t`` (``base=True``).
+
+    Per episode (in this order, from the generator of ``sample``; only what the shape uses):
+    the magnitudes ``A_i ~ U(amplitude)`` of the six axes, their signs (``+-1`` equally
+    likely; not for ``harmonic`` and ``noise``), the onset ``t_on ~ U(t_on)``, the length
+    ``T ~ U(duration)`` (not for ``step``), the angular rate ``w ~ U(omega)`` (``harmonic``,
+    ``square``), the six phases ``U(0, 2 pi)`` (``harmonic``) and the time constant
+    ``tau ~ U(tau)`` (``noise``).  The shapes, active on ``[t_on, t_on + T)``:
+
+    =============  ==============================================================================
+    ``harmonic``   ``A_i sin(w t + phase_i)`` *replacing* the base on the window (the paper's
+                   abrupt case is ``A = 2.5``, ``w = 2``, ``[10, 15)``)
+    ``square``     a burst train: ``+-A_i`` for the first half of each period ``2 pi / w``
+                   from ``t_on``, 0 in the second half
+    ``ramp-hold``  rises linearly from 0 to ``+-A_i`` over ``T`` from ``t_on``, then holds it to
+                   the end of the episode
+    ``step``       ``+-A_i`` from ``t_on`` on
+    ``pulse``      ``+-A_i`` on ``[t_on, t_on + T)`` (a short ``T``)
+    ``gust``       1-cosine gust of peak ``+-A_i`` (:class:`Gust`)
+    ``noise``      Dryden-form (``form``) coloured noise of standard deviation ``A_i`` and time
+                   constant ``tau`` (:class:`Noise`), its samples drawn from the same generator
+    =============  ==============================================================================
+
+    Ranges are ``(low, high)`` with ``0 <= low <= high < inf``; ``duration`` may be
+    ``(inf, inf)`` for a window to the end of the episode.
+    """
+
+    shape: str = "harmonic"
+    amplitude: tuple[float, float] = (1.0, 2.0)
+    t_on: tuple[float, float] = (5.0, 15.0)
+    duration: tuple[float, float] = (1.0, 5.0)
+    omega: tuple[float, float] = (2.0, 2.0)
+    tau: tuple[float, float] = (0.5, 0.5)
+    form: str = "dryden"
+    base: bool = True
+
+    def __post_init__(self) -> None:
+        owner = "RandomBurst"
+        if self.shape not in BURST_SHAPES:
+            raise ValueError(f"{owner}.shape must be one of {BURST_SHAPES}, got {self.shape!r}")
+        if self.form not in NOISE_FORMS:
+            raise ValueError(f"{owner}.form must be one of {NOISE_FORMS}, got {self.form!r}")
+        for name in ("amplitude", "t_on", "omega", "tau"):
+            object.__setattr__(self, name, _check_ranges(owner, getattr(self, name), name))
+        dur = tuple(self.duration) if isinstance(self.duration, (tuple, list)) else self.duration
+        if dur == (math.inf, math.inf):
+            object.__setattr__(self, "duration", (math.inf, math.inf))
+        else:
+            object.__setattr__(self, "duration", _check_ranges(owner, dur, "duration"))
+        if self.shape in ("harmonic", "square") and self.omega[0] <= 0.0:
+            raise ValueError(f"{owner}.omega must be > 0 for shape {self.shape!r}, got "
+                             f"{self.omega!r}")
+        if self.shape == "noise" and self.tau[0] <= 0.0:
+            raise ValueError(f"{owner}.tau must be > 0 for shape 'noise', got {self.tau!r}")
+        if self.shape in ("ramp-hold", "pulse", "gust") and not (
+                0.0 < self.duration[0] and math.isfinite(self.duration[1])):
+            raise ValueError(f"{owner}.duration must be finite and > 0 for shape "
+                             f"{self.shape!r}, got {self.duration!r}")
+        object.__setattr__(self, "base", bool(self.base))
+
+    def sample(self, rng: np.random.Generator) -> Disturbance:
+        shape = self.shape
+        amp = rng.uniform(*self.amplitude, size=6)
+        if shape not in ("harmonic", "noise"):
+            amp = amp * rng.choice([-1.0, 1.0], size=6)
+        t_on = float(rng.uniform(*self.t_on))
+        length = math.inf
+        if shape != "step":
+            lo, hi = self.duration
+            length = lo if lo == hi else float(rng.uniform(lo, hi))
+        t_off = t_on + length
+        terms: list[Term] = []
+        if shape == "harmonic":
+            w = float(rng.uniform(*self.omega))
+            phase = rng.uniform(0.0, 2.0 * math.pi, size=6)
+            burst = Harmonic(amplitude=amp, omega=w, phase=phase).during(t_on, t_off)
+            if self.base:
+                terms.append(_PAPER_BASE.outside(t_on, t_off))
+            terms.append(burst)
+        else:
+            if shape == "square":
+                w = float(rng.uniform(*self.omega))
+                term: Term = Square(amp, period=2.0 * math.pi / w, duty=0.5, t0=t_on,
+                                    t_on=t_on, t_off=t_off)
+            elif shape == "ramp-hold":
+                term = Ramp(amp / length, t_start=t_on, t_hold=t_off)
+            elif shape == "step":
+                term = Constant(amp, t_on=t_on)
+            elif shape == "pulse":
+                term = Constant(amp, t_on=t_on, t_off=t_off)
+            elif shape == "gust":
+                term = Gust(amp, t0=t_on, duration=length)
+            else:
+                tau = float(rng.uniform(*self.tau))
+                term = Noise(amp, tau, self.form, t_on=t_on, t_off=t_off)
+            if self.base:
+                terms.append(_PAPER_BASE)
+            terms.append(term)
+        return Disturbance(tuple(terms), name=f"random-{shape}")

@@ -851,5 +851,6 @@ register_scenario("helix-step", lambda: Scenario(
     initial_state=(1.0, 0.0, 0.0, 0.5, 0.5, 0.05) + (0.0,) * 6,
     description="climbing helix, nominal disturbance plus a 1.5 step at t = 8 s"))
 
-_FAMILIES = {"random-sinusoid": dist.RandomSinusoid, "random-step": dist.RandomStep}
+_FAMILIES = {"random-sinusoid": dist.RandomSinusoid, "random-step": dist.RandomStep,
+             "random-burst": dist.RandomBurst}
 """Random disturbance families by their name in a scenario file (``{family: ..., fields}``)."""
