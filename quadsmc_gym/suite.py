@@ -12,19 +12,19 @@ any scenario.  All families fly the nominal ``paper`` model with the paper's ``z
 family              what is drawn per episode (``U(a, b)`` uniform; signs ``+-1`` per axis)
 ==================  ==========================================================================
 suite-harmonic      a harmonic burst replacing the nominal disturbance on ``[t_on, t_on + T)``:
-                    amplitude U(0.5, 1.5) per axis, omega U(3, 6) rad/s (the paper's is 2),
+                    amplitude U(2, 5) per axis, omega U(3, 6) rad/s (the paper's is 2),
                     random phases, ``t_on`` U(6, 12), ``T`` U(2, 5)
-suite-square        a square-wave burst train (half-period on, half off) of +-U(0.3, 1.0),
+suite-square        a square-wave burst train (half-period on, half off) of +-U(0.5, 2),
                     period ``2 pi / omega``, omega U(2, 6); ``t_on`` U(6, 12), ``T`` U(2, 5)
-suite-ramp          ramp-then-hold: 0 to +-U(0.3, 1.0) over ``T`` U(1, 4) from ``t_on`` U(5, 12)
-suite-step          a step of +-U(0.2, 0.8) at ``t_on`` U(5, 15)
-suite-pulse         a pulse of +-U(2, 5) on ``[t_on, t_on + T)``, ``T`` U(0.05, 0.2)
-suite-gust          a 1-cosine gust of peak +-U(0.5, 1.5), ``T`` U(0.5, 3), ``t_on`` U(5, 15)
+suite-ramp          ramp-then-hold: 0 to +-U(0.5, 1.5) over ``T`` U(1, 4) from ``t_on`` U(5, 12)
+suite-step          a step of +-U(0.5, 1.5) at ``t_on`` U(5, 15)
+suite-pulse         a pulse of +-U(4, 10) on ``[t_on, t_on + T)``, ``T`` U(0.05, 0.2)
+suite-gust          a 1-cosine gust of peak +-U(1, 3), ``T`` U(0.5, 3), ``t_on`` U(5, 15)
 suite-noise         Dryden-form coloured noise over the whole episode, standard deviation
-                    U(0.1, 0.3) per axis, time constant U(0.2, 1) s
+                    U(0.3, 1) per axis, time constant U(0.2, 1) s
 suite-mass          the plant's mass ``M (1 + U(-0.15, 0.15))``; the controllers' model nominal
 suite-inertia       the plant's inertias ``I_jj (1 + U(-0.25, 0.25))`` each; model nominal
-suite-drag          the plant's drags ``K_fd, K_fa`` times ``1 + U(-0.9, 0.9)`` each
+suite-drag          the plant's drags ``K_fd, K_fa`` times ``1 + U(-0.25, 0.25)`` each
 suite-sensor        sensor noise on the measured state (position 5 mm, velocity 2 cm/s,
                     attitude 5 mrad, rate 20 mrad/s standard deviations, per control step)
 suite-delay         one control step of input delay
@@ -118,37 +118,37 @@ _WAYPOINTS = refs.waypoints(
 _FACTORIES = {
     # ---- disturbance shapes (on the paper's reference, z(0) and nominal disturbance) ----------
     "suite-harmonic": lambda: _scenario(
-        "suite-harmonic", "harmonic burst at other frequencies: A U(0.5, 1.5), omega U(3, 6), "
+        "suite-harmonic", "harmonic burst at other frequencies: A U(2, 5), omega U(3, 6), "
         "t_on U(6, 12), T U(2, 5), replacing the nominal disturbance on the window",
-        disturbance=_burst("harmonic", amplitude=(0.5, 1.5), omega=(3.0, 6.0),
+        disturbance=_burst("harmonic", amplitude=(2.0, 5.0), omega=(3.0, 6.0),
                            t_on=(6.0, 12.0), duration=(2.0, 5.0))),
     "suite-square": lambda: _scenario(
-        "suite-square", "square-wave burst train +-U(0.3, 1.0), omega U(2, 6), t_on U(6, 12), "
+        "suite-square", "square-wave burst train +-U(0.5, 2), omega U(2, 6), t_on U(6, 12), "
         "T U(2, 5), on the nominal disturbance",
-        disturbance=_burst("square", amplitude=(0.3, 1.0), omega=(2.0, 6.0), t_on=(6.0, 12.0),
+        disturbance=_burst("square", amplitude=(0.5, 2.0), omega=(2.0, 6.0), t_on=(6.0, 12.0),
                            duration=(2.0, 5.0))),
     "suite-ramp": lambda: _scenario(
-        "suite-ramp", "ramp-then-hold to +-U(0.3, 1.0) over U(1, 4) s from t_on U(5, 12), on "
+        "suite-ramp", "ramp-then-hold to +-U(0.5, 1.5) over U(1, 4) s from t_on U(5, 12), on "
         "the nominal disturbance",
-        disturbance=_burst("ramp-hold", amplitude=(0.3, 1.0), t_on=(5.0, 12.0),
+        disturbance=_burst("ramp-hold", amplitude=(0.5, 1.5), t_on=(5.0, 12.0),
                            duration=(1.0, 4.0))),
     "suite-step": lambda: _scenario(
-        "suite-step", "step +-U(0.2, 0.8) at t_on U(5, 15), on the nominal disturbance",
-        disturbance=_burst("step", amplitude=(0.2, 0.8), t_on=(5.0, 15.0))),
+        "suite-step", "step +-U(0.5, 1.5) at t_on U(5, 15), on the nominal disturbance",
+        disturbance=_burst("step", amplitude=(0.5, 1.5), t_on=(5.0, 15.0))),
     "suite-pulse": lambda: _scenario(
-        "suite-pulse", "pulse +-U(2, 5) of U(0.05, 0.2) s at t_on U(5, 15), on the nominal "
+        "suite-pulse", "pulse +-U(4, 10) of U(0.05, 0.2) s at t_on U(5, 15), on the nominal "
         "disturbance",
-        disturbance=_burst("pulse", amplitude=(2.0, 5.0), t_on=(5.0, 15.0),
+        disturbance=_burst("pulse", amplitude=(4.0, 10.0), t_on=(5.0, 15.0),
                            duration=(0.05, 0.2))),
     "suite-gust": lambda: _scenario(
-        "suite-gust", "1-cosine gust of peak +-U(0.5, 1.5), U(0.5, 3) s long, at t_on "
+        "suite-gust", "1-cosine gust of peak +-U(1, 3), U(0.5, 3) s long, at t_on "
         "U(5, 15), on the nominal disturbance",
-        disturbance=_burst("gust", amplitude=(0.5, 1.5), t_on=(5.0, 15.0),
+        disturbance=_burst("gust", amplitude=(1.0, 3.0), t_on=(5.0, 15.0),
                            duration=(0.5, 3.0))),
     "suite-noise": lambda: _scenario(
-        "suite-noise", "Dryden-form coloured noise, std U(0.1, 0.3) per axis, tau U(0.2, 1) s, "
+        "suite-noise", "Dryden-form coloured noise, std U(0.3, 1) per axis, tau U(0.2, 1) s, "
         "on the nominal disturbance",
-        disturbance=_burst("noise", amplitude=(0.1, 0.3), tau=(0.2, 1.0), t_on=(0.0, 0.0),
+        disturbance=_burst("noise", amplitude=(0.3, 1.0), tau=(0.2, 1.0), t_on=(0.0, 0.0),
                            duration=_INF)),
     # ---- plant vs model (the paper-like burst; the controllers keep the nominal model) -------
     "suite-mass": lambda: _scenario(
@@ -158,8 +158,8 @@ _FACTORIES = {
         "suite-inertia", "plant inertias I (1 + U(-0.25, 0.25)) each, model nominal; "
         "paper-like burst", randomize={"inertia": 0.25}),
     "suite-drag": lambda: _scenario(
-        "suite-drag", "plant drags K_fd, K_fa times 1 + U(-0.9, 0.9) each, model nominal; "
-        "paper-like burst", randomize={"drag": 0.9}),
+        "suite-drag", "plant drags K_fd, K_fa times 1 + U(-0.25, 0.25) each, model nominal; "
+        "paper-like burst", randomize={"drag": 0.25}),
     # ---- measurement and actuation ---------------------------------------------------------
     "suite-sensor": lambda: _scenario(
         "suite-sensor", "sensor noise (5 mm, 2 cm/s, 5 mrad, 20 mrad/s); paper-like burst",
