@@ -79,11 +79,14 @@ class GeneraliseArgs:
     """Folders of run folders, run folders, or glob patterns of either."""
     out_dir: str = "results"
     """Where ``generalisation.csv`` and ``generalisation.md`` are written."""
+    jobs: int = 1
+    """Worker processes (each evaluates whole controller x family cells; the table is the
+    same for any number)."""
     quiet: bool = False
     """Do not print a progress line per controller x family."""
 
     def __post_init__(self) -> None:
-        check_integers(self, 1, "episodes")
+        check_integers(self, 1, "episodes", "jobs")
         check_subset(self, "families", SUITE)
         check_subset(self, "controllers", [*controller_names(), "learned", "all"])
         if not self.families:
@@ -184,6 +187,14 @@ def markdown(table: pd.DataFrame, prov: dict, args: GeneraliseArgs) -> str:
     return "\n".join(lines)
 
 
+_TODO: list[Entry] = []
+
+
+def _cell(fam: str, k: int, seeds: list[int]) -> pd.DataFrame:
+    """One controller x family cell in a worker process."""
+    return evaluate_entry(_TODO[k], fam, seeds)[0]
+
+
 def main(args: GeneraliseArgs | Sequence[str] | None = None) -> pd.DataFrame:
     """Evaluate every entry on every family; write the CSV and the Markdown; return the
     per-episode table."""
@@ -201,22 +212,35 @@ def _study(args: GeneraliseArgs) -> pd.DataFrame:
         raise RunFileError(resolve_out(args.models_dir[0]), "holds no trained run and no "
                            "classical controller was asked for: nothing to evaluate")
     seeds = suite_seeds(args.episodes, args.first_seed)
-    tables = []
+    cells = [(fam, k) for fam in args.families for k in range(len(todo))]
+    tables: dict[tuple[str, int], pd.DataFrame] = {}
     t0 = time.perf_counter()
-    total = len(todo) * len(args.families)
-    done = 0
-    for fam in args.families:
-        for entry in todo:
-            table, _ = evaluate_entry(entry, fam, seeds)
-            tables.append(table)
-            done += 1
-            if not args.quiet:
-                elapsed = time.perf_counter() - t0
-                eta = elapsed / done * (total - done)
-                print(f"[{done:3d}/{total}] {fam:16s} {entry.name:18s} {entry.run:14s} "
-                      f"rmse_phi={table['rmse_phi'].mean():.4f} failed={table['failed'].mean():.2f}"
-                      f"  elapsed {elapsed:.0f} s, ETA {eta:.0f} s", flush=True)
-    table = add_rmse_all(pd.concat(tables, ignore_index=True))
+
+    def report(cell, table) -> None:
+        tables[cell] = table
+        if not args.quiet:
+            done, total = len(tables), len(cells)
+            elapsed = time.perf_counter() - t0
+            eta = elapsed / done * (total - done)
+            entry = todo[cell[1]]
+            print(f"[{done:3d}/{total}] {cell[0]:16s} {entry.name:18s} {entry.run:14s} "
+                  f"rmse_phi={table['rmse_phi'].mean():.4f} failed={table['failed'].mean():.2f}"
+                  f"  elapsed {elapsed:.0f} s, ETA {eta:.0f} s", flush=True)
+
+    if args.jobs == 1:
+        for fam, k in cells:
+            report((fam, k), evaluate_entry(todo[k], fam, seeds)[0])
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        global _TODO
+        _TODO = todo  # inherited by the forked workers (the loaded runs are not pickled)
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("fork")) as pool:
+            futures = {pool.submit(_cell, fam, k, seeds): (fam, k) for fam, k in cells}
+            for fut in as_completed(futures):
+                report(futures[fut], fut.result())
+    table = add_rmse_all(pd.concat([tables[c] for c in cells], ignore_index=True))
     table["failed"] = table["failed"].astype(bool)
     prov = provenance(command_line(MODULE, args), seeds)
     notes = {"control_rate_hz": 100,

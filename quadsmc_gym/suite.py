@@ -76,7 +76,7 @@ __all__ = ["SUITE", "SUITE_EPISODES", "SUITE_FIRST_SEED", "TRAIN_FAMILIES", "TRA
 
 SUITE_FIRST_SEED = 1_000_000
 """First evaluation seed of the suite (a range no training run seeds)."""
-SUITE_EPISODES = 6
+SUITE_EPISODES = 5
 """Evaluation episodes per family and controller."""
 
 _Z0 = (0.5, 0.1) * 6  # the paper-abrupt initial state
