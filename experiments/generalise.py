@@ -33,12 +33,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 import quadsmc_gym  # noqa: F401  (registers the env ids and the suite)
-from baselines import controller_names
+from baselines import LoadedPolicy, controller_names, evaluate, load_policy
 from baselines.runfiles import RunFileError
 from baselines.stats import add_rmse_all, markdown_cells, summarize
 from experiments._provenance import (
@@ -52,7 +53,6 @@ from experiments._provenance import (
     write_csv_atomic,
     write_text_atomic,
 )
-from experiments.evaluate import POLICY_FORWARD, Entry, evaluate_entry, learned_entries
 from quadsmc_gym.suite import SUITE, SUITE_EPISODES, SUITE_FIRST_SEED, suite_seeds
 
 MODULE = "experiments.generalise"
@@ -60,6 +60,37 @@ REFERENCE = "expert-tanh"
 """The controller the probability of improvement is measured against."""
 STATS_SEED = 0
 """Seed of the bootstrap resampling."""
+POLICY_FORWARD = ("stable-baselines3 model.predict (torch float32) on the run's frozen "
+                  "VecNormalize observation statistics")
+"""How the learned rows were computed (recorded in ``generalisation.csv``)."""
+
+
+@dataclass
+class Entry:
+    """One controller to evaluate: a registered name or a loaded run."""
+
+    name: str
+    kind: str  # "classical", "residual" or "pure"
+    target: Any  # registered name or LoadedPolicy
+    run: str = ""
+    model_dir: Path | None = None
+
+
+def learned_entries(models_dir: Path) -> list[Entry]:
+    """One :class:`Entry` per run folder of ``models_dir`` (a folder holding ``model.zip`` or
+    ``config.json``), each loaded whole by :func:`baselines.load_policy` (a
+    :class:`~baselines.runfiles.RunFileError` names the file of an incomplete run)."""
+    out = []
+    for d in sorted(p for p in Path(models_dir).glob("*")
+                    if (p / "model.zip").exists() or (p / "config.json").exists()):
+        pol: LoadedPolicy = load_policy(d)
+        out.append(Entry(name=pol.name, kind=pol.kind, target=pol, run=pol.run, model_dir=d))
+    return out
+
+
+def evaluate_entry(entry: Entry, family: str, seeds: Sequence[int]) -> pd.DataFrame:
+    """The metrics of ``entry`` on ``family`` (one row per episode seed)."""
+    return evaluate(entry.target, family, list(seeds), name=entry.name)
 
 
 @dataclass
@@ -192,7 +223,7 @@ _TODO: list[Entry] = []
 
 def _cell(fam: str, k: int, seeds: list[int]) -> pd.DataFrame:
     """One controller x family cell in a worker process."""
-    return evaluate_entry(_TODO[k], fam, seeds)[0]
+    return evaluate_entry(_TODO[k], fam, seeds)
 
 
 def main(args: GeneraliseArgs | Sequence[str] | None = None) -> pd.DataFrame:
@@ -229,7 +260,7 @@ def _study(args: GeneraliseArgs) -> pd.DataFrame:
 
     if args.jobs == 1:
         for fam, k in cells:
-            report((fam, k), evaluate_entry(todo[k], fam, seeds)[0])
+            report((fam, k), evaluate_entry(todo[k], fam, seeds))
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed

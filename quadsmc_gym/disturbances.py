@@ -1053,8 +1053,10 @@ def draw(obj, rng: np.random.Generator, horizon: float):
     for noise terms), drawn further if a family returned noise terms."""
     if isinstance(obj, (Term, Disturbance, CallableDisturbance)):
         return obj.sample(rng, horizon)
-    d = obj.sample(rng)
-    if isinstance(d, (Term, Disturbance)):
+    # a family's sample(rng) or sample(rng, horizon); its noise terms drawn if it did not
+    d = obj.sample(rng, horizon) if _n_positional(obj.sample) >= 2 else obj.sample(rng)
+    if isinstance(d, (Term, Disturbance)) and any(
+            t._random and getattr(t, "samples", None) is None for t in d.terms):
         d = d.sample(rng, horizon)
     if not isinstance(d, (Term, Disturbance, CallableDisturbance)):
         raise ValueError(f"{PROTOCOL}; {type(obj).__name__}.sample(rng) returned a "
@@ -1110,6 +1112,10 @@ class RandomStep:
         return Disturbance(step(mag, t_on=t_on, base=_PAPER_BASE).terms, name="random-step")
 
 
+NOISE_SPAN = 60.0
+"""Seconds of noise a :class:`RandomBurst` draws when it is given no horizon and its window is
+open."""
+
 BURST_SHAPES = ("harmonic", "square", "ramp-hold", "step", "pulse", "gust", "noise")
 """The shapes of :class:`RandomBurst`."""
 
@@ -1152,7 +1158,9 @@ class RandomBurst:
     =============  ==============================================================================
 
     Ranges are ``(low, high)`` with ``0 <= low <= high < inf``; ``duration`` may be
-    ``(inf, inf)`` for a window to the end of the episode.
+    ``(inf, inf)`` for a window to the end of the episode.  ``sample(rng, horizon)`` returns
+    the noise with its samples drawn on ``[0, horizon]`` (the env passes the episode length;
+    without it: to the window's end, or :data:`NOISE_SPAN` for an open window).
     """
 
     shape: str = "harmonic"
@@ -1188,7 +1196,7 @@ class RandomBurst:
                              f"{self.shape!r}, got {self.duration!r}")
         object.__setattr__(self, "base", bool(self.base))
 
-    def sample(self, rng: np.random.Generator) -> Disturbance:
+    def sample(self, rng: np.random.Generator, horizon: float | None = None) -> Disturbance:
         shape = self.shape
         amp = rng.uniform(*self.amplitude, size=6)
         if shape not in ("harmonic", "noise"):
@@ -1222,7 +1230,9 @@ class RandomBurst:
                 term = Gust(amp, t0=t_on, duration=length)
             else:
                 tau = float(rng.uniform(*self.tau))
-                term = Noise(amp, tau, self.form, t_on=t_on, t_off=t_off)
+                span = horizon if horizon is not None else (
+                    t_off if math.isfinite(t_off) else NOISE_SPAN)
+                term = Noise(amp, tau, self.form, t_on=t_on, t_off=t_off).draw(rng, span)
             if self.base:
                 terms.append(_PAPER_BASE)
             terms.append(term)

@@ -15,7 +15,6 @@ import quadsmc_gym  # noqa: F401
 from baselines import run_closed_loop
 from baselines.evaluation import FIRST_SEED, episode_seeds
 from quadsmc_gym import disturbances as dist
-from quadsmc_gym._layout import C_DIST, C_PARAMS, N_DROW, N_PARAMS
 from quadsmc_gym.params import PAPER
 from quadsmc_gym.scenarios import (
     Scenario,
@@ -38,14 +37,11 @@ from quadsmc_gym.suite import (
 
 
 def _drawn(sim, i: int = 0) -> tuple:
-    """What a reset of row ``i`` drew: the component, the plant, the disturbance term table
-    (without its noise samples), the reference block and ``z(0)``."""
-    cfg = sim.cfg[i]
-    n_rows = int(cfg[C_DIST])
-    table = cfg[C_DIST : C_DIST + 1 + n_rows * N_DROW]
-    ref_at = int(cfg[quadsmc_gym._layout.C_REF_AT])
-    return (int(sim.component[i]), tuple(cfg[C_PARAMS : C_PARAMS + N_PARAMS]), tuple(table),
-            tuple(cfg[ref_at : ref_at + 40]), tuple(sim.z[i]))
+    """What a reset of row ``i`` drew: the component (index and name), the plant, the
+    disturbance's terms (without noise samples: their drawn parameters) and ``z(0)``."""
+    return (int(sim.component[i]), sim.episode_scenarios[i].name,
+            tuple(sim.plant_params[i].to_array()), repr(sim.disturbances[i].to_spec()),
+            tuple(sim.z[i]))
 
 
 def _episode(family: str, seed: int, steps: int = 5):
