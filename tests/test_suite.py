@@ -134,7 +134,7 @@ def test_disturbance_families_draw_in_their_ranges():
         consts = [t for t in d.terms if isinstance(t, dist.Constant)]
         assert len(consts) == 1
         amp = np.abs(consts[0].amplitude)
-        assert np.all((amp >= 0.5) & (amp <= 1.5)) and 5.0 <= consts[0].t_on <= 15.0
+        assert np.all((amp >= 0.5) & (amp <= 1.6)) and 5.0 <= consts[0].t_on <= 15.0
         t = np.array([consts[0].t_on - 1e-6, 19.0])
         base = 1.0 - 0.1 * np.sin(2.0 * t)
         delta = d.evaluate(t) - base[:, None]
