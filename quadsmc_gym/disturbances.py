@@ -1140,7 +1140,8 @@ class RandomBurst:
     the magnitudes ``A_i ~ U(amplitude)`` of the six axes, their signs (``+-1`` equally
     likely; not for ``harmonic`` and ``noise``), the onset ``t_on ~ U(t_on)``, the length
     ``T ~ U(duration)`` (not for ``step``), the angular rate ``w ~ U(omega)`` (``harmonic``,
-    ``square``), the six phases ``U(0, 2 pi)`` (``harmonic``) and the time constant
+    ``square``), the phase ``U(0, 2 pi)`` (``harmonic``; one for all axes, so the
+    burst is one kernel row) and the time constant
     ``tau ~ U(tau)`` (``noise``).  The shapes, active on ``[t_on, t_on + T)``:
 
     =============  ==============================================================================
@@ -1210,7 +1211,7 @@ class RandomBurst:
         terms: list[Term] = []
         if shape == "harmonic":
             w = float(rng.uniform(*self.omega))
-            phase = rng.uniform(0.0, 2.0 * math.pi, size=6)
+            phase = float(rng.uniform(0.0, 2.0 * math.pi))
             burst = Harmonic(amplitude=amp, omega=w, phase=phase).during(t_on, t_off)
             if self.base:
                 terms.append(_PAPER_BASE.outside(t_on, t_off))

@@ -13,7 +13,7 @@ family              what is drawn per episode (``U(a, b)`` uniform; signs ``+-1`
 ==================  ==========================================================================
 suite-harmonic      a harmonic burst replacing the nominal disturbance on ``[t_on, t_on + T)``:
                     amplitude U(2, 5) per axis, omega U(3, 6) rad/s (the paper's is 2),
-                    random phases, ``t_on`` U(6, 12), ``T`` U(2, 5)
+                    a random phase, ``t_on`` U(6, 12), ``T`` U(2, 5)
 suite-square        a square-wave burst train (half-period on, half off) of +-U(0.5, 2.5),
                     period ``2 pi / omega``, omega U(2, 6); ``t_on`` U(6, 12), ``T`` U(2, 5)
 suite-ramp          ramp-then-hold: 0 to +-U(0.5, 1.7) over ``T`` U(1, 4) from ``t_on`` U(5, 12)

@@ -276,7 +276,7 @@ def test_vector_env_runs_suite_train_with_autoreset(env_id):
         for x, y in zip(r1[:4], r2[:4], strict=True):
             assert np.array_equal(x, y)  # native == sync, bit for bit, through autoresets
         for i in range(n):
-            seen[i].add(_drawn(base.sim, i)[:3])
+            seen[i].add(_drawn(base.sim, i)[:4])
         delays.update(base.delays.tolist())
     assert all(len(s) >= 6 for s in seen)  # each row drew a new episode at each autoreset
     assert delays == {0, 1}  # suite-delay episodes among the others, per row
