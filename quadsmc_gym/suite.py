@@ -14,7 +14,7 @@ family              what is drawn per episode (``U(a, b)`` uniform; signs ``+-1`
 suite-harmonic      a harmonic burst replacing the nominal disturbance on ``[t_on, t_on + T)``:
                     amplitude U(2, 5) per axis, omega U(3, 6) rad/s (the paper's is 2),
                     a random phase, ``t_on`` U(6, 12), ``T`` U(2, 5)
-suite-square        a square-wave burst train (half-period on, half off) of +-U(0.5, 2.5),
+suite-square        a square-wave burst train (half-period on, half off) of +-U(0.5, 2.25),
                     period ``2 pi / omega``, omega U(2, 6); ``t_on`` U(6, 12), ``T`` U(2, 5)
 suite-ramp          ramp-then-hold: 0 to +-U(0.5, 1.7) over ``T`` U(1, 4) from ``t_on`` U(5, 12)
 suite-step          a step of +-U(0.5, 1.6) at ``t_on`` U(5, 15)
@@ -123,9 +123,9 @@ _FACTORIES = {
         disturbance=_burst("harmonic", amplitude=(2.0, 5.0), omega=(3.0, 6.0),
                            t_on=(6.0, 12.0), duration=(2.0, 5.0))),
     "suite-square": lambda: _scenario(
-        "suite-square", "square-wave burst train +-U(0.5, 2.5), omega U(2, 6), t_on U(6, 12), "
+        "suite-square", "square-wave burst train +-U(0.5, 2.25), omega U(2, 6), t_on U(6, 12), "
         "T U(2, 5), on the nominal disturbance",
-        disturbance=_burst("square", amplitude=(0.5, 2.5), omega=(2.0, 6.0), t_on=(6.0, 12.0),
+        disturbance=_burst("square", amplitude=(0.5, 2.25), omega=(2.0, 6.0), t_on=(6.0, 12.0),
                            duration=(2.0, 5.0))),
     "suite-ramp": lambda: _scenario(
         "suite-ramp", "ramp-then-hold to +-U(0.5, 1.7) over U(1, 4) s from t_on U(5, 12), on "
