@@ -33,6 +33,7 @@ import ast
 import json
 import math
 import os
+import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,8 +145,11 @@ class LoadedPolicy:
 
     @property
     def name(self) -> str:
-        """The table's controller name, e.g. ``ppo-resid`` or ``sac-pure``."""
-        return f"{self.algo}-{'resid' if self.kind == 'residual' else 'pure'}"
+        """The table's controller name: the run folder's name without its ``-s<seed>``
+        suffix (``ppo-resid-s0`` -> ``ppo-resid``, ``ppo-suite-resid-s3`` ->
+        ``ppo-suite-resid``), or ``<algo>-<resid|pure>`` for a folder named otherwise."""
+        m = re.fullmatch(r"(.+)-s\d+", self.run_dir.name)
+        return m.group(1) if m else f"{self.algo}-{'resid' if self.kind == 'residual' else 'pure'}"
 
     @property
     def run(self) -> str:
