@@ -277,6 +277,7 @@ def curve_figure(frame, args: TimeArgs):
     for t, ls in zip(args.targets, ("--", ":", "-."), strict=False):
         ax.axhline(t, color="k", ls=ls, lw=1.0, label=f"target {t:g}")
     ax.set_xscale("symlog", linthresh=10.0)
+    ax.set_xlim(left=0.0)
     ax.set_xlabel("training wall time [s] (evaluations excluded)")
     ax.set_ylabel("RMSE, 6 axes, paper-abrupt [m | rad]")
     ax.grid(True, which="both", alpha=0.3)
