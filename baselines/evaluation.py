@@ -25,6 +25,11 @@ the run's frozen observation normalisation as the outermost wrapper, so::
     action, _ = policy.predict(obs, deterministic=True)
 
 is exactly what training evaluated, and SB3's ``evaluate_policy(policy, env)`` works as well.
+
+``evaluate(..., batched=True)`` runs the episodes of one (controller, scenario) cell together,
+as the rows of the native vector env (:meth:`LoadedPolicy.make_vec_env`, one ``predict`` on
+the batch of observations per step; :func:`rollout_batch`), with the same columns and meaning
+as the one-episode-at-a-time path.
 """
 
 from __future__ import annotations
@@ -57,7 +62,8 @@ from .registry import (
 from .runfiles import RunFileError, load_sb3_model, read_json, read_pickle, require_keys
 
 __all__ = ["evaluate", "load_policy", "LoadedPolicy", "FrozenObservationNormalization",
-           "rollout", "episode_seeds", "ID_COLUMNS", "ALGORITHMS", "BENCHMARK_SCENARIOS",
+           "FrozenVectorObservationNormalization", "rollout", "rollout_batch",
+           "vector_supports", "episode_seeds", "ID_COLUMNS", "ALGORITHMS", "BENCHMARK_SCENARIOS",
            "EPISODES", "FIRST_SEED"]
 
 BENCHMARK_SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid",
@@ -95,6 +101,26 @@ class FrozenObservationNormalization(gym.ObservationWrapper):
 
     def observation(self, observation):
         obs = np.asarray(observation, dtype=np.float32)
+        return np.asarray(self.vecnormalize.normalize_obs(obs), dtype=np.float32)
+
+
+class FrozenVectorObservationNormalization(gym.vector.VectorObservationWrapper):
+    """:class:`FrozenObservationNormalization` of a vector env: every row's observation
+    becomes ``VecNormalize.normalize_obs(obs)`` (float32), element for element the single
+    env's.  The wrapped env must autoreset at the next step or not at all (Gymnasium's rule
+    for vector observation wrappers)."""
+
+    def __init__(self, env: gym.vector.VectorEnv, vecnormalize: Any) -> None:
+        super().__init__(env)
+        self.vecnormalize = vecnormalize
+        clip = float(getattr(vecnormalize, "clip_obs", np.inf))
+        shape = env.single_observation_space.shape
+        self.single_observation_space = gym.spaces.Box(-clip, clip, shape, dtype=np.float32)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              env.num_envs)
+
+    def observations(self, observations):
+        obs = np.asarray(observations, dtype=np.float32)
         return np.asarray(self.vecnormalize.normalize_obs(obs), dtype=np.float32)
 
 
@@ -168,8 +194,26 @@ class LoadedPolicy:
             env = FrozenObservationNormalization(env, self.vecnormalize)
         return env
 
+    def make_vec_env(self, scenario: str | None = None, num_envs: int = 1,
+                     **overrides: Any) -> gym.vector.VectorEnv:
+        """The native vector env of :meth:`make_env`: ``gym.make_vec(env_id, num_envs,
+        vectorization_mode="vector_entry_point", **env_kwargs, **overrides)`` on ``scenario``
+        (next-step autoreset), wrapped in :class:`FrozenVectorObservationNormalization` when
+        the run normalises; row ``i`` reset with seed ``s`` is :meth:`make_env` reset with
+        ``s``.  Refuses (``ValueError``) what the vector env does not simulate
+        (:func:`vector_supports`)."""
+        kw = {**self.env_kwargs, **overrides}
+        if scenario is not None:
+            kw["scenario"] = scenario
+        env = gym.make_vec(self.env_id, num_envs=num_envs,
+                           vectorization_mode="vector_entry_point", **kw)
+        if self.vecnormalize is not None and getattr(self.vecnormalize, "norm_obs", True):
+            env = FrozenVectorObservationNormalization(env, self.vecnormalize)
+        return env
+
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's ``model.predict`` on an observation of :meth:`make_env` (already normalised)."""
+        """SB3's ``model.predict`` on an observation of :meth:`make_env` (already normalised),
+        or on a batch ``(N, obs)`` of :meth:`make_vec_env`'s."""
         return self.model.predict(observation, state=state, episode_start=episode_start,
                                   deterministic=deterministic)
 
@@ -344,32 +388,139 @@ def rollout(env: gym.Env, policy, seed: int, episode: int = 0,
             status = _CODE.get(info["termination_reason"], -1)
         if terminated or truncated:
             break
+    return _frame(episode, seed, np.asarray(t), np.asarray(err), np.asarray(u),
+                  np.asarray(nsat), np.asarray(exc) if exc else None,
+                  np.asarray(qhat) if exc else None, status, env.unwrapped.scenario,
+                  env.unwrapped.sim.disturbances[0])
+
+
+def _frame(episode: int, seed: int, t: np.ndarray, e: np.ndarray, u: np.ndarray,
+           nsat: np.ndarray, exc: np.ndarray | None, qhat: np.ndarray | None, status: int,
+           scenario, disturbance) -> pd.DataFrame:
+    """The :func:`rollout` frame of one episode's records (``m`` samples each)."""
     m = len(t)
-    cols: dict[str, Any] = {"episode": np.full(m, episode), "seed": np.full(m, seed),
-                            "t": np.asarray(t)}
-    e = np.asarray(err)
-    uu = np.asarray(u)
+    cols: dict[str, Any] = {"episode": np.full(m, episode), "seed": np.full(m, seed), "t": t}
     for j, a in enumerate(AXES):
         cols[f"e_{a}"] = e[:, j]
     for j, name in enumerate(INPUT_NAMES):
-        cols[name] = uu[:, j]
-    if exc:
-        ex, qh = np.asarray(exc), np.asarray(qhat)
+        cols[name] = u[:, j]
+    if exc is not None:
         for j, a in enumerate(AXES):
-            cols[f"excursions_{a}"] = ex[:, j]
-            cols[f"Qhat_{a}"] = qh[:, j]
-    cols["n_saturated"] = np.asarray(nsat)
+            cols[f"excursions_{a}"] = exc[:, j]
+            cols[f"Qhat_{a}"] = qhat[:, j]
+    cols["n_saturated"] = nsat
     st = np.zeros(m, dtype=np.int64)
     st[-1] = status
     cols["status"] = st
     df = pd.DataFrame(cols)
-    base = env.unwrapped
-    d = base.sim.disturbances[0]
-    df.attrs.update(control_dt=base.scenario.control_dt, scenario=base.scenario.name,
-                    hover_thrust=base.scenario.params.hover_thrust,
-                    disturbance_onset=[float(getattr(d, "t_on", math.inf))],
-                    disturbance_offset=[float(getattr(d, "t_off", math.inf))])
+    df.attrs.update(control_dt=scenario.control_dt, scenario=scenario.name,
+                    hover_thrust=scenario.params.hover_thrust,
+                    disturbance_onset=[float(getattr(disturbance, "t_on", math.inf))],
+                    disturbance_offset=[float(getattr(disturbance, "t_off", math.inf))])
     return df
+
+
+def rollout_batch(env: gym.vector.VectorEnv, policy, seeds: Sequence[int],
+                  options: Mapping[str, Any] | None = None,
+                  episodes: Sequence[int] | None = None) -> list[pd.DataFrame]:
+    """The episodes of ``seeds`` run together as the rows of a native vector env: frame ``i``
+    is what :func:`rollout` returns for ``seeds[i]`` on the single env.
+
+    ``env`` is a ``QuadSMC-v0`` or ``QuadSMC-Residual-v0`` vector env of
+    ``num_envs = len(seeds)`` rows with next-step autoreset (``gym.make_vec(...,
+    vectorization_mode="vector_entry_point")``, possibly under
+    :class:`FrozenVectorObservationNormalization`), reset once with the list of seeds and the
+    ``options``.  ``policy.predict`` gets the ``(N, obs)`` batch once per step (a
+    :class:`~baselines.policy.ControllerPolicy` or an SB3-style policy).  The records are
+    :func:`rollout`'s, read from the rows of the vector ``info``.  A row that terminates or
+    truncates is scored up to that step and no further: from then on the env resets it (next
+    step), its actions are zeros and its new episode is not recorded; the controller rows the
+    env resets are reset too (``episode_start``).  The loop ends when every row has ended.
+
+    ``episodes`` sets each frame's ``episode`` column (default 0, as :func:`rollout`'s).
+    """
+    from gymnasium.vector import AutoresetMode
+
+    base = env.unwrapped
+    n = int(base.num_envs)
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != n:
+        raise ValueError(f"seeds must hold one seed per row of env (num_envs={n}), got "
+                         f"{len(seeds)}")
+    episodes = [0] * n if episodes is None else [int(e) for e in episodes]
+    if len(episodes) != n:
+        raise ValueError(f"episodes must hold one number per row of env (num_envs={n}), got "
+                         f"{len(episodes)}")
+    if base.autoreset_mode != AutoresetMode.NEXT_STEP:
+        raise ValueError(f"env must autoreset at the next step (autoreset_mode=NEXT_STEP), "
+                         f"got {base.autoreset_mode}")
+    if getattr(policy, "needs_info", False):
+        raise ValueError(f"{type(policy).__name__} acts on one env's info and cannot be "
+                         "batched; use rollout")
+    obs, info = env.reset(seed=seeds, options=None if options is None else dict(options))
+    if hasattr(policy, "reset"):
+        policy.reset()
+    ctrl = getattr(policy, "controller", None)
+    ctrl_signals = ctrl is not None and hasattr(ctrl, "excursions")
+    sim = base.sim
+    n_act = int(getattr(sim, "n_actions", 6))
+    t, err, u, nsat, exc, qhat = [], [], [], [], [], []
+    length = np.zeros(n, dtype=np.int64)
+    status = np.zeros(n, dtype=np.int64)
+    disturbances: list[Any] = [None] * n
+    done = np.zeros(n, dtype=bool)  # the row's episode has ended: no longer recorded
+    ended_last = np.zeros(n, dtype=bool)  # ended at the last step: the env resets it now
+    start: np.ndarray | None = np.ones(n, dtype=bool)
+    k = 0
+    while not done.all():
+        t.append(np.array(info["time"], dtype=float))
+        err.append(np.array(info["error"], dtype=float))
+        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        action = np.array(action, copy=True)
+        if done.any():  # ignored (next-step reset) or not recorded: any finite action
+            action[done] = 0.0
+        if ctrl_signals:
+            exc.append(np.array(ctrl.excursions, dtype=float).reshape(n, 6))
+            qhat.append(np.array(ctrl.Qhat, dtype=float).reshape(n, 6))
+        obs, _, terminated, truncated, info = env.step(action)
+        k += 1
+        u.append(np.array(info["input"], dtype=float))
+        frac = np.asarray(info["saturation_fraction"], dtype=float)
+        nsat.append(np.rint(6 * frac).astype(np.int64) if n_act == 6 else 6.0 * frac)
+        if ctrl is None and "expert_excursions" in info:
+            exc.append(np.array(info["expert_excursions"], dtype=float))
+            qhat.append(np.array(info["expert_Qhat"], dtype=float))
+        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
+        ended = (terminated | truncated) & ~done
+        for i in np.flatnonzero(ended).tolist():
+            length[i] = k
+            if terminated[i]:
+                status[i] = _CODE.get(info["termination_reason"][i], -1)
+            disturbances[i] = sim.disturbances[i]  # the episode's, before the env resets it
+        done |= ended
+        # the rows reset in this step start a new (unrecorded) episode: reset their controller
+        start = ended_last if ended_last.any() else None
+        ended_last = terminated | truncated
+    tt, ee, uu, ss = np.stack(t), np.stack(err), np.stack(u), np.stack(nsat)
+    xx = np.stack(exc) if exc else None
+    qq = np.stack(qhat) if exc else None
+    frames = []
+    for i in range(n):
+        m = int(length[i])
+        frames.append(_frame(episodes[i], seeds[i], tt[:m, i], ee[:m, i], uu[:m, i], ss[:m, i],
+                             None if xx is None else xx[:m, i],
+                             None if qq is None else qq[:m, i], int(status[i]),
+                             base.scenario, disturbances[i]))
+    return frames
+
+
+def vector_supports(scenario) -> bool:
+    """Whether the native vector envs simulate ``scenario`` (a name, a
+    :class:`~quadsmc_gym.scenarios.Scenario`, its plain data or a file): every scenario but
+    one with sensor noise (``Scenario.sensor_noise``), which only the single env measures."""
+    from quadsmc_gym.scenarios import get_scenario
+
+    return not get_scenario(scenario).sensor_noise.active
 
 
 def episode_seeds(scenario, episodes: int, first_seed: int = 0,
@@ -398,6 +549,19 @@ class _Subject:
     algo: str = ""
     train_seed: int = -1
     run: str = ""
+    make_vec_env: Callable[..., gym.vector.VectorEnv] | None = None
+    """``make_vec_env(scenario, num_envs, **kw)``: the native vector env of :attr:`make_env`
+    (``None``: the subject is evaluated one episode at a time)."""
+
+
+def _vec_maker(env_id: str, mode: Mapping[str, Any] | None = None):
+    """``make_vec_env(scenario, num_envs, **kw)`` of ``env_id``'s native vector env."""
+
+    def make(scenario=None, num_envs: int = 1, **kw):
+        return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                            **{**dict(mode or {}), **kw, "scenario": scenario})
+
+    return make
 
 
 def _subject(obj, name: str | None, env_id: str) -> _Subject:
@@ -410,7 +574,7 @@ def _subject(obj, name: str | None, env_id: str) -> _Subject:
             obj = get_controller(obj)
     if isinstance(obj, LoadedPolicy):
         return _Subject(name or obj.name, obj.kind, obj.make_env, lambda env: obj, obj.algo,
-                        obj.train_seed, obj.run)
+                        obj.train_seed, obj.run, obj.make_vec_env)
     if isinstance(obj, ControllerSpec):
         spec = obj
         mode = {} if spec.action_mode == "virtual" else {"action_mode": spec.action_mode}
@@ -422,7 +586,7 @@ def _subject(obj, name: str | None, env_id: str) -> _Subject:
         return _Subject(name or spec.name, "classical",
                         lambda scenario=None, **kw: gym.make(env_id, **{**mode, **kw,
                                                                       "scenario": scenario}),
-                        build)
+                        build, make_vec_env=_vec_maker(env_id, mode))
     if is_controller(obj) or callable(obj) and not hasattr(obj, "predict"):
 
         def build(env, obj=obj):
@@ -431,7 +595,7 @@ def _subject(obj, name: str | None, env_id: str) -> _Subject:
 
         return _Subject(name or getattr(obj, "__name__", type(obj).__name__), "classical",
                         lambda scenario=None, **kw: gym.make(env_id, **{**kw, "scenario": scenario}),
-                        build)
+                        build, make_vec_env=_vec_maker(env_id))
     if callable(getattr(obj, "predict", None)):
         make_env = getattr(obj, "make_env", None) or (
             lambda scenario=None, **kw: gym.make(env_id, **{**kw, "scenario": scenario}))
@@ -454,13 +618,43 @@ def _seeds_for(seeds, scenario: str) -> list[int]:
     return out
 
 
+def _sequential_frames(subject: _Subject, target, seeds: list[int], env_kwargs,
+                       reset_options) -> tuple[list[pd.DataFrame], np.ndarray]:
+    """One :func:`rollout` per seed on one ``gym.make`` env; the inputs' half-ranges."""
+    env = subject.make_env(target, **dict(env_kwargs or {}))
+    try:
+        policy = subject.make_policy(env)
+        frames = [rollout(env, policy, seed, options=reset_options) for seed in seeds]
+        half = np.asarray(env.unwrapped.sim.u_half, dtype=float).reshape(6)
+    finally:
+        env.close()
+    return frames, half
+
+
+def _batched_frames(subject: _Subject, target, seeds: list[int], env_kwargs,
+                    reset_options) -> tuple[list[pd.DataFrame] | None, np.ndarray | None]:
+    """:func:`rollout_batch` of every seed on one vector env of ``len(seeds)`` rows, or
+    ``(None, None)`` when the policy cannot act on a batch (it needs one env's ``info``)."""
+    env = subject.make_vec_env(target, num_envs=len(seeds), **dict(env_kwargs or {}))
+    try:
+        policy = subject.make_policy(env)
+        if getattr(policy, "needs_info", False):
+            return None, None
+        frames = rollout_batch(env, policy, seeds, options=reset_options)
+        half = np.asarray(env.unwrapped.sim.u_half, dtype=float).reshape(6)
+    finally:
+        env.close()
+    return frames, half
+
+
 def evaluate(policy_or_name: Any, scenarios: str | Iterable[str] = "paper-abrupt",
              seeds: int | Sequence[int] | Mapping[str, Sequence[int]] = 0, *,
              name: str | None = None, env_id: str = "QuadSMC-v0",
              env_kwargs: Mapping[str, Any] | None = None,
              reset_options: Mapping[str, Any] | None = None,
              window: tuple[float, float] = DEFAULT_WINDOW,
-             timeseries: bool = False) -> pd.DataFrame | tuple[pd.DataFrame, pd.DataFrame]:
+             timeseries: bool = False,
+             batched: bool = False) -> pd.DataFrame | tuple[pd.DataFrame, pd.DataFrame]:
     """Score a controller or a policy on ``scenarios``: one row per (scenario, episode).
 
     Parameters
@@ -495,6 +689,19 @@ def evaluate(policy_or_name: Any, scenarios: str | Iterable[str] = "paper-abrupt
     timeseries : bool
         Also return the episodes' time series (``run_closed_loop`` format, concatenated,
         with ``scenario`` and per-scenario ``episode`` numbers).
+    batched : bool
+        Run a scenario's episodes together as the rows of the native vector env
+        (:func:`rollout_batch`: one ``predict`` on the batch of observations per step) instead
+        of one after the other on ``gym.make`` (:func:`rollout`).  Same rows, columns and
+        meaning.  The classical controllers of the virtual inputs give the same numbers bit
+        for bit (the vector env is the single env row for row and the controllers compute
+        row by row); a learned policy's torch forward pass on a batch may differ from its
+        one-row pass in the last float32 bits, so its metrics agree to rounding (more where
+        a barrier-mode switch of a residual's expert amplifies that).  Falls back to the
+        sequential path, for that scenario only, where the vector env does not apply: a
+        scenario with sensor noise (:func:`vector_supports`), a controller that acts on the
+        measured state rather than through ``compute`` (the rotor-speed cascade), and a bare
+        object with ``predict`` (its batch behaviour is unknown).
 
     Returns
     -------
@@ -521,23 +728,22 @@ def evaluate(policy_or_name: Any, scenarios: str | Iterable[str] = "paper-abrupt
             target = get_scenario(item)
             scenario = target.name
         sc_seeds = _seeds_for(seeds, scenario)
-        env = subject.make_env(target, **dict(env_kwargs or {}))
-        try:
-            policy = subject.make_policy(env)
-            rows = []
-            for ep, seed in enumerate(sc_seeds):
-                ts = rollout(env, policy, seed, options=reset_options)
-                m = metrics(ts, window=window).reset_index()
-                m["episode"] = ep
-                m["seed"] = seed
-                rows.append(m)
-                if timeseries:
-                    ts["episode"] = ep
-                    ts.insert(0, "scenario", scenario)
-                    series.append(ts)
-            half = np.asarray(env.unwrapped.sim.u_half, dtype=float).reshape(6)
-        finally:
-            env.close()
+        frames, half = None, None
+        if batched and subject.make_vec_env is not None and vector_supports(target):
+            frames, half = _batched_frames(subject, target, sc_seeds, env_kwargs, reset_options)
+        if frames is None:
+            frames, half = _sequential_frames(subject, target, sc_seeds, env_kwargs,
+                                              reset_options)
+        rows = []
+        for ep, (seed, ts) in enumerate(zip(sc_seeds, frames, strict=True)):
+            m = metrics(ts, window=window).reset_index()
+            m["episode"] = ep
+            m["seed"] = seed
+            rows.append(m)
+            if timeseries:
+                ts["episode"] = ep
+                ts.insert(0, "scenario", scenario)
+                series.append(ts)
         table = pd.concat(rows, ignore_index=True)
         table["effort"] = sum(table[f"effort_{n}"] / half[j] ** 2 for j, n in enumerate(INPUT_NAMES))
         table["chattering"] = sum(table[f"chattering_{n}"] / half[j]
