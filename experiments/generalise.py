@@ -7,6 +7,15 @@ fixed evaluation seeds (:func:`quadsmc_gym.suite.suite_seeds`: ``SUITE_EPISODES`
 from ``SUITE_FIRST_SEED``, a range no training run seeds).  A line per controller x family
 reports progress with an ETA (``--quiet`` silences it).
 
+The episodes of a controller x family cell run together as the rows of the native vector env
+(``evaluate(..., batched=True)``: one ``predict`` on the batch of observations per step).
+The classical controllers give the numbers of the one-episode-at-a-time path bit for bit; a
+learned policy's batched torch forward pass differs from its one-row pass in the last float32
+bits of some actions (by up to about 1e-6), which moves its metrics by rounding (more where a
+residual's barrier expert switches mode on it).  ``--no-batched`` runs every episode alone on ``gym.make``, as
+``experiments.evaluate`` does; ``suite-sensor`` (sensor noise, which only the single env
+simulates) always does.
+
 Outputs (``--out-dir``, default ``results/``):
 
 * ``generalisation.csv`` -- one row per (controller, training seed, family, episode): every
@@ -63,6 +72,9 @@ STATS_SEED = 0
 POLICY_FORWARD = ("stable-baselines3 model.predict (torch float32) on the run's frozen "
                   "VecNormalize observation statistics")
 """How the learned rows were computed (recorded in ``generalisation.csv``)."""
+BATCHED_FORWARD = ("; batched: one predict per step on a family's episodes, the rows of the "
+                   "native vector env (suite-sensor: one episode at a time)")
+"""Appended to :data:`POLICY_FORWARD` when the cells ran batched."""
 
 
 @dataclass
@@ -88,9 +100,11 @@ def learned_entries(models_dir: Path) -> list[Entry]:
     return out
 
 
-def evaluate_entry(entry: Entry, family: str, seeds: Sequence[int]) -> pd.DataFrame:
-    """The metrics of ``entry`` on ``family`` (one row per episode seed)."""
-    return evaluate(entry.target, family, list(seeds), name=entry.name)
+def evaluate_entry(entry: Entry, family: str, seeds: Sequence[int], *,
+                   batched: bool = True) -> pd.DataFrame:
+    """The metrics of ``entry`` on ``family`` (one row per episode seed); ``batched``: the
+    episodes together on the native vector env (:func:`baselines.evaluate`'s ``batched``)."""
+    return evaluate(entry.target, family, list(seeds), name=entry.name, batched=batched)
 
 
 @dataclass
@@ -113,6 +127,9 @@ class GeneraliseArgs:
     jobs: int = 1
     """Worker processes (each evaluates whole controller x family cells; the table is the
     same for any number)."""
+    batched: bool = True
+    """Run a cell's episodes together on the native vector env (``--no-batched``: one
+    episode at a time on ``gym.make``; the learned rows then move by float32 rounding)."""
     quiet: bool = False
     """Do not print a progress line per controller x family."""
 
@@ -221,9 +238,9 @@ def markdown(table: pd.DataFrame, prov: dict, args: GeneraliseArgs) -> str:
 _TODO: list[Entry] = []
 
 
-def _cell(fam: str, k: int, seeds: list[int]) -> pd.DataFrame:
+def _cell(fam: str, k: int, seeds: list[int], batched: bool) -> pd.DataFrame:
     """One controller x family cell in a worker process."""
-    return evaluate_entry(_TODO[k], fam, seeds)
+    return evaluate_entry(_TODO[k], fam, seeds, batched=batched)
 
 
 def main(args: GeneraliseArgs | Sequence[str] | None = None) -> pd.DataFrame:
@@ -260,7 +277,7 @@ def _study(args: GeneraliseArgs) -> pd.DataFrame:
 
     if args.jobs == 1:
         for fam, k in cells:
-            report((fam, k), evaluate_entry(todo[k], fam, seeds))
+            report((fam, k), evaluate_entry(todo[k], fam, seeds, batched=args.batched))
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -268,7 +285,8 @@ def _study(args: GeneraliseArgs) -> pd.DataFrame:
         global _TODO
         _TODO = todo  # inherited by the forked workers (the loaded runs are not pickled)
         with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("fork")) as pool:
-            futures = {pool.submit(_cell, fam, k, seeds): (fam, k) for fam, k in cells}
+            futures = {pool.submit(_cell, fam, k, seeds, args.batched): (fam, k)
+                       for fam, k in cells}
             for fut in as_completed(futures):
                 report(futures[fut], fut.result())
     table = add_rmse_all(pd.concat([tables[c] for c in cells], ignore_index=True))
@@ -278,7 +296,8 @@ def _study(args: GeneraliseArgs) -> pd.DataFrame:
              "rows": "one per (controller, train_seed, family, episode); train_seed -1 for "
                      "classical controllers; scenario is the family",
              "definitions": "baselines.metrics (docs/design.md); rmse_all over the six axes",
-             "families": "quadsmc_gym.suite", "policy_forward": POLICY_FORWARD}
+             "families": "quadsmc_gym.suite",
+             "policy_forward": POLICY_FORWARD + (BATCHED_FORWARD if args.batched else "")}
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csv_atomic(table, out_dir / "generalisation.csv", prov, notes=notes)
     write_text_atomic(out_dir / "generalisation.md", markdown(table, prov, args))
