@@ -233,3 +233,20 @@ def test_rollout_batch_refuses_what_it_cannot_score():
                         duration=0.1, autoreset_mode="same_step")
     with pytest.raises(ValueError, match="NEXT_STEP"):
         rollout_batch(same, ControllerPolicy(make_controller("pid", "paper", 0.01), same), [0, 1])
+
+
+# ---- the generalisation script ------------------------------------------------------------
+def test_generalise_runs_batched_unless_told_not_to(tmp_path):
+    from experiments import generalise
+    from experiments._provenance import read_csv_header
+
+    common = ["--families", "suite-step", "--episodes", "2", "--controllers", "pid", "--quiet"]
+    bat = generalise.main([*common, "--out-dir", str(tmp_path / "bat")])
+    seq = generalise.main([*common, "--out-dir", str(tmp_path / "seq"), "--no-batched"])
+    pd.testing.assert_frame_equal(bat, seq, check_exact=True)  # classical: bit for bit
+    head_bat = read_csv_header(tmp_path / "bat" / "generalisation.csv")
+    head_seq = read_csv_header(tmp_path / "seq" / "generalisation.csv")
+    assert "batched" in str(head_bat["policy_forward"])
+    assert "batched" not in str(head_seq["policy_forward"])
+    assert "--no-batched" in str(head_seq["command"])
+    assert "--no-batched" not in str(head_bat["command"])
