@@ -696,8 +696,10 @@ def evaluate(policy_or_name: Any, scenarios: str | Iterable[str] = "paper-abrupt
         meaning.  The classical controllers of the virtual inputs give the same numbers bit
         for bit (the vector env is the single env row for row and the controllers compute
         row by row); a learned policy's torch forward pass on a batch may differ from its
-        one-row pass in the last float32 bits, so its metrics agree to rounding (more where
-        a barrier-mode switch of a residual's expert amplifies that).  Falls back to the
+        one-row pass in the last float32 bits of an action (about 1e-7 to 1e-6), so its
+        metrics agree to rounding -- except where a residual's barrier expert switches mode
+        on such a difference, which can move a metric by a few per cent and an episode's
+        failure by a control step.  Falls back to the
         sequential path, for that scenario only, where the vector env does not apply: a
         scenario with sensor noise (:func:`vector_supports`), a controller that acts on the
         measured state rather than through ``compute`` (the rotor-speed cascade), and a bare
