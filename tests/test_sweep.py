@@ -104,23 +104,29 @@ def test_grid_expansion_and_validation(tmp_path):
             sweep.expand(bad)
 
 
-def test_benchmark_sweep_reproduces_the_shipped_runs():
-    """experiments/sweeps/benchmark.yaml trains exactly the runs of results/models."""
+def test_benchmark_sweeps_reproduce_the_shipped_runs():
+    """experiments/sweeps/benchmark.yaml (the paper-trained runs) and suite.yaml (the
+    distribution-trained ones) together train exactly the runs of results/models."""
+    def key(c):
+        return (c["algo"], c["residual"], c["seed"], c["timesteps"], c["checkpoint_freq"],
+                c["eval_freq"], c.get("hyperparams") or "")
+
     s = sweep.load("experiments/sweeps/benchmark.yaml")
-    got = sorted((t.config["algo"], t.config["residual"], t.config["seed"],
-                  t.config["timesteps"], t.config["checkpoint_freq"], t.config["eval_freq"])
-                 for t in s.trials)
+    suite = sweep.load("experiments/sweeps/suite.yaml")
+    got = sorted(key(t.config) for t in (*s.trials, *suite.trials))
     shipped = []
     for cfg_path in sorted((ROOT / "results" / "models").glob("*/config.json")):
         a = json.loads(cfg_path.read_text())["args"]
-        assert json.loads(a["env_kwargs"]) == {} and a["n_envs"] == 0 and a["hyperparams"] == ""
-        shipped.append((a["algo"], a["residual"], a["seed"], a["timesteps"],
-                        a["checkpoint_freq"], a["eval_freq"]))
+        assert json.loads(a["env_kwargs"]) == {} and a["n_envs"] == 0
+        shipped.append(key(a))
     assert shipped and got == sorted(shipped)
+    assert {t.config.get("hyperparams") for t in suite.trials} == {
+        "experiments/hyperparams/ppo-suite.yml"}
     assert {t.config["env_kwargs"] == {} for t in s.trials} == {True}
     assert set(sweep.controller_labels(s.trials).values()) == {
         "ppo-resid", "ppo-pure", "sac-resid", "sac-pure"}
     assert s.trials[0].evaluate["scenarios"] == list(evaluate.SCENARIOS)
+    assert suite.trials[0].evaluate["scenarios"] == list(evaluate.SCENARIOS)
 
 
 def test_sweep_module_does_not_import_ray():

@@ -205,9 +205,12 @@ def test_learning_curves_draw_the_expert_on_each_curves_own_scenario(tmp_path):
     out = tmp_path / "learning_curves.png"
     assert tabulate.learning_figure(ROOT / "results" / "models", levels, out, provenance("t", [0]))
     curves = pd.read_csv(out.with_suffix(".csv"), comment="#")
-    assert set(curves["eval_scenario"]) == set(levels)
-    np.testing.assert_array_equal(curves["expert_tanh_rmse_all"],
-                                  curves["eval_scenario"].map(levels))
+    # the distribution-trained runs learn on the suite-train mixture: no single expert level
+    mixture = curves["eval_scenario"] == "suite-train"
+    assert set(curves.loc[~mixture, "eval_scenario"]) == set(levels)
+    assert curves.loc[mixture, "expert_tanh_rmse_all"].isna().all()
+    np.testing.assert_array_equal(curves.loc[~mixture, "expert_tanh_rmse_all"],
+                                  curves.loc[~mixture, "eval_scenario"].map(levels))
     pure = curves["controller"].str.endswith("-pure")
     assert (curves.loc[pure, "eval_scenario"] == "paper-nominal").all()
     assert out.exists()
