@@ -49,6 +49,9 @@ Sections (``docs/design.md``):
     ``paper-abrupt`` single and vector env rates against the package before composable
     disturbance terms (a git commit, in fresh interpreters), disturbances of 8 terms per axis
     against ``paper-abrupt``, and the Python-callable slow path.
+``training``
+    training wall time of the fast residual PPO recipe to RMSE 0.050 and 0.041 on
+    ``paper-abrupt`` (one seed; ``python -m experiments.time_to_target`` runs five).
 
 To add a section: write ``def bench_x(args) -> list[Row]`` in a module of
 ``experiments/_bench/`` and add it to ``BENCHMARKS`` there; the table, ratios, machine header

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import statistics
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,9 +45,16 @@ from ._provenance import (
     write_csv_atomic,
     write_text_atomic,
 )
+from ._training.timed import (  # noqa: F401  (the script's API)
+    ENV_ID,
+    evaluate_rmse,
+    load_recipe,
+    recipe_path,
+    time_to,
+    train_run,
+)
 
 MODULE = "experiments.time_to_target"
-ENV_ID = "QuadSMC-Residual-v0"
 
 
 @dataclass
@@ -96,133 +102,6 @@ class TimeArgs:
                              f"{list(self.targets)}")
         if self.torch_threads < 1:
             raise ValueError(f"TimeArgs.torch_threads must be >= 1, got {self.torch_threads!r}")
-
-
-def recipe_path(name: str):
-    """``experiments/hyperparams/<name>.yml``, or ``name`` itself if it is a file."""
-    from ._training import HYPERPARAMS_DIR
-
-    path = resolve_out(name)
-    return path if path.is_file() else HYPERPARAMS_DIR / f"{name}.yml"
-
-
-def load_recipe(name: str):
-    """The resolved ``QuadSMC-Residual-v0`` block of recipe ``name``
-    (:class:`experiments._training.hyperparams.Recipe`); ``ValueError`` for what this script
-    does not implement (training wrappers, recipe callbacks other than ``ResidualInit``), which
-    would be ignored silently otherwise."""
-    from ._training.hyperparams import load_block, resolve
-
-    recipe = resolve(load_block(recipe_path(name), ENV_ID))
-    if recipe.env_wrapper:
-        raise ValueError(f"recipe {name!r}: env_wrapper is not supported by {MODULE}")
-    if (recipe.warmstart_steps or recipe.actor_delay or recipe.actor_average
-            or recipe.callbacks):
-        raise ValueError(f"recipe {name!r}: only the ResidualInit callback is supported by "
-                         f"{MODULE}")
-    return recipe
-
-
-class _NormalizedPolicy:
-    """``predict`` of ``model`` on observations normalised by the training ``VecNormalize``."""
-
-    def __init__(self, model, vecnorm) -> None:
-        self.model, self.vecnorm = model, vecnorm
-
-    def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        o = np.asarray(obs, dtype=np.float32)
-        if self.vecnorm is not None:
-            o = self.vecnorm.normalize_obs(o)
-        return self.model.predict(o, deterministic=True)
-
-
-def evaluate_rmse(policy, scenario: str = "paper-abrupt", seed: int = 0) -> tuple[float, bool]:
-    """RMSE over all six axes of one deterministic episode of ``policy`` on ``scenario`` and
-    whether it failed."""
-    import gymnasium as gym
-
-    import quadsmc_gym  # noqa: F401
-    from baselines import group_rmse, metrics
-    from baselines.evaluation import rollout
-    from quadsmc_gym import AXES
-
-    env = gym.make(ENV_ID, scenario=scenario)
-    frame = rollout(env, policy, seed)
-    env.close()
-    m = metrics(frame).iloc[0]
-    return float(group_rmse(m, "rmse", AXES)), bool(m["failed"])
-
-
-def train_run(recipe: str, seed: int, args: TimeArgs) -> list[dict[str, Any]]:
-    """One timed run of ``recipe``: the evaluation rows ``(train_s, steps, rmse, failed)``."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from ._training.callbacks import residual_init
-    from ._training.core import make_venv
-
-    torch.set_num_threads(args.torch_threads)
-    rec = load_recipe(recipe)
-    norm_kw = rec.normalize
-    n_envs = rec.n_envs
-    venv = make_venv(ENV_ID, rec.env_kwargs, None, n_envs, seed, None, vec_env=rec.vec_env,
-                     stagger=rec.stagger_starts, info_keys=())
-    policy, hp = rec.policy, dict(rec.algo_kwargs)
-    vecnorm = None
-    if norm_kw is not None:
-        venv = vecnorm = VecNormalize(venv, **norm_kw)
-    model = PPO(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
-    if rec.residual_init:
-        residual_init(model, "ppo", rec.residual_log_std)
-    pol = _NormalizedPolicy(model, vecnorm)
-    rows: list[dict[str, Any]] = []
-    budget = args.budget(recipe)
-
-    def record(train_s: float) -> None:
-        if vecnorm is not None:
-            vecnorm.training = False
-        rmse, failed = evaluate_rmse(pol, "paper-abrupt", seed)
-        if vecnorm is not None:
-            vecnorm.training = True
-        rows.append({"recipe": recipe, "seed": seed, "train_s": train_s,
-                     "steps": int(model.num_timesteps), "rmse": rmse, "failed": failed})
-
-    class Clock(BaseCallback):
-        """Stops training after the recipe's budget of training time; evaluates on a
-        schedule."""
-
-        def _on_training_start(self) -> None:
-            self.paused = 0.0
-            self.t0 = time.perf_counter()
-            self.next_eval = args.eval_every_s
-
-        def elapsed(self) -> float:
-            return time.perf_counter() - self.t0 - self.paused
-
-        def _on_step(self) -> bool:
-            t = self.elapsed()
-            if t >= self.next_eval or t >= budget:
-                t_pause = time.perf_counter()
-                record(t)
-                self.paused += time.perf_counter() - t_pause
-                self.next_eval += args.eval_every_s
-            return t < budget
-
-    record(0.0)  # the zero-initialised residual: the expert
-    model.learn(total_timesteps=10**12, callback=Clock())
-    rmse_n, failed_n = evaluate_rmse(pol, "paper-nominal", seed)
-    rows[-1]["nominal_rmse"] = rmse_n
-    rows[-1]["nominal_failed"] = failed_n
-    venv.close()
-    return rows
-
-
-def time_to(rows: list[dict[str, Any]], target: float) -> float:
-    """Training seconds of the first evaluation at or below ``target`` (``inf`` if none)."""
-    return next((r["train_s"] for r in rows if r["rmse"] <= target and not r["failed"]),
-                math.inf)
 
 
 def render_report(by_run: dict[tuple[str, int], list[dict[str, Any]]], args: TimeArgs,
@@ -301,7 +180,8 @@ def main(args: TimeArgs | Sequence[str] | None = None) -> dict[tuple[str, int], 
     by_run: dict[tuple[str, int], list[dict[str, Any]]] = {}
     for seed in args.seeds:  # seeds outermost: the recipes see the same load
         for recipe in args.recipes:
-            by_run[(recipe, seed)] = rows = train_run(recipe, seed, args)
+            by_run[(recipe, seed)] = rows = train_run(recipe, seed, args.budget(recipe),
+                                                      args.eval_every_s, args.torch_threads)
             if not args.quiet:
                 print(f"{recipe} seed {seed}: " + ", ".join(
                     f"{r['train_s']:.0f}s {r['rmse']:.4f}" for r in rows), flush=True)

@@ -23,7 +23,8 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--steady-warmup", "5", "--load-size", "4", "--scenario-size", "4",
          "--scenario-steps", "50", "--scenario-slow-steps", "20", "--scenario-vector-steps", "3",
          "--scenario-vector-warmup", "2", "--scenario-kernel-calls", "3",
-         "--scenario-repeats", "1", "--reference-commit", ""]
+         "--scenario-repeats", "1", "--reference-commit", "",
+         "--training-budget-s", "2", "--training-eval-s", "1"]
 """(The comparison with ``reference_commit`` is tested in ``tests/test_bench_scenarios.py``.)"""
 
 

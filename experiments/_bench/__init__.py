@@ -17,6 +17,7 @@ from .sb3 import bench_sb3
 from .scenarios import bench_scenarios
 from .single import bench_layers, bench_single
 from .steady import bench_load, bench_profile, bench_residual, bench_steady
+from .training import bench_training
 from .vector import bench_vector
 
 __all__ = ["BENCHMARKS", "BenchArgs", "Row", "measured"]
@@ -34,5 +35,6 @@ BENCHMARKS: dict[str, Callable[[BenchArgs], list[Row]]] = {
     "load": bench_load,
     "profile": bench_profile,
     "scenarios": bench_scenarios,
+    "training": bench_training,
 }
 """Section name -> benchmark function (run in the order of ``BenchArgs.sections``)."""

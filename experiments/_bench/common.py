@@ -32,7 +32,7 @@ class BenchArgs:
 
     sections: tuple[str, ...] = ("single", "layers", "vector", "expert", "coldstart",
                                  "accuracy", "sb3", "steady", "residual", "load", "profile",
-                                 "scenarios")
+                                 "scenarios", "training")
     """Benchmark sections to run, in order (keys of :data:`BENCHMARKS`)."""
     steps: int = 20_000
     """single/layers: timed env steps per repeat (per row)."""
@@ -118,6 +118,12 @@ class BenchArgs:
     scenario_repeats: int = 5
     """scenarios: timed repeats per row, interleaved (against ``reference_commit``: one fresh
     interpreter per version and repeat), median reported."""
+    training_recipe: str = "ppo-fast"
+    """training: the residual PPO recipe (``experiments/hyperparams/<name>.yml`` or a path)."""
+    training_budget_s: float = 30.0
+    """training: training wall time of the run [s] (evaluations excluded)."""
+    training_eval_s: float = 5.0
+    """training: training wall time between evaluations [s]."""
     output: str = "results/bench.md"
     """Markdown report (a relative path is relative to the working directory)."""
     quiet: bool = False
@@ -135,6 +141,10 @@ class BenchArgs:
                        "sb3_envs", "sb3_repeats", "steady_steps", "steady_env_steps",
                        "load_size", "scenario_size", "scenario_steps", "scenario_slow_steps",
                        "scenario_vector_steps", "scenario_kernel_calls", "scenario_repeats")
+        for name in ("training_budget_s", "training_eval_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"BenchArgs.{name} must be in (0, inf) seconds, got {v!r}")
         check_integers(self, 0, "warmup", "cold_repeats", "steady_warmup",
                        "scenario_vector_warmup")
         c = self.reference_commit
