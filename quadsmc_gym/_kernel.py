@@ -234,13 +234,6 @@ def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
     table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
     summed in order."""
-    _disturbance(t, d, out, False)
-
-
-@njit(inline="always", **_JIT)
-def _disturbance(t, d, out, skip_recurrent):
-    """:func:`disturbance`; ``skip_recurrent``: leave out the harmonic rows flagged for the
-    recurrence (:func:`disturbance_grid` adds them)."""
     for i in range(6):
         out[i] = 0.0
     n = int(d[0])
@@ -259,8 +252,6 @@ def _disturbance(t, d, out, skip_recurrent):
                 out[i] += d[a + i]
             continue
         if typ == DT_HARMONIC:
-            if skip_recurrent and d[p + 2] != 0.0:
-                continue
             s = math.sin(d[p] * t + d[p + 1])
             o = b + D_B
             if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
@@ -341,13 +332,35 @@ def sin_half(w, dt):
     return math.sin(w * half)
 
 
+GRID_MIN_ROWS = 3
+"""Rows of a disturbance block from which :func:`rk4_hold` fills the step's grid of ``Delta``
+(:func:`disturbance_grid`) instead of evaluating the whole block at each RK4 time."""
+
+RECURRENCE_MIN_ROWS = 7
+"""Rows of a disturbance block from which the grid advances the harmonic and 1-cosine gust
+rows by the angle-addition recurrence (fewer rows: by ``sin`` / ``cos`` at each time, so that
+the grid equals the direct evaluation bit for bit)."""
+
+
+@njit(**_JIT)
+def grid_block(d):
+    """Whether :func:`rk4_hold` fills the grid of the block ``d`` (at least
+    :data:`GRID_MIN_ROWS` rows)."""
+    return int(d[0]) >= GRID_MIN_ROWS
+
+
 @njit(**_JIT)
 def recurrence_rows(d):
-    """Number of harmonic rows of the block ``d`` flagged for the recurrence."""
+    """Number of rows of the block ``d`` that the grid advances by the angle-addition
+    recurrence (its harmonic and gust rows if it has at least :data:`RECURRENCE_MIN_ROWS`
+    rows, else 0)."""
+    n = int(d[0])
+    if n < RECURRENCE_MIN_ROWS:
+        return 0
     n_rec = 0
-    for r in range(int(d[0])):
-        b = 1 + r * N_DROW
-        if int(d[b + D_TYPE]) == DT_HARMONIC and d[b + D_P + 2] != 0.0:
+    for r in range(n):
+        typ = int(d[1 + r * N_DROW + D_TYPE])
+        if typ == DT_HARMONIC or typ == DT_GUST:
             n_rec += 1
     return n_rec
 
@@ -355,116 +368,258 @@ def recurrence_rows(d):
 @njit(**_JIT)
 def disturbance_grid(t0, dt, n_sub, d, grid):
     """``Delta`` at the RK4 times of one control step into ``grid`` ``(2 n_sub + 1, 6)``: row
-    ``2 j`` at the node ``t0 + j dt``, row ``2 j + 1`` at the midpoint ``t0 + j dt + dt/2``
-    (the times :func:`rk4_hold` uses).  Flagged harmonic rows by the angle-addition
-    recurrence over the equally spaced times (module doc of ``disturbances``), the other rows
-    directly."""
-    n_rec = recurrence_rows(d)
-    m_all = 2 * n_sub + 1
-    _grid_into(t0, dt, n_sub, d, grid, np.empty((n_rec, m_all)), np.empty((n_rec, 6)))
+    ``m`` at ``t_m``, ``t_{2j} = t0 + j dt`` (the nodes) and ``t_{2j+1} = t_{2j} + dt/2`` (the
+    midpoints), computed as :func:`rk4_hold` computes them.
+
+    Row-outer: each row of the block is tested against its window once (the times increase,
+    so the times inside the window are an index interval), dispatched on its type once, and
+    then evaluated over its interval by a loop of its own type; a row whose value is constant
+    over the interval (a constant, a ramp before its start or after its hold, a square wave
+    without an edge in it, a table outside its time range) is evaluated once, a table by a
+    forward walk from the interval's first segment.  The rows are added to each ``grid[m, i]``
+    in their order, with the expressions of :func:`disturbance`: the grid equals the direct
+    evaluation bit for bit, except that with at least :data:`RECURRENCE_MIN_ROWS` rows the
+    harmonic and gust rows are advanced by the angle-addition recurrence (``disturbances``
+    module doc; about ``1e-15`` relative)."""
+    _grid_into(t0, dt, n_sub, d, grid)
+
+
+@njit(inline="always", **_JIT)
+def _time(t0, dt, half, m):
+    """The RK4 time ``t_m`` of :func:`disturbance_grid`, by the expressions of :func:`_rk4`."""
+    t = t0 + (m // 2) * dt
+    if m % 2 == 1:
+        t = t + half
+    return t
+
+
+@njit(inline="always", **_JIT)
+def _first_at(x, t0, dt, half, m_all):
+    """The first ``m`` with ``t_m >= x`` (``m_all`` if none; the ``t_m`` increase)."""
+    if t0 >= x:
+        return 0
+    if not _time(t0, dt, half, m_all - 1) >= x:
+        return m_all
+    m = 1
+    while not _time(t0, dt, half, m) >= x:
+        m += 1
+    return m
+
+
+@njit(inline="always", **_JIT)
+def _first_after(x, t0, dt, half, m_all):
+    """The first ``m`` with ``t_m > x`` (``m_all`` if none)."""
+    if t0 > x:
+        return 0
+    if not _time(t0, dt, half, m_all - 1) > x:
+        return m_all
+    m = 1
+    while not _time(t0, dt, half, m) > x:
+        m += 1
+    return m
+
+
+@njit(inline="always", **_JIT)
+def _add(grid, m, d, a, lo, hi, s):
+    """``grid[m, i] += A_i s`` over the row's axes ``lo <= i < hi``."""
+    if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
+        for i in range(6):
+            grid[m, i] += d[a + i] * s
+    else:
+        for i in range(lo, hi):
+            grid[m, i] += d[a + i] * s
+
+
+@njit(inline="always", **_JIT)
+def _add_sine(grid, m, d, a, lo, hi, s):
+    """``grid[m, i] += b_i + A_i s`` (a harmonic row; ``b`` follows ``A`` in the row)."""
+    o = a + (D_B - D_A)
+    if hi - lo == 6:
+        for i in range(6):
+            grid[m, i] += d[o + i] + d[a + i] * s
+    else:
+        for i in range(lo, hi):
+            grid[m, i] += d[o + i] + d[a + i] * s
+
+
+@njit(inline="always", **_JIT)
+def _half_angle(d, p, w, dt, half):
+    """``cos(w dt/2), sin(w dt/2)``: from the simulator's cache in the slots ``p+3 .. p+5`` of
+    the row if it was written for this ``dt`` (:func:`quadsmc_gym.disturbances.cache_recurrence`),
+    else computed."""
+    if d[p + 5] == dt:
+        return d[p + 3], d[p + 4]
+    return math.cos(w * half), math.sin(w * half)
 
 
 @njit(**_JIT)
-def _grid_into(t0, dt, n_sub, d, grid, sines, amp):
-    """:func:`disturbance_grid` with the scratch ``sines`` ``(n_rec, 2 n_sub + 1)`` and
-    ``amp`` ``(n_rec, 6)`` given."""
+def _row_span(d, b, m0, m1, t0, dt, half, grid, rec):
+    """Add the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (all inside its
+    window) to ``grid``; ``rec``: harmonic and gust rows by the recurrence."""
+    typ = int(d[b + D_TYPE])
+    lo = int(d[b + D_LO])
+    hi = int(d[b + D_HI])
+    p = b + D_P
+    a = b + D_A
+    if typ == DT_CONST:
+        for m in range(m0, m1):
+            _add(grid, m, d, a, lo, hi, 1.0)
+    elif typ == DT_HARMONIC:
+        w = d[p]
+        if rec:
+            arg = w * _time(t0, dt, half, m0) + d[p + 1]
+            sn = math.sin(arg)
+            cs = math.cos(arg)
+            ch, sh = _half_angle(d, p, w, dt, half)
+            for m in range(m0, m1):
+                _add_sine(grid, m, d, a, lo, hi, sn)
+                nsn = sn * ch + cs * sh
+                cs = cs * ch - sn * sh
+                sn = nsn
+        else:
+            for m in range(m0, m1):
+                _add_sine(grid, m, d, a, lo, hi, math.sin(w * _time(t0, dt, half, m) + d[p + 1]))
+    elif typ == DT_SQUARE:  # period, duty, t0, low
+        period = d[p]
+        duty = d[p + 1]
+        x0 = (_time(t0, dt, half, m0) - d[p + 2]) / period
+        x1 = (_time(t0, dt, half, m1 - 1) - d[p + 2]) / period
+        f0 = math.floor(x0)
+        high = x0 - f0 < duty
+        if f0 == math.floor(x1) and (x1 - f0 < duty) == high:  # no edge (x - floor x increases)
+            s = 1.0 if high else d[p + 3]
+            for m in range(m0, m1):
+                _add(grid, m, d, a, lo, hi, s)
+        else:
+            for m in range(m0, m1):
+                x = (_time(t0, dt, half, m) - d[p + 2]) / period
+                _add(grid, m, d, a, lo, hi, 1.0 if x - math.floor(x) < duty else d[p + 3])
+    elif typ == DT_RAMP:  # t_start, t_hold
+        start = d[p]
+        hold = d[p + 1]
+        m_start = max(m0, _first_at(start, t0, dt, half, m1))  # 0 before (adds nothing)
+        if _time(t0, dt, half, m_start) >= hold:
+            for m in range(m_start, m1):
+                _add(grid, m, d, a, lo, hi, hold - start)
+        else:
+            for m in range(m_start, m1):
+                _add(grid, m, d, a, lo, hi, min(_time(t0, dt, half, m), hold) - start)
+    elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T: 0 outside [t0, t0 + T) (adds nothing)
+        tg = d[p]
+        w = d[p + 1]
+        g0 = max(m0, _first_at(tg, t0, dt, half, m1))
+        g1 = min(m1, _first_at(d[p + 2], t0, dt, half, m1))
+        if rec and g0 < g1:
+            arg = w * (_time(t0, dt, half, g0) - tg)
+            sn = math.sin(arg)
+            cs = math.cos(arg)
+            ch, sh = _half_angle(d, p, w, dt, half)
+            for m in range(g0, g1):
+                _add(grid, m, d, a, lo, hi, 0.5 * (1.0 - cs))
+                nsn = sn * ch + cs * sh
+                cs = cs * ch - sn * sh
+                sn = nsn
+        else:
+            for m in range(g0, g1):
+                _add(grid, m, d, a, lo, hi,
+                     0.5 * (1.0 - math.cos(w * (_time(t0, dt, half, m) - tg))))
+    elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
+        _table_span(d, b, m0, m1, t0, dt, half, grid)
+    elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
+        o = int(d[p])
+        n_s = int(d[p + 1])
+        for m in range(m0, m1):
+            u = _time(t0, dt, half, m) * d[p + 2]
+            if not u > 0.0:
+                j, f = 0, 0.0
+            elif u >= n_s - 1:
+                j, f = n_s - 2, 1.0
+            else:
+                j = int(math.floor(u))
+                f = u - j
+            for i in range(lo, hi):
+                v0 = d[o + 6 * j + i]
+                grid[m, i] += d[a + i] * (v0 + f * (d[o + 6 * j + 6 + i] - v0))
+    elif typ == DT_SAMPLED:  # values offset, m, first time, 1 / spacing: nearest sample
+        n_s = int(d[p + 1])
+        for m in range(m0, m1):
+            j = int(math.floor((_time(t0, dt, half, m) - d[p + 2]) * d[p + 3] + 0.5))
+            o = int(d[p]) + 6 * min(max(j, 0), n_s - 1)
+            for i in range(6):
+                grid[m, i] += d[o + i]
+    else:
+        for m in range(m0, m1):
+            _add(grid, m, d, a, lo, hi, math.nan)
+
+
+@njit(inline="always", **_JIT)
+def _table_span(d, b, m0, m1, t0, dt, half, grid):
+    """:func:`_row_span` of a table row: held before / after its time range, in between by a
+    forward walk over the segments (one search for the first time)."""
+    lo = int(d[b + D_LO])
+    hi = int(d[b + D_HI])
+    p = b + D_P
+    a = b + D_A
+    ot = int(d[p])
+    nt = int(d[p + 1])
+    ov = int(d[p + 2])
+    one = d[p + 3] == 1.0
+    first = d[ot]
+    last = d[ot + nt - 1]
+    c0 = max(m0, _first_after(first, t0, dt, half, m1))
+    c1 = max(c0, min(m1, _first_at(last, t0, dt, half, m1)))  # t < last
+    for m in range(m0, c0):  # held at the first value
+        if one:
+            _add(grid, m, d, a, lo, hi, d[ov])
+        else:
+            for i in range(lo, hi):
+                v0 = d[ov + i]
+                grid[m, i] += d[a + i] * (v0 + 0.0 * (d[ov + 6 + i] - v0))
+    if c0 < c1:
+        j = _search(_time(t0, dt, half, c0), d, ot, nt)
+        for m in range(c0, c1):
+            t = _time(t0, dt, half, m)
+            while d[ot + j + 1] <= t:
+                j += 1
+            if one:
+                slope = (d[ov + j + 1] - d[ov + j]) / (d[ot + j + 1] - d[ot + j])
+                _add(grid, m, d, a, lo, hi, slope * (t - d[ot + j]) + d[ov + j])
+            else:
+                f = (t - d[ot + j]) / (d[ot + j + 1] - d[ot + j])
+                for i in range(lo, hi):
+                    v0 = d[ov + 6 * j + i]
+                    grid[m, i] += d[a + i] * (v0 + f * (d[ov + 6 * j + 6 + i] - v0))
+    for m in range(c1, m1):  # held at the last value
+        if one:
+            _add(grid, m, d, a, lo, hi, d[ov + nt - 1])
+        else:
+            for i in range(lo, hi):
+                v0 = d[ov + 6 * (nt - 2) + i]
+                grid[m, i] += d[a + i] * (v0 + 1.0 * (d[ov + 6 * (nt - 2) + 6 + i] - v0))
+
+
+@njit(**_JIT)
+def _grid_into(t0, dt, n_sub, d, grid):
+    """:func:`disturbance_grid`."""
     half = 0.5 * dt
     m_all = 2 * n_sub + 1
+    for m in range(m_all):
+        for i in range(6):
+            grid[m, i] = 0.0
     n = int(d[0])
-    direct = n - sines.shape[0]  # rows evaluated directly
-    if direct > 0:
-        for m in range(m_all):
-            t = t0 + (m // 2) * dt
-            if m % 2 == 1:
-                t = t + half
-            _disturbance(t, d, grid[m], True)
-    else:
-        for m in range(m_all):
-            for i in range(6):
-                grid[m, i] = 0.0
-    t_end = t0 + n_sub * dt
-    # rows active over the whole step: their sines in a table (row r, time m), their
-    # amplitudes in amp, their offsets summed in off0..off5; then one pass over the times
-    off0 = off1 = off2 = off3 = off4 = off5 = 0.0
-    k = 0
+    rec = n >= RECURRENCE_MIN_ROWS
     for r in range(n):
         b = 1 + r * N_DROW
-        if int(d[b + D_TYPE]) != DT_HARMONIC or d[b + D_P + 2] == 0.0:
-            continue
-        on = d[b + D_T_ON]
-        t_off = d[b + D_T_OFF]
-        inside_flag = d[b + D_INSIDE] != 0.0
-        everywhere = t0 >= on and t_end < t_off
-        nowhere = t_end < on or t0 >= t_off
-        if (everywhere and not inside_flag) or (nowhere and inside_flag):
-            continue
-        w = d[b + D_P]
-        arg = w * t0 + d[b + D_P + 1]
-        sn = math.sin(arg)
-        cs = math.cos(arg)
-        if d[b + D_P + 5] == dt:  # cached by the simulator for this RK4 step
-            ch = d[b + D_P + 3]
-            sh = d[b + D_P + 4]
+        ma = _first_at(d[b + D_T_ON], t0, dt, half, m_all)  # inside: ma <= m < mb
+        mb = _first_at(d[b + D_T_OFF], t0, dt, half, m_all)
+        if d[b + D_INSIDE] != 0.0:
+            if ma < mb:
+                _row_span(d, b, ma, mb, t0, dt, half, grid, rec)
         else:
-            sh = math.sin(w * half)
-            ch = math.cos(w * half)
-        lo = int(d[b + D_LO])
-        hi = int(d[b + D_HI])
-        if everywhere or nowhere:
-            for m in range(m_all):
-                sines[k, m] = sn
-                nsn = sn * ch + cs * sh
-                cs = cs * ch - sn * sh
-                sn = nsn
-            for i in range(6):
-                amp[k, i] = d[b + D_A + i] if lo <= i < hi else 0.0
-            if lo <= 0 < hi:
-                off0 += d[b + D_B]
-            if lo <= 1 < hi:
-                off1 += d[b + D_B + 1]
-            if lo <= 2 < hi:
-                off2 += d[b + D_B + 2]
-            if lo <= 3 < hi:
-                off3 += d[b + D_B + 3]
-            if lo <= 4 < hi:
-                off4 += d[b + D_B + 4]
-            if lo <= 5 < hi:
-                off5 += d[b + D_B + 5]
-            k += 1
-        else:  # a window edge inside the step: time by time
-            for m in range(m_all):
-                t = t0 + (m // 2) * dt
-                if m % 2 == 1:
-                    t = t + half
-                if (t >= on and t < t_off) == inside_flag:
-                    for i in range(lo, hi):
-                        grid[m, i] += d[b + D_B + i] + d[b + D_A + i] * sn
-                nsn = sn * ch + cs * sh
-                cs = cs * ch - sn * sh
-                sn = nsn
-    if k == 0:
-        return
-    for m in range(m_all):
-        g0 = off0
-        g1 = off1
-        g2 = off2
-        g3 = off3
-        g4 = off4
-        g5 = off5
-        for r in range(k):
-            s = sines[r, m]
-            g0 += amp[r, 0] * s
-            g1 += amp[r, 1] * s
-            g2 += amp[r, 2] * s
-            g3 += amp[r, 3] * s
-            g4 += amp[r, 4] * s
-            g5 += amp[r, 5] * s
-        grid[m, 0] += g0
-        grid[m, 1] += g1
-        grid[m, 2] += g2
-        grid[m, 3] += g3
-        grid[m, 4] += g4
-        grid[m, 5] += g5
+            if ma > 0:
+                _row_span(d, b, 0, ma, t0, dt, half, grid, rec)
+            if mb < m_all:
+                _row_span(d, b, mb, m_all, t0, dt, half, grid, rec)
 
 
 @njit(**_JIT)
@@ -653,13 +808,23 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     (``j = 0..n_sub``; the end node of one substep is the start node of the next) and at the
     midpoints ``t_j + dt/2`` (shared by the stages k2 and k3), i.e. ``2 n_sub + 1``
     evaluations instead of ``3 n_sub``.  Node times are computed from ``j``, never
-    accumulated.  ``work`` is a ``(7, 12)`` scratch array (k1..k4, stage state, the node and
-    midpoint disturbances in row 5, the stage input in row 6).
+    accumulated.  A block of at least :data:`GRID_MIN_ROWS` rows is evaluated at all these
+    times at once, row by row (:func:`disturbance_grid`), into the scratch rows 7.. of
+    ``work`` if it has them (:func:`work_rows`), else into one allocation.  ``work`` is a
+    ``(7 or more, 12)`` scratch array (k1..k4, stage state, the node and midpoint
+    disturbances in row 5, the stage input in row 6).
 
     Rotor mode (``cfg`` flag): the held quantities are the rotor speeds, i.e. ``u_z .. u_psi``
     and ``omega_bar``; the thrust direction ``u_x, u_y`` is re-evaluated from each stage's
     state (:func:`thrust_direction`).  In virtual mode all six inputs are held.
     """
+    _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, True)
+
+
+@njit(**_JIT)
+def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
+    """:func:`rk4_hold`; ``allow_grid=False``: the disturbance evaluated at each time whatever
+    the block (the reference of the tests)."""
     p = cfg[C_PARAMS:]
     d = cfg[C_DIST:]
     ob = omega_bar
@@ -667,23 +832,21 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     us = work[6, 0:6]  # the input of the stage
     for i in range(6):
         us[i] = u[i]
-    n_rec = recurrence_rows(d)
+    use_grid = allow_grid and grid_block(d)
     grid = work  # (unused by the direct evaluation)
-    if n_rec > 0:
+    if use_grid:
         m_all = 2 * n_sub + 1
-        need = m_all * (6 + n_rec) + 6 * n_rec
+        need = 6 * m_all
         if (work.shape[0] - 7) * N_STATE >= need:  # the caller's scratch rows (step_batch)
             buf = work[7:].reshape(-1)
         else:
-            buf = np.empty(need)  # one allocation: grid and scratch
-        grid = buf[: 6 * m_all].reshape((m_all, 6))
-        sines = buf[6 * m_all : m_all * (6 + n_rec)].reshape((n_rec, m_all))
-        amp = buf[m_all * (6 + n_rec) : need].reshape((n_rec, 6))
-        _grid_into(t0, dt, n_sub, d, grid, sines, amp)
+            buf = np.empty(need)
+        grid = buf[:need].reshape((m_all, 6))
+        _grid_into(t0, dt, n_sub, d, grid)
     if p[P_ODD_FRICTION] != 0.0:
-        _rk4_odd(z, us, t0, p, d, grid, n_rec > 0, rotor, n_sub, dt, work, ob)
+        _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
     else:
-        _rk4(z, us, t0, p, d, grid, n_rec > 0, rotor, n_sub, dt, work, ob)
+        _rk4(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
 
 
 @njit(**_JIT)
@@ -790,11 +953,13 @@ def _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob):
 
 
 @njit(**_JIT)
-def integrate(z0, u, t0, cfg, n_sub, dt):
+def integrate(z0, u, t0, cfg, n_sub, dt, allow_grid=True):
     """Pure function: ``(N, 12)`` states after ``n_sub`` RK4 steps with ``u`` held.
 
     ``cfg`` is ``(N, n_cfg)``.  ``u`` is ``(N, 6)`` virtual inputs, or in rotor mode
-    ``(N, 4)`` rotor speeds [rad/s] (mixed by eq. (2), unclipped).  Used by tests.
+    ``(N, 4)`` rotor speeds [rad/s] (mixed by eq. (2), unclipped).  ``allow_grid=False``
+    evaluates every disturbance block directly at each RK4 time (:func:`disturbance`) instead
+    of on the step's grid (:func:`disturbance_grid`).  Used by tests.
     """
     n = z0.shape[0]
     z = z0.copy()
@@ -803,9 +968,10 @@ def integrate(z0, u, t0, cfg, n_sub, dt):
     for i in range(n):
         if cfg[i, C_ROTOR_MODE] != 0.0:
             ob = gyro_speed(mix_rotor(u[i], cfg[i, C_LIFT], ub), cfg[i, C_PARAMS:])
-            rk4_hold(z[i], ub, t0[i], cfg[i], n_sub, dt, work, ob)
+            _rk4_hold(z[i], ub, t0[i], cfg[i], n_sub, dt, work, ob, allow_grid)
         else:
-            rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work, cfg[i, C_OMEGA_BAR])
+            _rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work, cfg[i, C_OMEGA_BAR],
+                      allow_grid)
     return z
 
 
@@ -992,13 +1158,12 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
 @njit(**_JIT)
 def work_rows(cfg):
     """Rows of the ``(rows, 12)`` scratch of :func:`rk4_hold` for the config rows ``cfg``:
-    7, plus room for the recurrence grid when a row's disturbance has recurrence rows."""
+    7, plus room for the step's grid of ``Delta`` (:func:`disturbance_grid`) when a row's
+    disturbance block is evaluated on it."""
     extra = 0
     for i in range(cfg.shape[0]):
-        n_rec = recurrence_rows(cfg[i, C_DIST:])
-        if n_rec > 0:
-            m_all = 2 * int(cfg[i, C_NSUB]) + 1
-            need = m_all * (6 + n_rec) + 6 * n_rec
+        if grid_block(cfg[i, C_DIST:]):
+            need = 6 * (2 * int(cfg[i, C_NSUB]) + 1)
             extra = max(extra, (need + N_STATE - 1) // N_STATE)
     return 7 + extra
 

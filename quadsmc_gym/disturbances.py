@@ -846,35 +846,44 @@ def _pack_rows(terms) -> np.ndarray:
                 size += p.size
             else:
                 row[D_P + j] = p
-    harmonic = block_rows[:, D_TYPE] == DT_HARMONIC
-    if np.count_nonzero(harmonic) >= RECURRENCE_MIN_ROWS:
-        block_rows[harmonic, D_P + 2] = 1.0  # the kernel's recurrence flag
     return np.concatenate([[float(n)], block_rows.ravel(), *data])
 
 
-RECURRENCE_MIN_ROWS = 7
-"""Harmonic kernel rows from which the compiled RK4 step evaluates the sines by angle addition.
+GRID_MIN_ROWS = _kernel.GRID_MIN_ROWS
+"""Kernel rows from which the compiled RK4 step evaluates the disturbance row by row on the
+grid of its ``2 n_sub + 1`` times (:func:`quadsmc_gym._kernel.disturbance_grid`).
 
-Within a control step the disturbance is needed at the ``2 n_sub + 1`` equally spaced RK4 times
-``t_0 + m dt/2``; with at least this many harmonic rows (one row per distinct ``(omega,
-phase)``; more than any named scenario has, so those are evaluated directly and stay bit for
-bit as they were) each row's ``sin(omega t_m + phase)`` is advanced from one ``sin``/``cos`` at
-``t_0`` by ``s_{m+1} = s_m cos(omega dt/2) + c_m sin(omega dt/2)``, ``c_{m+1} = c_m cos(omega
-dt/2) - s_m sin(omega dt/2)``: four trigonometric calls per row and control step instead of
-``2 n_sub + 1``.  The values agree with the direct evaluation to about ``1e-15`` relative (the
-test bounds them by ``1e-12``).  :meth:`Disturbance.evaluate` and the disturbance reported in
-``info`` are evaluated directly."""
+Within a control step the disturbance is needed at the equally spaced RK4 times ``t_0 + m
+dt/2``.  With this many rows or more, each row is tested against its window and dispatched on
+its type once per control step, then evaluated over the times inside its window by a loop of
+its own type (a row constant over the step once; a table by a forward walk); the rows are
+summed in the same order and by the same expressions as the evaluation at one time, so the
+grid equals it bit for bit unless :data:`RECURRENCE_MIN_ROWS` applies."""
+
+RECURRENCE_MIN_ROWS = _kernel.RECURRENCE_MIN_ROWS
+"""Kernel rows from which the grid evaluates the harmonic and 1-cosine gust rows by angle
+addition.
+
+With at least this many rows (more than any named scenario has, so those stay bit for bit as
+they were) each harmonic row's ``sin(omega t_m + phase)``, and each gust row's ``cos(omega (t_m
+- t_0))``, is advanced from one ``sin``/``cos`` at the first time by ``s_{m+1} = s_m cos(omega
+dt/2) + c_m sin(omega dt/2)``, ``c_{m+1} = c_m cos(omega dt/2) - s_m sin(omega dt/2)``: four
+trigonometric calls per row and control step (two with the simulator's cache,
+:func:`cache_recurrence`) instead of ``2 n_sub + 1``.  The values agree with the direct
+evaluation to about ``1e-15`` relative (the tests bound them by ``1e-12``).
+:meth:`Disturbance.evaluate` and the disturbance reported in ``info`` are evaluated directly."""
 
 
 def cache_recurrence(block: np.ndarray, dt: float) -> None:
     """Store ``cos(omega dt/2)``, ``sin(omega dt/2)`` and ``dt`` in the parameter slots 3..5 of
-    each recurrence row of the kernel block ``block`` (in place; the kernel computes them
-    itself for any other ``dt``)."""
-    n = int(block[0])
-    for r in range(n):
+    each row of the kernel block ``block`` that the grid advances by the recurrence (in place;
+    the kernel computes them itself for any other ``dt``)."""
+    if _kernel.recurrence_rows(block) == 0:
+        return
+    for r in range(int(block[0])):
         b = 1 + r * N_DROW
-        if int(block[b + D_TYPE]) == DT_HARMONIC and block[b + D_P + 2] != 0.0:
-            w = block[b + D_P]
+        if int(block[b + D_TYPE]) in (DT_HARMONIC, DT_GUST):
+            w = block[b + D_P] if int(block[b + D_TYPE]) == DT_HARMONIC else block[b + D_P + 1]
             block[b + D_P + 3] = _kernel.cos_half(w, dt)
             block[b + D_P + 4] = _kernel.sin_half(w, dt)
             block[b + D_P + 5] = dt
