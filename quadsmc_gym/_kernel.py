@@ -381,7 +381,7 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     evaluation bit for bit, except that with at least :data:`RECURRENCE_MIN_ROWS` rows the
     harmonic and gust rows are advanced by the angle-addition recurrence (``disturbances``
     module doc; about ``1e-15`` relative)."""
-    _grid_into(t0, dt, n_sub, d, grid)
+    grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 
 @njit(inline="always", **_JIT)
@@ -420,26 +420,57 @@ def _first_after(x, t0, dt, half, m_all):
 
 
 @njit(inline="always", **_JIT)
-def _add(grid, m, d, a, lo, hi, s):
-    """``grid[m, i] += A_i s`` over the row's axes ``lo <= i < hi``."""
-    if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
-        for i in range(6):
-            grid[m, i] += d[a + i] * s
+def _acc(grid, sv, m0, m1, d, a, lo, hi, o):
+    """``grid[m, i] += A_i sv[m]`` for ``m0 <= m < m1`` over the row's axes ``lo <= i < hi``
+    (``A`` at ``d[a:]``); ``o >= 0``: ``grid[m, i] += b_i + A_i sv[m]`` (``b`` at ``d[o:]``, a
+    harmonic row)."""
+    if hi - lo == 6:  # all axes: the amplitudes in registers, the six sums unrolled
+        a0, a1, a2, a3, a4, a5 = d[a], d[a + 1], d[a + 2], d[a + 3], d[a + 4], d[a + 5]
+        if o >= 0:
+            b0, b1, b2, b3, b4, b5 = d[o], d[o + 1], d[o + 2], d[o + 3], d[o + 4], d[o + 5]
+            for m in range(m0, m1):
+                s = sv[m]
+                g = grid[m]
+                g[0] += b0 + a0 * s
+                g[1] += b1 + a1 * s
+                g[2] += b2 + a2 * s
+                g[3] += b3 + a3 * s
+                g[4] += b4 + a4 * s
+                g[5] += b5 + a5 * s
+        else:
+            for m in range(m0, m1):
+                s = sv[m]
+                g = grid[m]
+                g[0] += a0 * s
+                g[1] += a1 * s
+                g[2] += a2 * s
+                g[3] += a3 * s
+                g[4] += a4 * s
+                g[5] += a5 * s
     else:
         for i in range(lo, hi):
-            grid[m, i] += d[a + i] * s
+            ai = d[a + i]
+            bi = d[o + i] if o >= 0 else 0.0
+            if o >= 0:
+                for m in range(m0, m1):
+                    grid[m, i] += bi + ai * sv[m]
+            else:
+                for m in range(m0, m1):
+                    grid[m, i] += ai * sv[m]
 
 
 @njit(inline="always", **_JIT)
-def _add_sine(grid, m, d, a, lo, hi, s):
-    """``grid[m, i] += b_i + A_i s`` (a harmonic row; ``b`` follows ``A`` in the row)."""
-    o = a + (D_B - D_A)
-    if hi - lo == 6:
-        for i in range(6):
-            grid[m, i] += d[o + i] + d[a + i] * s
-    else:
+def _acc_lerp(grid, sv, jv, m0, m1, d, a, lo, hi, o):
+    """``grid[m, i] += A_i (v_{j,i} + f (v_{j+1,i} - v_{j,i}))`` with ``f = sv[m]``, ``j =
+    jv[m]`` and the values ``v`` row-major ``(n, 6)`` at ``d[o:]`` (a noise or per-axis table
+    row)."""
+    for m in range(m0, m1):
+        k = o + 6 * int(jv[m])
+        f = sv[m]
+        g = grid[m]
         for i in range(lo, hi):
-            grid[m, i] += d[o + i] + d[a + i] * s
+            v0 = d[k + i]
+            g[i] += d[a + i] * (v0 + f * (d[k + 6 + i] - v0))
 
 
 @njit(inline="always", **_JIT)
@@ -452,174 +483,268 @@ def _half_angle(d, p, w, dt, half):
     return math.cos(w * half), math.sin(w * half)
 
 
+@njit(inline="always", **_JIT)
+def _rotate(sv, m0, m1, arg, ch, sh, cosine):
+    """``sv[m] = sin(arg + (m - m0) w dt/2)`` (``cosine``: ``(1 - cos(...)) / 2``, a gust) by
+    the angle-addition recurrence, ``ch, sh = cos(w dt/2), sin(w dt/2)``."""
+    sn = math.sin(arg)
+    cs = math.cos(arg)
+    for m in range(m0, m1):
+        sv[m] = 0.5 * (1.0 - cs) if cosine else sn
+        nsn = sn * ch + cs * sh
+        cs = cs * ch - sn * sh
+        sn = nsn
+
+
 @njit(**_JIT)
-def _row_span(d, b, m0, m1, t0, dt, half, grid, rec):
-    """Add the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (all inside its
-    window) to ``grid``; ``rec``: harmonic and gust rows by the recurrence."""
+def _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec):
+    """The shape of the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside
+    its window) into ``sv``, by a loop of the row's type and the expressions of
+    :func:`disturbance`.  Returns ``-1`` for a scalar shape (the row adds ``A_i sv[m]``, a
+    harmonic row ``b_i + A_i sv[m]``), ``-2`` for a sampled row (nothing filled), else the
+    offset in ``d`` of per-axis values ``(n, 6)`` with the segment ``j`` in ``jv[m]`` and the
+    fraction in ``sv[m]`` (noise, per-axis tables).  ``rec``: harmonic and gust rows by the
+    angle-addition recurrence."""
     typ = int(d[b + D_TYPE])
-    lo = int(d[b + D_LO])
-    hi = int(d[b + D_HI])
     p = b + D_P
-    a = b + D_A
     if typ == DT_CONST:
         for m in range(m0, m1):
-            _add(grid, m, d, a, lo, hi, 1.0)
+            sv[m] = 1.0
     elif typ == DT_HARMONIC:
         w = d[p]
+        ph = d[p + 1]
         if rec:
-            arg = w * _time(t0, dt, half, m0) + d[p + 1]
-            sn = math.sin(arg)
-            cs = math.cos(arg)
             ch, sh = _half_angle(d, p, w, dt, half)
-            for m in range(m0, m1):
-                _add_sine(grid, m, d, a, lo, hi, sn)
-                nsn = sn * ch + cs * sh
-                cs = cs * ch - sn * sh
-                sn = nsn
+            _rotate(sv, m0, m1, w * _time(t0, dt, half, m0) + ph, ch, sh, False)
         else:
             for m in range(m0, m1):
-                _add_sine(grid, m, d, a, lo, hi, math.sin(w * _time(t0, dt, half, m) + d[p + 1]))
+                sv[m] = math.sin(w * _time(t0, dt, half, m) + ph)
     elif typ == DT_SQUARE:  # period, duty, t0, low
         period = d[p]
         duty = d[p + 1]
-        x0 = (_time(t0, dt, half, m0) - d[p + 2]) / period
-        x1 = (_time(t0, dt, half, m1 - 1) - d[p + 2]) / period
+        tq = d[p + 2]
+        low = d[p + 3]
+        x0 = (_time(t0, dt, half, m0) - tq) / period
+        x1 = (_time(t0, dt, half, m1 - 1) - tq) / period
         f0 = math.floor(x0)
         high = x0 - f0 < duty
         if f0 == math.floor(x1) and (x1 - f0 < duty) == high:  # no edge (x - floor x increases)
-            s = 1.0 if high else d[p + 3]
+            s = 1.0 if high else low
             for m in range(m0, m1):
-                _add(grid, m, d, a, lo, hi, s)
+                sv[m] = s
         else:
             for m in range(m0, m1):
-                x = (_time(t0, dt, half, m) - d[p + 2]) / period
-                _add(grid, m, d, a, lo, hi, 1.0 if x - math.floor(x) < duty else d[p + 3])
+                x = (_time(t0, dt, half, m) - tq) / period
+                sv[m] = 1.0 if x - math.floor(x) < duty else low
     elif typ == DT_RAMP:  # t_start, t_hold
         start = d[p]
         hold = d[p + 1]
-        m_start = max(m0, _first_at(start, t0, dt, half, m1))  # 0 before (adds nothing)
-        if _time(t0, dt, half, m_start) >= hold:
-            for m in range(m_start, m1):
-                _add(grid, m, d, a, lo, hi, hold - start)
+        ms = max(m0, _first_at(start, t0, dt, half, m1))
+        for m in range(m0, ms):
+            sv[m] = 0.0
+        if ms < m1 and _time(t0, dt, half, ms) >= hold:
+            for m in range(ms, m1):
+                sv[m] = hold - start
         else:
-            for m in range(m_start, m1):
-                _add(grid, m, d, a, lo, hi, min(_time(t0, dt, half, m), hold) - start)
-    elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T: 0 outside [t0, t0 + T) (adds nothing)
+            for m in range(ms, m1):
+                sv[m] = min(_time(t0, dt, half, m), hold) - start
+    elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T; 0 outside [t0, t0 + T)
         tg = d[p]
         w = d[p + 1]
         g0 = max(m0, _first_at(tg, t0, dt, half, m1))
-        g1 = min(m1, _first_at(d[p + 2], t0, dt, half, m1))
+        g1 = max(g0, min(m1, _first_at(d[p + 2], t0, dt, half, m1)))
+        for m in range(m0, g0):
+            sv[m] = 0.0
         if rec and g0 < g1:
-            arg = w * (_time(t0, dt, half, g0) - tg)
-            sn = math.sin(arg)
-            cs = math.cos(arg)
             ch, sh = _half_angle(d, p, w, dt, half)
-            for m in range(g0, g1):
-                _add(grid, m, d, a, lo, hi, 0.5 * (1.0 - cs))
-                nsn = sn * ch + cs * sh
-                cs = cs * ch - sn * sh
-                sn = nsn
+            _rotate(sv, g0, g1, w * (_time(t0, dt, half, g0) - tg), ch, sh, True)
         else:
             for m in range(g0, g1):
-                _add(grid, m, d, a, lo, hi,
-                     0.5 * (1.0 - math.cos(w * (_time(t0, dt, half, m) - tg))))
+                sv[m] = 0.5 * (1.0 - math.cos(w * (_time(t0, dt, half, m) - tg)))
+        for m in range(g1, m1):
+            sv[m] = 0.0
     elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
-        _table_span(d, b, m0, m1, t0, dt, half, grid)
+        return _table_shape(d, p, m0, m1, t0, dt, half, sv, jv)
     elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
-        o = int(d[p])
         n_s = int(d[p + 1])
+        inv = d[p + 2]
         for m in range(m0, m1):
-            u = _time(t0, dt, half, m) * d[p + 2]
+            u = _time(t0, dt, half, m) * inv
             if not u > 0.0:
-                j, f = 0, 0.0
+                jv[m], sv[m] = 0.0, 0.0
             elif u >= n_s - 1:
-                j, f = n_s - 2, 1.0
+                jv[m], sv[m] = n_s - 2, 1.0
             else:
-                j = int(math.floor(u))
-                f = u - j
-            for i in range(lo, hi):
-                v0 = d[o + 6 * j + i]
-                grid[m, i] += d[a + i] * (v0 + f * (d[o + 6 * j + 6 + i] - v0))
-    elif typ == DT_SAMPLED:  # values offset, m, first time, 1 / spacing: nearest sample
+                j = math.floor(u)
+                jv[m], sv[m] = j, u - j
+        return int(d[p])
+    elif typ == DT_SAMPLED:
+        return -2
+    else:
+        for m in range(m0, m1):
+            sv[m] = math.nan
+    return -1
+
+
+@njit(inline="always", **_JIT)
+def _table_shape(d, p, m0, m1, t0, dt, half, sv, jv):
+    """:func:`_shape` of a table row (parameters at ``p``): held before / after its time
+    range, in between by a forward walk over the segments from one search (the times
+    increase)."""
+    ot = int(d[p])
+    nt = int(d[p + 1])
+    ov = int(d[p + 2])
+    one = d[p + 3] == 1.0
+    c0 = max(m0, _first_after(d[ot], t0, dt, half, m1))  # held at the first value before c0
+    c1 = max(c0, min(m1, _first_at(d[ot + nt - 1], t0, dt, half, m1)))  # at the last from c1
+    for m in range(m0, c0):
+        jv[m], sv[m] = 0.0, 0.0
+        if one:
+            sv[m] = d[ov]
+    if c0 < c1:
+        j = _search(_time(t0, dt, half, c0), d, ot, nt)
+        t_next = d[ot + j + 1]
+        for m in range(c0, c1):
+            t = _time(t0, dt, half, m)
+            while t_next <= t:
+                j += 1
+                t_next = d[ot + j + 1]
+            if one:
+                slope = (d[ov + j + 1] - d[ov + j]) / (t_next - d[ot + j])
+                sv[m] = slope * (t - d[ot + j]) + d[ov + j]
+            else:
+                jv[m] = j
+                sv[m] = (t - d[ot + j]) / (t_next - d[ot + j])
+    for m in range(c1, m1):
+        jv[m], sv[m] = nt - 2, 1.0
+        if one:
+            sv[m] = d[ov + nt - 1]
+    return -1 if one else ov
+
+
+@njit(**_JIT)
+def _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec):
+    """Add the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside its
+    window) to ``grid``: its shape (:func:`_shape`), then one accumulation."""
+    lo = int(d[b + D_LO])
+    hi = int(d[b + D_HI])
+    a = b + D_A
+    o = _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec)
+    if o == -1:
+        _acc(grid, sv, m0, m1, d, a, lo, hi, b + D_B if int(d[b + D_TYPE]) == DT_HARMONIC else -1)
+    elif o >= 0:
+        _acc_lerp(grid, sv, jv, m0, m1, d, a, lo, hi, o)
+    else:  # sampled: values offset, m, first time, 1 / spacing: the nearest sample
+        p = b + D_P
         n_s = int(d[p + 1])
         for m in range(m0, m1):
             j = int(math.floor((_time(t0, dt, half, m) - d[p + 2]) * d[p + 3] + 0.5))
             o = int(d[p]) + 6 * min(max(j, 0), n_s - 1)
             for i in range(6):
                 grid[m, i] += d[o + i]
-    else:
-        for m in range(m0, m1):
-            _add(grid, m, d, a, lo, hi, math.nan)
-
-
-@njit(inline="always", **_JIT)
-def _table_span(d, b, m0, m1, t0, dt, half, grid):
-    """:func:`_row_span` of a table row: held before / after its time range, in between by a
-    forward walk over the segments (one search for the first time)."""
-    lo = int(d[b + D_LO])
-    hi = int(d[b + D_HI])
-    p = b + D_P
-    a = b + D_A
-    ot = int(d[p])
-    nt = int(d[p + 1])
-    ov = int(d[p + 2])
-    one = d[p + 3] == 1.0
-    first = d[ot]
-    last = d[ot + nt - 1]
-    c0 = max(m0, _first_after(first, t0, dt, half, m1))
-    c1 = max(c0, min(m1, _first_at(last, t0, dt, half, m1)))  # t < last
-    for m in range(m0, c0):  # held at the first value
-        if one:
-            _add(grid, m, d, a, lo, hi, d[ov])
-        else:
-            for i in range(lo, hi):
-                v0 = d[ov + i]
-                grid[m, i] += d[a + i] * (v0 + 0.0 * (d[ov + 6 + i] - v0))
-    if c0 < c1:
-        j = _search(_time(t0, dt, half, c0), d, ot, nt)
-        for m in range(c0, c1):
-            t = _time(t0, dt, half, m)
-            while d[ot + j + 1] <= t:
-                j += 1
-            if one:
-                slope = (d[ov + j + 1] - d[ov + j]) / (d[ot + j + 1] - d[ot + j])
-                _add(grid, m, d, a, lo, hi, slope * (t - d[ot + j]) + d[ov + j])
-            else:
-                f = (t - d[ot + j]) / (d[ot + j + 1] - d[ot + j])
-                for i in range(lo, hi):
-                    v0 = d[ov + 6 * j + i]
-                    grid[m, i] += d[a + i] * (v0 + f * (d[ov + 6 * j + 6 + i] - v0))
-    for m in range(c1, m1):  # held at the last value
-        if one:
-            _add(grid, m, d, a, lo, hi, d[ov + nt - 1])
-        else:
-            for i in range(lo, hi):
-                v0 = d[ov + 6 * (nt - 2) + i]
-                grid[m, i] += d[a + i] * (v0 + 1.0 * (d[ov + 6 * (nt - 2) + 6 + i] - v0))
 
 
 @njit(**_JIT)
-def _grid_into(t0, dt, n_sub, d, grid):
-    """:func:`disturbance_grid`."""
+def _grid_floats(n, n_sub):
+    """Floats of scratch of :func:`_grid_into` for a block of ``n`` rows: the grid ``(m_all,
+    6)``, two rows of ``m_all``, and with the recurrence a table of shapes ``(n, m_all)``,
+    amplitudes ``(n, 6)`` and 6 offsets (``m_all = 2 n_sub + 1``)."""
+    m_all = 2 * n_sub + 1
+    return 8 * m_all + (n * (m_all + 6) + 6 if n >= RECURRENCE_MIN_ROWS else 0)
+
+
+@njit(**_JIT)
+def _grid_need(d, n_sub):
+    """:func:`_grid_floats` of the block ``d`` if :func:`rk4_hold` evaluates it on the grid,
+    else 0."""
+    return _grid_floats(int(d[0]), n_sub) if grid_block(d) else 0
+
+
+@njit(**_JIT)
+def _grid_into(t0, dt, n_sub, d, buf):
+    """:func:`disturbance_grid` into the scratch ``buf`` (:func:`_grid_floats` floats); returns
+    the grid, a ``(2 n_sub + 1, 6)`` view of ``buf``.
+
+    With fewer than :data:`RECURRENCE_MIN_ROWS` rows every row is added to the grid by its
+    own pass (:func:`_row_span`; bit for bit :func:`disturbance`).  With more, the rows active
+    over the whole step on all six axes go to a table instead -- a scalar shape ``s_m`` and
+    amplitudes ``A_i`` (a harmonic's offsets, and a noise or per-axis table row on one segment
+    over the step, ``A_i (v0_i + f_m dv_i) = A_i v0_i + (A_i dv_i) f_m``, add to six
+    offsets) -- summed in registers in one pass over the times."""
     half = 0.5 * dt
     m_all = 2 * n_sub + 1
+    n = int(d[0])
+    grid = buf[: 6 * m_all].reshape((m_all, 6))
+    sv = buf[6 * m_all : 7 * m_all]
+    jv = buf[7 * m_all : 8 * m_all]
     for m in range(m_all):
         for i in range(6):
             grid[m, i] = 0.0
-    n = int(d[0])
     rec = n >= RECURRENCE_MIN_ROWS
+    at = 8 * m_all
+    n_tab = n if rec else 0
+    sines = buf[at : at + n_tab * m_all].reshape((n_tab, m_all))
+    at += n_tab * m_all
+    amp = buf[at : at + n_tab * 6].reshape((n_tab, 6))
+    offs = buf[at + n_tab * 6 : at + n_tab * 6 + (6 if rec else 0)]
+    for i in range(offs.shape[0]):
+        offs[i] = 0.0
+    k = 0  # rows in the table
     for r in range(n):
         b = 1 + r * N_DROW
         ma = _first_at(d[b + D_T_ON], t0, dt, half, m_all)  # inside: ma <= m < mb
         mb = _first_at(d[b + D_T_OFF], t0, dt, half, m_all)
-        if d[b + D_INSIDE] != 0.0:
-            if ma < mb:
-                _row_span(d, b, ma, mb, t0, dt, half, grid, rec)
-        else:
-            if ma > 0:
-                _row_span(d, b, 0, ma, t0, dt, half, grid, rec)
-            if mb < m_all:
-                _row_span(d, b, mb, m_all, t0, dt, half, grid, rec)
+        inside = d[b + D_INSIDE] != 0.0
+        if rec and int(d[b + D_HI]) - int(d[b + D_LO]) == 6 and int(d[b + D_TYPE]) != DT_SAMPLED \
+                and ((ma == 0 and mb == m_all) if inside else (ma == m_all or mb == 0)):
+            o = _shape(d, b, 0, m_all, t0, dt, half, sines[k], jv, rec)
+            if o == -1:
+                for i in range(6):
+                    amp[k, i] = d[b + D_A + i]
+                if int(d[b + D_TYPE]) == DT_HARMONIC:
+                    for i in range(6):
+                        offs[i] += d[b + D_B + i]
+                k += 1
+                continue
+            if jv[0] == jv[m_all - 1]:  # one segment over the step (j increases with t)
+                o += 6 * int(jv[0])
+                for i in range(6):
+                    ai = d[b + D_A + i]
+                    offs[i] += ai * d[o + i]
+                    amp[k, i] = ai * (d[o + 6 + i] - d[o + i])
+                k += 1
+                continue
+        for q in range(2):  # active: [ma, mb) inside the window, [0, ma) and [mb, m_all) outside
+            if inside:
+                m0, m1 = (ma, mb) if q == 0 else (0, 0)
+            else:
+                m0, m1 = (0, ma) if q == 0 else (mb, m_all)
+            if m0 < m1:
+                _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec)
+    if not rec:
+        return grid
+    for m in range(m_all):  # the table's rows summed in registers, one pass over the times
+        g0 = offs[0]
+        g1 = offs[1]
+        g2 = offs[2]
+        g3 = offs[3]
+        g4 = offs[4]
+        g5 = offs[5]
+        for r in range(k):
+            s = sines[r, m]
+            g0 += amp[r, 0] * s
+            g1 += amp[r, 1] * s
+            g2 += amp[r, 2] * s
+            g3 += amp[r, 3] * s
+            g4 += amp[r, 4] * s
+            g5 += amp[r, 5] * s
+        grid[m, 0] += g0
+        grid[m, 1] += g1
+        grid[m, 2] += g2
+        grid[m, 3] += g3
+        grid[m, 4] += g4
+        grid[m, 5] += g5
+    return grid
 
 
 @njit(**_JIT)
@@ -832,17 +957,15 @@ def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
     us = work[6, 0:6]  # the input of the stage
     for i in range(6):
         us[i] = u[i]
-    use_grid = allow_grid and grid_block(d)
+    need = _grid_need(d, n_sub) if allow_grid else 0
+    use_grid = need > 0
     grid = work  # (unused by the direct evaluation)
     if use_grid:
-        m_all = 2 * n_sub + 1
-        need = 6 * m_all
         if (work.shape[0] - 7) * N_STATE >= need:  # the caller's scratch rows (step_batch)
             buf = work[7:].reshape(-1)
         else:
             buf = np.empty(need)
-        grid = buf[:need].reshape((m_all, 6))
-        _grid_into(t0, dt, n_sub, d, grid)
+        grid = _grid_into(t0, dt, n_sub, d, buf)
     if p[P_ODD_FRICTION] != 0.0:
         _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
     else:
@@ -1162,9 +1285,8 @@ def work_rows(cfg):
     disturbance block is evaluated on it."""
     extra = 0
     for i in range(cfg.shape[0]):
-        if grid_block(cfg[i, C_DIST:]):
-            need = 6 * (2 * int(cfg[i, C_NSUB]) + 1)
-            extra = max(extra, (need + N_STATE - 1) // N_STATE)
+        need = _grid_need(cfg[i, C_DIST:], int(cfg[i, C_NSUB]))
+        extra = max(extra, (need + N_STATE - 1) // N_STATE)
     return 7 + extra
 
 

@@ -452,6 +452,116 @@ def _many_harmonics(seed: int, n: int = 8, per_axis: bool = False):
     return sum(terms[1:], dist.Disturbance((terms[0],))) + dist.square(0.5, period=0.3)
 
 
+def _rk4_times(t0: float, dt: float, n_sub: int) -> np.ndarray:
+    """The ``2 n_sub + 1`` RK4 times of a control step, by the kernel's expressions."""
+    out = []
+    for m in range(2 * n_sub + 1):
+        t = t0 + (m // 2) * dt
+        out.append(t + 0.5 * dt if m % 2 == 1 else t)
+    return np.array(out)
+
+
+def _grids(block: np.ndarray, dt: float, n_sub: int, t_end: float):
+    """``(times, grid values)`` of every control step of ``[0, t_end)``, stacked."""
+    from quadsmc_gym import _kernel
+
+    grid = np.empty((2 * n_sub + 1, 6))
+    ts, gs = [], []
+    for k in range(int(round(t_end / (n_sub * dt)))):
+        t0 = k * (n_sub * dt)
+        _kernel.disturbance_grid(t0, dt, n_sub, block, grid)
+        ts.append(_rk4_times(t0, dt, n_sub))
+        gs.append(grid.copy())
+    return np.concatenate(ts), np.concatenate(gs)
+
+
+@st.composite
+def grid_term_specs(draw):
+    """:func:`term_specs`, per-axis tables and seeded noise; windows start in [0, 3] s (their
+    edges fall inside control steps of the grids below)."""
+    kind = draw(st.sampled_from(["spec", "spec", "spec", "table6", "noise"]))
+    if kind == "spec":
+        spec = draw(term_specs())
+    elif kind == "table6":
+        n = draw(st.integers(2, 6))
+        gaps = draw(st.lists(st.floats(0.05, 1.0), min_size=n - 1, max_size=n - 1))
+        spec = {"type": "table", "times": (draw(st.floats(0.0, 2.0))
+                                           + np.concatenate([[0.0], np.cumsum(gaps)])).tolist(),
+                "values": draw(st.lists(amp6, min_size=n, max_size=n)), "amplitude": draw(amp6)}
+    else:
+        spec = {"type": "noise", "amplitude": draw(st.lists(st.floats(0.0, 2.0), min_size=6,
+                                                            max_size=6)),
+                "tau": draw(st.floats(0.05, 2.0)), "dt": draw(st.sampled_from([0.01, 0.037, 0.1])),
+                "duration": 4.0, "seed": draw(st.integers(0, 2**16))}
+    for key in ("t0", "t_start"):
+        if key in spec:
+            spec[key] = spec[key] % 3.0
+    if "t_on" in spec:
+        width = spec["t_off"] - spec["t_on"]
+        spec["t_on"] = spec["t_on"] % 3.0
+        spec["t_off"] = spec["t_on"] + min(width, 1.0)
+    return spec
+
+
+def _closed_form(specs, d: dist.Disturbance, t: np.ndarray) -> np.ndarray:
+    """NumPy closed forms of the specs; noise terms by their interpolated samples."""
+    want = np.zeros((t.size, 6))
+    for spec, term in zip(specs, d.terms, strict=True):
+        if spec["type"] != "noise":
+            want += shape(spec, t)
+            continue
+        grid_t = np.arange(term.samples.shape[0]) * term.dt
+        vals = np.stack([np.interp(t, grid_t, term.samples[:, i]) for i in range(6)], axis=1)
+        want += np.asarray(term.amplitude) * vals * window(t, term.t_on, term.t_off,
+                                                           term.outside_window)[:, None]
+    return want
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(grid_term_specs(), min_size=1, max_size=12))
+def test_random_compositions_on_the_grid_equal_numpy(specs):
+    """The step grid of every term type (windows with edges inside control steps, at several
+    ``dt``): bit for bit the direct evaluation below RECURRENCE_MIN_ROWS rows, and the closed
+    forms to 1e-12 relative at any size."""
+    d = dist.draw(dist.disturbance_from_spec(specs), None, 4.0)
+    block = d.pack()
+    for dt, n_sub in ((1e-3, 10), (4e-4, 5), (2e-3, 3)):
+        t, got = _grids(block, dt, n_sub, 3.5)
+        if int(block[0]) < dist.RECURRENCE_MIN_ROWS:
+            np.testing.assert_array_equal(got, d.evaluate(t))
+        want = _closed_form(specs, d, t)
+        np.testing.assert_allclose(got, want, rtol=1e-12,
+                                   atol=1e-11 * max(1.0, np.abs(want).max()))
+
+
+def test_grid_at_window_edges_on_the_rk4_times():
+    """Window and shape edges exactly at RK4 times (``t >= t_on`` inside, ``t >= t_off``
+    outside), in a block that uses the recurrence and in one that does not."""
+    dt, n_sub = 1e-3, 10
+    t = _rk4_times(0.01, dt, n_sub)
+    terms = [dist.Constant(AMP).during(t[3], t[8]),
+             dist.Harmonic(0.2, AMP, 3.0).outside(t[1], t[5]),
+             dist.ramp(AMP, t_start=t[4], t_hold=t[9]),
+             dist.Gust(AMP, t0=t[2], duration=t[12] - t[2]),
+             dist.table([t[6], t[10], 1.0], [1.0, -2.0, 0.5], AMP),
+             dist.square(AMP, period=0.004, duty=0.25, t0=t[7])]
+    few = dist.Disturbance(terms)
+    many = dist.Disturbance(terms + [dist.Constant(0.5).outside(t[0], t[20])]
+                            + [dist.Harmonic(amplitude=0.1 * AMP, omega=w) for w in (1.0, 2.0)])
+    from quadsmc_gym import _kernel
+
+    for d in (few, many):
+        block = d.pack()
+        got = np.empty((2 * n_sub + 1, 6))
+        _kernel.disturbance_grid(0.01, dt, n_sub, block, got)
+        if d is few:
+            assert int(block[0]) < dist.RECURRENCE_MIN_ROWS
+            np.testing.assert_array_equal(got, d.evaluate(t))
+        else:
+            assert _kernel.recurrence_rows(block) > 0
+            np.testing.assert_allclose(got, d.evaluate(t), rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("seed, per_axis", [(0, False), (1, True), (2, False)])
 def test_recurrence_grid_equals_direct_evaluation(seed, per_axis):
     from quadsmc_gym import _kernel
@@ -476,31 +586,32 @@ def test_recurrence_grid_equals_direct_evaluation(seed, per_axis):
 
 def test_recurrence_trajectory_equals_direct_and_paper_rows_are_direct():
     from quadsmc_gym import _kernel
-    from quadsmc_gym._layout import C_DIST, D_P, D_TYPE, DT_HARMONIC, N_DROW
+    from quadsmc_gym._layout import C_DIST, O_U
 
     for name in scenario_names():  # no named scenario uses the recurrence (bit for bit)
         d = dist.draw(get_scenario(name).disturbance, np.random.default_rng(0), 20.0)
         assert _kernel.recurrence_rows(d.pack()) == 0, name
-    d = _many_harmonics(3)
+    d = _many_harmonics(3) + dist.Gust(0.4, t0=0.1, duration=0.15) + dist.table(
+        [0.0, 0.07, 0.2], [[0.1] * 6, [0.5] * 6, [-0.2] * 6]) + dist.noise(0.3, tau=0.5, seed=1,
+                                                                        duration=4.0)
     sc = get_scenario("paper-abrupt").replace(disturbance=d, duration=3.0)
-    runs = []
-    for flag in (True, False):
-        sim = Simulator(sc, 1)
-        sim.reset([np.random.default_rng(0)])
-        if not flag:  # the same table with the recurrence flags cleared: direct evaluation
-            blk = sim.cfg[0, C_DIST:]
-            for r in range(int(blk[0])):
-                b = 1 + r * N_DROW
-                if int(blk[b + D_TYPE]) == DT_HARMONIC:
-                    blk[b + D_P + 2] = 0.0
-            assert _kernel.recurrence_rows(blk) == 0
-        rng = np.random.default_rng(5)
-        for _ in range(300):
-            sim.step(0.05 * rng.normal(size=(1, 6)))
-        runs.append(sim.z.copy())
-    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-10)
+    sim = Simulator(sc, 1)
+    sim.reset([np.random.default_rng(0)])
+    assert _kernel.recurrence_rows(sim.cfg[0, C_DIST:]) > 0
+    rng = np.random.default_rng(5)
+    z_direct = sim.z.copy()
+    n_sub, dt = sim.n_substeps, sc.sim_dt
+    for _ in range(30):  # the simulator (grid) against RK4 with Delta evaluated at each time
+        t0 = sim.time.astype(float)
+        out = sim.step(0.05 * rng.normal(size=(1, 6)))
+        u = out[:, O_U : O_U + 6]
+        z_direct = _kernel.integrate(z_direct, u, t0, sim.cfg, n_sub, dt, False)
+    z_grid = sim.z
+    assert np.isfinite(z_grid).all()
+    np.testing.assert_allclose(z_grid, z_direct, rtol=0, atol=1e-10)
+    assert not np.array_equal(z_grid, z_direct)  # (the recurrence: not bit for bit)
     # the simulator's cache of cos / sin(omega dt/2) changes nothing, bit for bit
-    block = d.pack()
+    block = dist.draw(d, None, 4.0).pack()
     cached = block.copy()
     dist.cache_recurrence(cached, 1e-3)
     assert not np.array_equal(cached, block)
