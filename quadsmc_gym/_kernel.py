@@ -372,15 +372,16 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     midpoints), computed as :func:`rk4_hold` computes them.
 
     Row-outer: each row of the block is tested against its window once (the times increase,
-    so the times inside the window are an index interval), dispatched on its type once, and
-    then evaluated over its interval by a loop of its own type; a row whose value is constant
-    over the interval (a constant, a ramp before its start or after its hold, a square wave
-    without an edge in it, a table outside its time range) is evaluated once, a table by a
-    forward walk from the interval's first segment.  The rows are added to each ``grid[m, i]``
-    in their order, with the expressions of :func:`disturbance`: the grid equals the direct
-    evaluation bit for bit, except that with at least :data:`RECURRENCE_MIN_ROWS` rows the
-    harmonic and gust rows are advanced by the angle-addition recurrence (``disturbances``
-    module doc; about ``1e-15`` relative)."""
+    so the times inside the window are an index interval) and dispatched on its type once; a
+    loop of its type then fills its shape over that interval (:func:`_shape`: a value constant
+    over the interval -- a constant, a ramp after its hold, a square wave without an edge in
+    it, a table outside its time range -- computed once, a table by a forward walk over its
+    segments) and one accumulation adds it.  With fewer than :data:`RECURRENCE_MIN_ROWS` rows
+    the rows are added to each ``grid[m, i]`` in their order with the expressions of
+    :func:`disturbance`: the grid equals the direct evaluation bit for bit.  With more, the
+    harmonic and gust rows are advanced by the angle-addition recurrence and the rows active
+    over the whole step on all six axes are summed in registers (:func:`_grid_into`), which
+    agrees with the direct evaluation to about ``1e-15`` relative."""
     grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 

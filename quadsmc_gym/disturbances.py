@@ -186,6 +186,9 @@ class Term:
     def _check(self) -> None:  # field validation of the subclass
         pass
 
+    def __getstate__(self):  # (without the cache of the kernel rows)
+        return {k: v for k, v in self.__dict__.items() if k != "_kernel_rows"}
+
     def _set(self, name: str, value) -> None:
         object.__setattr__(self, name, value)
 
@@ -811,22 +814,21 @@ class Disturbance:
         return [t.to_spec() for t in self.terms]
 
 
-def _pack_rows(terms) -> np.ndarray:
-    rows = []
-    for term in terms:
-        on, off, inside = term.t_on, term.t_off, not term.outside_window
-        if not inside and not on < off:  # outside an empty window: always
-            on, off, inside = -math.inf, math.inf, True
-        if inside and not on < off:  # an empty window: never
-            continue
-        for row in term._rows():
-            rows.append((on, off, inside, *row))
-    n = len(rows)
-    data: list[np.ndarray] = []
-    size = 1 + n * N_DROW
-    block_rows = np.zeros((n, N_DROW))
-    for r, (on, off, inside, code, amp, params, *extra) in enumerate(rows):
-        row = block_rows[r]
+def _term_rows(term: Term) -> tuple[np.ndarray, list[tuple[int, int, np.ndarray]]]:
+    """The kernel rows of one term: ``(rows (k, N_DROW), [(row, parameter slot, data)])``, the
+    data offsets left to :func:`_pack_rows`.  Cached on the term (terms are immutable), so that
+    re-packing a disturbance at each reset (its noise terms drawn anew) rebuilds only those."""
+    cached = term.__dict__.get("_kernel_rows")
+    if cached is not None:
+        return cached
+    on, off, inside = term.t_on, term.t_off, not term.outside_window
+    if not inside and not on < off:  # outside an empty window: always
+        on, off, inside = -math.inf, math.inf, True
+    rows = term._rows() if not inside or on < off else []  # (an empty window: never)
+    block = np.zeros((len(rows), N_DROW))
+    data: list[tuple[int, int, np.ndarray]] = []
+    for r, (code, amp, params, *extra) in enumerate(rows):
+        row = block[r]
         row[D_TYPE] = code
         row[D_T_ON] = on
         row[D_T_OFF] = off
@@ -841,11 +843,28 @@ def _pack_rows(terms) -> np.ndarray:
             raise ValueError(f"internal: {len(params)} row parameters > {N_DROW_PARAMS}")
         for j, p in enumerate(params):
             if isinstance(p, np.ndarray):
-                row[D_P + j] = size
-                data.append(p.astype(float).ravel())
-                size += p.size
+                data.append((r, j, p.astype(float).ravel()))
             else:
                 row[D_P + j] = p
+    block.flags.writeable = False
+    cached = (block, data)
+    object.__setattr__(term, "_kernel_rows", cached)
+    return cached
+
+
+def _pack_rows(terms) -> np.ndarray:
+    parts = [_term_rows(term) for term in terms]
+    n = sum(rows.shape[0] for rows, _ in parts)
+    block_rows = np.concatenate([rows for rows, _ in parts]) if parts else np.zeros((0, N_DROW))
+    size = 1 + n * N_DROW
+    data = []
+    r0 = 0
+    for rows, arrays in parts:
+        for r, j, values in arrays:  # the data buffer behind the rows, in row order
+            block_rows[r0 + r, D_P + j] = size
+            data.append(values)
+            size += values.size
+        r0 += rows.shape[0]
     return np.concatenate([[float(n)], block_rows.ravel(), *data])
 
 
