@@ -338,7 +338,8 @@ GRID_MIN_ROWS = 3
 
 RECURRENCE_MIN_ROWS = 7
 """Rows of a disturbance block from which the grid advances the harmonic and 1-cosine gust
-rows by the angle-addition recurrence (fewer rows: by ``sin`` / ``cos`` at each time, so that
+rows by the angle-addition recurrence and sums the rows active over the whole step on all axes
+in registers (fewer rows: ``sin`` / ``cos`` at each time and every row added in order, so that
 the grid equals the direct evaluation bit for bit)."""
 
 
@@ -497,7 +498,7 @@ def _rotate(sv, m0, m1, arg, ch, sh, cosine):
         sn = nsn
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec):
     """The shape of the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside
     its window) into ``sv``, by a loop of the row's type and the expressions of
@@ -623,7 +624,7 @@ def _table_shape(d, p, m0, m1, t0, dt, half, sv, jv):
     return -1 if one else ov
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec):
     """Add the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside its
     window) to ``grid``: its shape (:func:`_shape`), then one accumulation."""
