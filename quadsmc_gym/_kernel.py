@@ -234,13 +234,6 @@ def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
     table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
     summed in order."""
-    _disturbance(t, d, out, False)
-
-
-@njit(inline="always", **_JIT)
-def _disturbance(t, d, out, skip_recurrent):
-    """:func:`disturbance`; ``skip_recurrent``: leave out the harmonic rows flagged for the
-    recurrence (:func:`disturbance_grid` adds them)."""
     for i in range(6):
         out[i] = 0.0
     n = int(d[0])
@@ -259,8 +252,6 @@ def _disturbance(t, d, out, skip_recurrent):
                 out[i] += d[a + i]
             continue
         if typ == DT_HARMONIC:
-            if skip_recurrent and d[p + 2] != 0.0:
-                continue
             s = math.sin(d[p] * t + d[p + 1])
             o = b + D_B
             if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
@@ -341,13 +332,36 @@ def sin_half(w, dt):
     return math.sin(w * half)
 
 
+GRID_MIN_ROWS = 3
+"""Rows of a disturbance block from which :func:`rk4_hold` fills the step's grid of ``Delta``
+(:func:`disturbance_grid`) instead of evaluating the whole block at each RK4 time."""
+
+RECURRENCE_MIN_ROWS = 7
+"""Rows of a disturbance block from which the grid advances the harmonic and 1-cosine gust
+rows by the angle-addition recurrence and sums the rows active over the whole step on all axes
+in registers (fewer rows: ``sin`` / ``cos`` at each time and every row added in order, so that
+the grid equals the direct evaluation bit for bit)."""
+
+
+@njit(**_JIT)
+def grid_block(d):
+    """Whether :func:`rk4_hold` fills the grid of the block ``d`` (at least
+    :data:`GRID_MIN_ROWS` rows)."""
+    return int(d[0]) >= GRID_MIN_ROWS
+
+
 @njit(**_JIT)
 def recurrence_rows(d):
-    """Number of harmonic rows of the block ``d`` flagged for the recurrence."""
+    """Number of rows of the block ``d`` that the grid advances by the angle-addition
+    recurrence (its harmonic and gust rows if it has at least :data:`RECURRENCE_MIN_ROWS`
+    rows, else 0)."""
+    n = int(d[0])
+    if n < RECURRENCE_MIN_ROWS:
+        return 0
     n_rec = 0
-    for r in range(int(d[0])):
-        b = 1 + r * N_DROW
-        if int(d[b + D_TYPE]) == DT_HARMONIC and d[b + D_P + 2] != 0.0:
+    for r in range(n):
+        typ = int(d[1 + r * N_DROW + D_TYPE])
+        if typ == DT_HARMONIC or typ == DT_GUST:
             n_rec += 1
     return n_rec
 
@@ -355,102 +369,369 @@ def recurrence_rows(d):
 @njit(**_JIT)
 def disturbance_grid(t0, dt, n_sub, d, grid):
     """``Delta`` at the RK4 times of one control step into ``grid`` ``(2 n_sub + 1, 6)``: row
-    ``2 j`` at the node ``t0 + j dt``, row ``2 j + 1`` at the midpoint ``t0 + j dt + dt/2``
-    (the times :func:`rk4_hold` uses).  Flagged harmonic rows by the angle-addition
-    recurrence over the equally spaced times (module doc of ``disturbances``), the other rows
-    directly."""
-    n_rec = recurrence_rows(d)
-    m_all = 2 * n_sub + 1
-    _grid_into(t0, dt, n_sub, d, grid, np.empty((n_rec, m_all)), np.empty((n_rec, 6)))
+    ``m`` at ``t_m``, ``t_{2j} = t0 + j dt`` (the nodes) and ``t_{2j+1} = t_{2j} + dt/2`` (the
+    midpoints), computed as :func:`rk4_hold` computes them.
+
+    Row-outer: each row of the block is tested against its window once (the times increase,
+    so the times inside the window are an index interval) and dispatched on its type once; a
+    loop of its type then fills its shape over that interval (:func:`_shape`: a value constant
+    over the interval -- a constant, a ramp after its hold, a square wave without an edge in
+    it, a table outside its time range -- computed once, a table by a forward walk over its
+    segments) and one accumulation adds it.  With fewer than :data:`RECURRENCE_MIN_ROWS` rows
+    the rows are added to each ``grid[m, i]`` in their order with the expressions of
+    :func:`disturbance`: the grid equals the direct evaluation bit for bit.  With more, the
+    harmonic and gust rows are advanced by the angle-addition recurrence and the rows active
+    over the whole step on all six axes are summed in registers (:func:`_grid_into`), which
+    agrees with the direct evaluation to about ``1e-15`` relative."""
+    grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
+
+
+@njit(inline="always", **_JIT)
+def _time(t0, dt, half, m):
+    """The RK4 time ``t_m`` of :func:`disturbance_grid`, by the expressions of :func:`_rk4`."""
+    t = t0 + (m // 2) * dt
+    if m % 2 == 1:
+        t = t + half
+    return t
+
+
+@njit(inline="always", **_JIT)
+def _first_at(x, t0, dt, half, m_all):
+    """The first ``m`` with ``t_m >= x`` (``m_all`` if none; the ``t_m`` increase)."""
+    if t0 >= x:
+        return 0
+    if not _time(t0, dt, half, m_all - 1) >= x:
+        return m_all
+    m = 1
+    while not _time(t0, dt, half, m) >= x:
+        m += 1
+    return m
+
+
+@njit(inline="always", **_JIT)
+def _first_after(x, t0, dt, half, m_all):
+    """The first ``m`` with ``t_m > x`` (``m_all`` if none)."""
+    if t0 > x:
+        return 0
+    if not _time(t0, dt, half, m_all - 1) > x:
+        return m_all
+    m = 1
+    while not _time(t0, dt, half, m) > x:
+        m += 1
+    return m
+
+
+@njit(inline="always", **_JIT)
+def _acc(grid, sv, m0, m1, d, a, lo, hi, o):
+    """``grid[m, i] += A_i sv[m]`` for ``m0 <= m < m1`` over the row's axes ``lo <= i < hi``
+    (``A`` at ``d[a:]``); ``o >= 0``: ``grid[m, i] += b_i + A_i sv[m]`` (``b`` at ``d[o:]``, a
+    harmonic row)."""
+    if hi - lo == 6:  # all axes: the amplitudes in registers, the six sums unrolled
+        a0, a1, a2, a3, a4, a5 = d[a], d[a + 1], d[a + 2], d[a + 3], d[a + 4], d[a + 5]
+        if o >= 0:
+            b0, b1, b2, b3, b4, b5 = d[o], d[o + 1], d[o + 2], d[o + 3], d[o + 4], d[o + 5]
+            for m in range(m0, m1):
+                s = sv[m]
+                g = grid[m]
+                g[0] += b0 + a0 * s
+                g[1] += b1 + a1 * s
+                g[2] += b2 + a2 * s
+                g[3] += b3 + a3 * s
+                g[4] += b4 + a4 * s
+                g[5] += b5 + a5 * s
+        else:
+            for m in range(m0, m1):
+                s = sv[m]
+                g = grid[m]
+                g[0] += a0 * s
+                g[1] += a1 * s
+                g[2] += a2 * s
+                g[3] += a3 * s
+                g[4] += a4 * s
+                g[5] += a5 * s
+    else:
+        for i in range(lo, hi):
+            ai = d[a + i]
+            bi = d[o + i] if o >= 0 else 0.0
+            if o >= 0:
+                for m in range(m0, m1):
+                    grid[m, i] += bi + ai * sv[m]
+            else:
+                for m in range(m0, m1):
+                    grid[m, i] += ai * sv[m]
+
+
+@njit(inline="always", **_JIT)
+def _acc_lerp(grid, sv, jv, m0, m1, d, a, lo, hi, o):
+    """``grid[m, i] += A_i (v_{j,i} + f (v_{j+1,i} - v_{j,i}))`` with ``f = sv[m]``, ``j =
+    jv[m]`` and the values ``v`` row-major ``(n, 6)`` at ``d[o:]`` (a noise or per-axis table
+    row)."""
+    for m in range(m0, m1):
+        k = o + 6 * int(jv[m])
+        f = sv[m]
+        g = grid[m]
+        for i in range(lo, hi):
+            v0 = d[k + i]
+            g[i] += d[a + i] * (v0 + f * (d[k + 6 + i] - v0))
+
+
+@njit(inline="always", **_JIT)
+def _half_angle(d, p, w, dt, half):
+    """``cos(w dt/2), sin(w dt/2)``: from the simulator's cache in the slots ``p+3 .. p+5`` of
+    the row if it was written for this ``dt`` (:func:`quadsmc_gym.disturbances.cache_recurrence`),
+    else computed."""
+    if d[p + 5] == dt:
+        return d[p + 3], d[p + 4]
+    return math.cos(w * half), math.sin(w * half)
+
+
+@njit(inline="always", **_JIT)
+def _rotate(sv, m0, m1, arg, ch, sh, cosine):
+    """``sv[m] = sin(arg + (m - m0) w dt/2)`` (``cosine``: ``(1 - cos(...)) / 2``, a gust) by
+    the angle-addition recurrence, ``ch, sh = cos(w dt/2), sin(w dt/2)``."""
+    sn = math.sin(arg)
+    cs = math.cos(arg)
+    for m in range(m0, m1):
+        sv[m] = 0.5 * (1.0 - cs) if cosine else sn
+        nsn = sn * ch + cs * sh
+        cs = cs * ch - sn * sh
+        sn = nsn
+
+
+@njit(inline="always", **_JIT)
+def _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec):
+    """The shape of the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside
+    its window) into ``sv``, by a loop of the row's type and the expressions of
+    :func:`disturbance`.  Returns ``-1`` for a scalar shape (the row adds ``A_i sv[m]``, a
+    harmonic row ``b_i + A_i sv[m]``), ``-2`` for a sampled row (nothing filled), else the
+    offset in ``d`` of per-axis values ``(n, 6)`` with the segment ``j`` in ``jv[m]`` and the
+    fraction in ``sv[m]`` (noise, per-axis tables).  ``rec``: harmonic and gust rows by the
+    angle-addition recurrence."""
+    typ = int(d[b + D_TYPE])
+    p = b + D_P
+    if typ == DT_CONST:
+        for m in range(m0, m1):
+            sv[m] = 1.0
+    elif typ == DT_HARMONIC:
+        w = d[p]
+        ph = d[p + 1]
+        if rec:
+            ch, sh = _half_angle(d, p, w, dt, half)
+            _rotate(sv, m0, m1, w * _time(t0, dt, half, m0) + ph, ch, sh, False)
+        else:
+            for m in range(m0, m1):
+                sv[m] = math.sin(w * _time(t0, dt, half, m) + ph)
+    elif typ == DT_SQUARE:  # period, duty, t0, low
+        period = d[p]
+        duty = d[p + 1]
+        tq = d[p + 2]
+        low = d[p + 3]
+        x0 = (_time(t0, dt, half, m0) - tq) / period
+        x1 = (_time(t0, dt, half, m1 - 1) - tq) / period
+        f0 = math.floor(x0)
+        high = x0 - f0 < duty
+        if f0 == math.floor(x1) and (x1 - f0 < duty) == high:  # no edge (x - floor x increases)
+            s = 1.0 if high else low
+            for m in range(m0, m1):
+                sv[m] = s
+        else:
+            for m in range(m0, m1):
+                x = (_time(t0, dt, half, m) - tq) / period
+                sv[m] = 1.0 if x - math.floor(x) < duty else low
+    elif typ == DT_RAMP:  # t_start, t_hold
+        start = d[p]
+        hold = d[p + 1]
+        ms = max(m0, _first_at(start, t0, dt, half, m1))
+        for m in range(m0, ms):
+            sv[m] = 0.0
+        if ms < m1 and _time(t0, dt, half, ms) >= hold:
+            for m in range(ms, m1):
+                sv[m] = hold - start
+        else:
+            for m in range(ms, m1):
+                sv[m] = min(_time(t0, dt, half, m), hold) - start
+    elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T; 0 outside [t0, t0 + T)
+        tg = d[p]
+        w = d[p + 1]
+        g0 = max(m0, _first_at(tg, t0, dt, half, m1))
+        g1 = max(g0, min(m1, _first_at(d[p + 2], t0, dt, half, m1)))
+        for m in range(m0, g0):
+            sv[m] = 0.0
+        if rec and g0 < g1:
+            ch, sh = _half_angle(d, p, w, dt, half)
+            _rotate(sv, g0, g1, w * (_time(t0, dt, half, g0) - tg), ch, sh, True)
+        else:
+            for m in range(g0, g1):
+                sv[m] = 0.5 * (1.0 - math.cos(w * (_time(t0, dt, half, m) - tg)))
+        for m in range(g1, m1):
+            sv[m] = 0.0
+    elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
+        return _table_shape(d, p, m0, m1, t0, dt, half, sv, jv)
+    elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
+        n_s = int(d[p + 1])
+        inv = d[p + 2]
+        for m in range(m0, m1):
+            u = _time(t0, dt, half, m) * inv
+            if not u > 0.0:
+                jv[m], sv[m] = 0.0, 0.0
+            elif u >= n_s - 1:
+                jv[m], sv[m] = n_s - 2, 1.0
+            else:
+                j = math.floor(u)
+                jv[m], sv[m] = j, u - j
+        return int(d[p])
+    elif typ == DT_SAMPLED:
+        return -2
+    else:
+        for m in range(m0, m1):
+            sv[m] = math.nan
+    return -1
+
+
+@njit(inline="always", **_JIT)
+def _table_shape(d, p, m0, m1, t0, dt, half, sv, jv):
+    """:func:`_shape` of a table row (parameters at ``p``): held before / after its time
+    range, in between by a forward walk over the segments from one search (the times
+    increase)."""
+    ot = int(d[p])
+    nt = int(d[p + 1])
+    ov = int(d[p + 2])
+    one = d[p + 3] == 1.0
+    c0 = max(m0, _first_after(d[ot], t0, dt, half, m1))  # held at the first value before c0
+    c1 = max(c0, min(m1, _first_at(d[ot + nt - 1], t0, dt, half, m1)))  # at the last from c1
+    for m in range(m0, c0):
+        jv[m], sv[m] = 0.0, 0.0
+        if one:
+            sv[m] = d[ov]
+    if c0 < c1:
+        j = _search(_time(t0, dt, half, c0), d, ot, nt)
+        t_next = d[ot + j + 1]
+        for m in range(c0, c1):
+            t = _time(t0, dt, half, m)
+            while t_next <= t:
+                j += 1
+                t_next = d[ot + j + 1]
+            if one:
+                slope = (d[ov + j + 1] - d[ov + j]) / (t_next - d[ot + j])
+                sv[m] = slope * (t - d[ot + j]) + d[ov + j]
+            else:
+                jv[m] = j
+                sv[m] = (t - d[ot + j]) / (t_next - d[ot + j])
+    for m in range(c1, m1):
+        jv[m], sv[m] = nt - 2, 1.0
+        if one:
+            sv[m] = d[ov + nt - 1]
+    return -1 if one else ov
+
+
+@njit(inline="always", **_JIT)
+def _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec):
+    """Add the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside its
+    window) to ``grid``: its shape (:func:`_shape`), then one accumulation."""
+    lo = int(d[b + D_LO])
+    hi = int(d[b + D_HI])
+    a = b + D_A
+    o = _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec)
+    if o == -1:
+        _acc(grid, sv, m0, m1, d, a, lo, hi, b + D_B if int(d[b + D_TYPE]) == DT_HARMONIC else -1)
+    elif o >= 0:
+        _acc_lerp(grid, sv, jv, m0, m1, d, a, lo, hi, o)
+    else:  # sampled: values offset, m, first time, 1 / spacing: the nearest sample
+        p = b + D_P
+        n_s = int(d[p + 1])
+        for m in range(m0, m1):
+            j = int(math.floor((_time(t0, dt, half, m) - d[p + 2]) * d[p + 3] + 0.5))
+            o = int(d[p]) + 6 * min(max(j, 0), n_s - 1)
+            for i in range(6):
+                grid[m, i] += d[o + i]
 
 
 @njit(**_JIT)
-def _grid_into(t0, dt, n_sub, d, grid, sines, amp):
-    """:func:`disturbance_grid` with the scratch ``sines`` ``(n_rec, 2 n_sub + 1)`` and
-    ``amp`` ``(n_rec, 6)`` given."""
+def _grid_floats(n, n_sub):
+    """Floats of scratch of :func:`_grid_into` for a block of ``n`` rows: the grid ``(m_all,
+    6)``, two rows of ``m_all``, and with the recurrence a table of shapes ``(n, m_all)``,
+    amplitudes ``(n, 6)`` and 6 offsets (``m_all = 2 n_sub + 1``)."""
+    m_all = 2 * n_sub + 1
+    return 8 * m_all + (n * (m_all + 6) + 6 if n >= RECURRENCE_MIN_ROWS else 0)
+
+
+@njit(**_JIT)
+def _grid_need(d, n_sub):
+    """:func:`_grid_floats` of the block ``d`` if :func:`rk4_hold` evaluates it on the grid,
+    else 0."""
+    return _grid_floats(int(d[0]), n_sub) if grid_block(d) else 0
+
+
+@njit(**_JIT)
+def _grid_into(t0, dt, n_sub, d, buf):
+    """:func:`disturbance_grid` into the scratch ``buf`` (:func:`_grid_floats` floats); returns
+    the grid, a ``(2 n_sub + 1, 6)`` view of ``buf``.
+
+    With fewer than :data:`RECURRENCE_MIN_ROWS` rows every row is added to the grid by its
+    own pass (:func:`_row_span`; bit for bit :func:`disturbance`).  With more, the rows active
+    over the whole step on all six axes go to a table instead -- a scalar shape ``s_m`` and
+    amplitudes ``A_i`` (a harmonic's offsets, and a noise or per-axis table row on one segment
+    over the step, ``A_i (v0_i + f_m dv_i) = A_i v0_i + (A_i dv_i) f_m``, add to six
+    offsets) -- summed in registers in one pass over the times."""
     half = 0.5 * dt
     m_all = 2 * n_sub + 1
     n = int(d[0])
-    direct = n - sines.shape[0]  # rows evaluated directly
-    if direct > 0:
-        for m in range(m_all):
-            t = t0 + (m // 2) * dt
-            if m % 2 == 1:
-                t = t + half
-            _disturbance(t, d, grid[m], True)
-    else:
-        for m in range(m_all):
-            for i in range(6):
-                grid[m, i] = 0.0
-    t_end = t0 + n_sub * dt
-    # rows active over the whole step: their sines in a table (row r, time m), their
-    # amplitudes in amp, their offsets summed in off0..off5; then one pass over the times
-    off0 = off1 = off2 = off3 = off4 = off5 = 0.0
-    k = 0
+    grid = buf[: 6 * m_all].reshape((m_all, 6))
+    sv = buf[6 * m_all : 7 * m_all]
+    jv = buf[7 * m_all : 8 * m_all]
+    for m in range(m_all):
+        for i in range(6):
+            grid[m, i] = 0.0
+    rec = n >= RECURRENCE_MIN_ROWS
+    at = 8 * m_all
+    n_tab = n if rec else 0
+    sines = buf[at : at + n_tab * m_all].reshape((n_tab, m_all))
+    at += n_tab * m_all
+    amp = buf[at : at + n_tab * 6].reshape((n_tab, 6))
+    offs = buf[at + n_tab * 6 : at + n_tab * 6 + (6 if rec else 0)]
+    for i in range(offs.shape[0]):
+        offs[i] = 0.0
+    k = 0  # rows in the table
     for r in range(n):
         b = 1 + r * N_DROW
-        if int(d[b + D_TYPE]) != DT_HARMONIC or d[b + D_P + 2] == 0.0:
-            continue
-        on = d[b + D_T_ON]
-        t_off = d[b + D_T_OFF]
-        inside_flag = d[b + D_INSIDE] != 0.0
-        everywhere = t0 >= on and t_end < t_off
-        nowhere = t_end < on or t0 >= t_off
-        if (everywhere and not inside_flag) or (nowhere and inside_flag):
-            continue
-        w = d[b + D_P]
-        arg = w * t0 + d[b + D_P + 1]
-        sn = math.sin(arg)
-        cs = math.cos(arg)
-        if d[b + D_P + 5] == dt:  # cached by the simulator for this RK4 step
-            ch = d[b + D_P + 3]
-            sh = d[b + D_P + 4]
-        else:
-            sh = math.sin(w * half)
-            ch = math.cos(w * half)
-        lo = int(d[b + D_LO])
-        hi = int(d[b + D_HI])
-        if everywhere or nowhere:
-            for m in range(m_all):
-                sines[k, m] = sn
-                nsn = sn * ch + cs * sh
-                cs = cs * ch - sn * sh
-                sn = nsn
-            for i in range(6):
-                amp[k, i] = d[b + D_A + i] if lo <= i < hi else 0.0
-            if lo <= 0 < hi:
-                off0 += d[b + D_B]
-            if lo <= 1 < hi:
-                off1 += d[b + D_B + 1]
-            if lo <= 2 < hi:
-                off2 += d[b + D_B + 2]
-            if lo <= 3 < hi:
-                off3 += d[b + D_B + 3]
-            if lo <= 4 < hi:
-                off4 += d[b + D_B + 4]
-            if lo <= 5 < hi:
-                off5 += d[b + D_B + 5]
-            k += 1
-        else:  # a window edge inside the step: time by time
-            for m in range(m_all):
-                t = t0 + (m // 2) * dt
-                if m % 2 == 1:
-                    t = t + half
-                if (t >= on and t < t_off) == inside_flag:
-                    for i in range(lo, hi):
-                        grid[m, i] += d[b + D_B + i] + d[b + D_A + i] * sn
-                nsn = sn * ch + cs * sh
-                cs = cs * ch - sn * sh
-                sn = nsn
-    if k == 0:
-        return
-    for m in range(m_all):
-        g0 = off0
-        g1 = off1
-        g2 = off2
-        g3 = off3
-        g4 = off4
-        g5 = off5
+        ma = _first_at(d[b + D_T_ON], t0, dt, half, m_all)  # inside: ma <= m < mb
+        mb = _first_at(d[b + D_T_OFF], t0, dt, half, m_all)
+        inside = d[b + D_INSIDE] != 0.0
+        if rec and int(d[b + D_HI]) - int(d[b + D_LO]) == 6 and int(d[b + D_TYPE]) != DT_SAMPLED \
+                and ((ma == 0 and mb == m_all) if inside else (ma == m_all or mb == 0)):
+            o = _shape(d, b, 0, m_all, t0, dt, half, sines[k], jv, rec)
+            if o == -1:
+                for i in range(6):
+                    amp[k, i] = d[b + D_A + i]
+                if int(d[b + D_TYPE]) == DT_HARMONIC:
+                    for i in range(6):
+                        offs[i] += d[b + D_B + i]
+                k += 1
+                continue
+            if jv[0] == jv[m_all - 1]:  # one segment over the step (j increases with t)
+                o += 6 * int(jv[0])
+                for i in range(6):
+                    ai = d[b + D_A + i]
+                    offs[i] += ai * d[o + i]
+                    amp[k, i] = ai * (d[o + 6 + i] - d[o + i])
+                k += 1
+                continue
+        for q in range(2):  # active: [ma, mb) inside the window, [0, ma) and [mb, m_all) outside
+            if inside:
+                m0, m1 = (ma, mb) if q == 0 else (0, 0)
+            else:
+                m0, m1 = (0, ma) if q == 0 else (mb, m_all)
+            if m0 < m1:
+                _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec)
+    if not rec:
+        return grid
+    for m in range(m_all):  # the table's rows summed in registers, one pass over the times
+        g0 = offs[0]
+        g1 = offs[1]
+        g2 = offs[2]
+        g3 = offs[3]
+        g4 = offs[4]
+        g5 = offs[5]
         for r in range(k):
             s = sines[r, m]
             g0 += amp[r, 0] * s
@@ -465,6 +746,7 @@ def _grid_into(t0, dt, n_sub, d, grid, sines, amp):
         grid[m, 3] += g3
         grid[m, 4] += g4
         grid[m, 5] += g5
+    return grid
 
 
 @njit(**_JIT)
@@ -653,13 +935,23 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     (``j = 0..n_sub``; the end node of one substep is the start node of the next) and at the
     midpoints ``t_j + dt/2`` (shared by the stages k2 and k3), i.e. ``2 n_sub + 1``
     evaluations instead of ``3 n_sub``.  Node times are computed from ``j``, never
-    accumulated.  ``work`` is a ``(7, 12)`` scratch array (k1..k4, stage state, the node and
-    midpoint disturbances in row 5, the stage input in row 6).
+    accumulated.  A block of at least :data:`GRID_MIN_ROWS` rows is evaluated at all these
+    times at once, row by row (:func:`disturbance_grid`), into the scratch rows 7.. of
+    ``work`` if it has them (:func:`work_rows`), else into one allocation.  ``work`` is a
+    ``(7 or more, 12)`` scratch array (k1..k4, stage state, the node and midpoint
+    disturbances in row 5, the stage input in row 6).
 
     Rotor mode (``cfg`` flag): the held quantities are the rotor speeds, i.e. ``u_z .. u_psi``
     and ``omega_bar``; the thrust direction ``u_x, u_y`` is re-evaluated from each stage's
     state (:func:`thrust_direction`).  In virtual mode all six inputs are held.
     """
+    _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, True)
+
+
+@njit(**_JIT)
+def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
+    """:func:`rk4_hold`; ``allow_grid=False``: the disturbance evaluated at each time whatever
+    the block (the reference of the tests)."""
     p = cfg[C_PARAMS:]
     d = cfg[C_DIST:]
     ob = omega_bar
@@ -667,23 +959,19 @@ def rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar):
     us = work[6, 0:6]  # the input of the stage
     for i in range(6):
         us[i] = u[i]
-    n_rec = recurrence_rows(d)
+    need = _grid_need(d, n_sub) if allow_grid else 0
+    use_grid = need > 0
     grid = work  # (unused by the direct evaluation)
-    if n_rec > 0:
-        m_all = 2 * n_sub + 1
-        need = m_all * (6 + n_rec) + 6 * n_rec
+    if use_grid:
         if (work.shape[0] - 7) * N_STATE >= need:  # the caller's scratch rows (step_batch)
             buf = work[7:].reshape(-1)
         else:
-            buf = np.empty(need)  # one allocation: grid and scratch
-        grid = buf[: 6 * m_all].reshape((m_all, 6))
-        sines = buf[6 * m_all : m_all * (6 + n_rec)].reshape((n_rec, m_all))
-        amp = buf[m_all * (6 + n_rec) : need].reshape((n_rec, 6))
-        _grid_into(t0, dt, n_sub, d, grid, sines, amp)
+            buf = np.empty(need)
+        grid = _grid_into(t0, dt, n_sub, d, buf)
     if p[P_ODD_FRICTION] != 0.0:
-        _rk4_odd(z, us, t0, p, d, grid, n_rec > 0, rotor, n_sub, dt, work, ob)
+        _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
     else:
-        _rk4(z, us, t0, p, d, grid, n_rec > 0, rotor, n_sub, dt, work, ob)
+        _rk4(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
 
 
 @njit(**_JIT)
@@ -790,11 +1078,13 @@ def _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob):
 
 
 @njit(**_JIT)
-def integrate(z0, u, t0, cfg, n_sub, dt):
+def integrate(z0, u, t0, cfg, n_sub, dt, allow_grid=True):
     """Pure function: ``(N, 12)`` states after ``n_sub`` RK4 steps with ``u`` held.
 
     ``cfg`` is ``(N, n_cfg)``.  ``u`` is ``(N, 6)`` virtual inputs, or in rotor mode
-    ``(N, 4)`` rotor speeds [rad/s] (mixed by eq. (2), unclipped).  Used by tests.
+    ``(N, 4)`` rotor speeds [rad/s] (mixed by eq. (2), unclipped).  ``allow_grid=False``
+    evaluates every disturbance block directly at each RK4 time (:func:`disturbance`) instead
+    of on the step's grid (:func:`disturbance_grid`).  Used by tests.
     """
     n = z0.shape[0]
     z = z0.copy()
@@ -803,9 +1093,10 @@ def integrate(z0, u, t0, cfg, n_sub, dt):
     for i in range(n):
         if cfg[i, C_ROTOR_MODE] != 0.0:
             ob = gyro_speed(mix_rotor(u[i], cfg[i, C_LIFT], ub), cfg[i, C_PARAMS:])
-            rk4_hold(z[i], ub, t0[i], cfg[i], n_sub, dt, work, ob)
+            _rk4_hold(z[i], ub, t0[i], cfg[i], n_sub, dt, work, ob, allow_grid)
         else:
-            rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work, cfg[i, C_OMEGA_BAR])
+            _rk4_hold(z[i], u[i], t0[i], cfg[i], n_sub, dt, work, cfg[i, C_OMEGA_BAR],
+                      allow_grid)
     return z
 
 
@@ -992,14 +1283,12 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
 @njit(**_JIT)
 def work_rows(cfg):
     """Rows of the ``(rows, 12)`` scratch of :func:`rk4_hold` for the config rows ``cfg``:
-    7, plus room for the recurrence grid when a row's disturbance has recurrence rows."""
+    7, plus room for the step's grid of ``Delta`` (:func:`disturbance_grid`) when a row's
+    disturbance block is evaluated on it."""
     extra = 0
     for i in range(cfg.shape[0]):
-        n_rec = recurrence_rows(cfg[i, C_DIST:])
-        if n_rec > 0:
-            m_all = 2 * int(cfg[i, C_NSUB]) + 1
-            need = m_all * (6 + n_rec) + 6 * n_rec
-            extra = max(extra, (need + N_STATE - 1) // N_STATE)
+        need = _grid_need(cfg[i, C_DIST:], int(cfg[i, C_NSUB]))
+        extra = max(extra, (need + N_STATE - 1) // N_STATE)
     return 7 + extra
 
 
