@@ -63,7 +63,7 @@ from .runfiles import RunFileError, load_sb3_model, read_json, read_pickle, requ
 
 __all__ = ["evaluate", "load_policy", "LoadedPolicy", "FrozenObservationNormalization",
            "FrozenVectorObservationNormalization", "rollout", "rollout_batch",
-           "vector_supports", "episode_seeds", "ID_COLUMNS", "ALGORITHMS", "BENCHMARK_SCENARIOS",
+           "vector_supports", "episode_seeds", "run_controller_name", "ID_COLUMNS", "ALGORITHMS", "BENCHMARK_SCENARIOS",
            "EPISODES", "FIRST_SEED"]
 
 BENCHMARK_SCENARIOS = ("paper-abrupt", "paper-nominal", "heldout-random-sinusoid",
@@ -84,6 +84,16 @@ _CODE = {reason: code for code, reason in TERMINATION_REASONS.items()}
 
 
 # ---- learned policies --------------------------------------------------------------------
+def run_controller_name(run: str, algo: str, env_id: str) -> str:
+    """The table's controller name of the run folder ``run``: its name without the ``-s<seed>``
+    suffix (``ppo-resid-s0`` -> ``ppo-resid``, ``ppo-suite-resid-s3`` -> ``ppo-suite-resid``),
+    or ``<algo>-<resid|pure>`` (from ``env_id``) for a folder named otherwise."""
+    m = re.fullmatch(r"(.+)-s\d+", run)
+    if m:
+        return m.group(1)
+    return f"{algo}-{'resid' if env_id == RESIDUAL_ENV else 'pure'}"
+
+
 class FrozenObservationNormalization(gym.ObservationWrapper):
     """Apply a run's saved ``VecNormalize`` observation statistics, frozen, to a single env.
 
@@ -174,8 +184,7 @@ class LoadedPolicy:
         """The table's controller name: the run folder's name without its ``-s<seed>``
         suffix (``ppo-resid-s0`` -> ``ppo-resid``, ``ppo-suite-resid-s3`` ->
         ``ppo-suite-resid``), or ``<algo>-<resid|pure>`` for a folder named otherwise."""
-        m = re.fullmatch(r"(.+)-s\d+", self.run_dir.name)
-        return m.group(1) if m else f"{self.algo}-{'resid' if self.kind == 'residual' else 'pure'}"
+        return run_controller_name(self.run_dir.name, self.algo, self.env_id)
 
     @property
     def run(self) -> str:

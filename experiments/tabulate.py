@@ -153,10 +153,12 @@ def per_controller(table: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
     return out.loc[rows]
 
 
-def _run_name(cfg: dict) -> str:
-    """Table name of a shipped run from its ``config.json``: ``<algo>-resid`` or ``<algo>-pure``."""
-    kind = "resid" if cfg["env_id"] == "QuadSMC-Residual-v0" else "pure"
-    return f"{cfg['args']['algo']}-{kind}"
+def _run_name(cfg: dict, run: str) -> str:
+    """Table name of the shipped run folder ``run`` from its ``config.json`` (the name
+    :func:`baselines.load_policy` gives it)."""
+    from baselines.evaluation import run_controller_name
+
+    return run_controller_name(run, cfg["args"]["algo"], cfg["env_id"])
 
 
 def budgets(models_dir: Path) -> pd.DataFrame:
@@ -165,7 +167,7 @@ def budgets(models_dir: Path) -> pd.DataFrame:
     for cfg_path in sorted(models_dir.glob("*/config.json")):
         cfg = read_json(cfg_path, required=("args", "env_id"), what="run config")
         a, tr = cfg["args"], cfg.get("training", {})
-        name = _run_name(cfg)
+        name = _run_name(cfg, cfg_path.parent.name)
         # total_*: a --trained-agent run counts its parents' steps and wall time too
         rows.append({"controller": name, "train_seed": int(a["seed"]),
                      "train_steps": tr.get("total_timesteps", tr.get("num_timesteps", math.nan)),
@@ -323,7 +325,7 @@ def learning_figure(models_dir: Path, expert_rmse: dict[str, float], out: Path,
     for path in sorted(models_dir.glob("*/learning_curve.csv")):
         cfg = read_json(path.parent / "config.json", required=("args", "env_id"), what="run config")
         df = pd.read_csv(path, comment="#")
-        df["controller"] = _run_name(cfg)
+        df["controller"] = _run_name(cfg, path.parent.name)
         df["train_seed"] = int(cfg["args"]["seed"])
         df["eval_scenario"] = (cfg.get("env_kwargs") or {}).get("scenario", "paper-abrupt")
         frames.append(df)
