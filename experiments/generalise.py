@@ -42,15 +42,15 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 import quadsmc_gym  # noqa: F401  (registers the env ids and the suite)
-from baselines import LoadedPolicy, controller_names, evaluate, load_policy
+from baselines import controller_names, evaluate
 from baselines.runfiles import RunFileError
 from baselines.stats import add_rmse_all, markdown_cells, summarize
+from experiments._entries import Entry, learned_entries
 from experiments._provenance import (
     check_integers,
     check_subset,
@@ -75,29 +75,6 @@ POLICY_FORWARD = ("stable-baselines3 model.predict (torch float32) on the run's 
 BATCHED_FORWARD = ("; batched: one predict per step on a family's episodes, the rows of the "
                    "native vector env (suite-sensor: one episode at a time)")
 """Appended to :data:`POLICY_FORWARD` when the cells ran batched."""
-
-
-@dataclass
-class Entry:
-    """One controller to evaluate: a registered name or a loaded run."""
-
-    name: str
-    kind: str  # "classical", "residual" or "pure"
-    target: Any  # registered name or LoadedPolicy
-    run: str = ""
-    model_dir: Path | None = None
-
-
-def learned_entries(models_dir: Path) -> list[Entry]:
-    """One :class:`Entry` per run folder of ``models_dir`` (a folder holding ``model.zip`` or
-    ``config.json``), each loaded whole by :func:`baselines.load_policy` (a
-    :class:`~baselines.runfiles.RunFileError` names the file of an incomplete run)."""
-    out = []
-    for d in sorted(p for p in Path(models_dir).glob("*")
-                    if (p / "model.zip").exists() or (p / "config.json").exists()):
-        pol: LoadedPolicy = load_policy(d)
-        out.append(Entry(name=pol.name, kind=pol.kind, target=pol, run=pol.run, model_dir=d))
-    return out
 
 
 def evaluate_entry(entry: Entry, family: str, seeds: Sequence[int], *,
