@@ -319,6 +319,17 @@ class Simulator:
         self._row_ref = [None] * self.num  # the component whose reference row i holds
         self._parallel = self.num >= 256
 
+    @property
+    def parallel(self) -> bool:
+        """The step spreads the rows over threads (:func:`_kernel.step_batch_parallel`)."""
+        return self._parallel
+
+    @property
+    def compiled_only(self) -> bool:
+        """No Python callable (disturbance or reference) to evaluate before a step: the
+        whole step is the compiled kernel."""
+        return not (self._ref_callable or self._callables)
+
     # ---- time -------------------------------------------------------------------------------
     @property
     def control_dt(self) -> float:
@@ -469,8 +480,7 @@ class Simulator:
             raise ValueError(f"action must have shape ({self.num}, {self.n_actions}), "
                              f"got {a.shape}")
         fn = _kernel.step_batch_parallel if self._parallel else _kernel.step_batch
-        slow = self._ref_callable or bool(self._callables)
-        if slow:
+        if not self.compiled_only:
             if not np.all(np.isfinite(a)):
                 raise ValueError("action contains NaN or inf; the state was not changed")
             self._prepare_step()

@@ -244,6 +244,11 @@ class QuadSMCVectorEnv(VectorEnv):
         self.info_keys = check_info_keys(info_keys, self._rotor)
         """The ``info`` keys returned (``None``: all of the single env's)."""
         self._static_reset = _draws_only_initial_noise(self.sim)
+        self._control_dt = self.scenario.control_dt
+        self._every = np.ones(n, dtype=np.bool_)  # the step info's masks (read-only)
+        self._every.setflags(write=False)
+        self._no_reasons = np.full(n, None, dtype=object)  # termination_reason of no ended env
+        self._no_reasons.setflags(write=False)
 
     @property
     def max_episode_steps(self) -> int:
@@ -361,14 +366,25 @@ class QuadSMCVectorEnv(VectorEnv):
             else:
                 a, self._pending = self._pending, a.copy()
         # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
-        # are autoreset now are then overwritten by their reset
-        out = self.sim.step(a)
+        # are autoreset now are then overwritten by their reset.  Reward, flags (gym.make's
+        # TimeLimit per env; next-step resets report 0 / False), the steps since reset and the
+        # float32 observation follow in the same compiled call when the scenario has no Python
+        # callable (one dispatch per step: at small N the call overhead is the step's cost)
         next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
         limit = 0 if self._time_limit is None else self._time_limit
-        # reward, flags (gym.make's TimeLimit per env; next-step resets report 0 / False),
-        # the steps since reset and the float32 observation, in one compiled pass
-        reward, terminated, truncated, ended, obs, n_ended = _finish_step(
-            out, self.sim.k, self._max_steps, self._elapsed, limit, self._ended, next_step)
+        sim = self.sim
+        fin = (self._max_steps, self._elapsed, limit, self._ended, next_step, self._control_dt,
+               4.0 if self._rotor else 6.0)
+        if sim.compiled_only and not sim.parallel:
+            res = _step_finish(sim.z, sim.k, sim.integ, a, sim.cfg, *fin)
+            if res[0].shape[0] == 0:
+                raise ValueError("actions contain NaN or inf; the state was not changed")
+            out, values, flags, obs, n_ended, n_status = res
+        else:
+            out = sim.step(a)
+            values, flags, obs, n_ended, n_status = _finish_step(out, sim.k, *fin)
+        reward, time, sat = values
+        terminated, truncated, ended = flags
         extra: dict[str, Any] = {}
         rows = _NO_ROWS
         if next_step:
@@ -387,6 +403,9 @@ class QuadSMCVectorEnv(VectorEnv):
             obs[rows] = observation(out[rows])
             self._pending[rows] = self._hover_action
             self._elapsed[rows] = 0
+            time[rows] = sim.k[rows] * self._control_dt
+            sat[rows] = out[rows, O_NSAT] / (4.0 if self._rotor else 6.0)
+            n_status = int(np.count_nonzero(out[:, O_STATUS]))
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
         self._ended = ended
@@ -394,13 +413,53 @@ class QuadSMCVectorEnv(VectorEnv):
         if self._noisy:
             obs = self._noisy_obs(obs, np.arange(n))
         self._obs = obs
-        vinfo = self._step_info(out)
+        vinfo = self._step_info(out, time, sat, n_status)
         vinfo.update(extra)
         return obs.copy(), reward, terminated, truncated, vinfo
 
-    def _step_info(self, out: np.ndarray) -> dict[str, Any]:
-        """The vector ``info`` of a step's output rows ``out`` (every env reports)."""
-        return _scatter(self._info(out, None), None, self.num_envs)
+    def _step_info(self, out: np.ndarray, time: np.ndarray, sat: np.ndarray,
+                   n_status: int) -> dict[str, Any]:
+        """The vector ``info`` of a step's output rows ``out`` (every env reports), given the
+        envs' times, saturation fractions and the number of nonzero statuses.
+
+        Every mask is all True: one read-only array shared by the keys, instead of fresh ones
+        each step (the values ``VectorEnv._add_info`` would build, without the cost).
+        """
+        sim = self.sim
+        reasons = self._no_reasons if n_status == 0 else termination_reason(out[:, O_STATUS])
+        every = self._every
+        if self.info_keys is None:  # every key, as one literal (the common case)
+            info = {
+                "time": time, "_time": every,
+                "state": sim.z.copy(), "_state": every,
+                "reference": out[:, O_REF : O_REF + 6], "_reference": every,
+                "reference_velocity": out[:, O_DREF : O_DREF + 6], "_reference_velocity": every,
+                "reference_acceleration": out[:, O_DDREF : O_DDREF + 6],
+                "_reference_acceleration": every,
+                "input": out[:, O_U : O_U + 6], "_input": every,
+                "error": out[:, O_ERR : O_ERR + 6], "_error": every,
+                "disturbance": out[:, O_DIST : O_DIST + 6], "_disturbance": every,
+                "saturation_fraction": sat, "_saturation_fraction": every,
+                "termination_reason": reasons, "_termination_reason": every,
+            }
+            if self._rotor:
+                info["rotor_speeds"] = out[:, O_ROTOR : O_ROTOR + 4]
+                info["_rotor_speeds"] = every
+            return info
+        info: dict[str, Any] = {}
+        for key in self.info_keys:
+            if key == "time":
+                info[key] = time
+            elif key == "state":
+                info[key] = sim.z.copy()
+            elif key == "saturation_fraction":
+                info[key] = sat
+            elif key == "termination_reason":
+                info[key] = reasons
+            else:
+                info[key] = out[:, _OUT_SLICES[key]]
+            info[_MASK_NAMES[key]] = every
+        return info
 
     def _info(self, out: np.ndarray, rows: np.ndarray | None) -> dict[str, Any]:
         """The batched single-env ``info`` of output rows ``out`` of envs ``rows`` (``None``:
@@ -519,25 +578,32 @@ class QuadSMCVectorEnv(VectorEnv):
 
 
 _NO_ROWS = np.zeros(0, dtype=np.intp)
+_MASK_NAMES = {key: f"_{key}" for key in (*INFO_KEYS, "rotor_speeds")}
 
 
 @njit(cache=True, nogil=True)
-def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step):
+def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step, control_dt,
+                 n_act):
     """Per row of the kernel's output ``out``: the reward, ``terminated`` (a status),
     ``truncated`` (the scenario's end, or ``elapsed >= time_limit`` when ``time_limit > 0``,
     as ``TimeLimit``), in next-step mode 0 / False / False for the rows that ended at the last
-    step (``prev_ended``: they are reset now); ``elapsed += 1``; the float32 observation.
-    Returns ``(reward, terminated, truncated, ended, obs, number ended)``."""
+    step (``prev_ended``: they are reset now); ``elapsed += 1``; the float32 observation; the
+    time ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
+
+    Returns ``(values, flags, obs, number ended, number of nonzero statuses)``: ``values``
+    ``(3, N)`` holds the reward, time and saturation fraction, ``flags`` ``(3, N)``
+    terminated, truncated and ended (few arrays: each returned array costs a boxing).
+    """
     n = out.shape[0]
-    reward = np.empty(n)
-    terminated = np.empty(n, dtype=np.bool_)
-    truncated = np.empty(n, dtype=np.bool_)
-    ended = np.empty(n, dtype=np.bool_)
+    values = np.empty((3, n))
+    flags = np.empty((3, n), dtype=np.bool_)
     obs = np.empty((n, N_OBS), dtype=np.float32)
     count = 0
+    n_status = 0
     for i in range(n):
         elapsed[i] += 1
         term = out[i, O_STATUS] != 0
+        n_status += term
         trunc = (not term) and k[i] >= max_steps
         if time_limit > 0 and elapsed[i] >= time_limit:
             trunc = True
@@ -546,14 +612,33 @@ def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step):
             r = 0.0
             term = False
             trunc = False
-        reward[i] = r
-        terminated[i] = term
-        truncated[i] = trunc
-        ended[i] = term or trunc
+        values[0, i] = r
+        values[1, i] = k[i] * control_dt
+        values[2, i] = out[i, O_NSAT] / n_act
+        flags[0, i] = term
+        flags[1, i] = trunc
+        flags[2, i] = term or trunc
         count += term or trunc
         for j in range(N_OBS):
             obs[i, j] = np.float32(out[i, O_OBS + j])
-    return reward, terminated, truncated, ended, obs, count
+    return values, flags, obs, count, n_status
+
+
+@njit(cache=True, nogil=True)
+def _step_finish(z, k, integ, a, cfg, max_steps, elapsed, time_limit, prev_ended, next_step,
+                 control_dt, n_act):
+    """The single-thread kernel step of normalised actions ``a`` and :func:`_finish_step` in
+    one compiled call.  Returns ``(out, *_finish_step(...))``; ``out`` has no rows (and
+    nothing changed) if an action is not finite.  (The threaded step is not called from here:
+    a cached function calling a ``parallel=True`` one crashes when loaded from numba's cache.)
+    """
+    out = _kernel.step_batch(z, k, integ, a, cfg, True)
+    if out.shape[0] == 0:
+        return (out, np.empty((3, 0)), np.empty((3, 0), dtype=np.bool_),
+                np.empty((0, N_OBS), dtype=np.float32), 0, 0)
+    values, flags, obs, count, n_status = _finish_step(
+        out, k, max_steps, elapsed, time_limit, prev_ended, next_step, control_dt, n_act)
+    return out, values, flags, obs, count, n_status
 
 
 def check_info_keys(info_keys, rotor: bool = False) -> tuple[str, ...] | None:

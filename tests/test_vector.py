@@ -120,6 +120,35 @@ def test_equals_sync_vector_env(scenario, seed, mode):
         assert g_native.bit_generator.state == g_sync.bit_generator.state
 
 
+@pytest.mark.parametrize("n", [1, N, 300])  # 300: the threaded kernel, outside the fused call
+def test_info_keys_select_the_full_info(n):
+    """A subset of ``info_keys`` returns exactly those entries of the full info (and their
+    masks), ``()`` none, through terminations and autoresets; the step masks are read-only."""
+    kw = dict(scenario="heldout-random-sinusoid", duration=DURATION)
+    full = make_native(n, **kw)
+    keys = ("time", "saturation_fraction", "termination_reason", "error", "state")
+    part = make_native(n, info_keys=keys, **kw)
+    empty = make_native(n, info_keys=(), **kw)
+    for env in (full, part, empty):
+        env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    reasons = set()
+    for _ in range(60):
+        a = actions(rng, n)
+        out_full, out_part, out_empty = full.step(a), part.step(a), empty.step(a)
+        assert_same(out_full[:4], out_part[:4])
+        assert_same(out_full[:4], out_empty[:4])
+        info = out_full[4]
+        assert set(info) == {*quadsmc_gym.vector.INFO_KEYS,
+                             *(f"_{k}" for k in quadsmc_gym.vector.INFO_KEYS)}
+        assert_same(out_part[4], {k: v for k, v in info.items() if k.lstrip("_") in keys})
+        assert out_empty[4] == {}
+        assert not info["_time"].flags.writeable and info["_time"].all()
+        assert np.array_equal(info["time"], full.time)
+        reasons |= set(info["termination_reason"].tolist())
+    assert len(reasons - {None}) >= 1  # some env terminated with a reason on the way
+
+
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_disabled_autoreset_with_reset_mask_equals_sync(scenario):
     kw = dict(scenario=scenario, duration=DURATION)
