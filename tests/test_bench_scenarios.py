@@ -65,7 +65,7 @@ def test_rows_against_the_package_before_composable_terms():
         assert "target >= 0.90x" in cur.note
         # the same seeds and actions end the same episodes: the same trajectories as before
         assert "(as before)" in cur.note, cur.note
-    assert any("vector env, N = 4," in r.case for r in now)
+    assert any("vector env, N = 4, one thread," in r.case for r in now)
     assert "no comparison" not in by_case["paper-abrupt, single env (`gym.make`), random actions"].note
 
 
@@ -118,6 +118,13 @@ def test_extraction_and_the_import_check(tmp_path):
             "vector_steps": 1, "vector_warmup": 0}
     with pytest.raises(RuntimeError, match="imported quadsmc_gym from|failed"):
         sb._fresh(spec, tmp_path / "empty", tmp_path / "empty", {})
+
+
+def test_the_child_runs_the_thread_count_it_is_given(tmp_path):
+    spec = {"scenario": "paper-abrupt", "seed": 0, "steps": 5, "warmup": 0, "n": 2,
+            "vector_steps": 1, "vector_warmup": 0}
+    out = sb._fresh(spec, sb.ROOT, tmp_path, {"NUMBA_NUM_THREADS": "1"})
+    assert out["threads"] == 1
 
 
 def test_the_child_measurement_in_process():

@@ -108,14 +108,15 @@ class BenchArgs:
     """scenarios: timed single-env steps per repeat (compiled disturbances and references)."""
     scenario_slow_steps: int = 2_000
     """scenarios: timed single-env steps per repeat with a Python callable (the slow path)."""
-    scenario_vector_steps: int = 100
-    """scenarios: timed vector steps per repeat at ``N = scenario_size``."""
+    scenario_vector_steps: int = 200
+    """scenarios: timed vector steps per repeat at ``N = scenario_size`` (one kernel thread in
+    the comparison with ``reference_commit``)."""
     scenario_vector_warmup: int = 50
     """scenarios: untimed vector steps first, so that autoresets are in steady state."""
     scenario_kernel_calls: int = 25
     """scenarios: timed calls of the compiled kernel alone per repeat (``N = scenario_size``
     rows each)."""
-    scenario_repeats: int = 5
+    scenario_repeats: int = 7
     """scenarios: timed repeats per row, interleaved (against ``reference_commit``: one fresh
     interpreter per version and repeat), median reported."""
     training_recipe: str = "ppo-fast"

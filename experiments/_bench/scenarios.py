@@ -106,8 +106,9 @@ def _kernel_rows(sc: Scenario) -> int:
 def _version_child(spec: dict) -> dict:
     """The measurement of a fresh interpreter for :func:`bench_scenarios`' comparison of two
     versions of ``quadsmc_gym``.  Its source is sent to the child, so it imports nothing but
-    gymnasium, numpy and the ``quadsmc_gym`` on the child's path, and uses only what both
-    versions have: ``gym.make`` and ``gym.make_vec(..., "vector_entry_point")``.
+    gymnasium, numpy, numba (for its thread count) and the ``quadsmc_gym`` on the child's
+    path, and uses only what both versions have: ``gym.make`` and
+    ``gym.make_vec(..., "vector_entry_point")``.
 
     The single env: ``warmup`` untimed then ``steps`` timed uniform random actions (drawn
     before the loop), reset on termination or truncation inside the timed loop.  The vector env
@@ -116,12 +117,13 @@ def _version_child(spec: dict) -> dict:
     import time
 
     import gymnasium as gym
+    import numba
     import numpy as np
 
     import quadsmc_gym
 
     seed = spec["seed"]
-    out = {"file": quadsmc_gym.__file__}
+    out = {"file": quadsmc_gym.__file__, "threads": numba.get_num_threads()}
     env = gym.make("QuadSMC-v0", scenario=spec["scenario"])
     space = env.action_space
     rng = np.random.default_rng(seed)
@@ -181,6 +183,9 @@ def _fresh(spec: dict, pythonpath: Path, cwd: Path, env: dict[str, str],
         raise RuntimeError(f"benchmark subprocess (quadsmc_gym from {pythonpath}) failed:\n"
                            f"{proc.stderr[-2000:]}")
     out = json.loads(proc.stdout.strip().splitlines()[-1])
+    if "NUMBA_NUM_THREADS" in env and out["threads"] != int(env["NUMBA_NUM_THREADS"]):
+        raise RuntimeError(f"benchmark subprocess ran {out['threads']} kernel threads, asked "
+                           f"for {env['NUMBA_NUM_THREADS']}")
     expected = (pythonpath / "quadsmc_gym" / "__init__.py").resolve()
     if Path(out["file"]).resolve() != expected:
         raise RuntimeError(f"benchmark subprocess imported quadsmc_gym from {out['file']}, "
@@ -228,7 +233,10 @@ def _commit_rows(args: BenchArgs) -> tuple[list[Row], str]:
     spec = {"scenario": "paper-abrupt", "seed": args.seed, "steps": args.scenario_steps,
             "warmup": args.warmup, "n": n, "vector_steps": args.scenario_vector_steps,
             "vector_warmup": args.scenario_vector_warmup}
-    threads = {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
+    # one kernel thread in both versions: the comparison is of the code, not of how two
+    # threads share the cores at that moment (the threaded rate moved by +-25 % run to run)
+    threads = {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE"),
+               "NUMBA_NUM_THREADS": "1"}
     with tempfile.TemporaryDirectory(prefix="quadsmc-bench-") as tmp:
         tmp = Path(tmp)
         (tmp / "package").mkdir()
@@ -258,7 +266,7 @@ def _commit_rows(args: BenchArgs) -> tuple[list[Row], str]:
     for key, what, unit, steps in (
             ("single", "single env (`gym.make`), random actions", "steps/s",
              f"{args.warmup} warm-up + {args.scenario_steps} steps"),
-            ("vector", f"vector env, N = {n}, random actions", "env-steps/s",
+            ("vector", f"vector env, N = {n}, one thread, random actions", "env-steps/s",
              f"{args.scenario_vector_warmup} warm-up + {args.scenario_vector_steps} steps")):
         ref_case = f"paper-abrupt, {what}, {before}"
         ended = {name: [o[f"{key}_ended"] for o in res[name]] for name in versions}
