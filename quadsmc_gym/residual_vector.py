@@ -27,7 +27,9 @@ from .wrappers import (
     DEFAULT_EXPERT,
     build_expert,
     check_residual_config,
+    check_residual_gate,
     expert_step,
+    gate_values,
     residual_observation_space,
     sum_squares,
 )
@@ -61,7 +63,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
     num_envs : int
         Batch size ``N >= 1``.
     scenario : str or Scenario
-    expert, expert_kwargs, residual_scale, residual_weight, include_qhat, signal_bound
+    expert, expert_kwargs, residual_scale, residual_weight, include_qhat, signal_bound, residual_gate
         As :class:`~quadsmc_gym.wrappers.ResidualEnv`.  The expert is built once and reset
         to ``N`` rows; it must be batch-first (``reset(num)``, ``reset_rows(mask)`` and
         ``compute`` on ``(N, 6)`` arrays, as every :mod:`baselines` controller).  Rows reset
@@ -92,7 +94,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                  expert: str | Callable[..., Any] | Any = DEFAULT_EXPERT,
                  expert_kwargs: Mapping[str, Any] | None = None, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
-                 signal_bound: float = 100.0, reward: RewardConfig | Mapping | None = None,
+                 signal_bound: float = 100.0, residual_gate: Sequence[float] | None = None,
+                 reward: RewardConfig | Mapping | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  max_episode_steps: int | None = None,
                  info_keys: Sequence[str] | None = None, **env_kwargs: Any) -> None:
@@ -119,6 +122,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         self.residual_scale, self.residual_weight, self.include_qhat, self.signal_bound = cfg
         self.expert = build_expert(expert, expert_kwargs, base.scenario)
         """The batched expert (``N`` rows)."""
+        self.residual_gate, self._gate_eps = check_residual_gate(residual_gate, self.expert)
+        """The gate ``(lo, hi)`` of the residual (``None``: no gate)."""
         self.expert.reset(self.num_envs)
         self._state_names = _row_state_names(self.expert)
         self._spare = None  # a copy of the expert for rows reset alone
@@ -222,8 +227,9 @@ class QuadSMCResidualVectorEnv(VectorEnv):
             raise ValueError("actions contain NaN or inf; the state was not changed")
         a_r = np.clip(a_r, -1.0, 1.0)
         a_e = self._a_expert
-        a_env = np.clip(a_e + self.residual_scale * a_r, -1.0, 1.0).astype(np.float32)
         sig = self._signals
+        gate = gate_values(sig["sigma"], self.residual_gate, self._gate_eps)
+        a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
         base = self.base_env
         next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
         # rows the base env resets in this step (next-step mode): their action is ignored

@@ -35,6 +35,13 @@ action space:
 
 i.e. ``u = clip(u_E + lambda a_R u_half)``: ``lambda`` (``residual_scale``, in ``(0, 1]``) is
 the fraction of each input's half-range (``ActionBounds``) the residual can add or remove.
+With ``residual_gate=(lo, hi)`` the residual is gated by the expert's own sliding variable,
+per axis ``a = clip(a_E + lambda g a_R, -1, 1)`` with
+``g = clip((|sigma| / eps - lo) / (hi - lo), 0, 1)`` (``eps`` the expert's barrier band,
+eq. (30); ``g = 1`` where ``sigma`` is NaN): while the expert keeps ``|sigma| <= lo eps`` the
+residual has no authority and the trajectory is the expert's, so a policy cannot add error
+where the expert already tracks; it gets full authority from ``|sigma| >= hi eps`` (the
+expert outside its band).
 With ``a_R = 0`` the residual env applies exactly the action that
 :class:`baselines.ControllerPolicy` would (same float32 action), so the trajectory is the
 expert's, bit for bit (``tests/test_residual.py``).
@@ -74,7 +81,7 @@ from __future__ import annotations
 
 import importlib
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -125,6 +132,41 @@ def check_residual_config(residual_scale, residual_weight, include_qhat, signal_
         raise ValueError(f"expert_kwargs must be a mapping of keyword arguments or None, got "
                          f"{type(expert_kwargs).__name__} {expert_kwargs!r}")
     return float(residual_scale), float(residual_weight), bool(include_qhat), float(signal_bound)
+
+
+def check_residual_gate(residual_gate, expert) -> tuple[tuple[float, float] | None,
+                                                        np.ndarray | None]:
+    """``residual_gate`` validated against the ``expert`` (``ValueError`` naming the field):
+    ``((lo, hi), eps)`` with the expert's band ``eps`` ``(6,)``, or ``(None, None)``."""
+    if residual_gate is None:
+        return None, None
+    try:
+        lo, hi = (float(v) for v in residual_gate)
+    except (TypeError, ValueError):
+        raise ValueError(f"residual_gate must be None or two numbers (lo, hi) with "
+                         f"0 <= lo < hi, got {residual_gate!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+        raise ValueError(f"residual_gate must be None or two numbers (lo, hi) with "
+                         f"0 <= lo < hi, got {residual_gate!r}")
+    gains = getattr(expert, "gains", None)
+    eps = getattr(gains, "eps", None)
+    if eps is None or "sigma" not in getattr(expert, "signals", ()):
+        raise ValueError(f"residual_gate needs an expert with a sliding variable 'sigma' and a "
+                         f"band 'gains.eps' (a baselines NTSMC controller), got "
+                         f"{type(expert).__name__}")
+    return (lo, hi), np.broadcast_to(np.asarray(gains.array("eps"), dtype=float), (6,)).copy()
+
+
+def gate_values(sigma: np.ndarray, gate: tuple[float, float] | None,
+                eps: np.ndarray | None) -> np.ndarray | float:
+    """The residual's gate per axis: ``clip((|sigma|/eps - lo) / (hi - lo), 0, 1)`` (1 where
+    ``sigma`` is NaN), or 1.0 without a gate.  Elementwise: a batch gives each row the bits a
+    batch of one gives it."""
+    if gate is None:
+        return 1.0
+    lo, hi = gate
+    g = np.clip((np.abs(sigma) / eps - lo) / (hi - lo), 0.0, 1.0)
+    return np.where(np.isnan(g), 1.0, g)
 
 
 def residual_observation_space(base_space: spaces.Box, include_qhat: bool,
@@ -238,12 +280,19 @@ class ResidualEnv(gym.Env):
         Append the expert's ``Qhat`` (6) to the observation.
     signal_bound : float > 0
         Clip of ``s``, ``sigma`` and ``Qhat`` in the observation.
+    residual_gate : (lo, hi) with 0 <= lo < hi, optional
+        Gate the residual by the expert's own sliding variable (module docstring): per axis
+        the residual is scaled by ``clip((|sigma|/eps - lo) / (hi - lo), 0, 1)``, so it is
+        off while the expert holds ``sigma`` inside ``lo`` times its band and fully on beyond
+        ``hi`` times it.  Needs an NTSMC expert (``sigma`` and ``gains.eps``).  Default: no
+        gate.
     """
 
     def __init__(self, env: gym.Env, expert: str | Callable[..., Any] | Any = DEFAULT_EXPERT,
                  expert_kwargs: Mapping[str, Any] | None = None, *, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
-                 signal_bound: float = 100.0) -> None:
+                 signal_bound: float = 100.0,
+                 residual_gate: Sequence[float] | None = None) -> None:
         if not isinstance(env, gym.Env):
             raise ValueError(f"env must be a gymnasium.Env (QuadSMC-v0), got {type(env).__name__}")
         cfg = check_residual_config(residual_scale, residual_weight, include_qhat, signal_bound,
@@ -258,6 +307,8 @@ class ResidualEnv(gym.Env):
         """The composed ``QuadSMC-v0`` env (as passed, possibly wrapped)."""
         self.expert = build_expert(expert, expert_kwargs, env.unwrapped.scenario)
         self.residual_scale, self.residual_weight, self.include_qhat, self.signal_bound = cfg
+        self.residual_gate, self._gate_eps = check_residual_gate(residual_gate, self.expert)
+        """The gate ``(lo, hi)`` of the residual (``None``: no gate)."""
         self.observation_space = residual_observation_space(base_space, self.include_qhat,
                                                             self.signal_bound)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
@@ -384,8 +435,9 @@ class ResidualEnv(gym.Env):
             raise ValueError(f"action must be finite, got {a_r}")
         a_r = np.clip(a_r, -1.0, 1.0)
         a_e = self._a_expert
-        a_env = np.clip(a_e + self.residual_scale * a_r, -1.0, 1.0).astype(np.float32)
         sig = self._signals
+        gate = gate_values(sig["sigma"], self.residual_gate, self._gate_eps)
+        a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.base_env.step(a_env)
         reward = float(reward) - self.residual_weight * float(sum_squares(a_r))
         info = dict(info)
@@ -414,6 +466,7 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
                       expert_kwargs: Mapping[str, Any] | None = None,
                       residual_scale: float = 0.2, residual_weight: float = 1e-3,
                       include_qhat: bool = True, signal_bound: float = 100.0,
+                      residual_gate: Sequence[float] | None = None,
                       reward: RewardConfig | Mapping | None = None, **env_kwargs: Any) -> ResidualEnv:
     """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
     with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
@@ -427,7 +480,7 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
     env = QuadSMCEnv(scenario, reward=reward, **env_kwargs)
     return ResidualEnv(env, expert, expert_kwargs, residual_scale=residual_scale,
                        residual_weight=residual_weight, include_qhat=include_qhat,
-                       signal_bound=signal_bound)
+                       signal_bound=signal_bound, residual_gate=residual_gate)
 
 
 class SurvivalBonus(gym.RewardWrapper):

@@ -289,3 +289,49 @@ def test_rotor_mode_is_rejected():
     """The residual is added to the six virtual inputs; rotor mode has four rotor speeds."""
     with pytest.raises(ValueError, match="virtual"):
         make_residual_env(scenario="paper-abrupt-reference", action_mode="rotor")
+
+
+# ---- the residual gated by the expert's sliding variable ------------------------------------
+def test_gate_scales_the_residual_by_the_experts_band():
+    """``a = clip(a_E + lambda g a_R)`` with ``g = clip((|sigma|/eps - lo)/(hi - lo), 0, 1)``
+    from the signals of the observation the action answers; closed, the expert's trajectory."""
+    lo, hi = 0.5, 1.0
+    env = gym.make(ID, scenario="paper-abrupt", residual_gate=(lo, hi), residual_scale=0.3)
+    obs, _ = env.reset(seed=0)
+    eps = 0.03  # Table 3
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(300):
+        sigma = obs[45:51].astype(float)  # the expert's sigma in this observation (float32)
+        exact = env.unwrapped._signals["sigma"]
+        np.testing.assert_allclose(sigma, exact, rtol=1e-6, atol=1e-9)
+        g = np.clip((np.abs(exact) / eps - lo) / (hi - lo), 0.0, 1.0)
+        seen |= {0 if x == 0 else 2 if x == 1 else 1 for x in g}
+        a = rng.uniform(-1, 1, 6).astype(np.float32)
+        obs, _, term, trunc, info = env.step(a)
+        expect = np.clip(info["expert_action"].astype(float) + 0.3 * (g * a), -1, 1)
+        np.testing.assert_allclose(info["applied_action"], expect, rtol=1e-6, atol=1e-7)
+        assert not (term or trunc)
+    assert seen == {0, 1, 2}  # closed, partly open and open all occurred
+
+
+def test_closed_gate_is_the_expert_bit_for_bit():
+    closed = gym.make(ID, scenario="paper-nominal", residual_gate=(1e9, 2e9))
+    expert = gym.make(ID, scenario="paper-nominal")
+    rng = np.random.default_rng(1)
+    s1, o1, _ = _rollout(closed, rng.uniform(-1, 1, (200, 6)).astype(np.float32))
+    s2, o2, _ = _rollout(expert, [np.zeros(6, np.float32)] * 200)
+    np.testing.assert_array_equal(s1, s2)
+    np.testing.assert_array_equal(o1, o2)
+
+
+@pytest.mark.parametrize("gate", [(1.0, 0.5), (-0.1, 1.0), (0.5, 0.5), (0.0, float("inf")),
+                                  "ab", 3.0, (1.0,)])
+def test_bad_gate(gate):
+    with pytest.raises(ValueError, match="residual_gate"):
+        gym.make(ID, residual_gate=gate)
+
+
+def test_gate_needs_a_sliding_mode_expert():
+    with pytest.raises(ValueError, match="residual_gate needs an expert with a sliding variable"):
+        gym.make(ID, expert="pid", residual_gate=(0.5, 1.0))

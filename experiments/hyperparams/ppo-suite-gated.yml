@@ -1,0 +1,36 @@
+# Gated residual PPO on scenario distributions (rl-zoo3 format; experiments.train reads it):
+# the fast recipe (ppo-fast.yml) on `suite-train`, a mixture that draws, per episode, paper-abrupt
+# or one of the generalisation suite's training families (disturbance shapes, plant vs model,
+# input delay, initial error, references; quadsmc_gym.suite).  The episodes differ per env and
+# per reset, so the envs are not started staggered.  The residual is gated by the expert's
+# sliding variable (residual_gate, quadsmc_gym.wrappers): no authority while |sigma| <= 0.5 eps,
+# full authority from |sigma| >= eps, so where the expert holds its band the policy cannot add
+# error.
+
+QuadSMC-Residual-v0:
+  env_wrapper: null
+  env_kwargs:
+    scenario: suite-train
+    residual_gate: [0.5, 1.0]
+  n_envs: 64
+  n_timesteps: !!float 2e6
+  policy: 'MlpPolicy'
+  normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
+  n_steps: 64
+  batch_size: 1024
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.1
+  target_kl: 0.02
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(log_std_init=-2.0, ortho_init=True, activation_fn=nn.Tanh, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+  callback:
+    - experiments._training.callbacks.ResidualInit
+
+# experiments.train's vectorisation of the training envs (rl-zoo3 ignores this section)
+vec_env:
+  QuadSMC-Residual-v0: {type: native, stagger_starts: false}
