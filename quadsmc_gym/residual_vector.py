@@ -28,7 +28,6 @@ from .wrappers import (
     build_expert,
     check_residual_config,
     check_residual_gate,
-    check_termination_penalty,
     expert_step,
     gate_values,
     residual_observation_space,
@@ -64,7 +63,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
     num_envs : int
         Batch size ``N >= 1``.
     scenario : str or Scenario
-    expert, expert_kwargs, residual_scale, residual_weight, include_qhat, signal_bound, residual_gate, termination_penalty
+    expert, expert_kwargs, residual_scale, residual_weight, include_qhat, signal_bound, residual_gate
         As :class:`~quadsmc_gym.wrappers.ResidualEnv`.  The expert is built once and reset
         to ``N`` rows; it must be batch-first (``reset(num)``, ``reset_rows(mask)`` and
         ``compute`` on ``(N, 6)`` arrays, as every :mod:`baselines` controller).  Rows reset
@@ -96,7 +95,6 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                  expert_kwargs: Mapping[str, Any] | None = None, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
                  signal_bound: float = 100.0, residual_gate: Sequence[float] | None = None,
-                 termination_penalty: float = 0.0,
                  reward: RewardConfig | Mapping | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  max_episode_steps: int | None = None,
@@ -126,8 +124,6 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         """The batched expert (``N`` rows)."""
         self.residual_gate, self._gate_eps = check_residual_gate(residual_gate, self.expert)
         """The gate ``(lo, hi)`` of the residual (``None``: no gate)."""
-        self.termination_penalty = check_termination_penalty(termination_penalty)
-        """Subtracted from the reward of a terminating step."""
         self.expert.reset(self.num_envs)
         self._state_names = _row_state_names(self.expert)
         self._spare = None  # a copy of the expert for rows reset alone
@@ -243,7 +239,6 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         extra = self._residual_info(a_e, a_r, a_env, sig, excursions)
         obs, reward, terminated, truncated, info = base.step(a_env)
         reward = reward - self.residual_weight * sum_squares(a_r)
-        reward = np.where(terminated, reward - self.termination_penalty, reward)
         if next_step:
             if reset_rows.size:
                 reward[reset_rows] = 0.0

@@ -65,8 +65,7 @@ slices 0:33).
 
 Reward
 ------
-``r = -sum_i w_i E_i^2 - residual_weight * |a_R|^2`` (``- termination_penalty`` on the step
-that terminates): the base env's tracking term
+``r = -sum_i w_i E_i^2 - residual_weight * |a_R|^2``: the base env's tracking term
 (:class:`~quadsmc_gym.simulator.RewardConfig` ``error_weights``) and a penalty on the
 *residual* only.  The base env is built with ``action_weight = 0`` unless a ``reward`` is
 passed, so the expert's own (large, e.g. hover-thrust) action is not penalised: the agent is
@@ -133,11 +132,6 @@ def check_residual_config(residual_scale, residual_weight, include_qhat, signal_
         raise ValueError(f"expert_kwargs must be a mapping of keyword arguments or None, got "
                          f"{type(expert_kwargs).__name__} {expert_kwargs!r}")
     return float(residual_scale), float(residual_weight), bool(include_qhat), float(signal_bound)
-
-
-def check_termination_penalty(value) -> float:
-    """``termination_penalty`` validated: a finite float ``>= 0``."""
-    return float(real("termination_penalty", value, low=0.0))
 
 
 def check_residual_gate(residual_gate, expert) -> tuple[tuple[float, float] | None,
@@ -292,18 +286,13 @@ class ResidualEnv(gym.Env):
         off while the expert holds ``sigma`` inside ``lo`` times its band and fully on beyond
         ``hi`` times it.  Needs an NTSMC expert (``sigma`` and ``gains.eps``).  Default: no
         gate.
-    termination_penalty : float >= 0
-        Subtracted from the reward of the step that terminates (a limit exceeded; not a
-        truncation).  The tracking reward is negative at every step, so without it an episode
-        that ends early collects more reward than one that keeps flying; default 0.
     """
 
     def __init__(self, env: gym.Env, expert: str | Callable[..., Any] | Any = DEFAULT_EXPERT,
                  expert_kwargs: Mapping[str, Any] | None = None, *, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
                  signal_bound: float = 100.0,
-                 residual_gate: Sequence[float] | None = None,
-                 termination_penalty: float = 0.0) -> None:
+                 residual_gate: Sequence[float] | None = None) -> None:
         if not isinstance(env, gym.Env):
             raise ValueError(f"env must be a gymnasium.Env (QuadSMC-v0), got {type(env).__name__}")
         cfg = check_residual_config(residual_scale, residual_weight, include_qhat, signal_bound,
@@ -320,8 +309,6 @@ class ResidualEnv(gym.Env):
         self.residual_scale, self.residual_weight, self.include_qhat, self.signal_bound = cfg
         self.residual_gate, self._gate_eps = check_residual_gate(residual_gate, self.expert)
         """The gate ``(lo, hi)`` of the residual (``None``: no gate)."""
-        self.termination_penalty = check_termination_penalty(termination_penalty)
-        """Subtracted from the reward of a terminating step."""
         self.observation_space = residual_observation_space(base_space, self.include_qhat,
                                                             self.signal_bound)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
@@ -453,8 +440,6 @@ class ResidualEnv(gym.Env):
         a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.base_env.step(a_env)
         reward = float(reward) - self.residual_weight * float(sum_squares(a_r))
-        if terminated:
-            reward = reward - self.termination_penalty
         info = dict(info)
         info["expert_action"] = a_e.copy()
         info["residual_action"] = a_r.astype(np.float32)
@@ -482,7 +467,6 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
                       residual_scale: float = 0.2, residual_weight: float = 1e-3,
                       include_qhat: bool = True, signal_bound: float = 100.0,
                       residual_gate: Sequence[float] | None = None,
-                      termination_penalty: float = 0.0,
                       reward: RewardConfig | Mapping | None = None, **env_kwargs: Any) -> ResidualEnv:
     """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
     with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
@@ -496,8 +480,7 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
     env = QuadSMCEnv(scenario, reward=reward, **env_kwargs)
     return ResidualEnv(env, expert, expert_kwargs, residual_scale=residual_scale,
                        residual_weight=residual_weight, include_qhat=include_qhat,
-                       signal_bound=signal_bound, residual_gate=residual_gate,
-                       termination_penalty=termination_penalty)
+                       signal_bound=signal_bound, residual_gate=residual_gate)
 
 
 class SurvivalBonus(gym.RewardWrapper):

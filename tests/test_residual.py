@@ -335,25 +335,3 @@ def test_bad_gate(gate):
 def test_gate_needs_a_sliding_mode_expert():
     with pytest.raises(ValueError, match="residual_gate needs an expert with a sliding variable"):
         gym.make(ID, expert="pid", residual_gate=(0.5, 1.0))
-
-
-def test_termination_penalty_on_the_terminating_step_only():
-    kw = dict(scenario="paper-abrupt", residual_scale=1.0, limits={"position_error": 0.6})
-    plain = gym.make(ID, **kw)
-    penal = gym.make(ID, termination_penalty=7.5, **kw)
-    a = np.array([1, 1, 1, 0, 0, 0], np.float32)  # full residual thrust: out of the limit soon
-    plain.reset(seed=0)
-    penal.reset(seed=0)
-    steps = 0
-    for _ in range(500):
-        steps += 1
-        _, r1, t1, tr1, _ = plain.step(a)
-        _, r2, t2, tr2, _ = penal.step(a)
-        assert (t1, tr1) == (t2, tr2)
-        if t1:
-            assert r2 == r1 - 7.5
-            break
-        assert r2 == r1
-    assert t1 and steps > 1  # terminated, after steps without the penalty
-    with pytest.raises(ValueError, match="termination_penalty"):
-        gym.make(ID, termination_penalty=-1.0)

@@ -59,11 +59,10 @@ def test_make_vec_builds_the_native_env():
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("seed", [7, [3, 11, 0, 42]], ids=["int", "list"])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-@pytest.mark.parametrize("extra", [{}, {"residual_gate": (0.05, 0.2), "termination_penalty": 5.0}],
-                         ids=["plain", "gate-penalty"])
-def test_equals_sync_vector_env(scenario, seed, mode, extra):
-    native = make_native(scenario=scenario, autoreset_mode=mode, **extra, **KW)
-    sync = make_sync(scenario=scenario, autoreset_mode=mode, **extra, **KW)
+@pytest.mark.parametrize("gate", [None, (0.05, 0.2)], ids=["no-gate", "gate"])
+def test_equals_sync_vector_env(scenario, seed, mode, gate):
+    native = make_native(scenario=scenario, autoreset_mode=mode, residual_gate=gate, **KW)
+    sync = make_sync(scenario=scenario, autoreset_mode=mode, residual_gate=gate, **KW)
     assert_same(native.reset(seed=seed), sync.reset(seed=seed))
     rng = np.random.default_rng(0)
     ended = np.zeros(N, dtype=int)
