@@ -3,15 +3,15 @@
 # or one of the generalisation suite's training families (disturbance shapes, plant vs model,
 # input delay, initial error, references; quadsmc_gym.suite).  The episodes differ per env and
 # per reset, so the envs are not started staggered.  The residual is gated by the expert's
-# sliding variable (residual_gate, quadsmc_gym.wrappers): no authority while |sigma| <= 0.5 eps,
-# full authority from |sigma| >= eps, so where the expert holds its band the policy cannot add
-# error.
+# sliding variable (residual_gate, quadsmc_gym.wrappers): no authority while |sigma| <= 3 eps,
+# full authority from |sigma| >= 10 eps, so where the expert holds its band, and in the small
+# transients it settles alone, the policy cannot add error.
 
 QuadSMC-Residual-v0:
   env_wrapper: null
   env_kwargs:
     scenario: suite-train
-    residual_gate: [0.5, 1.0]
+    residual_gate: [3.0, 10.0]
   n_envs: 64
   n_timesteps: !!float 2e6
   policy: 'MlpPolicy'
