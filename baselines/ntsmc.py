@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._compiled import KIND_ADAPTIVE, KIND_BARRIER, KIND_EQUIVALENT, KIND_FIXED, CompiledNTSMC
 from .base import (
     MODE_ADAPTIVE,
     MODE_BARRIER,
@@ -90,7 +91,17 @@ from .base import (
 )
 from .gains import FixedGainNTSMCGains, NTSMCGains
 
-__all__ = ["BarrierAdaptiveNTSMC", "AdaptiveNTSMC", "FixedGainNTSMC", "EquivalentControl"]
+__all__ = ["BarrierAdaptiveNTSMC", "AdaptiveNTSMC", "FixedGainNTSMC", "EquivalentControl",
+           "BACKENDS"]
+
+BACKENDS = ("numpy", "compiled")
+"""Backends of the NTSMC controllers (module docstring, *Backends*)."""
+
+N_OBS_BASE = 33
+"""Entries of the base ``QuadSMC-v0`` observation :meth:`_NTSMC.compiled_expert_step` reads."""
+
+_SCHEDULE = ("_gain", "_advance_gain", "_initial_gain", "compute", "robust", "initial_mode")
+"""What a subclass must keep for the compiled backend to reproduce it."""
 
 
 class _NTSMC(Controller):
@@ -102,7 +113,16 @@ class _NTSMC(Controller):
     robust: bool = True
 
     def __init__(self, params, gains: NTSMCGains | None = None, *, dt: float, num: int = 1,
-                 thrust_floor: float = 0.01) -> None:
+                 thrust_floor: float = 0.01, backend: str = "numpy") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"{type(self).__name__}.backend must be one of {BACKENDS}, "
+                             f"got {backend!r}")
+        kind = self._compiled_kind() if backend == "compiled" else None
+        if backend == "compiled" and kind is None:
+            raise ValueError(f"{type(self).__name__}.backend='compiled' needs the gain schedule "
+                             "of BarrierAdaptiveNTSMC, AdaptiveNTSMC, FixedGainNTSMC or "
+                             "EquivalentControl (a subclass that changes it runs on "
+                             "backend='numpy')")
         gains = self.gains_type() if gains is None else gains
         if not isinstance(gains, self.gains_type):
             raise ValueError(f"{type(self).__name__}.gains must be a {self.gains_type.__name__}, "
@@ -122,6 +142,24 @@ class _NTSMC(Controller):
         self._tanh = gains.switching == "tanh"
         self._revert_from_barrier = gains.revert_gain == "barrier"
         super().__init__(params, dt=dt, num=num, thrust_floor=thrust_floor)
+        self.backend = backend
+        """``"numpy"`` or ``"compiled"`` (module docstring, *Backends*)."""
+        self._core = None
+        if kind is not None:
+            self._core = CompiledNTSMC(self, kind)
+
+    @classmethod
+    def supports_compiled(cls) -> bool:
+        """Whether ``backend="compiled"`` is available: the class keeps the gain schedule of
+        one of the four NTSMC controllers of this module."""
+        return cls._compiled_kind() is not None
+
+    @classmethod
+    def _compiled_kind(cls) -> int | None:
+        for known, kind in _COMPILED_KINDS.items():
+            if all(getattr(cls, name) is getattr(known, name) for name in _SCHEDULE):
+                return kind
+        return None
 
     # ---- internal states ------------------------------------------------------------------
     def _allocate(self, num: int) -> None:
@@ -163,6 +201,9 @@ class _NTSMC(Controller):
     # ---- the law --------------------------------------------------------------------------
     def compute(self, error, error_rate, velocity, phi, theta, ref_acceleration, t=None):
         """Eq. (14)+(16)/(27) with the gain schedule of the subclass (module docstring)."""
+        if self._core is not None:
+            return self._core.compute(self, error, error_rate, velocity, phi, theta,
+                                      ref_acceleration, t)
         t_now = self._steps * self.dt if t is None else self._time(t)
         s = self._kappa * (self._lam * error + error_rate)  # eq. (8)
         sigma = s + self._alpha * self._integral  # eq. (11)
@@ -182,6 +223,35 @@ class _NTSMC(Controller):
         self._steps = self._steps + 1
         self.s, self.sigma, self.Qhat = s, sigma, qhat
         return u
+
+    def compiled_expert_step(self, obs: np.ndarray, action_trim: np.ndarray,
+                             action_half: np.ndarray, low: np.ndarray, high: np.ndarray,
+                             include_qhat: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The residual env's expert step (:func:`quadsmc_gym.wrappers.expert_step`) in one
+        compiled pass: call the law on the base observations ``obs`` ``(N, 33)`` (as
+        :meth:`compute` with ``t=None``) and return the augmented float32 observations
+        ``(N, len(low))`` -- ``obs``, ``a_E``, ``s``, ``sigma`` and (``include_qhat``)
+        ``Qhat``, NaN -> 0, clipped to ``[low, high]`` -- and the expert's float32 actions
+        ``a_E = clip((u - action_trim) / action_half, -1, 1)`` (NaN -> 0) ``(N, 6)``.
+        Only for ``backend="compiled"``."""
+        if self._core is None:
+            raise ValueError(f"{type(self).__name__}.compiled_expert_step needs "
+                             f"backend='compiled', got backend={self.backend!r}")
+        o = np.asarray(obs)
+        if o.ndim != 2 or o.shape[0] != self.num or o.shape[1] < N_OBS_BASE:
+            raise ValueError(f"obs must have shape ({self.num}, {N_OBS_BASE}), got {o.shape}")
+        trim = np.asarray(action_trim, dtype=float)
+        half = np.asarray(action_half, dtype=float)
+        if trim.shape != (6,) or half.shape != (6,):
+            raise ValueError(f"action_trim and action_half must have shape (6,), got "
+                             f"{trim.shape} and {half.shape}")
+        lo = np.asarray(low, dtype=float)
+        hi = np.asarray(high, dtype=float)
+        size = o.shape[1] + (24 if include_qhat else 18)
+        if lo.shape != (size,) or hi.shape != (size,):
+            raise ValueError(f"low and high must have shape ({size},), got {lo.shape} and "
+                             f"{hi.shape}")
+        return self._core.expert_step(self, o, trim, half, lo, hi, bool(include_qhat))
 
 
 class BarrierAdaptiveNTSMC(_NTSMC):
@@ -291,3 +361,8 @@ class EquivalentControl(_NTSMC):
 
     def _gain(self, abs_sigma, t):
         return np.zeros_like(abs_sigma)
+
+
+_COMPILED_KINDS = {BarrierAdaptiveNTSMC: KIND_BARRIER, AdaptiveNTSMC: KIND_ADAPTIVE,
+                   FixedGainNTSMC: KIND_FIXED, EquivalentControl: KIND_EQUIVALENT}
+"""The classes the compiled backend reproduces, and their schedule in :mod:`._compiled`."""

@@ -278,7 +278,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
     def _expert_all(self, obs: np.ndarray) -> np.ndarray:
         """Call the expert on every row's base observation; keep its actions and signals."""
         aug, a_e, sig = expert_step(self.expert, obs, self.base_env.physical_to_action,
-                                    self.single_observation_space, self.include_qhat)
+                                    self.single_observation_space, self.include_qhat,
+                                    action_map=self._action_map())
         self._a_expert = a_e
         self._signals = sig
         return aug
@@ -291,7 +292,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         spare = self._spare
         spare.reset(rows.size)
         aug, a_e, sig = expert_step(spare, obs, self.base_env.physical_to_action,
-                                    self.single_observation_space, self.include_qhat)
+                                    self.single_observation_space, self.include_qhat,
+                                    action_map=self._action_map())
         ex = self.expert
         for name in self._state_names:
             getattr(ex, name)[rows] = getattr(spare, name)
@@ -299,6 +301,12 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         for name, v in sig.items():
             self._signals[name][rows] = v
         return aug
+
+    def _action_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(trim, half)`` of the base env's :meth:`physical_to_action` (for
+        :func:`~quadsmc_gym.wrappers.expert_step`)."""
+        sim = self.base_env.sim
+        return sim.action_trim, sim.action_half
 
     def _residual_info(self, a_e, a_r, a_env, sig, excursions) -> dict[str, Any]:
         """The residual keys of this step's ``info`` (values of the call that gave ``a_e``)."""

@@ -83,13 +83,13 @@ from gymnasium import spaces
 
 from ._layout import N_OBS, OBS
 from ._validate import boolean, real
-from .env import check_action, spec_with_horizon
+from .env import QuadSMCEnv, check_action, spec_with_horizon
 from .simulator import RewardConfig
 
 __all__ = ["ResidualEnv", "SurvivalBonus", "TrackingReward", "EarlyTermination",
            "ReferenceStateInit", "ScenarioMix",
            "make_residual_env",
-           "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS"]
+           "load_entry_point", "DEFAULT_EXPERT", "DEFAULT_EXPERT_KWARGS", "EXPERT_BACKEND"]
 
 DEFAULT_EXPERT = "expert-tanh"
 """The default expert: the registered ``expert-tanh`` of :mod:`baselines.registry` (the
@@ -98,6 +98,10 @@ in its barrier band at the env's 100 Hz (docs/design.md).  ``baselines`` is impo
 ``quadsmc_gym`` never imports it at import time."""
 DEFAULT_EXPERT_KWARGS: Mapping[str, Any] = {}
 """Keyword arguments of the default expert (none: the registry entry holds its gains)."""
+EXPERT_BACKEND = "compiled"
+"""The backend (:data:`baselines.ntsmc.BACKENDS`) the residual envs build an NTSMC expert
+with when ``expert_kwargs`` names none: the compiled one, bit-identical to the numpy reference
+(:mod:`baselines.ntsmc`, *Backends*) and the same in the single and the vector env."""
 
 _SIGNALS = ("s", "sigma")
 
@@ -141,7 +145,8 @@ def residual_observation_space(base_space: spaces.Box, include_qhat: bool,
 
 
 def expert_step(expert, obs: np.ndarray, physical_to_action: Callable[[np.ndarray], np.ndarray],
-                space: spaces.Box, include_qhat: bool
+                space: spaces.Box, include_qhat: bool, *,
+                action_map: tuple[np.ndarray, np.ndarray] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """One call of the batched ``expert`` on base observations ``obs`` ``(N, 33)``.
 
@@ -153,7 +158,18 @@ def expert_step(expert, obs: np.ndarray, physical_to_action: Callable[[np.ndarra
     hover action) and its signals ``s, sigma, Qhat`` ``(N, 6)`` (zeros for those it lacks).
     Every operation is elementwise per row, so a batch gives each row the bits a batch of
     one gives it (the residual env and the residual vector env share this function).
+
+    ``action_map = (trim, half)``, when given, states that ``physical_to_action(u)`` is
+    ``(u - trim) / half`` (the env's map of the virtual inputs): an expert with
+    ``backend="compiled"`` (:mod:`baselines.ntsmc`) then runs the whole step -- the law, the
+    map, the NaN/clip handling and the augmented observation -- in its compiled pass
+    (:meth:`baselines.BarrierAdaptiveNTSMC.compiled_expert_step`), with the same bits.
     """
+    if action_map is not None and getattr(expert, "backend", None) == "compiled" \
+            and callable(getattr(expert, "compiled_expert_step", None)):
+        aug, a_e = expert.compiled_expert_step(obs, action_map[0], action_map[1], space.low,
+                                               space.high, include_qhat)
+        return aug, a_e, {"s": expert.s, "sigma": expert.sigma, "Qhat": expert.Qhat}
     o = np.asarray(obs, dtype=np.float64)
     n = o.shape[0]
     err = o[:, OBS["error"]]
@@ -191,6 +207,19 @@ def build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> A
     return _build_expert(expert, expert_kwargs, scenario)
 
 
+def _takes_compiled_backend(factory: Any) -> bool:
+    """Whether ``factory`` is (a ``functools.partial`` of) a :mod:`baselines.ntsmc`
+    controller class whose gain schedule the compiled backend reproduces."""
+    import functools
+
+    while isinstance(factory, functools.partial):
+        if "backend" in factory.keywords:
+            return False
+        factory = factory.func
+    return isinstance(factory, type) and callable(getattr(factory, "supports_compiled", None)) \
+        and bool(factory.supports_compiled())
+
+
 def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> Any:
     """Resolve ``expert`` (registered name, ``"module:attribute"`` entry point, class/factory,
     or instance) to a controller with :func:`baselines.registry.build_controller`.
@@ -198,13 +227,18 @@ def _build_expert(expert, expert_kwargs: Mapping[str, Any] | None, scenario) -> 
     A factory is called as ``factory(scenario.model, dt=scenario.control_dt, **kwargs)`` (the
     scenario's nominal model, which differs from its plant in a mismatch scenario).  A
     ``gains`` keyword given as a dict is turned into the factory's ``gains_type`` (e.g.
-    :class:`baselines.NTSMCGains`), so the whole expert is described by plain data.
+    :class:`baselines.NTSMCGains`), so the whole expert is described by plain data.  A
+    factory of a :mod:`baselines.ntsmc` controller gets ``backend=EXPERT_BACKEND`` unless
+    ``kwargs`` (or the partial) names a backend; the two backends give the same bits.
     """
-    from baselines.registry import build_controller
+    from baselines.registry import build_controller, get_controller
 
-    if isinstance(expert, str) and ":" in expert:
-        expert = load_entry_point(expert)
-    ctrl = build_controller(expert, scenario.model, scenario.control_dt, kwargs=expert_kwargs,
+    if isinstance(expert, str):
+        expert = load_entry_point(expert) if ":" in expert else get_controller(expert).factory
+    kwargs = dict(expert_kwargs or {})
+    if "backend" not in kwargs and _takes_compiled_backend(expert):
+        kwargs["backend"] = EXPERT_BACKEND
+    ctrl = build_controller(expert, scenario.model, scenario.control_dt, kwargs=kwargs,
                             what="expert", kwargs_name="expert_kwargs")
     if not callable(getattr(ctrl, "compute", None)):
         raise ValueError(f"expert must have a callable 'compute' (the baselines.Controller "
@@ -363,9 +397,12 @@ class ResidualEnv(gym.Env):
     def _expert_step(self, obs: np.ndarray) -> np.ndarray:
         """Call the expert on ``obs`` (as :class:`baselines.ControllerPolicy` does), store its
         clipped float32 action and signals, return the augmented observation."""
+        base = self._base
+        action_map = ((base.sim.action_trim, base.sim.action_half)
+                      if type(base).physical_to_action is QuadSMCEnv.physical_to_action else None)
         aug, a_e, sig = expert_step(self.expert, np.asarray(obs).reshape(1, N_OBS),
-                                    self._base.physical_to_action, self.observation_space,
-                                    self.include_qhat)
+                                    base.physical_to_action, self.observation_space,
+                                    self.include_qhat, action_map=action_map)
         self._a_expert = a_e[0]
         self._signals = {name: v[0] for name, v in sig.items()}
         return aug[0]
@@ -418,8 +455,6 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
     """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
     with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
     docstring) composed into a :class:`ResidualEnv`."""
-    from .env import QuadSMCEnv
-
     if reward is None:
         reward = RewardConfig(action_weight=0.0)
     elif isinstance(reward, Mapping):  # a dict of fields: action_weight still defaults to 0
