@@ -73,11 +73,27 @@ Euler with the controller's period ``dt``:
 ``dt`` with the input held in between, the sampled closed loop then satisfies
 ``(sigma_{k+1} - sigma_k)/dt = kappa Delta(t_k) - (Qhat_k + mu) sw(sigma_k) + O(dt)``
 (the ``alpha`` terms cancel exactly; ``tests/test_closed_loop.py`` checks this).
+
+Backends
+--------
+``backend="numpy"`` (the default, the reference) runs :meth:`compute` as numpy array
+operations on the batch.  ``backend="compiled"`` runs the same law as two numba passes
+(:mod:`baselines._compiled`) around numpy's own ``power`` and ``tanh``; every other operation
+is the same IEEE operation in the same order, so the two backends give the same bits (outputs,
+signals and internal states; ``tests/test_compiled_expert.py``), at any batch size.  It costs
+a fraction of the numpy backend on large batches and also runs the residual env's whole expert
+step (:meth:`~BarrierAdaptiveNTSMC.compiled_expert_step`).  The four controllers of this module
+have it; a subclass that changes the gain schedule (``_gain``, ``_advance_gain``, ...) runs on
+``"numpy"`` only (:meth:`~BarrierAdaptiveNTSMC.supports_compiled`).  The closed-loop runner and
+the registry build the numpy backend; the residual envs build the compiled one
+(:data:`quadsmc_gym.wrappers.EXPERT_BACKEND`) unless ``expert_kwargs`` names a backend.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from quadsmc_gym.layout import N_OBS
 
 from ._compiled import KIND_ADAPTIVE, KIND_BARRIER, KIND_EQUIVALENT, KIND_FIXED, CompiledNTSMC
 from .base import (
@@ -96,9 +112,6 @@ __all__ = ["BarrierAdaptiveNTSMC", "AdaptiveNTSMC", "FixedGainNTSMC", "Equivalen
 
 BACKENDS = ("numpy", "compiled")
 """Backends of the NTSMC controllers (module docstring, *Backends*)."""
-
-N_OBS_BASE = 33
-"""Entries of the base ``QuadSMC-v0`` observation :meth:`_NTSMC.compiled_expert_step` reads."""
 
 _SCHEDULE = ("_gain", "_advance_gain", "_initial_gain", "compute", "robust", "initial_mode")
 """What a subclass must keep for the compiled backend to reproduce it."""
@@ -238,8 +251,8 @@ class _NTSMC(Controller):
             raise ValueError(f"{type(self).__name__}.compiled_expert_step needs "
                              f"backend='compiled', got backend={self.backend!r}")
         o = np.asarray(obs)
-        if o.ndim != 2 or o.shape[0] != self.num or o.shape[1] < N_OBS_BASE:
-            raise ValueError(f"obs must have shape ({self.num}, {N_OBS_BASE}), got {o.shape}")
+        if o.ndim != 2 or o.shape != (self.num, N_OBS):
+            raise ValueError(f"obs must have shape ({self.num}, {N_OBS}), got {o.shape}")
         trim = np.asarray(action_trim, dtype=float)
         half = np.asarray(action_half, dtype=float)
         if trim.shape != (6,) or half.shape != (6,):
@@ -270,6 +283,11 @@ class BarrierAdaptiveNTSMC(_NTSMC):
         Batch rows.
     thrust_floor : float
         Division guard of ``u_x, u_y`` (:mod:`baselines.base`).
+    backend : {"numpy", "compiled"}
+        How :meth:`compute` runs (module docstring, *Backends*): numpy array operations (the
+        reference) or compiled passes, with the same bits.  The residual envs' expert is built
+        with ``"compiled"``, in the single and in the vector env alike, so a residual policy
+        is trained and evaluated on the same expert whichever env runs it.
 
     Attributes
     ----------

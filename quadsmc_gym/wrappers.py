@@ -264,6 +264,8 @@ class ResidualEnv(gym.Env):
         ``reset(num)`` and ``compute(E, E', q', phi, theta, q_d'', t=None)``.
     expert_kwargs : mapping, optional
         Keyword arguments of the factory (``gains`` may be a dict, see :func:`_build_expert`).
+        A :mod:`baselines.ntsmc` controller is built with ``backend=EXPERT_BACKEND``
+        (compiled, the same bits as the numpy reference) unless they name a ``backend``.
     residual_scale : float in (0, 1]
         ``lambda``: the residual's authority as a fraction of each input's half-range.
     residual_weight : float >= 0
