@@ -55,6 +55,8 @@ _O_DERR = OBS["error_rate"].start
 _O_VREF = OBS["ref_velocity"].start
 _O_AREF = OBS["ref_acceleration"].start
 _O_ATT = OBS["attitude"].start
+_NO_TIME = np.zeros(0)
+"""The time array of a call that counts its own time (``t=None``)."""
 
 
 @njit(**_JIT)
@@ -224,6 +226,34 @@ def _augment(obs, u, s, sigma, qhat, trim, half, low, high, include_qhat, aug, a
                 aug[i, k] = np.float32(v if v < high[k] else high[k])
 
 
+@njit(**_JIT)
+def _finish(derr, vel, phi, theta, acc, sig, pw, th, prm, kind, use_tanh, robust,
+            revert_from_barrier, has_gyro, unit_kappa, dt, mass, uz_min, t, use_t, integral, qa,
+            steps, mode, excursions, t_bar, qhat_prev, mode_out, exc_out, t_bar_out):
+    """:func:`_gain`, :func:`_law` and the step count of one call; ``sig`` is the ``(6, N, 6)``
+    block of ``s, sigma`` (read) and ``Qhat, u, u_eq, u_N`` (written)."""
+    _gain(sig[1], prm, kind, revert_from_barrier, dt, t, use_t, qa, steps, mode, excursions,
+          t_bar, qhat_prev, sig[2], mode_out, exc_out, t_bar_out)
+    _law(derr, vel, phi, theta, acc, sig[0], sig[1], pw, th, sig[2], prm, use_tanh, robust,
+         has_gyro, unit_kappa, dt, mass, uz_min, integral, sig[3], sig[4], sig[5])
+    for i in range(steps.shape[0]):
+        steps[i] += 1
+
+
+@njit(**_JIT)
+def _finish_obs(derr, vel, phi, theta, acc, sig, pw, th, prm, kind, use_tanh, robust,
+                revert_from_barrier, has_gyro, unit_kappa, dt, mass, uz_min, integral, qa, steps,
+                mode, excursions, t_bar, qhat_prev, mode_out, exc_out, t_bar_out, obs, trim,
+                half, low, high, include_qhat, aug, a_e):
+    """:func:`_finish` (with ``t`` counted) then :func:`_augment`."""
+    _finish(derr, vel, phi, theta, acc, sig, pw, th, prm, kind, use_tanh, robust,
+            revert_from_barrier, has_gyro, unit_kappa, dt, mass, uz_min, _NO_TIME, False,
+            integral, qa, steps, mode, excursions, t_bar, qhat_prev, mode_out, exc_out,
+            t_bar_out)
+    _augment(obs, sig[3], sig[0], sig[1], sig[2], trim, half, low, high, include_qhat, aug,
+             a_e)
+
+
 class CompiledNTSMC:
     """The compiled core of one NTSMC controller (its gains, model and schedule as flat
     arrays); the controller keeps the states, this object only runs the passes on them.
@@ -266,45 +296,42 @@ class CompiledNTSMC:
         self.revert_from_barrier = bool(ctrl._revert_from_barrier)
         self.has_gyro = bool(model.has_gyro)
         self.unit_kappa = bool(np.all(prm[_KAPPA] == 1.0))
+        self._work: tuple[np.ndarray, ...] | None = None
+        self._bounds: tuple[np.ndarray, ...] | None = None
         self.dt = float(ctrl.dt)
         self.mass = float(model.mass)
         self.uz_min = float(ctrl._uz_min)
 
-    # ---- the two transcendental batch calls (numpy's, as in the numpy backend) ------------------
-    def _transcendental(self, abs_s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pw = abs_s ** self.exponent
-        th = np.tanh(z) if self.use_tanh else z
-        return pw, th
+    # ---- scratch arrays (reused; never handed out) ------------------------------------------------
+    def _scratch(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(4, n, 6)`` for ``E, E', q', q_d''``, ``(2, n)`` for ``phi, theta`` and ``(2, n, 6)``
+        for ``|s|, sigma / h``, allocated once per batch size."""
+        if self._work is None or self._work[0].shape[1] != n:
+            self._work = (np.empty((4, n, 6)), np.empty((2, n)), np.empty((2, n, 6)))
+        return self._work
 
-    def _run(self, ctrl, derr, vel, phi, theta, acc, s, sigma, abs_s, z, t) -> np.ndarray:
-        """Passes 2 and 3 on the controller ``ctrl``; sets its signals, returns ``u``."""
-        n = ctrl.num
-        pw, th = self._transcendental(abs_s, z)
-        barrier = self.kind == KIND_BARRIER
-        if t is None:
-            t_arr, use_t = _NO_TIME, False
-        else:
-            t_arr, use_t = np.ascontiguousarray(ctrl._time(t), dtype=float), True
-        qhat = np.empty((n, 6))
-        out = np.empty((3, n, 6))
-        if barrier:
-            mode_out = np.empty_like(ctrl.mode)
-            exc_out = np.empty_like(ctrl.excursions)
-            t_bar_out = np.empty_like(ctrl.t_bar)
-        else:
-            mode_out, exc_out, t_bar_out = ctrl.mode, ctrl.excursions, ctrl.t_bar
-        _gain(sigma, self.prm, self.kind, self.revert_from_barrier, self.dt, t_arr, use_t,
-              ctrl._qa, ctrl._steps, ctrl.mode, ctrl.excursions, ctrl.t_bar, ctrl.Qhat, qhat,
-              mode_out, exc_out, t_bar_out)
-        _law(derr, vel, phi, theta, acc, s, sigma, pw, th, qhat, self.prm, self.use_tanh,
-             self.robust, self.has_gyro, self.unit_kappa, self.dt, self.mass, self.uz_min,
-             ctrl._integral, out[0], out[1], out[2])
-        ctrl._steps += 1
-        ctrl.s, ctrl.sigma, ctrl.Qhat = s, sigma, qhat
-        ctrl.u_eq, ctrl.u_N = out[1], out[2]
-        if barrier:
-            ctrl.mode, ctrl.excursions, ctrl.t_bar = mode_out, exc_out, t_bar_out
-        return out[0]
+    def _bounds64(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``low, high`` as float64 (converted once per pair of bound arrays)."""
+        b = self._bounds
+        if b is None or b[0] is not low or b[1] is not high:
+            b = self._bounds = (low, high, np.asarray(low, dtype=np.float64),
+                                np.asarray(high, dtype=np.float64))
+        return b[2], b[3]
+
+    def _outputs(self, ctrl, n: int):
+        """Fresh arrays of this call's signals (as the numpy backend rebinds them): one
+        ``(6, n, 6)`` block for ``s, sigma, Qhat, u, u_eq, u_N`` and the schedule's
+        ``mode, excursions, t_bar`` (the old ones for the schedules that keep them)."""
+        sig = np.empty((6, n, 6))
+        if self.kind == KIND_BARRIER:
+            ints = np.empty((2, n, 6), dtype=ctrl.mode.dtype)
+            return sig, ints[0], ints[1], np.empty((n, 6))
+        return sig, ctrl.mode, ctrl.excursions, ctrl.t_bar
+
+    def _store(self, ctrl, sig, mode_out, exc_out, t_bar_out) -> None:
+        ctrl.s, ctrl.sigma, ctrl.Qhat = sig[0], sig[1], sig[2]
+        ctrl.u_eq, ctrl.u_N = sig[4], sig[5]
+        ctrl.mode, ctrl.excursions, ctrl.t_bar = mode_out, exc_out, t_bar_out
 
     def compute(self, ctrl, error, error_rate, velocity, phi, theta, ref_acceleration,
                 t=None) -> np.ndarray:
@@ -316,10 +343,22 @@ class CompiledNTSMC:
         acc = _rows6(ref_acceleration, n, "ref_acceleration")
         phi = _rows1(phi, n, "phi")
         theta = _rows1(theta, n, "theta")
-        s, sigma, abs_s = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
-        z = np.empty((n, 6)) if self.use_tanh else abs_s
-        _surfaces(err, derr, self.prm, ctrl._integral, self.use_tanh, s, sigma, abs_s, z)
-        return self._run(ctrl, derr, vel, phi, theta, acc, s, sigma, abs_s, z, t)
+        if t is None:
+            t_arr, use_t = _NO_TIME, False
+        else:
+            t_arr, use_t = np.ascontiguousarray(ctrl._time(t), dtype=np.float64), True
+        tmp = self._scratch(n)[2]
+        sig, mode_out, exc_out, t_bar_out = self._outputs(ctrl, n)
+        _surfaces(err, derr, self.prm, ctrl._integral, self.use_tanh, sig[0], sig[1], tmp[0],
+                  tmp[1])
+        pw = tmp[0] ** self.exponent  # numpy's power and tanh: the numpy backend's bits
+        th = np.tanh(tmp[1]) if self.use_tanh else tmp[1]
+        _finish(derr, vel, phi, theta, acc, sig, pw, th, self.prm, self.kind, self.use_tanh,
+                self.robust, self.revert_from_barrier, self.has_gyro, self.unit_kappa, self.dt,
+                self.mass, self.uz_min, t_arr, use_t, ctrl._integral, ctrl._qa, ctrl._steps,
+                ctrl.mode, ctrl.excursions, ctrl.t_bar, ctrl.Qhat, mode_out, exc_out, t_bar_out)
+        self._store(ctrl, sig, mode_out, exc_out, t_bar_out)
+        return sig[3]
 
     def expert_step(self, ctrl, obs: np.ndarray, action_trim: np.ndarray,
                     action_half: np.ndarray, low: np.ndarray, high: np.ndarray,
@@ -329,21 +368,24 @@ class CompiledNTSMC:
         observations ``(N, len(low))`` and the float32 expert actions ``(N, 6)``."""
         n = ctrl.num
         o = obs if obs.dtype in (np.float32, np.float64) else obs.astype(np.float64)
-        err, derr, vel, acc = (np.empty((n, 6)) for _ in range(4))
-        phi, theta = np.empty(n), np.empty(n)
-        s, sigma, abs_s = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
-        z = np.empty((n, 6)) if self.use_tanh else abs_s
-        _surfaces_obs(o, self.prm, ctrl._integral, self.use_tanh, err, derr, vel, acc, phi,
-                      theta, s, sigma, abs_s, z)
-        u = self._run(ctrl, derr, vel, phi, theta, acc, s, sigma, abs_s, z, None)
-        aug = np.empty((n, low.shape[0]), dtype=np.float32)
+        low64, high64 = self._bounds64(low, high)
+        work, att, tmp = self._scratch(n)
+        sig, mode_out, exc_out, t_bar_out = self._outputs(ctrl, n)
+        _surfaces_obs(o, self.prm, ctrl._integral, self.use_tanh, work[0], work[1], work[2],
+                      work[3], att[0], att[1], sig[0], sig[1], tmp[0], tmp[1])
+        pw = tmp[0] ** self.exponent  # numpy's power and tanh: the numpy backend's bits
+        th = np.tanh(tmp[1]) if self.use_tanh else tmp[1]
+        aug = np.empty((n, low64.shape[0]), dtype=np.float32)
         a_e = np.empty((n, 6), dtype=np.float32)
-        _augment(o, u, ctrl.s, ctrl.sigma, ctrl.Qhat, action_trim, action_half, low, high,
-                 include_qhat, aug, a_e)
+        _finish_obs(work[1], work[2], att[0], att[1], work[3], sig, pw, th, self.prm, self.kind,
+                    self.use_tanh, self.robust, self.revert_from_barrier, self.has_gyro,
+                    self.unit_kappa, self.dt, self.mass, self.uz_min, ctrl._integral, ctrl._qa,
+                    ctrl._steps, ctrl.mode, ctrl.excursions, ctrl.t_bar, ctrl.Qhat, mode_out,
+                    exc_out, t_bar_out, o, action_trim, action_half, low64, high64,
+                    include_qhat, aug, a_e)
+        self._store(ctrl, sig, mode_out, exc_out, t_bar_out)
         return aug, a_e
 
-
-_NO_TIME = np.zeros(0)
 
 
 def _rows6(a, n: int, name: str) -> np.ndarray:

@@ -258,13 +258,11 @@ class _NTSMC(Controller):
         if trim.shape != (6,) or half.shape != (6,):
             raise ValueError(f"action_trim and action_half must have shape (6,), got "
                              f"{trim.shape} and {half.shape}")
-        lo = np.asarray(low, dtype=float)
-        hi = np.asarray(high, dtype=float)
-        size = o.shape[1] + (24 if include_qhat else 18)
-        if lo.shape != (size,) or hi.shape != (size,):
-            raise ValueError(f"low and high must have shape ({size},), got {lo.shape} and "
-                             f"{hi.shape}")
-        return self._core.expert_step(self, o, trim, half, lo, hi, bool(include_qhat))
+        size = N_OBS + (24 if include_qhat else 18)
+        if np.shape(low) != (size,) or np.shape(high) != (size,):
+            raise ValueError(f"low and high must have shape ({size},), got {np.shape(low)} "
+                             f"and {np.shape(high)}")
+        return self._core.expert_step(self, o, trim, half, low, high, bool(include_qhat))
 
 
 class BarrierAdaptiveNTSMC(_NTSMC):
