@@ -190,15 +190,16 @@ class _NTSMC(Controller):
         self.t_bar = np.full((num, 6), np.nan)
 
     def _reset_rows(self, mask: np.ndarray) -> None:
-        self._integral[mask] = 0.0
-        self._qa[mask] = self._qa0
-        self._steps[mask] = 0
+        rows = np.flatnonzero(mask)  # indices once, not a scan of the mask per array
+        self._integral[rows] = 0.0
+        self._qa[rows] = self._qa0
+        self._steps[rows] = 0
         for name in ("s", "sigma", "u_eq", "u_N"):
-            getattr(self, name)[mask] = 0.0
-        self.Qhat[mask] = self._initial_gain()
-        self.mode[mask] = self.initial_mode
-        self.excursions[mask] = 0
-        self.t_bar[mask] = np.nan
+            getattr(self, name)[rows] = 0.0
+        self.Qhat[rows] = self._initial_gain()
+        self.mode[rows] = self.initial_mode
+        self.excursions[rows] = 0
+        self.t_bar[rows] = np.nan
 
     def _initial_gain(self) -> np.ndarray:
         return self._qa0

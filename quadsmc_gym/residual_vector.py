@@ -241,8 +241,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
             if reset_rows.size == 0:
                 info.update(_scatter(extra, None, n))
             elif reset_rows.size < n:
-                keep = _rows_except(reset_rows, n)
-                info.update(_scatter({k: v[keep] for k, v in extra.items()}, keep, n))
+                info.update(_scatter_except(extra, reset_rows, n))
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
             ended = np.flatnonzero(terminated | truncated)
             if ended.size:
@@ -257,8 +256,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                 info["final_info"].update(
                     _scatter({k: v[ended] for k, v in extra.items()}, ended, n))
                 if ended.size < n:
-                    keep = _rows_except(ended, n)
-                    info.update(_scatter({k: v[keep] for k, v in extra.items()}, keep, n))
+                    info.update(_scatter_except(extra, ended, n))
             else:
                 self._obs = self._expert_all(obs)
                 info.update(_scatter(extra, None, n))
@@ -355,7 +353,16 @@ def _mask(rows: np.ndarray, n: int) -> np.ndarray:
     return m
 
 
-def _rows_except(rows: np.ndarray, n: int) -> np.ndarray:
-    m = np.ones(n, dtype=np.bool_)
-    m[rows] = False
-    return np.flatnonzero(m)
+def _scatter_except(info: dict[str, Any], rows: np.ndarray, n: int) -> dict[str, Any]:
+    """``_scatter`` of the rows of the batched numeric ``info`` other than ``rows`` (which
+    hold zeros, masks False), built by zeroing ``rows`` in a copy: the same arrays as
+    ``_scatter({k: v[keep]}, keep, n)`` without the gather and the scatter."""
+    keep = np.ones(n, dtype=np.bool_)
+    keep[rows] = False
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        arr = np.array(value)
+        arr[rows] = 0
+        out[key] = arr
+        out[f"_{key}"] = keep.copy()
+    return out

@@ -323,7 +323,7 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
         obs = observation(out)
         parts["expert"] = _best_time(lambda: expert_step(
             env.expert, obs, base.physical_to_action, env.single_observation_space,
-            env.include_qhat), None, calls)
+            env.include_qhat, action_map=(sim.action_trim, sim.action_half)), None, calls)
     parts["python"] = max(0.0, parts["step"] - sum(v for k, v in parts.items() if k != "step"))
     parts["rows reset per step"] = float(ended)
     env.close()
