@@ -8,11 +8,12 @@ with numpy's own ``power`` and ``tanh`` between them:
    ``s``, ``sigma``, ``|s|`` and ``sigma / h``;
 2. ``np.power(|s|, p/q)`` and ``np.tanh(sigma / h)`` on the whole batch, exactly the calls of
    the numpy backend on arrays of the same shape and layout;
-3. :func:`_law`: the gain schedule, ``sig(s)^{p/q}``, the drift, eq. (14) and (16)/(27), the
-   inversion ``b(z) u = v`` with the thrust guard, and the forward-Euler update of the
-   internal states (in place);
-4. for the residual env, :func:`_augment`: the affine inverse action map, the NaN/clip
-   handling and the float32 augmented observation.
+3. :func:`_finish` (one dispatch): :func:`_gain`, the gain schedule and its state update,
+   then :func:`_law`, ``sig(s)^{p/q}``, the drift, eq. (14) and (16)/(27), the inversion
+   ``b(z) u = v`` with the thrust guard and the forward-Euler step of the surface integral
+   (the internal states in place; the signals in fresh arrays, as the numpy backend rebinds
+   them); for the residual env :func:`_finish_obs` also runs :func:`_augment`: the affine
+   inverse action map, the NaN/clip handling and the float32 augmented observation.
 
 numba's scalar ``pow`` and ``tanh`` (libm) differ from numpy's vectorised loops in the last
 bit of a few per cent of the inputs and cost three to six times as much on a batch; leaving
