@@ -73,12 +73,29 @@ Euler with the controller's period ``dt``:
 ``dt`` with the input held in between, the sampled closed loop then satisfies
 ``(sigma_{k+1} - sigma_k)/dt = kappa Delta(t_k) - (Qhat_k + mu) sw(sigma_k) + O(dt)``
 (the ``alpha`` terms cancel exactly; ``tests/test_closed_loop.py`` checks this).
+
+Backends
+--------
+``backend="numpy"`` (the default, the reference) runs :meth:`compute` as numpy array
+operations on the batch.  ``backend="compiled"`` runs the same law as two numba passes
+(:mod:`baselines._compiled`) around numpy's own ``power`` and ``tanh``; every other operation
+is the same IEEE operation in the same order, so the two backends give the same bits (outputs,
+signals and internal states; ``tests/test_compiled_expert.py``), at any batch size.  It costs
+a fraction of the numpy backend on large batches and also runs the residual env's whole expert
+step (:meth:`~BarrierAdaptiveNTSMC.compiled_expert_step`).  The four controllers of this module
+have it; a subclass that changes the gain schedule (``_gain``, ``_advance_gain``, ...) runs on
+``"numpy"`` only (:meth:`~BarrierAdaptiveNTSMC.supports_compiled`).  The closed-loop runner and
+the registry build the numpy backend; the residual envs build the compiled one
+(:data:`quadsmc_gym.wrappers.EXPERT_BACKEND`) unless ``expert_kwargs`` names a backend.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from quadsmc_gym.layout import N_OBS
+
+from ._compiled import KIND_ADAPTIVE, KIND_BARRIER, KIND_EQUIVALENT, KIND_FIXED, CompiledNTSMC
 from .base import (
     MODE_ADAPTIVE,
     MODE_BARRIER,
@@ -90,7 +107,14 @@ from .base import (
 )
 from .gains import FixedGainNTSMCGains, NTSMCGains
 
-__all__ = ["BarrierAdaptiveNTSMC", "AdaptiveNTSMC", "FixedGainNTSMC", "EquivalentControl"]
+__all__ = ["BarrierAdaptiveNTSMC", "AdaptiveNTSMC", "FixedGainNTSMC", "EquivalentControl",
+           "BACKENDS"]
+
+BACKENDS = ("numpy", "compiled")
+"""Backends of the NTSMC controllers (module docstring, *Backends*)."""
+
+_SCHEDULE = ("_gain", "_advance_gain", "_initial_gain", "compute", "robust", "initial_mode")
+"""What a subclass must keep for the compiled backend to reproduce it."""
 
 
 class _NTSMC(Controller):
@@ -102,7 +126,16 @@ class _NTSMC(Controller):
     robust: bool = True
 
     def __init__(self, params, gains: NTSMCGains | None = None, *, dt: float, num: int = 1,
-                 thrust_floor: float = 0.01) -> None:
+                 thrust_floor: float = 0.01, backend: str = "numpy") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"{type(self).__name__}.backend must be one of {BACKENDS}, "
+                             f"got {backend!r}")
+        kind = self._compiled_kind() if backend == "compiled" else None
+        if backend == "compiled" and kind is None:
+            raise ValueError(f"{type(self).__name__}.backend='compiled' needs the gain schedule "
+                             "of BarrierAdaptiveNTSMC, AdaptiveNTSMC, FixedGainNTSMC or "
+                             "EquivalentControl (a subclass that changes it runs on "
+                             "backend='numpy')")
         gains = self.gains_type() if gains is None else gains
         if not isinstance(gains, self.gains_type):
             raise ValueError(f"{type(self).__name__}.gains must be a {self.gains_type.__name__}, "
@@ -122,6 +155,24 @@ class _NTSMC(Controller):
         self._tanh = gains.switching == "tanh"
         self._revert_from_barrier = gains.revert_gain == "barrier"
         super().__init__(params, dt=dt, num=num, thrust_floor=thrust_floor)
+        self.backend = backend
+        """``"numpy"`` or ``"compiled"`` (module docstring, *Backends*)."""
+        self._core = None
+        if kind is not None:
+            self._core = CompiledNTSMC(self, kind)
+
+    @classmethod
+    def supports_compiled(cls) -> bool:
+        """Whether ``backend="compiled"`` is available: the class keeps the gain schedule of
+        one of the four NTSMC controllers of this module."""
+        return cls._compiled_kind() is not None
+
+    @classmethod
+    def _compiled_kind(cls) -> int | None:
+        for known, kind in _COMPILED_KINDS.items():
+            if all(getattr(cls, name) is getattr(known, name) for name in _SCHEDULE):
+                return kind
+        return None
 
     # ---- internal states ------------------------------------------------------------------
     def _allocate(self, num: int) -> None:
@@ -139,15 +190,16 @@ class _NTSMC(Controller):
         self.t_bar = np.full((num, 6), np.nan)
 
     def _reset_rows(self, mask: np.ndarray) -> None:
-        self._integral[mask] = 0.0
-        self._qa[mask] = self._qa0
-        self._steps[mask] = 0
+        rows = np.flatnonzero(mask)  # indices once, not a scan of the mask per array
+        self._integral[rows] = 0.0
+        self._qa[rows] = self._qa0
+        self._steps[rows] = 0
         for name in ("s", "sigma", "u_eq", "u_N"):
-            getattr(self, name)[mask] = 0.0
-        self.Qhat[mask] = self._initial_gain()
-        self.mode[mask] = self.initial_mode
-        self.excursions[mask] = 0
-        self.t_bar[mask] = np.nan
+            getattr(self, name)[rows] = 0.0
+        self.Qhat[rows] = self._initial_gain()
+        self.mode[rows] = self.initial_mode
+        self.excursions[rows] = 0
+        self.t_bar[rows] = np.nan
 
     def _initial_gain(self) -> np.ndarray:
         return self._qa0
@@ -163,6 +215,9 @@ class _NTSMC(Controller):
     # ---- the law --------------------------------------------------------------------------
     def compute(self, error, error_rate, velocity, phi, theta, ref_acceleration, t=None):
         """Eq. (14)+(16)/(27) with the gain schedule of the subclass (module docstring)."""
+        if self._core is not None:
+            return self._core.compute(self, error, error_rate, velocity, phi, theta,
+                                      ref_acceleration, t)
         t_now = self._steps * self.dt if t is None else self._time(t)
         s = self._kappa * (self._lam * error + error_rate)  # eq. (8)
         sigma = s + self._alpha * self._integral  # eq. (11)
@@ -183,6 +238,33 @@ class _NTSMC(Controller):
         self.s, self.sigma, self.Qhat = s, sigma, qhat
         return u
 
+    def compiled_expert_step(self, obs: np.ndarray, action_trim: np.ndarray,
+                             action_half: np.ndarray, low: np.ndarray, high: np.ndarray,
+                             include_qhat: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The residual env's expert step (:func:`quadsmc_gym.wrappers.expert_step`) in one
+        compiled pass: call the law on the base observations ``obs`` ``(N, 33)`` (as
+        :meth:`compute` with ``t=None``) and return the augmented float32 observations
+        ``(N, len(low))`` -- ``obs``, ``a_E``, ``s``, ``sigma`` and (``include_qhat``)
+        ``Qhat``, NaN -> 0, clipped to ``[low, high]`` -- and the expert's float32 actions
+        ``a_E = clip((u - action_trim) / action_half, -1, 1)`` (NaN -> 0) ``(N, 6)``.
+        Only for ``backend="compiled"``."""
+        if self._core is None:
+            raise ValueError(f"{type(self).__name__}.compiled_expert_step needs "
+                             f"backend='compiled', got backend={self.backend!r}")
+        o = np.asarray(obs)
+        if o.ndim != 2 or o.shape != (self.num, N_OBS):
+            raise ValueError(f"obs must have shape ({self.num}, {N_OBS}), got {o.shape}")
+        trim = np.asarray(action_trim, dtype=float)
+        half = np.asarray(action_half, dtype=float)
+        if trim.shape != (6,) or half.shape != (6,):
+            raise ValueError(f"action_trim and action_half must have shape (6,), got "
+                             f"{trim.shape} and {half.shape}")
+        size = N_OBS + (24 if include_qhat else 18)
+        if np.shape(low) != (size,) or np.shape(high) != (size,):
+            raise ValueError(f"low and high must have shape ({size},), got {np.shape(low)} "
+                             f"and {np.shape(high)}")
+        return self._core.expert_step(self, o, trim, half, low, high, bool(include_qhat))
+
 
 class BarrierAdaptiveNTSMC(_NTSMC):
     """The expert: adaptive NTSMC with the barrier-function gain, eq. (7)-(30).
@@ -200,6 +282,11 @@ class BarrierAdaptiveNTSMC(_NTSMC):
         Batch rows.
     thrust_floor : float
         Division guard of ``u_x, u_y`` (:mod:`baselines.base`).
+    backend : {"numpy", "compiled"}
+        How :meth:`compute` runs (module docstring, *Backends*): numpy array operations (the
+        reference) or compiled passes, with the same bits.  The residual envs' expert is built
+        with ``"compiled"``, in the single and in the vector env alike, so a residual policy
+        is trained and evaluated on the same expert whichever env runs it.
 
     Attributes
     ----------
@@ -291,3 +378,8 @@ class EquivalentControl(_NTSMC):
 
     def _gain(self, abs_sigma, t):
         return np.zeros_like(abs_sigma)
+
+
+_COMPILED_KINDS = {BarrierAdaptiveNTSMC: KIND_BARRIER, AdaptiveNTSMC: KIND_ADAPTIVE,
+                   FixedGainNTSMC: KIND_FIXED, EquivalentControl: KIND_EQUIVALENT}
+"""The classes the compiled backend reproduces, and their schedule in :mod:`._compiled`."""

@@ -247,8 +247,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
             if reset_rows.size == 0:
                 info.update(_scatter(extra, None, n))
             elif reset_rows.size < n:
-                keep = _rows_except(reset_rows, n)
-                info.update(_scatter({k: v[keep] for k, v in extra.items()}, keep, n))
+                info.update(_scatter_except(extra, reset_rows, n))
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
             ended = np.flatnonzero(terminated | truncated)
             if ended.size:
@@ -263,8 +262,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                 info["final_info"].update(
                     _scatter({k: v[ended] for k, v in extra.items()}, ended, n))
                 if ended.size < n:
-                    keep = _rows_except(ended, n)
-                    info.update(_scatter({k: v[keep] for k, v in extra.items()}, keep, n))
+                    info.update(_scatter_except(extra, ended, n))
             else:
                 self._obs = self._expert_all(obs)
                 info.update(_scatter(extra, None, n))
@@ -284,7 +282,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
     def _expert_all(self, obs: np.ndarray) -> np.ndarray:
         """Call the expert on every row's base observation; keep its actions and signals."""
         aug, a_e, sig = expert_step(self.expert, obs, self.base_env.physical_to_action,
-                                    self.single_observation_space, self.include_qhat)
+                                    self.single_observation_space, self.include_qhat,
+                                    action_map=self._action_map())
         self._a_expert = a_e
         self._signals = sig
         return aug
@@ -297,7 +296,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         spare = self._spare
         spare.reset(rows.size)
         aug, a_e, sig = expert_step(spare, obs, self.base_env.physical_to_action,
-                                    self.single_observation_space, self.include_qhat)
+                                    self.single_observation_space, self.include_qhat,
+                                    action_map=self._action_map())
         ex = self.expert
         for name in self._state_names:
             getattr(ex, name)[rows] = getattr(spare, name)
@@ -305,6 +305,12 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         for name, v in sig.items():
             self._signals[name][rows] = v
         return aug
+
+    def _action_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(trim, half)`` of the base env's :meth:`physical_to_action` (for
+        :func:`~quadsmc_gym.wrappers.expert_step`)."""
+        sim = self.base_env.sim
+        return sim.action_trim, sim.action_half
 
     def _residual_info(self, a_e, a_r, a_env, sig, excursions) -> dict[str, Any]:
         """The residual keys of this step's ``info`` (values of the call that gave ``a_e``)."""
@@ -353,7 +359,16 @@ def _mask(rows: np.ndarray, n: int) -> np.ndarray:
     return m
 
 
-def _rows_except(rows: np.ndarray, n: int) -> np.ndarray:
-    m = np.ones(n, dtype=np.bool_)
-    m[rows] = False
-    return np.flatnonzero(m)
+def _scatter_except(info: dict[str, Any], rows: np.ndarray, n: int) -> dict[str, Any]:
+    """``_scatter`` of the rows of the batched numeric ``info`` other than ``rows`` (which
+    hold zeros, masks False), built by zeroing ``rows`` in a copy: the same arrays as
+    ``_scatter({k: v[keep]}, keep, n)`` without the gather and the scatter."""
+    keep = np.ones(n, dtype=np.bool_)
+    keep[rows] = False
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        arr = np.array(value)
+        arr[rows] = 0
+        out[key] = arr
+        out[f"_{key}"] = keep.copy()
+    return out
