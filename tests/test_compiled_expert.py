@@ -35,6 +35,9 @@ from baselines.base import MODE_ADAPTIVE, MODE_BARRIER, MODE_REVERTED, NominalMo
 from baselines.ntsmc import BACKENDS
 from quadsmc_gym.wrappers import expert_step, residual_observation_space
 
+# the numpy reference warns on the NaN/inf inputs these tests feed both backends on purpose
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
+
 STATE = ("s", "sigma", "Qhat", "u_eq", "u_N", "mode", "excursions", "t_bar", "_integral",
          "_qa", "_steps")
 """Every per-row array of an NTSMC controller (its signals and internal states)."""
