@@ -97,6 +97,7 @@ from ._layout import (
     RT_SINUSOID,
     RT_SMOOTHSTEP,
 )
+from ._trig import fcos, fsin
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -237,6 +238,7 @@ def disturbance(t, d, out):
     for i in range(6):
         out[i] = 0.0
     n = int(d[0])
+    fast = n >= FAST_TRIG_MIN_ROWS
     for r in range(n):
         b = 1 + r * N_DROW
         inside = t >= d[b + D_T_ON] and t < d[b + D_T_OFF]
@@ -252,7 +254,8 @@ def disturbance(t, d, out):
                 out[i] += d[a + i]
             continue
         if typ == DT_HARMONIC:
-            s = math.sin(d[p] * t + d[p + 1])
+            arg = d[p] * t + d[p + 1]
+            s = fsin(arg) if fast else math.sin(arg)
             o = b + D_B
             if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
                 for i in range(6):
@@ -268,7 +271,8 @@ def disturbance(t, d, out):
             s = 0.0 if t < d[p] else min(t, d[p + 1]) - d[p]
         elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T
             if t >= d[p] and t < d[p + 2]:
-                s = 0.5 * (1.0 - math.cos(d[p + 1] * (t - d[p])))
+                arg = d[p + 1] * (t - d[p])
+                s = 0.5 * (1.0 - (fcos(arg) if fast else math.cos(arg)))
             else:
                 s = 0.0
         elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
@@ -318,29 +322,20 @@ def disturbance(t, d, out):
             out[i] += d[a + i] * s
 
 
-@njit(**_JIT)
-def cos_half(w, dt):
-    """``cos(w dt/2)`` as :func:`disturbance_grid` computes it (for the simulator's cache)."""
-    half = 0.5 * dt
-    return math.cos(w * half)
-
-
-@njit(**_JIT)
-def sin_half(w, dt):
-    """``sin(w dt/2)`` as :func:`disturbance_grid` computes it (for the simulator's cache)."""
-    half = 0.5 * dt
-    return math.sin(w * half)
-
-
 GRID_MIN_ROWS = 3
 """Rows of a disturbance block from which :func:`rk4_hold` fills the step's grid of ``Delta``
 (:func:`disturbance_grid`) instead of evaluating the whole block at each RK4 time."""
 
-RECURRENCE_MIN_ROWS = 7
-"""Rows of a disturbance block from which the grid advances the harmonic and 1-cosine gust
-rows by the angle-addition recurrence and sums the rows active over the whole step on all axes
-in registers (fewer rows: ``sin`` / ``cos`` at each time and every row added in order, so that
-the grid equals the direct evaluation bit for bit)."""
+FAST_TRIG_MIN_ROWS = 7
+"""Rows of a disturbance block from which its harmonic and 1-cosine gust rows take their sine
+and cosine from :mod:`quadsmc_gym._trig` (branch-free, vectorised over the step's times; within
+2 ulp of the C library's) instead of ``math.sin`` / ``math.cos``, in the grid and in the direct
+evaluation alike.  Fewer rows -- every named scenario -- keep the C library's values, so that
+their trajectories stay what they were bit for bit."""
+
+_U0 = np.uint64(0)
+_U1 = np.uint64(1)
+_U6 = np.uint64(6)
 
 
 @njit(**_JIT)
@@ -351,19 +346,10 @@ def grid_block(d):
 
 
 @njit(**_JIT)
-def recurrence_rows(d):
-    """Number of rows of the block ``d`` that the grid advances by the angle-addition
-    recurrence (its harmonic and gust rows if it has at least :data:`RECURRENCE_MIN_ROWS`
-    rows, else 0)."""
-    n = int(d[0])
-    if n < RECURRENCE_MIN_ROWS:
-        return 0
-    n_rec = 0
-    for r in range(n):
-        typ = int(d[1 + r * N_DROW + D_TYPE])
-        if typ == DT_HARMONIC or typ == DT_GUST:
-            n_rec += 1
-    return n_rec
+def fast_trig(d):
+    """Whether the block ``d`` takes its sines and cosines from :mod:`quadsmc_gym._trig` (at
+    least :data:`FAST_TRIG_MIN_ROWS` rows)."""
+    return int(d[0]) >= FAST_TRIG_MIN_ROWS
 
 
 @njit(**_JIT)
@@ -374,15 +360,11 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
 
     Row-outer: each row of the block is tested against its window once (the times increase,
     so the times inside the window are an index interval) and dispatched on its type once; a
-    loop of its type then fills its shape over that interval (:func:`_shape`: a value constant
-    over the interval -- a constant, a ramp after its hold, a square wave without an edge in
-    it, a table outside its time range -- computed once, a table by a forward walk over its
-    segments) and one accumulation adds it.  With fewer than :data:`RECURRENCE_MIN_ROWS` rows
-    the rows are added to each ``grid[m, i]`` in their order with the expressions of
-    :func:`disturbance`: the grid equals the direct evaluation bit for bit.  With more, the
-    harmonic and gust rows are advanced by the angle-addition recurrence and the rows active
-    over the whole step on all six axes are summed in registers (:func:`_grid_into`), which
-    agrees with the direct evaluation to about ``1e-15`` relative."""
+    loop of its type over that interval fills its shape (branch-free, so that it vectorises; a
+    table by a forward walk over its segments) and one loop per axis adds it.  The
+    expressions, the order of the rows and the trigonometry (:data:`FAST_TRIG_MIN_ROWS`) are
+    those of :func:`disturbance`: the grid equals the direct evaluation at each ``t_m`` bit for
+    bit."""
     grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 
@@ -421,238 +403,17 @@ def _first_after(x, t0, dt, half, m_all):
     return m
 
 
-@njit(inline="always", **_JIT)
-def _acc(grid, sv, m0, m1, d, a, lo, hi, o):
-    """``grid[m, i] += A_i sv[m]`` for ``m0 <= m < m1`` over the row's axes ``lo <= i < hi``
-    (``A`` at ``d[a:]``); ``o >= 0``: ``grid[m, i] += b_i + A_i sv[m]`` (``b`` at ``d[o:]``, a
-    harmonic row)."""
-    if hi - lo == 6:  # all axes: the amplitudes in registers, the six sums unrolled
-        a0, a1, a2, a3, a4, a5 = d[a], d[a + 1], d[a + 2], d[a + 3], d[a + 4], d[a + 5]
-        if o >= 0:
-            b0, b1, b2, b3, b4, b5 = d[o], d[o + 1], d[o + 2], d[o + 3], d[o + 4], d[o + 5]
-            for m in range(m0, m1):
-                s = sv[m]
-                g = grid[m]
-                g[0] += b0 + a0 * s
-                g[1] += b1 + a1 * s
-                g[2] += b2 + a2 * s
-                g[3] += b3 + a3 * s
-                g[4] += b4 + a4 * s
-                g[5] += b5 + a5 * s
-        else:
-            for m in range(m0, m1):
-                s = sv[m]
-                g = grid[m]
-                g[0] += a0 * s
-                g[1] += a1 * s
-                g[2] += a2 * s
-                g[3] += a3 * s
-                g[4] += a4 * s
-                g[5] += a5 * s
-    else:
-        for i in range(lo, hi):
-            ai = d[a + i]
-            bi = d[o + i] if o >= 0 else 0.0
-            if o >= 0:
-                for m in range(m0, m1):
-                    grid[m, i] += bi + ai * sv[m]
-            else:
-                for m in range(m0, m1):
-                    grid[m, i] += ai * sv[m]
-
-
-@njit(inline="always", **_JIT)
-def _acc_lerp(grid, sv, jv, m0, m1, d, a, lo, hi, o):
-    """``grid[m, i] += A_i (v_{j,i} + f (v_{j+1,i} - v_{j,i}))`` with ``f = sv[m]``, ``j =
-    jv[m]`` and the values ``v`` row-major ``(n, 6)`` at ``d[o:]`` (a noise or per-axis table
-    row)."""
-    for m in range(m0, m1):
-        k = o + 6 * int(jv[m])
-        f = sv[m]
-        g = grid[m]
-        for i in range(lo, hi):
-            v0 = d[k + i]
-            g[i] += d[a + i] * (v0 + f * (d[k + 6 + i] - v0))
-
-
-@njit(inline="always", **_JIT)
-def _half_angle(d, p, w, dt, half):
-    """``cos(w dt/2), sin(w dt/2)``: from the simulator's cache in the slots ``p+3 .. p+5`` of
-    the row if it was written for this ``dt`` (:func:`quadsmc_gym.disturbances.cache_recurrence`),
-    else computed."""
-    if d[p + 5] == dt:
-        return d[p + 3], d[p + 4]
-    return math.cos(w * half), math.sin(w * half)
-
-
-@njit(inline="always", **_JIT)
-def _rotate(sv, m0, m1, arg, ch, sh, cosine):
-    """``sv[m] = sin(arg + (m - m0) w dt/2)`` (``cosine``: ``(1 - cos(...)) / 2``, a gust) by
-    the angle-addition recurrence, ``ch, sh = cos(w dt/2), sin(w dt/2)``."""
-    sn = math.sin(arg)
-    cs = math.cos(arg)
-    for m in range(m0, m1):
-        sv[m] = 0.5 * (1.0 - cs) if cosine else sn
-        nsn = sn * ch + cs * sh
-        cs = cs * ch - sn * sh
-        sn = nsn
-
-
-@njit(inline="always", **_JIT)
-def _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec):
-    """The shape of the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside
-    its window) into ``sv``, by a loop of the row's type and the expressions of
-    :func:`disturbance`.  Returns ``-1`` for a scalar shape (the row adds ``A_i sv[m]``, a
-    harmonic row ``b_i + A_i sv[m]``), ``-2`` for a sampled row (nothing filled), else the
-    offset in ``d`` of per-axis values ``(n, 6)`` with the segment ``j`` in ``jv[m]`` and the
-    fraction in ``sv[m]`` (noise, per-axis tables).  ``rec``: harmonic and gust rows by the
-    angle-addition recurrence."""
-    typ = int(d[b + D_TYPE])
-    p = b + D_P
-    if typ == DT_CONST:
-        for m in range(m0, m1):
-            sv[m] = 1.0
-    elif typ == DT_HARMONIC:
-        w = d[p]
-        ph = d[p + 1]
-        if rec:
-            ch, sh = _half_angle(d, p, w, dt, half)
-            _rotate(sv, m0, m1, w * _time(t0, dt, half, m0) + ph, ch, sh, False)
-        else:
-            for m in range(m0, m1):
-                sv[m] = math.sin(w * _time(t0, dt, half, m) + ph)
-    elif typ == DT_SQUARE:  # period, duty, t0, low
-        period = d[p]
-        duty = d[p + 1]
-        tq = d[p + 2]
-        low = d[p + 3]
-        x0 = (_time(t0, dt, half, m0) - tq) / period
-        x1 = (_time(t0, dt, half, m1 - 1) - tq) / period
-        f0 = math.floor(x0)
-        high = x0 - f0 < duty
-        if f0 == math.floor(x1) and (x1 - f0 < duty) == high:  # no edge (x - floor x increases)
-            s = 1.0 if high else low
-            for m in range(m0, m1):
-                sv[m] = s
-        else:
-            for m in range(m0, m1):
-                x = (_time(t0, dt, half, m) - tq) / period
-                sv[m] = 1.0 if x - math.floor(x) < duty else low
-    elif typ == DT_RAMP:  # t_start, t_hold
-        start = d[p]
-        hold = d[p + 1]
-        ms = max(m0, _first_at(start, t0, dt, half, m1))
-        for m in range(m0, ms):
-            sv[m] = 0.0
-        if ms < m1 and _time(t0, dt, half, ms) >= hold:
-            for m in range(ms, m1):
-                sv[m] = hold - start
-        else:
-            for m in range(ms, m1):
-                sv[m] = min(_time(t0, dt, half, m), hold) - start
-    elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T; 0 outside [t0, t0 + T)
-        tg = d[p]
-        w = d[p + 1]
-        g0 = max(m0, _first_at(tg, t0, dt, half, m1))
-        g1 = max(g0, min(m1, _first_at(d[p + 2], t0, dt, half, m1)))
-        for m in range(m0, g0):
-            sv[m] = 0.0
-        if rec and g0 < g1:
-            ch, sh = _half_angle(d, p, w, dt, half)
-            _rotate(sv, g0, g1, w * (_time(t0, dt, half, g0) - tg), ch, sh, True)
-        else:
-            for m in range(g0, g1):
-                sv[m] = 0.5 * (1.0 - math.cos(w * (_time(t0, dt, half, m) - tg)))
-        for m in range(g1, m1):
-            sv[m] = 0.0
-    elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
-        return _table_shape(d, p, m0, m1, t0, dt, half, sv, jv)
-    elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
-        n_s = int(d[p + 1])
-        inv = d[p + 2]
-        for m in range(m0, m1):
-            u = _time(t0, dt, half, m) * inv
-            if not u > 0.0:
-                jv[m], sv[m] = 0.0, 0.0
-            elif u >= n_s - 1:
-                jv[m], sv[m] = n_s - 2, 1.0
-            else:
-                j = math.floor(u)
-                jv[m], sv[m] = j, u - j
-        return int(d[p])
-    elif typ == DT_SAMPLED:
-        return -2
-    else:
-        for m in range(m0, m1):
-            sv[m] = math.nan
-    return -1
-
-
-@njit(inline="always", **_JIT)
-def _table_shape(d, p, m0, m1, t0, dt, half, sv, jv):
-    """:func:`_shape` of a table row (parameters at ``p``): held before / after its time
-    range, in between by a forward walk over the segments from one search (the times
-    increase)."""
-    ot = int(d[p])
-    nt = int(d[p + 1])
-    ov = int(d[p + 2])
-    one = d[p + 3] == 1.0
-    c0 = max(m0, _first_after(d[ot], t0, dt, half, m1))  # held at the first value before c0
-    c1 = max(c0, min(m1, _first_at(d[ot + nt - 1], t0, dt, half, m1)))  # at the last from c1
-    for m in range(m0, c0):
-        jv[m], sv[m] = 0.0, 0.0
-        if one:
-            sv[m] = d[ov]
-    if c0 < c1:
-        j = _search(_time(t0, dt, half, c0), d, ot, nt)
-        t_next = d[ot + j + 1]
-        for m in range(c0, c1):
-            t = _time(t0, dt, half, m)
-            while t_next <= t:
-                j += 1
-                t_next = d[ot + j + 1]
-            if one:
-                slope = (d[ov + j + 1] - d[ov + j]) / (t_next - d[ot + j])
-                sv[m] = slope * (t - d[ot + j]) + d[ov + j]
-            else:
-                jv[m] = j
-                sv[m] = (t - d[ot + j]) / (t_next - d[ot + j])
-    for m in range(c1, m1):
-        jv[m], sv[m] = nt - 2, 1.0
-        if one:
-            sv[m] = d[ov + nt - 1]
-    return -1 if one else ov
-
-
-@njit(inline="always", **_JIT)
-def _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec):
-    """Add the row at ``b`` of the block ``d`` at the times ``m0 <= m < m1`` (inside its
-    window) to ``grid``: its shape (:func:`_shape`), then one accumulation."""
-    lo = int(d[b + D_LO])
-    hi = int(d[b + D_HI])
-    a = b + D_A
-    o = _shape(d, b, m0, m1, t0, dt, half, sv, jv, rec)
-    if o == -1:
-        _acc(grid, sv, m0, m1, d, a, lo, hi, b + D_B if int(d[b + D_TYPE]) == DT_HARMONIC else -1)
-    elif o >= 0:
-        _acc_lerp(grid, sv, jv, m0, m1, d, a, lo, hi, o)
-    else:  # sampled: values offset, m, first time, 1 / spacing: the nearest sample
-        p = b + D_P
-        n_s = int(d[p + 1])
-        for m in range(m0, m1):
-            j = int(math.floor((_time(t0, dt, half, m) - d[p + 2]) * d[p + 3] + 0.5))
-            o = int(d[p]) + 6 * min(max(j, 0), n_s - 1)
-            for i in range(6):
-                grid[m, i] += d[o + i]
+_SHAPE, _OFFSET_SHAPE, _SEGMENTS, _DONE = 1, 2, 3, 4
+"""How :func:`_grid_into` adds a row's span: ``A_i s_m``, ``b_i + A_i s_m`` (a harmonic),
+``A_i (v_{j,i} + f_m (v_{j+1,i} - v_{j,i}))`` (noise, per-axis tables), or already added."""
 
 
 @njit(**_JIT)
 def _grid_floats(n, n_sub):
-    """Floats of scratch of :func:`_grid_into` for a block of ``n`` rows: the grid ``(m_all,
-    6)``, two rows of ``m_all``, and with the recurrence a table of shapes ``(n, m_all)``,
-    amplitudes ``(n, 6)`` and 6 offsets (``m_all = 2 n_sub + 1``)."""
-    m_all = 2 * n_sub + 1
-    return 8 * m_all + (n * (m_all + 6) + 6 if n >= RECURRENCE_MIN_ROWS else 0)
+    """Floats of scratch of :func:`_grid_into` (for a block of any number ``n`` of rows): the
+    grid ``(m_all, 6)``, its transpose, the times and one row's shape and segments (``m_all = 2
+    n_sub + 1``)."""
+    return 15 * (2 * n_sub + 1)
 
 
 @njit(**_JIT)
@@ -667,86 +428,190 @@ def _grid_into(t0, dt, n_sub, d, buf):
     """:func:`disturbance_grid` into the scratch ``buf`` (:func:`_grid_floats` floats); returns
     the grid, a ``(2 n_sub + 1, 6)`` view of ``buf``.
 
-    With fewer than :data:`RECURRENCE_MIN_ROWS` rows every row is added to the grid by its
-    own pass (:func:`_row_span`; bit for bit :func:`disturbance`).  With more, the rows active
-    over the whole step on all six axes go to a table instead -- a scalar shape ``s_m`` and
-    amplitudes ``A_i`` (a harmonic's offsets, and a noise or per-axis table row on one segment
-    over the step, ``A_i (v0_i + f_m dv_i) = A_i v0_i + (A_i dv_i) f_m``, add to six
-    offsets) -- summed in registers in one pass over the times."""
+    One function without array views, addressing ``buf`` by unsigned offsets (no reference
+    counting and no index wrap-around in the loops, so that the loops over the times
+    vectorise): the sums by axis ``(6, m_all)`` at ``6 m_all``, the times at ``12 m_all``, one
+    row's shape and table segments at ``13 m_all`` and ``14 m_all``; the sums are transposed
+    into the grid at 0 at the end."""
     half = 0.5 * dt
     m_all = 2 * n_sub + 1
+    um = np.uint64(m_all)
     n = int(d[0])
-    grid = buf[: 6 * m_all].reshape((m_all, 6))
-    sv = buf[6 * m_all : 7 * m_all]
-    jv = buf[7 * m_all : 8 * m_all]
+    fast = n >= FAST_TRIG_MIN_ROWS
+    ga = _U6 * um  # the sums, axis-major
+    tv = ga + _U6 * um  # the times
+    sv = tv + um  # the row's shape values (or segment fractions)
+    jv = sv + um  # the row's segments
+    for q in range(ga, tv):
+        buf[q] = 0.0
     for m in range(m_all):
-        for i in range(6):
-            grid[m, i] = 0.0
-    rec = n >= RECURRENCE_MIN_ROWS
-    at = 8 * m_all
-    n_tab = n if rec else 0
-    sines = buf[at : at + n_tab * m_all].reshape((n_tab, m_all))
-    at += n_tab * m_all
-    amp = buf[at : at + n_tab * 6].reshape((n_tab, 6))
-    offs = buf[at + n_tab * 6 : at + n_tab * 6 + (6 if rec else 0)]
-    for i in range(offs.shape[0]):
-        offs[i] = 0.0
-    k = 0  # rows in the table
+        buf[tv + np.uint64(m)] = _time(t0, dt, half, m)
     for r in range(n):
         b = 1 + r * N_DROW
         ma = _first_at(d[b + D_T_ON], t0, dt, half, m_all)  # inside: ma <= m < mb
         mb = _first_at(d[b + D_T_OFF], t0, dt, half, m_all)
         inside = d[b + D_INSIDE] != 0.0
-        if rec and int(d[b + D_HI]) - int(d[b + D_LO]) == 6 and int(d[b + D_TYPE]) != DT_SAMPLED \
-                and ((ma == 0 and mb == m_all) if inside else (ma == m_all or mb == 0)):
-            o = _shape(d, b, 0, m_all, t0, dt, half, sines[k], jv, rec)
-            if o == -1:
-                for i in range(6):
-                    amp[k, i] = d[b + D_A + i]
-                if int(d[b + D_TYPE]) == DT_HARMONIC:
-                    for i in range(6):
-                        offs[i] += d[b + D_B + i]
-                k += 1
-                continue
-            if jv[0] == jv[m_all - 1]:  # one segment over the step (j increases with t)
-                o += 6 * int(jv[0])
-                for i in range(6):
-                    ai = d[b + D_A + i]
-                    offs[i] += ai * d[o + i]
-                    amp[k, i] = ai * (d[o + 6 + i] - d[o + i])
-                k += 1
-                continue
-        for q in range(2):  # active: [ma, mb) inside the window, [0, ma) and [mb, m_all) outside
+        typ = int(d[b + D_TYPE])
+        lo = int(d[b + D_LO])
+        hi = int(d[b + D_HI])
+        p = b + D_P
+        a = b + D_A
+        for span in range(2):  # inside: [ma, mb); outside: [0, ma) and [mb, m_all)
             if inside:
-                m0, m1 = (ma, mb) if q == 0 else (0, 0)
+                if span == 1:
+                    break
+                m0, m1 = ma, mb
             else:
-                m0, m1 = (0, ma) if q == 0 else (mb, m_all)
-            if m0 < m1:
-                _row_span(d, b, m0, m1, t0, dt, half, grid, sv, jv, rec)
-    if not rec:
-        return grid
-    for m in range(m_all):  # the table's rows summed in registers, one pass over the times
-        g0 = offs[0]
-        g1 = offs[1]
-        g2 = offs[2]
-        g3 = offs[3]
-        g4 = offs[4]
-        g5 = offs[5]
-        for r in range(k):
-            s = sines[r, m]
-            g0 += amp[r, 0] * s
-            g1 += amp[r, 1] * s
-            g2 += amp[r, 2] * s
-            g3 += amp[r, 3] * s
-            g4 += amp[r, 4] * s
-            g5 += amp[r, 5] * s
-        grid[m, 0] += g0
-        grid[m, 1] += g1
-        grid[m, 2] += g2
-        grid[m, 3] += g3
-        grid[m, 4] += g4
-        grid[m, 5] += g5
-    return grid
+                m0, m1 = (0, ma) if span == 0 else (mb, m_all)
+            if m0 >= m1:
+                continue
+            u0 = np.uint64(m0)
+            u1 = np.uint64(m1)
+            how = _SHAPE
+            o = 0  # the values of a segments row
+            if typ == DT_CONST:
+                for i in range(lo, hi):
+                    ai = d[a + i]
+                    g = ga + np.uint64(i) * um
+                    for m in range(u0, u1):
+                        buf[g + m] += ai
+                how = _DONE
+            elif typ == DT_HARMONIC:
+                w = d[p]
+                ph = d[p + 1]
+                if fast:
+                    for m in range(u0, u1):
+                        buf[sv + m] = fsin(w * buf[tv + m] + ph)
+                else:
+                    for m in range(u0, u1):
+                        buf[sv + m] = math.sin(w * buf[tv + m] + ph)
+                how = _OFFSET_SHAPE
+            elif typ == DT_SQUARE:  # period, duty, t0, low
+                period = d[p]
+                duty = d[p + 1]
+                tq = d[p + 2]
+                low = d[p + 3]
+                for m in range(u0, u1):
+                    x = (buf[tv + m] - tq) / period
+                    buf[sv + m] = 1.0 if x - math.floor(x) < duty else low
+            elif typ == DT_RAMP:  # t_start, t_hold
+                start = d[p]
+                hold = d[p + 1]
+                for m in range(u0, u1):
+                    t = buf[tv + m]
+                    buf[sv + m] = 0.0 if t < start else min(t, hold) - start
+            elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T; 0 outside [t0, t0 + T)
+                tg = d[p]
+                w = d[p + 1]
+                te = d[p + 2]
+                if fast:
+                    for m in range(u0, u1):
+                        t = buf[tv + m]
+                        c = fcos(w * (t - tg))
+                        buf[sv + m] = 0.5 * (1.0 - c) if (t >= tg) & (t < te) else 0.0
+                else:
+                    for m in range(u0, u1):
+                        t = buf[tv + m]
+                        if t >= tg and t < te:
+                            buf[sv + m] = 0.5 * (1.0 - math.cos(w * (t - tg)))
+                        else:
+                            buf[sv + m] = 0.0
+            elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
+                ot = int(d[p])
+                nt = int(d[p + 1])
+                ov = int(d[p + 2])
+                one = d[p + 3] == 1.0
+                # held at the first value up to c0, at the last from c1 (np.interp)
+                c0 = max(m0, _first_after(d[ot], t0, dt, half, m_all))
+                c1 = max(c0, min(m1, _first_at(d[ot + nt - 1], t0, dt, half, m_all)))
+                for m in range(u0, np.uint64(c0)):
+                    buf[jv + m] = 0.0
+                    buf[sv + m] = d[ov] if one else 0.0
+                if c0 < c1:  # a forward walk over the segments from one search
+                    x = buf[tv + np.uint64(c0)]
+                    j = 0
+                    k = nt - 1
+                    while k - j > 1:
+                        mid = (j + k) // 2
+                        if d[ot + mid] <= x:
+                            j = mid
+                        else:
+                            k = mid
+                    t_next = d[ot + j + 1]
+                    for m in range(np.uint64(c0), np.uint64(c1)):
+                        t = buf[tv + m]
+                        while t_next <= t:
+                            j += 1
+                            t_next = d[ot + j + 1]
+                        if one:
+                            slope = (d[ov + j + 1] - d[ov + j]) / (t_next - d[ot + j])
+                            buf[sv + m] = slope * (t - d[ot + j]) + d[ov + j]
+                        else:
+                            buf[jv + m] = j
+                            buf[sv + m] = (t - d[ot + j]) / (t_next - d[ot + j])
+                for m in range(np.uint64(c1), u1):
+                    buf[jv + m] = nt - 2
+                    buf[sv + m] = d[ov + nt - 1] if one else 1.0
+                if not one:
+                    how = _SEGMENTS
+                    o = ov
+            elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
+                n_s = int(d[p + 1])
+                last = n_s - 1
+                inv = d[p + 2]
+                for m in range(u0, u1):
+                    u = buf[tv + m] * inv
+                    j = math.floor(u)
+                    below = not u > 0.0
+                    above = u >= last
+                    buf[jv + m] = 0.0 if below else (n_s - 2.0 if above else j)
+                    buf[sv + m] = 0.0 if below else (1.0 if above else u - j)
+                how = _SEGMENTS
+                o = int(d[p])
+            elif typ == DT_SAMPLED:  # values offset, m, first time, 1 / spacing: the nearest
+                n_s = int(d[p + 1])
+                for m in range(u0, u1):
+                    j = int(math.floor((buf[tv + m] - d[p + 2]) * d[p + 3] + 0.5))
+                    k = int(d[p]) + 6 * min(max(j, 0), n_s - 1)
+                    for i in range(6):
+                        buf[ga + np.uint64(i) * um + m] += d[k + i]
+                how = _DONE
+            else:
+                for m in range(u0, u1):
+                    buf[sv + m] = math.nan
+            if how == _SHAPE:
+                for i in range(lo, hi):
+                    ai = d[a + i]
+                    g = ga + np.uint64(i) * um
+                    for m in range(u0, u1):
+                        buf[g + m] += ai * buf[sv + m]
+            elif how == _OFFSET_SHAPE:
+                for i in range(lo, hi):
+                    ai = d[a + i]
+                    bi = d[b + D_B + i]
+                    g = ga + np.uint64(i) * um
+                    for m in range(u0, u1):
+                        buf[g + m] += bi + ai * buf[sv + m]
+            elif how == _SEGMENTS:  # by runs of one segment: v_j and v_{j+1} - v_j in registers
+                s0 = u0
+                while s0 < u1:
+                    j_run = buf[jv + s0]
+                    s1 = s0 + _U1
+                    while s1 < u1 and buf[jv + s1] == j_run:
+                        s1 += _U1
+                    k = o + 6 * int(j_run)
+                    for i in range(lo, hi):
+                        ai = d[a + i]
+                        v0 = d[k + i]
+                        dv = d[k + 6 + i] - v0
+                        g = ga + np.uint64(i) * um
+                        for m in range(s0, s1):
+                            buf[g + m] += ai * (v0 + buf[sv + m] * dv)
+                    s0 = s1
+    for m in range(um):  # the transpose into the grid
+        for i in range(_U6):
+            buf[_U6 * m + i] = buf[ga + i * um + m]
+    return buf[: 6 * m_all].reshape((m_all, 6))
 
 
 @njit(**_JIT)

@@ -881,33 +881,15 @@ its own type (a row constant over the step once; a table by a forward walk); the
 summed in the same order and by the same expressions as the evaluation at one time, so the
 grid equals it bit for bit unless :data:`RECURRENCE_MIN_ROWS` applies."""
 
-RECURRENCE_MIN_ROWS = _kernel.RECURRENCE_MIN_ROWS
-"""Kernel rows from which the grid evaluates the harmonic and 1-cosine gust rows by angle
-addition.
+FAST_TRIG_MIN_ROWS = _kernel.FAST_TRIG_MIN_ROWS
+"""Kernel rows from which the harmonic and 1-cosine gust rows take their sine and cosine from
+the kernel's branch-free, vectorisable implementation (:mod:`quadsmc_gym._trig`, within 2 ulp
+of the C library's) instead of ``math.sin`` / ``math.cos``.
 
-With at least this many rows (more than any named scenario has, so those stay bit for bit as
-they were) each harmonic row's ``sin(omega t_m + phase)``, and each gust row's ``cos(omega (t_m
-- t_0))``, is advanced from one ``sin``/``cos`` at the first time by ``s_{m+1} = s_m cos(omega
-dt/2) + c_m sin(omega dt/2)``, ``c_{m+1} = c_m cos(omega dt/2) - s_m sin(omega dt/2)``: four
-trigonometric calls per row and control step (two with the simulator's cache,
-:func:`cache_recurrence`) instead of ``2 n_sub + 1``.  The values agree with the direct
-evaluation to about ``1e-15`` relative (the tests bound them by ``1e-12``).
-:meth:`Disturbance.evaluate` and the disturbance reported in ``info`` are evaluated directly."""
-
-
-def cache_recurrence(block: np.ndarray, dt: float) -> None:
-    """Store ``cos(omega dt/2)``, ``sin(omega dt/2)`` and ``dt`` in the parameter slots 3..5 of
-    each row of the kernel block ``block`` that the grid advances by the recurrence (in place;
-    the kernel computes them itself for any other ``dt``)."""
-    if _kernel.recurrence_rows(block) == 0:
-        return
-    for r in range(int(block[0])):
-        b = 1 + r * N_DROW
-        if int(block[b + D_TYPE]) in (DT_HARMONIC, DT_GUST):
-            w = block[b + D_P] if int(block[b + D_TYPE]) == DT_HARMONIC else block[b + D_P + 1]
-            block[b + D_P + 3] = _kernel.cos_half(w, dt)
-            block[b + D_P + 4] = _kernel.sin_half(w, dt)
-            block[b + D_P + 5] = dt
+More rows than any named scenario has, so those keep the C library's values and their
+trajectories bit for bit.  The choice is the block's, so the grid and the direct evaluation
+(:meth:`Disturbance.evaluate`, the disturbance reported in ``info``) use the same functions and
+agree bit for bit at every size."""
 
 
 def zero() -> Disturbance:

@@ -406,7 +406,6 @@ class Simulator:
             self.cfg = new
             self._dist_cap = cap
         self.cfg[i, C_DIST : C_DIST + block.size] = block
-        _dist.cache_recurrence(self.cfg[i, C_DIST:], self.scenario.sim_dt)
 
     def _slow_path(self, rows) -> None:
         """Python callables (the slow path): write their values for the coming control step

@@ -31,8 +31,9 @@ PRIVATE_TESTS = {
     "test_properties.py": "checks properties of the compiled model derivative",
     "test_robustness_options.py": "checks the parameters packed into the kernel's config row",
     "test_rotor.py": "checks the kernel's rotor mixing and thrust direction",
-    "test_terms.py": "checks the kernel's recurrence grid of the disturbance block against the "
-                     "direct evaluation",
+    "test_terms.py": "checks the kernel's grid of the disturbance block against the direct "
+                     "evaluation",
+    "test_trig.py": "checks the kernel's branch-free sine and cosine against the C library",
     "test_vector.py": "checks the vector env against the kernel's batch step",
 }
 """Test files that test a private module of ``quadsmc_gym`` and may import it: file -> why."""

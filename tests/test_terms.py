@@ -435,7 +435,7 @@ def test_bad_reference_terms():
 
 
 # ---------------------------------------------------------------------------------------------
-# Many harmonic rows: the angle-addition recurrence over the RK4 times of a step
+# The step grid: every row over the RK4 times of a control step at once
 # ---------------------------------------------------------------------------------------------
 def _many_harmonics(seed: int, n: int = 8, per_axis: bool = False):
     rng = np.random.default_rng(seed)
@@ -521,14 +521,13 @@ def _closed_form(specs, d: dist.Disturbance, t: np.ndarray) -> np.ndarray:
 @given(st.lists(grid_term_specs(), min_size=1, max_size=12))
 def test_random_compositions_on_the_grid_equal_numpy(specs):
     """The step grid of every term type (windows with edges inside control steps, at several
-    ``dt``): bit for bit the direct evaluation below RECURRENCE_MIN_ROWS rows, and the closed
-    forms to 1e-12 relative at any size."""
+    ``dt``): bit for bit the direct evaluation at any size, and the closed forms to 1e-12
+    relative."""
     d = dist.draw(dist.disturbance_from_spec(specs), None, 4.0)
     block = d.pack()
     for dt, n_sub in ((1e-3, 10), (4e-4, 5), (2e-3, 3)):
         t, got = _grids(block, dt, n_sub, 3.5)
-        if int(block[0]) < dist.RECURRENCE_MIN_ROWS:
-            np.testing.assert_array_equal(got, d.evaluate(t))
+        np.testing.assert_array_equal(got, d.evaluate(t))
         want = _closed_form(specs, d, t)
         np.testing.assert_allclose(got, want, rtol=1e-12,
                                    atol=1e-11 * max(1.0, np.abs(want).max()))
@@ -536,7 +535,8 @@ def test_random_compositions_on_the_grid_equal_numpy(specs):
 
 def test_grid_at_window_edges_on_the_rk4_times():
     """Window and shape edges exactly at RK4 times (``t >= t_on`` inside, ``t >= t_off``
-    outside), in a block that uses the recurrence and in one that does not."""
+    outside), in a block with the C library's trigonometry and in one with the kernel's: the
+    grid is the direct evaluation bit for bit."""
     dt, n_sub = 1e-3, 10
     t = _rk4_times(0.01, dt, n_sub)
     terms = [dist.Constant(AMP).during(t[3], t[8]),
@@ -552,52 +552,53 @@ def test_grid_at_window_edges_on_the_rk4_times():
 
     for d in (few, many):
         block = d.pack()
+        assert _kernel.fast_trig(block) == (d is many)
         got = np.empty((2 * n_sub + 1, 6))
         _kernel.disturbance_grid(0.01, dt, n_sub, block, got)
-        if d is few:
-            assert int(block[0]) < dist.RECURRENCE_MIN_ROWS
-            np.testing.assert_array_equal(got, d.evaluate(t))
-        else:
-            assert _kernel.recurrence_rows(block) > 0
-            np.testing.assert_allclose(got, d.evaluate(t), rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(got, d.evaluate(t))
+        np.testing.assert_allclose(got, sum(shape(term.to_spec(), t) for term in terms)
+                                   + (0.0 if d is few else _closed_form(
+                                       [term.to_spec() for term in many.terms[6:]],
+                                       dist.Disturbance(many.terms[6:]), t)),
+                                   rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed, per_axis", [(0, False), (1, True), (2, False)])
-def test_recurrence_grid_equals_direct_evaluation(seed, per_axis):
+def test_fast_trig_grid_equals_direct_evaluation_and_libm(seed, per_axis):
+    """Blocks of FAST_TRIG_MIN_ROWS rows or more take the kernel's sine and cosine: the grid
+    is the direct evaluation bit for bit and the C library's values to 1e-12."""
     from quadsmc_gym import _kernel
 
-    d = _many_harmonics(seed, per_axis=per_axis)
+    d = _many_harmonics(seed, per_axis=per_axis) + dist.Gust(0.4, t0=0.1, duration=0.15)
     block = d.pack()
-    assert _kernel.recurrence_rows(block) >= dist.RECURRENCE_MIN_ROWS
+    assert int(block[0]) >= dist.FAST_TRIG_MIN_ROWS and _kernel.fast_trig(block)
+    specs = [term.to_spec() for term in d.terms]
     dt, n_sub = 1e-3, 10
     grid = np.empty((2 * n_sub + 1, 6))
     worst = 0.0
     for k in range(0, 2000, 7):
         t0 = k * 0.01
         _kernel.disturbance_grid(t0, dt, n_sub, block, grid)
-        times = np.empty(2 * n_sub + 1)
-        nodes = t0 + np.arange(n_sub + 1) * dt
-        times[0::2] = nodes
-        times[1::2] = nodes[:-1] + 0.5 * dt
-        direct = d.evaluate(times)
-        worst = max(worst, float(np.abs(grid - direct).max()))
+        times = _rk4_times(t0, dt, n_sub)
+        np.testing.assert_array_equal(grid, d.evaluate(times))
+        worst = max(worst, float(np.abs(grid - _closed_form(specs, d, times)).max()))
     assert worst < 1e-12
 
 
-def test_recurrence_trajectory_equals_direct_and_paper_rows_are_direct():
+def test_grid_trajectory_equals_direct_and_named_scenarios_use_libm():
     from quadsmc_gym import _kernel
     from quadsmc_gym._layout import C_DIST, O_U
 
-    for name in scenario_names():  # no named scenario uses the recurrence (bit for bit)
+    for name in scenario_names():  # no named scenario takes the kernel's trigonometry
         d = dist.draw(get_scenario(name).disturbance, np.random.default_rng(0), 20.0)
-        assert _kernel.recurrence_rows(d.pack()) == 0, name
+        assert not _kernel.fast_trig(d.pack()), name
     d = _many_harmonics(3) + dist.Gust(0.4, t0=0.1, duration=0.15) + dist.table(
         [0.0, 0.07, 0.2], [[0.1] * 6, [0.5] * 6, [-0.2] * 6]) + dist.noise(0.3, tau=0.5, seed=1,
                                                                         duration=4.0)
     sc = get_scenario("paper-abrupt").replace(disturbance=d, duration=3.0)
     sim = Simulator(sc, 1)
     sim.reset([np.random.default_rng(0)])
-    assert _kernel.recurrence_rows(sim.cfg[0, C_DIST:]) > 0
+    assert _kernel.fast_trig(sim.cfg[0, C_DIST:]) and _kernel.grid_block(sim.cfg[0, C_DIST:])
     rng = np.random.default_rng(5)
     z_direct = sim.z.copy()
     n_sub, dt = sim.n_substeps, sc.sim_dt
@@ -606,17 +607,5 @@ def test_recurrence_trajectory_equals_direct_and_paper_rows_are_direct():
         out = sim.step(0.05 * rng.normal(size=(1, 6)))
         u = out[:, O_U : O_U + 6]
         z_direct = _kernel.integrate(z_direct, u, t0, sim.cfg, n_sub, dt, False)
-    z_grid = sim.z
-    assert np.isfinite(z_grid).all()
-    np.testing.assert_allclose(z_grid, z_direct, rtol=0, atol=1e-10)
-    assert not np.array_equal(z_grid, z_direct)  # (the recurrence: not bit for bit)
-    # the simulator's cache of cos / sin(omega dt/2) changes nothing, bit for bit
-    block = dist.draw(d, None, 4.0).pack()
-    cached = block.copy()
-    dist.cache_recurrence(cached, 1e-3)
-    assert not np.array_equal(cached, block)
-    g1, g2 = np.empty((21, 6)), np.empty((21, 6))
-    for t0 in (0.0, 1.23, 17.5):
-        _kernel.disturbance_grid(t0, 1e-3, 10, block, g1)
-        _kernel.disturbance_grid(t0, 1e-3, 10, cached, g2)
-        np.testing.assert_array_equal(g1, g2)
+    assert np.isfinite(sim.z).all()
+    np.testing.assert_array_equal(sim.z, z_direct)
