@@ -97,7 +97,7 @@ from ._layout import (
     RT_SINUSOID,
     RT_SMOOTHSTEP,
 )
-from ._trig import fcos, fsin
+from ._trig import fcos, fsin, fsincos
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -476,10 +476,17 @@ def _grid_into(t0, dt, n_sub, d, buf):
                     for m in range(u0, u1):
                         buf[g + m] += ai
                 how = _DONE
-            elif typ == DT_HARMONIC:
+            elif typ == DT_HARMONIC:  # omega, phase (, step table offset, its dt, its n_sub)
                 w = d[p]
                 ph = d[p + 1]
-                if fast:
+                if fast and d[p + 2] > 0.0 and d[p + 3] == dt and d[p + 4] == n_sub:
+                    # sin(w t_0 + ph + w (t_m - t_0)) from the table of cos / sin(w (t_m - t_0))
+                    sn, cs = fsincos(w * t0 + ph)
+                    oc = np.uint64(int(d[p + 2]))
+                    os = oc + um
+                    for m in range(u0, u1):
+                        buf[sv + m] = sn * d[oc + m] + cs * d[os + m]
+                elif fast:
                     for m in range(u0, u1):
                         buf[sv + m] = fsin(w * buf[tv + m] + ph)
                 else:
@@ -504,7 +511,15 @@ def _grid_into(t0, dt, n_sub, d, buf):
                 tg = d[p]
                 w = d[p + 1]
                 te = d[p + 2]
-                if fast:
+                if fast and d[p + 3] > 0.0 and d[p + 4] == dt and d[p + 5] == n_sub:
+                    sn, cs = fsincos(w * (t0 - tg))  # and the step table, as a harmonic's
+                    oc = np.uint64(int(d[p + 3]))
+                    os = oc + um
+                    for m in range(u0, u1):
+                        t = buf[tv + m]
+                        c = cs * d[oc + m] - sn * d[os + m]
+                        buf[sv + m] = 0.5 * (1.0 - c) if (t >= tg) & (t < te) else 0.0
+                elif fast:
                     for m in range(u0, u1):
                         t = buf[tv + m]
                         c = fcos(w * (t - tg))

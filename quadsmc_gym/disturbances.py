@@ -188,8 +188,9 @@ class Term:
     def _check(self) -> None:  # field validation of the subclass
         pass
 
-    def __getstate__(self):  # (without the cache of the kernel rows)
-        return {k: v for k, v in self.__dict__.items() if k != "_kernel_rows"}
+    def __getstate__(self):  # (without the caches of the kernel rows and step tables)
+        return {k: v for k, v in self.__dict__.items()
+                if k not in ("_kernel_rows", "_step_tables")}
 
     def _set(self, name: str, value) -> None:
         object.__setattr__(self, name, value)
@@ -222,8 +223,8 @@ class Term:
     def evaluate(self, t) -> np.ndarray:
         return Disturbance((self,)).evaluate(t)
 
-    def pack(self) -> np.ndarray:
-        return Disturbance((self,)).pack()
+    def pack(self, rates: tuple[float, int] | None = None) -> np.ndarray:
+        return Disturbance((self,)).pack(rates)
 
     _random: ClassVar[bool] = False
 
@@ -798,11 +799,21 @@ class Disturbance:
         return Disturbance(terms, name=self.name)
 
     # ---- the kernel's block ----------------------------------------------------------------
-    def pack(self) -> np.ndarray:
-        """The kernel's disturbance block ``[n_rows, rows (n_rows x N_DROW), data]``."""
+    def pack(self, rates: tuple[float, int] | None = None) -> np.ndarray:
+        """The kernel's disturbance block ``[n_rows, rows (n_rows x N_DROW), data]``.
+
+        ``rates=(sim_dt, n_sub)`` (what the simulator passes) adds, to a block of
+        :data:`FAST_TRIG_MIN_ROWS` rows or more, each harmonic and gust row's table of
+        ``cos`` / ``sin(omega (t_m - t_0))`` over the ``2 n_sub + 1`` RK4 times of a control
+        step (:data:`STEP_TABLES`)."""
+        key = None if rates is None else (float(rates[0]), int(rates[1]))
         if self._packed is None:
-            object.__setattr__(self, "_packed", _pack_rows(self.terms))
-        return self._packed
+            object.__setattr__(self, "_packed", {})
+        block = self._packed.get(key)
+        if block is None:
+            block = _pack_rows(self.terms, key)
+            self._packed[key] = block
+        return block
 
     to_array = pack
 
@@ -854,7 +865,43 @@ def _term_rows(term: Term) -> tuple[np.ndarray, list[tuple[int, int, np.ndarray]
     return cached
 
 
-def _pack_rows(terms) -> np.ndarray:
+def _step_times(dt: float, n_sub: int) -> np.ndarray:
+    """``t_m - t_0`` of the RK4 times of a control step, by the kernel's expressions at ``t_0 =
+    0`` (:func:`quadsmc_gym._kernel.disturbance_grid`)."""
+    half = 0.5 * dt
+    out = []
+    for m in range(2 * n_sub + 1):
+        t = 0.0 + (m // 2) * dt
+        out.append(t + half if m % 2 == 1 else t)
+    return np.array(out)
+
+
+def _step_tables(term: Term, dt: float, n_sub: int) -> list[np.ndarray | None]:
+    """Per kernel row of ``term``: the table ``[cos(w d_m), sin(w d_m)]`` (``d_m = t_m -
+    t_0``) of a harmonic or gust row, else None.  Cached on the term, by rates."""
+    cache = term.__dict__.get("_step_tables")
+    if cache is None:
+        cache = {}
+        object.__setattr__(term, "_step_tables", cache)
+    tables = cache.get((dt, n_sub))
+    if tables is None:
+        rows, _ = _term_rows(term)
+        delta = _step_times(dt, n_sub)
+        tables = []
+        for row in rows:
+            code = int(row[D_TYPE])
+            if code in (DT_HARMONIC, DT_GUST):
+                w = row[D_P] if code == DT_HARMONIC else row[D_P + 1]
+                table = np.concatenate([np.cos(w * delta), np.sin(w * delta)])
+                table.flags.writeable = False
+                tables.append(table)
+            else:
+                tables.append(None)
+        cache[(dt, n_sub)] = tables
+    return tables
+
+
+def _pack_rows(terms, rates: tuple[float, int] | None = None) -> np.ndarray:
     parts = [_term_rows(term) for term in terms]
     n = sum(rows.shape[0] for rows, _ in parts)
     block_rows = np.concatenate([rows for rows, _ in parts]) if parts else np.zeros((0, N_DROW))
@@ -867,6 +914,18 @@ def _pack_rows(terms) -> np.ndarray:
             data.append(values)
             size += values.size
         r0 += rows.shape[0]
+    if rates is not None and n >= FAST_TRIG_MIN_ROWS:  # the step tables, behind the data
+        dt, n_sub = rates
+        r0 = 0
+        for term, (rows, _) in zip(terms, parts, strict=True):
+            for r, table in enumerate(_step_tables(term, dt, n_sub)):
+                if table is not None:
+                    row = block_rows[r0 + r]
+                    slot = D_P + (2 if int(row[D_TYPE]) == DT_HARMONIC else 3)
+                    row[slot : slot + 3] = (size, dt, n_sub)
+                    data.append(table)
+                    size += table.size
+            r0 += rows.shape[0]
     return np.concatenate([[float(n)], block_rows.ravel(), *data])
 
 

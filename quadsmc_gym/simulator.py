@@ -384,7 +384,7 @@ class Simulator:
                 self._callables[i] = d
             else:
                 self._callables.pop(i, None)
-                self._set_dist_block(i, d.pack())
+                self._set_dist_block(i, d.pack((self.scenario.sim_dt, self.n_substeps)))
         if state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
         self.z[i] = z0

@@ -608,4 +608,32 @@ def test_grid_trajectory_equals_direct_and_named_scenarios_use_libm():
         u = out[:, O_U : O_U + 6]
         z_direct = _kernel.integrate(z_direct, u, t0, sim.cfg, n_sub, dt, False)
     assert np.isfinite(sim.z).all()
-    np.testing.assert_array_equal(sim.z, z_direct)
+    np.testing.assert_allclose(sim.z, z_direct, rtol=0, atol=1e-10)
+    assert not np.array_equal(sim.z, z_direct)  # (the step tables: not bit for bit)
+
+
+def test_step_tables_agree_with_direct_evaluation():
+    """A block packed with the simulator's rates carries each harmonic and gust row's table of
+    cos / sin(omega (t_m - t_0)): its grid is the direct evaluation to 1e-12; for other rates
+    the tables are ignored (bit for bit); blocks of fewer rows get no tables."""
+
+    d = _many_harmonics(4, per_axis=True) + dist.Gust(AMP, t0=0.03, duration=0.05) \
+        + dist.Gust(0.3, t0=0.0, duration=2.0).outside(0.5, 0.8)
+    plain = d.pack()
+    tabled = d.pack((1e-3, 10))
+    assert tabled.size > plain.size and d.pack((1e-3, 10)) is tabled
+    n_trig = sum(int(plain[1 + r * 24]) in (1, 4) for r in range(int(plain[0])))
+    assert tabled.size - plain.size == n_trig * 2 * 21
+    specs = [term.to_spec() for term in d.terms]
+    for dt, n_sub, exact in ((1e-3, 10, False), (1e-3, 5, True), (5e-4, 10, True)):
+        t, got = _grids(tabled, dt, n_sub, 2.0)
+        direct = d.evaluate(t)
+        if exact:
+            np.testing.assert_array_equal(got, direct)
+        else:
+            assert not np.array_equal(got, direct)
+            np.testing.assert_allclose(got, direct, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got, _closed_form(specs, d, t), rtol=0, atol=1e-12)
+    few = dist.Disturbance(d.terms[-3:])
+    assert int(few.pack()[0]) < dist.FAST_TRIG_MIN_ROWS
+    np.testing.assert_array_equal(few.pack((1e-3, 10)), few.pack())
