@@ -234,9 +234,11 @@ def _interp(x, d, ot, n, ov):
 def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
     table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
-    summed in order."""
-    for i in range(6):
-        out[i] = 0.0
+    summed in order.
+
+    The six sums are kept in registers and every row adds to all six (a row's amplitudes and
+    offsets are 0 outside its axes ``lo .. hi``, and adding ``+0`` changes no sum)."""
+    o0 = o1 = o2 = o3 = o4 = o5 = 0.0
     n = int(d[0])
     fast = n >= FAST_TRIG_MIN_ROWS
     for r in range(n):
@@ -245,24 +247,26 @@ def disturbance(t, d, out):
         if inside != (d[b + D_INSIDE] != 0.0):
             continue
         typ = int(d[b + D_TYPE])
-        lo = int(d[b + D_LO])
-        hi = int(d[b + D_HI])
         p = b + D_P
         a = b + D_A
         if typ == DT_CONST:
-            for i in range(lo, hi):
-                out[i] += d[a + i]
+            o0 += d[a]
+            o1 += d[a + 1]
+            o2 += d[a + 2]
+            o3 += d[a + 3]
+            o4 += d[a + 4]
+            o5 += d[a + 5]
             continue
         if typ == DT_HARMONIC:
             arg = d[p] * t + d[p + 1]
             s = fsin(arg) if fast else math.sin(arg)
             o = b + D_B
-            if hi - lo == 6:  # (a fixed trip count: the compiler unrolls it)
-                for i in range(6):
-                    out[i] += d[o + i] + d[a + i] * s
-            else:
-                for i in range(lo, hi):
-                    out[i] += d[o + i] + d[a + i] * s
+            o0 += d[o] + d[a] * s
+            o1 += d[o + 1] + d[a + 1] * s
+            o2 += d[o + 2] + d[a + 2] * s
+            o3 += d[o + 3] + d[a + 3] * s
+            o4 += d[o + 4] + d[a + 4] * s
+            o5 += d[o + 5] + d[a + 5] * s
             continue
         if typ == DT_SQUARE:  # period, duty, t0, low
             x = (t - d[p + 2]) / d[p]
@@ -275,13 +279,21 @@ def disturbance(t, d, out):
                 s = 0.5 * (1.0 - (fcos(arg) if fast else math.cos(arg)))
             else:
                 s = 0.0
-        elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
-            ot = int(d[p])
-            nt = int(d[p + 1])
-            ov = int(d[p + 2])
-            if d[p + 3] == 1.0:
-                s = _interp(t, d, ot, nt, ov)
-            else:  # (n, 6) row-major values: one search for all axes
+        elif typ == DT_TABLE or typ == DT_NOISE:
+            if typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
+                ot = int(d[p])
+                nt = int(d[p + 1])
+                o = int(d[p + 2])
+                if d[p + 3] == 1.0:
+                    s = _interp(t, d, ot, nt, o)
+                    o0 += d[a] * s
+                    o1 += d[a + 1] * s
+                    o2 += d[a + 2] * s
+                    o3 += d[a + 3] * s
+                    o4 += d[a + 4] * s
+                    o5 += d[a + 5] * s
+                    continue
+                # (n, 6) row-major values: one search for all axes
                 if not t > d[ot]:
                     j, f = 0, 0.0
                 elif not t < d[ot + nt - 1]:
@@ -289,37 +301,51 @@ def disturbance(t, d, out):
                 else:
                     j = _search(t, d, ot, nt)
                     f = (t - d[ot + j]) / (d[ot + j + 1] - d[ot + j])
-                for i in range(lo, hi):
-                    v0 = d[ov + 6 * j + i]
-                    out[i] += d[a + i] * (v0 + f * (d[ov + 6 * j + 6 + i] - v0))
-                continue
-        elif typ == DT_NOISE:  # samples offset ((n, 6) row-major), n, 1 / dt
-            o = int(d[p])
-            m = int(d[p + 1])
-            u = t * d[p + 2]
-            if not u > 0.0:
-                j, f = 0, 0.0
-            elif u >= m - 1:
-                j, f = m - 2, 1.0
-            else:
-                j = int(math.floor(u))
-                f = u - j
-            for i in range(lo, hi):
-                v0 = d[o + 6 * j + i]
-                out[i] += d[a + i] * (v0 + f * (d[o + 6 * j + 6 + i] - v0))
+            else:  # noise: samples offset ((n, 6) row-major), n, 1 / dt
+                o = int(d[p])
+                m = int(d[p + 1])
+                u = t * d[p + 2]
+                if not u > 0.0:
+                    j, f = 0, 0.0
+                elif u >= m - 1:
+                    j, f = m - 2, 1.0
+                else:
+                    j = int(math.floor(u))
+                    f = u - j
+            k = o + 6 * j  # A_i (v0_i + f (v1_i - v0_i))
+            o0 += d[a] * (d[k] + f * (d[k + 6] - d[k]))
+            o1 += d[a + 1] * (d[k + 1] + f * (d[k + 7] - d[k + 1]))
+            o2 += d[a + 2] * (d[k + 2] + f * (d[k + 8] - d[k + 2]))
+            o3 += d[a + 3] * (d[k + 3] + f * (d[k + 9] - d[k + 3]))
+            o4 += d[a + 4] * (d[k + 4] + f * (d[k + 10] - d[k + 4]))
+            o5 += d[a + 5] * (d[k + 5] + f * (d[k + 11] - d[k + 5]))
             continue
         elif typ == DT_SAMPLED:  # values offset, m, first time, 1 / spacing: nearest sample
             m = int(d[p + 1])
             j = int(math.floor((t - d[p + 2]) * d[p + 3] + 0.5))
             j = min(max(j, 0), m - 1)
             o = int(d[p]) + 6 * j
-            for i in range(6):
-                out[i] += d[o + i]
+            o0 += d[o]
+            o1 += d[o + 1]
+            o2 += d[o + 2]
+            o3 += d[o + 3]
+            o4 += d[o + 4]
+            o5 += d[o + 5]
             continue
         else:
             s = math.nan
-        for i in range(lo, hi):
-            out[i] += d[a + i] * s
+        o0 += d[a] * s
+        o1 += d[a + 1] * s
+        o2 += d[a + 2] * s
+        o3 += d[a + 3] * s
+        o4 += d[a + 4] * s
+        o5 += d[a + 5] * s
+    out[0] = o0
+    out[1] = o1
+    out[2] = o2
+    out[3] = o3
+    out[4] = o4
+    out[5] = o5
 
 
 GRID_MIN_ROWS = 3
@@ -552,18 +578,28 @@ def _grid_into(t0, dt, n_sub, d, buf):
                             j = mid
                         else:
                             k = mid
-                    t_next = d[ot + j + 1]
-                    for m in range(np.uint64(c0), np.uint64(c1)):
-                        t = buf[tv + m]
-                        while t_next <= t:
-                            j += 1
-                            t_next = d[ot + j + 1]
+                    s0 = np.uint64(c0)
+                    uc1 = np.uint64(c1)
+                    while s0 < uc1:  # by runs of times on one segment j
+                        t_j = d[ot + j]
+                        t_next = d[ot + j + 1]
+                        s1 = s0 + _U1
+                        while s1 < uc1 and buf[tv + s1] < t_next:
+                            s1 += _U1
                         if one:
-                            slope = (d[ov + j + 1] - d[ov + j]) / (t_next - d[ot + j])
-                            buf[sv + m] = slope * (t - d[ot + j]) + d[ov + j]
+                            slope = (d[ov + j + 1] - d[ov + j]) / (t_next - t_j)
+                            v_j = d[ov + j]
+                            for m in range(s0, s1):
+                                buf[sv + m] = slope * (buf[tv + m] - t_j) + v_j
                         else:
-                            buf[jv + m] = j
-                            buf[sv + m] = (t - d[ot + j]) / (t_next - d[ot + j])
+                            width = t_next - t_j
+                            for m in range(s0, s1):
+                                buf[jv + m] = j
+                                buf[sv + m] = (buf[tv + m] - t_j) / width
+                        s0 = s1
+                        if s0 < uc1:
+                            while d[ot + j + 1] <= buf[tv + s0]:
+                                j += 1
                 for m in range(np.uint64(c1), u1):
                     buf[jv + m] = nt - 2
                     buf[sv + m] = d[ov + nt - 1] if one else 1.0
