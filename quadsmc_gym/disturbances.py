@@ -52,6 +52,7 @@ default rates (21 calls), against a few microseconds for the whole compiled step
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -525,7 +526,15 @@ class Noise(Term):
             raise ValueError("noise.duration is required when no horizon is given (the env "
                              "passes its episode length)")
         n = int(math.ceil(span / self.dt - 1e-9)) + 2
-        return dataclasses.replace(self, samples=_coloured(rng, n, self.dt, self.tau, self.form))
+        samples = _coloured(rng, n, self.dt, self.tau, self.form)
+        samples.flags.writeable = False
+        # (a copy with the new samples, without re-running the checks: the fields are this
+        # term's, the samples finite by construction; at every reset of a noisy episode)
+        new = object.__new__(Noise)
+        new.__dict__.update({k: v for k, v in self.__dict__.items()
+                             if k not in ("_kernel_rows", "_step_tables")})
+        object.__setattr__(new, "samples", samples)
+        return new
 
     def _rows(self):
         if self.samples is None:
@@ -699,7 +708,7 @@ class Disturbance:
         (``inf`` if none), used by the metrics (ITAE from ``t_on``, recovery after ``t_off``).
     """
 
-    __slots__ = ("terms", "name", "base", "burst", "_packed")
+    __slots__ = ("terms", "name", "base", "burst", "_packed", "_source", "_templates")
 
     def __init__(self, terms: Sequence[Term] = (), name: str = "custom", *,
                  base: Harmonic | None = None, burst: Harmonic | None = None,
@@ -736,17 +745,20 @@ class Disturbance:
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "burst", burst)
         object.__setattr__(self, "_packed", None)
+        object.__setattr__(self, "_source", None)  # the disturbance this one was drawn from
+        object.__setattr__(self, "_templates", None)  # its packed blocks, by rates and sizes
 
     def __setattr__(self, name, value):
         raise AttributeError("Disturbance is immutable")
 
     def __getstate__(self):
-        return {k: getattr(self, k) for k in self.__slots__ if k != "_packed"}
+        return {k: getattr(self, k) for k in self.__slots__ if not k.startswith("_")}
 
     def __setstate__(self, state):
         for k, v in state.items():
             object.__setattr__(self, k, v)
-        object.__setattr__(self, "_packed", None)
+        for k in ("_packed", "_source", "_templates"):
+            object.__setattr__(self, k, None)
 
     def __repr__(self) -> str:
         return f"Disturbance({list(self.terms)!r}, name={self.name!r})"
@@ -796,7 +808,9 @@ class Disturbance:
         if not any(t._random for t in self.terms):
             return self
         terms = tuple(t.draw(rng, horizon) if t._random else t for t in self.terms)
-        return Disturbance(terms, name=self.name)
+        out = Disturbance(terms, name=self.name)
+        object.__setattr__(out, "_source", self)
+        return out
 
     # ---- the kernel's block ----------------------------------------------------------------
     def pack(self, rates: tuple[float, int] | None = None) -> np.ndarray:
@@ -811,9 +825,33 @@ class Disturbance:
             object.__setattr__(self, "_packed", {})
         block = self._packed.get(key)
         if block is None:
-            block = _pack_rows(self.terms, key)
+            block = self._from_template(key)
             self._packed[key] = block
         return block
+
+    def _from_template(self, key) -> np.ndarray:
+        """The block of a disturbance drawn from ``self._source``: the source keeps the block
+        of its first draw (for these rates and sample counts) as a template, and later draws
+        copy it and write their noise samples in place -- at each reset of a noisy episode,
+        instead of packing every term again."""
+        src = self._source
+        if src is None:
+            return _pack_rows(self.terms, key)
+        sizes = tuple(t.samples.size for t in self.terms if t._random)
+        if src._templates is None:
+            object.__setattr__(src, "_templates", {})
+        template = src._templates.get((key, sizes))
+        if template is None:
+            fills: list[tuple[int, int, int]] = []
+            block = _pack_rows(self.terms, key, fills)
+            block.flags.writeable = False
+            src._templates[(key, sizes)] = (block, fills)
+            return block
+        block, fills = template
+        out = block.copy()
+        for k, offset, size in fills:
+            out[offset : offset + size] = self.terms[k].samples.reshape(-1)
+        return out
 
     to_array = pack
 
@@ -865,6 +903,7 @@ def _term_rows(term: Term) -> tuple[np.ndarray, list[tuple[int, int, np.ndarray]
     return cached
 
 
+@functools.lru_cache(maxsize=64)
 def _step_times(dt: float, n_sub: int) -> np.ndarray:
     """``t_m - t_0`` of the RK4 times of a control step, by the kernel's expressions at ``t_0 =
     0`` (:func:`quadsmc_gym._kernel.disturbance_grid`)."""
@@ -873,7 +912,9 @@ def _step_times(dt: float, n_sub: int) -> np.ndarray:
     for m in range(2 * n_sub + 1):
         t = 0.0 + (m // 2) * dt
         out.append(t + half if m % 2 == 1 else t)
-    return np.array(out)
+    times = np.array(out)
+    times.flags.writeable = False
+    return times
 
 
 def _step_tables(term: Term, dt: float, n_sub: int) -> list[np.ndarray | None]:
@@ -886,31 +927,34 @@ def _step_tables(term: Term, dt: float, n_sub: int) -> list[np.ndarray | None]:
     tables = cache.get((dt, n_sub))
     if tables is None:
         rows, _ = _term_rows(term)
-        delta = _step_times(dt, n_sub)
-        tables = []
-        for row in rows:
+        tables = [None] * rows.shape[0]
+        for r, row in enumerate(rows):
             code = int(row[D_TYPE])
             if code in (DT_HARMONIC, DT_GUST):
                 w = row[D_P] if code == DT_HARMONIC else row[D_P + 1]
+                delta = _step_times(dt, n_sub)
                 table = np.concatenate([np.cos(w * delta), np.sin(w * delta)])
                 table.flags.writeable = False
-                tables.append(table)
-            else:
-                tables.append(None)
+                tables[r] = table
         cache[(dt, n_sub)] = tables
     return tables
 
 
-def _pack_rows(terms, rates: tuple[float, int] | None = None) -> np.ndarray:
+def _pack_rows(terms, rates: tuple[float, int] | None = None,
+               fills: list[tuple[int, int, int]] | None = None) -> np.ndarray:
+    """The block of ``terms`` (:meth:`Disturbance.pack`); ``fills`` (a list) receives ``(term
+    index, offset, size)`` of the data of each random term (its noise samples)."""
     parts = [_term_rows(term) for term in terms]
     n = sum(rows.shape[0] for rows, _ in parts)
     block_rows = np.concatenate([rows for rows, _ in parts]) if parts else np.zeros((0, N_DROW))
     size = 1 + n * N_DROW
     data = []
     r0 = 0
-    for rows, arrays in parts:
+    for k, (rows, arrays) in enumerate(parts):
         for r, j, values in arrays:  # the data buffer behind the rows, in row order
             block_rows[r0 + r, D_P + j] = size
+            if fills is not None and terms[k]._random:
+                fills.append((k, size, values.size))
             data.append(values)
             size += values.size
         r0 += rows.shape[0]

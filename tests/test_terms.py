@@ -637,3 +637,22 @@ def test_step_tables_agree_with_direct_evaluation():
     few = dist.Disturbance(d.terms[-3:])
     assert int(few.pack()[0]) < dist.FAST_TRIG_MIN_ROWS
     np.testing.assert_array_equal(few.pack((1e-3, 10)), few.pack())
+
+
+def test_drawn_blocks_from_the_template_equal_a_fresh_pack():
+    """A noisy disturbance re-drawn at each reset copies the block of its first draw and writes
+    the new samples in place: the same block as packing every term again, for any rates."""
+    d = dist.Disturbance([dist.Harmonic(0.1, AMP, 2.0), dist.noise(np.abs(AMP), tau=0.3, dt=0.02),
+                          dist.square(AMP, period=0.3), dist.noise(0.5, tau=1.0, form="dryden"),
+                          dist.Gust(AMP, t0=0.1, duration=0.4)]
+                         + [dist.Harmonic(amplitude=AMP, omega=w) for w in (1.0, 3.0, 5.0)])
+    rng = np.random.default_rng(3)
+    for horizon in (2.0, 2.0, 3.0, 2.0):
+        drawn = d.sample(rng, horizon)
+        for rates in (None, (1e-3, 10), (1e-3, 10)):
+            got = drawn.pack(rates)
+            want = dist._pack_rows(drawn.terms, rates)
+            np.testing.assert_array_equal(got, want)
+    first = d.sample(np.random.default_rng(1), 2.0).pack()
+    assert not np.array_equal(first, d.sample(np.random.default_rng(2), 2.0).pack())
+    np.testing.assert_array_equal(first, d.sample(np.random.default_rng(1), 2.0).pack())
