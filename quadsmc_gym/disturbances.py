@@ -842,15 +842,19 @@ class Disturbance:
             object.__setattr__(src, "_templates", {})
         template = src._templates.get((key, sizes))
         if template is None:
-            fills: list[tuple[int, int, int]] = []
+            fills: list = []
             block = _pack_rows(self.terms, key, fills)
             block.flags.writeable = False
             src._templates[(key, sizes)] = (block, fills)
             return block
         block, fills = template
         out = block.copy()
-        for k, offset, size in fills:
-            out[offset : offset + size] = self.terms[k].samples.reshape(-1)
+        for k, offset, size, cols in fills:
+            if cols is None:
+                out[offset : offset + size] = self.terms[k].samples.reshape(-1)
+            else:  # (the columns of a merged row)
+                view = out[offset : offset + size].reshape(-1, 6)
+                view[:, list(cols)] = self.terms[k].samples[:, list(cols)]
         return out
 
     to_array = pack
@@ -940,37 +944,147 @@ def _step_tables(term: Term, dt: float, n_sub: int) -> list[np.ndarray | None]:
     return tables
 
 
+@dataclass
+class _Rec:
+    """One kernel row while packing: the row, its data arrays by parameter slot, the random
+    terms whose samples its data holds (``(term index, axes or None for all)``) and its step
+    table."""
+
+    row: np.ndarray
+    data: dict
+    src: list
+    table: np.ndarray | None = None
+
+
+_MERGEABLE = (DT_CONST, DT_HARMONIC, DT_SQUARE, DT_RAMP, DT_GUST, DT_TABLE, DT_NOISE)
+
+
+def _row_axes(row: np.ndarray) -> set[int]:
+    """The axes a row adds to (a nonzero amplitude, or a harmonic's nonzero offset)."""
+    harmonic = int(row[D_TYPE]) == DT_HARMONIC
+    return {i for i in range(6)
+            if row[D_A + i] != 0.0 or (harmonic and row[D_B + i] != 0.0)}
+
+
+def _merge_key(rec: _Rec):
+    """Rows with equal keys (type, window, shape parameters; a table's times, a noise term's
+    grid) differ only in their axes' amplitudes and values, and merge if their axes are
+    disjoint."""
+    row = rec.row
+    code = int(row[D_TYPE])
+    if code not in _MERGEABLE:
+        return None
+    window = (row[D_T_ON], row[D_T_OFF], row[D_INSIDE])
+    if code == DT_TABLE:
+        return code, window, row[D_P + 1], rec.data[0].tobytes()
+    if code == DT_NOISE:
+        return code, window, row[D_P + 1], row[D_P + 2]
+    return code, window, tuple(row[D_P : D_P + N_DROW_PARAMS])
+
+
+def _columns(rec: _Rec, slot: int) -> np.ndarray:
+    """The row's per-axis values ``(n, 6)`` (a noise row's samples, a table's values, a
+    one-column table broadcast to the six axes), as a new array."""
+    v = rec.data[slot]
+    if int(rec.row[D_TYPE]) == DT_TABLE and rec.row[D_P + 3] == 1.0:
+        return np.repeat(v[:, None], 6, axis=1)
+    return v.reshape(-1, 6).copy()
+
+
+def _merge_into(a: _Rec, b: _Rec, axes_a: set[int], axes_b: set[int]) -> None:
+    """Row ``b`` added to row ``a`` (disjoint axes): ``b``'s amplitudes, offsets and values on
+    its axes."""
+    ra, rb = a.row, b.row
+    cols = sorted(axes_b)
+    ra[D_A + np.array(cols)] = rb[D_A + np.array(cols)]
+    code = int(ra[D_TYPE])
+    if code == DT_HARMONIC:
+        ra[D_B + np.array(cols)] = rb[D_B + np.array(cols)]
+    both = sorted(axes_a | axes_b)
+    ra[D_LO] = both[0]
+    ra[D_HI] = both[-1] + 1
+    if code in (DT_TABLE, DT_NOISE):
+        slot = 2 if code == DT_TABLE else 0
+        va = _columns(a, slot)
+        va[:, cols] = _columns(b, slot)[:, cols]
+        a.data[slot] = va.reshape(-1)
+        if code == DT_TABLE:
+            ra[D_P + 3] = 6.0
+        a.src = [(k, tuple(sorted(axes_a)) if c is None else c) for k, c in a.src] \
+            + [(k, tuple(cols)) for k, _ in b.src]
+
+
+def _merged(recs: list[_Rec]) -> list[_Rec]:
+    """The rows with rows of equal :func:`_merge_key` and disjoint axes merged into the first
+    (single-axis terms of one type become one row; the sums per axis change order only)."""
+    out: list[_Rec] = []
+    groups: dict = {}
+    for rec in recs:
+        key = _merge_key(rec)
+        axes = _row_axes(rec.row)
+        if key is not None and axes:
+            for target in groups.get(key, ()):
+                target_axes = _row_axes(target.row)
+                if not target_axes & axes:
+                    _merge_into(target, rec, target_axes, axes)
+                    break
+            else:
+                rec = _Rec(rec.row.copy(), dict(rec.data), list(rec.src), rec.table)
+                groups.setdefault(key, []).append(rec)
+                out.append(rec)
+            continue
+        out.append(rec)
+    return out
+
+
 def _pack_rows(terms, rates: tuple[float, int] | None = None,
-               fills: list[tuple[int, int, int]] | None = None) -> np.ndarray:
+               fills: list | None = None) -> np.ndarray:
     """The block of ``terms`` (:meth:`Disturbance.pack`); ``fills`` (a list) receives ``(term
-    index, offset, size)`` of the data of each random term (its noise samples)."""
+    index, offset, size, axes)`` of the data of each random term (its noise samples; ``axes``
+    None: all columns, else the columns it fills of a merged row).
+
+    A block of :data:`FAST_TRIG_MIN_ROWS` rows or more has its rows of one type, window and
+    shape parameters on disjoint axes merged into one (:func:`_merged`), if it still has that
+    many rows after."""
     parts = [_term_rows(term) for term in terms]
     n = sum(rows.shape[0] for rows, _ in parts)
     block_rows = np.concatenate([rows for rows, _ in parts]) if parts else np.zeros((0, N_DROW))
+    fast = n >= FAST_TRIG_MIN_ROWS
+    recs: list[_Rec] = []
+    r0 = 0
+    for k, (term, (rows, arrays)) in enumerate(zip(terms, parts, strict=True)):
+        tables = _step_tables(term, *rates) if rates is not None and fast else None
+        for r in range(rows.shape[0]):
+            data = {j: values for rr, j, values in arrays if rr == r}
+            recs.append(_Rec(block_rows[r0 + r], data,
+                             [(k, None)] if data and term._random else [],
+                             tables[r] if tables is not None else None))
+        r0 += rows.shape[0]
+    if fast:
+        merged = _merged(recs)
+        if len(merged) >= FAST_TRIG_MIN_ROWS:
+            recs = merged
+    n = len(recs)
     size = 1 + n * N_DROW
     data = []
-    r0 = 0
-    for k, (rows, arrays) in enumerate(parts):
-        for r, j, values in arrays:  # the data buffer behind the rows, in row order
-            block_rows[r0 + r, D_P + j] = size
-            if fills is not None and terms[k]._random:
-                fills.append((k, size, values.size))
+    for rec in recs:  # the data buffer behind the rows, in row order
+        for j in sorted(rec.data):
+            values = rec.data[j]
+            rec.row[D_P + j] = size
+            if fills is not None and (int(rec.row[D_TYPE]) == DT_NOISE and j == 0):
+                fills.extend((k, size, values.size, cols) for k, cols in rec.src)
             data.append(values)
             size += values.size
-        r0 += rows.shape[0]
-    if rates is not None and n >= FAST_TRIG_MIN_ROWS:  # the step tables, behind the data
+    if rates is not None and fast:  # the step tables, behind the data
         dt, n_sub = rates
-        r0 = 0
-        for term, (rows, _) in zip(terms, parts, strict=True):
-            for r, table in enumerate(_step_tables(term, dt, n_sub)):
-                if table is not None:
-                    row = block_rows[r0 + r]
-                    slot = D_P + (2 if int(row[D_TYPE]) == DT_HARMONIC else 3)
-                    row[slot : slot + 3] = (size, dt, n_sub)
-                    data.append(table)
-                    size += table.size
-            r0 += rows.shape[0]
-    return np.concatenate([[float(n)], block_rows.ravel(), *data])
+        for rec in recs:
+            if rec.table is not None:
+                slot = D_P + (2 if int(rec.row[D_TYPE]) == DT_HARMONIC else 3)
+                rec.row[slot : slot + 3] = (size, dt, n_sub)
+                data.append(rec.table)
+                size += rec.table.size
+    rows_out = np.concatenate([rec.row for rec in recs]) if recs else np.zeros(0)
+    return np.concatenate([[float(n)], rows_out, *data])
 
 
 GRID_MIN_ROWS = _kernel.GRID_MIN_ROWS

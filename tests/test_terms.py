@@ -656,3 +656,35 @@ def test_drawn_blocks_from_the_template_equal_a_fresh_pack():
     first = d.sample(np.random.default_rng(1), 2.0).pack()
     assert not np.array_equal(first, d.sample(np.random.default_rng(2), 2.0).pack())
     np.testing.assert_array_equal(first, d.sample(np.random.default_rng(1), 2.0).pack())
+
+
+def test_single_axis_terms_of_one_type_share_a_row():
+    """From FAST_TRIG_MIN_ROWS rows on, rows of one type, window and shape parameters on
+    disjoint axes are merged (steps, tables on one time grid, noise on one sample grid): fewer
+    rows, the same values to 1e-12 (closed forms), the grid still the direct evaluation, and a
+    re-drawn block still the fresh pack."""
+    tt = np.linspace(0.0, 2.0, 11)
+    terms, specs = [], []
+    for i in range(6):
+        amp = np.where(np.arange(6) == i, AMP[i] + 0.5, 0.0)
+        per_axis = [dist.Harmonic(amplitude=amp, omega=1.0 + i, phase=0.2),
+                    dist.step(amp, t_on=0.3), dist.table(tt, np.cos(tt + i), amp),
+                    dist.table(tt, np.sin(tt - i), amp).during(0.2, 1.4),
+                    dist.noise(np.abs(amp), tau=0.5, dt=0.05)]
+        terms += per_axis
+    d = dist.Disturbance(terms)
+    rng = np.random.default_rng(0)
+    drawn = d.sample(rng, 3.0)
+    block = drawn.pack()
+    # 6 harmonics, 1 step, 1 + 1 tables, 1 noise
+    assert int(block[0]) == 10 and int(dist._pack_rows(drawn.terms[:5])[0]) == 5
+    specs = [term.to_spec() for term in drawn.terms]
+    t, got = _grids(block, 1e-3, 10, 2.5)
+    np.testing.assert_array_equal(got, drawn.evaluate(t))
+    np.testing.assert_allclose(got, _closed_form(specs, drawn, t), rtol=0, atol=1e-12)
+    for _ in range(3):
+        again = d.sample(rng, 3.0)
+        for rates in (None, (1e-3, 10)):
+            np.testing.assert_array_equal(again.pack(rates), dist._pack_rows(again.terms, rates))
+        np.testing.assert_allclose(again.evaluate(t), _closed_form(specs, again, t), rtol=0,
+                                   atol=1e-12)
