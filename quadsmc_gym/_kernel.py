@@ -356,8 +356,10 @@ FAST_TRIG_MIN_ROWS = 7
 """Rows of a disturbance block from which its harmonic and 1-cosine gust rows take their sine
 and cosine from :mod:`quadsmc_gym._trig` (branch-free, vectorised over the step's times; within
 2 ulp of the C library's) instead of ``math.sin`` / ``math.cos``, in the grid and in the direct
-evaluation alike.  Fewer rows -- every named scenario -- keep the C library's values, so that
-their trajectories stay what they were bit for bit."""
+evaluation alike, and the grid rotates one ``sin`` / ``cos`` at the step's first time by the
+row's step table if the block has one for the step's ``dt`` and ``n_sub``
+(:meth:`quadsmc_gym.disturbances.Disturbance.pack`).  Fewer rows -- every named scenario -- keep
+the C library's values, so that their trajectories stay what they were bit for bit."""
 
 _U0 = np.uint64(0)
 _U1 = np.uint64(1)
@@ -387,10 +389,10 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     Row-outer: each row of the block is tested against its window once (the times increase,
     so the times inside the window are an index interval) and dispatched on its type once; a
     loop of its type over that interval fills its shape (branch-free, so that it vectorises; a
-    table by a forward walk over its segments) and one loop per axis adds it.  The
-    expressions, the order of the rows and the trigonometry (:data:`FAST_TRIG_MIN_ROWS`) are
-    those of :func:`disturbance`: the grid equals the direct evaluation at each ``t_m`` bit for
-    bit."""
+    table by runs of one segment) and one loop per axis adds it.  The expressions, the order of
+    the rows and the trigonometry (:data:`FAST_TRIG_MIN_ROWS`) are those of
+    :func:`disturbance`: the grid equals the direct evaluation at each ``t_m`` bit for bit,
+    except for harmonic and gust rows with a step table (about ``1e-15``)."""
     grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 

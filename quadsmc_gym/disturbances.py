@@ -817,9 +817,14 @@ class Disturbance:
         """The kernel's disturbance block ``[n_rows, rows (n_rows x N_DROW), data]``.
 
         ``rates=(sim_dt, n_sub)`` (what the simulator passes) adds, to a block of
-        :data:`FAST_TRIG_MIN_ROWS` rows or more, each harmonic and gust row's table of
-        ``cos`` / ``sin(omega (t_m - t_0))`` over the ``2 n_sub + 1`` RK4 times of a control
-        step (:data:`STEP_TABLES`)."""
+        :data:`FAST_TRIG_MIN_ROWS` rows or more, each harmonic and gust row's step table:
+        ``cos`` / ``sin(omega d_m)`` at the offsets ``d_m = t_m - t_0`` of the ``2 n_sub + 1``
+        RK4 times of a control step (cached on the term).  The grid then takes one ``sin`` /
+        ``cos`` at the step's first time and rotates it to every RK4 time, ``sin(a + omega
+        d_m) = sin a cos(omega d_m) + cos a sin(omega d_m)``, instead of ``2 n_sub + 1`` of
+        them; it agrees with the direct evaluation to about ``1e-15`` (the tests bound it by
+        ``1e-12``).  :meth:`evaluate` and the disturbance reported in ``info`` are evaluated
+        directly; a block evaluated at other rates ignores its tables."""
         key = None if rates is None else (float(rates[0]), int(rates[1]))
         if self._packed is None:
             object.__setattr__(self, "_packed", {})
@@ -1094,20 +1099,22 @@ grid of its ``2 n_sub + 1`` times (:func:`quadsmc_gym._kernel.disturbance_grid`)
 Within a control step the disturbance is needed at the equally spaced RK4 times ``t_0 + m
 dt/2``.  With this many rows or more, each row is tested against its window and dispatched on
 its type once per control step, then evaluated over the times inside its window by a loop of
-its own type (a row constant over the step once; a table by a forward walk); the rows are
-summed in the same order and by the same expressions as the evaluation at one time, so the
-grid equals it bit for bit unless :data:`RECURRENCE_MIN_ROWS` applies."""
+its own type that the compiler vectorises (a table by a forward walk over its segments); the
+rows are summed in the same order and by the same expressions as the evaluation at one time,
+so the grid equals it bit for bit (with the step tables of :meth:`Disturbance.pack` to
+about ``1e-15``)."""
 
 FAST_TRIG_MIN_ROWS = _kernel.FAST_TRIG_MIN_ROWS
-"""Kernel rows from which the harmonic and 1-cosine gust rows take their sine and cosine from
-the kernel's branch-free, vectorisable implementation (:mod:`quadsmc_gym._trig`, within 2 ulp
-of the C library's) instead of ``math.sin`` / ``math.cos``.
+"""Kernel rows from which a block is packed and evaluated for speed: the harmonic and 1-cosine
+gust rows take their sine and cosine from the kernel's branch-free, vectorisable implementation
+(:mod:`quadsmc_gym._trig`, within 2 ulp of the C library's) instead of ``math.sin`` /
+``math.cos``, rows of one type, window and shape parameters on disjoint axes are merged into
+one row (single-axis terms of one type; tables on one time grid; noise on one sample grid), and
+the simulator's block carries step tables (:meth:`Disturbance.pack`).
 
-More rows than any named scenario has, so those keep the C library's values and their
-trajectories bit for bit.  The choice is the block's, so the grid and the direct evaluation
-(:meth:`Disturbance.evaluate`, the disturbance reported in ``info``) use the same functions and
-agree bit for bit at every size."""
-
+More rows than any named scenario has, so those keep the C library's values, their rows and
+their trajectories bit for bit.  The merged rows add each axis's terms in another order: the
+values agree with the unmerged sum to about ``1e-16`` relative."""
 
 def zero() -> Disturbance:
     return Disturbance(name="zero")

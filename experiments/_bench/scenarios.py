@@ -73,7 +73,7 @@ def benchmark_disturbances() -> dict[str, tuple[dist.Disturbance, str]]:
             "0.1 s grid over [0, 4] s)"),
         "8 harmonic terms on all six axes": (
             dist.Disturbance(harmonics, name="harmonic-8"),
-            "distinct frequencies 0.7 ... 5.6 rad/s (the kernel's angle-addition recurrence)"),
+            "distinct frequencies 0.7 ... 5.6 rad/s (the step tables of the kernel's grid)"),
         "48 single-axis terms (8 per axis)": (
             dist.Disturbance(single_axis, name="single-axis-48"),
             "the 8 mixed types as separate terms on each axis (6 noise terms)"),
