@@ -240,7 +240,6 @@ def disturbance(t, d, out):
     offsets are 0 outside its axes ``lo .. hi``, and adding ``+0`` changes no sum)."""
     o0 = o1 = o2 = o3 = o4 = o5 = 0.0
     n = int(d[0])
-    fast = n >= FAST_TRIG_MIN_ROWS
     for r in range(n):
         b = 1 + r * N_DROW
         inside = t >= d[b + D_T_ON] and t < d[b + D_T_OFF]
@@ -259,7 +258,7 @@ def disturbance(t, d, out):
             continue
         if typ == DT_HARMONIC:
             arg = d[p] * t + d[p + 1]
-            s = fsin(arg) if fast else math.sin(arg)
+            s = math.sin(arg)
             o = b + D_B
             o0 += d[o] + d[a] * s
             o1 += d[o + 1] + d[a + 1] * s
@@ -276,7 +275,7 @@ def disturbance(t, d, out):
         elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T
             if t >= d[p] and t < d[p + 2]:
                 arg = d[p + 1] * (t - d[p])
-                s = 0.5 * (1.0 - (fcos(arg) if fast else math.cos(arg)))
+                s = 0.5 * (1.0 - math.cos(arg))
             else:
                 s = 0.0
         elif typ == DT_TABLE or typ == DT_NOISE:
@@ -353,13 +352,14 @@ GRID_MIN_ROWS = 3
 (:func:`disturbance_grid`) instead of evaluating the whole block at each RK4 time."""
 
 FAST_TRIG_MIN_ROWS = 7
-"""Rows of a disturbance block from which its harmonic and 1-cosine gust rows take their sine
-and cosine from :mod:`quadsmc_gym._trig` (branch-free, vectorised over the step's times; within
-2 ulp of the C library's) instead of ``math.sin`` / ``math.cos``, in the grid and in the direct
-evaluation alike, and the grid rotates one ``sin`` / ``cos`` at the step's first time by the
-row's step table if the block has one for the step's ``dt`` and ``n_sub``
-(:meth:`quadsmc_gym.disturbances.Disturbance.pack`).  Fewer rows -- every named scenario -- keep
-the C library's values, so that their trajectories stay what they were bit for bit."""
+"""Rows of a disturbance block from which the grid takes the sines and cosines of its harmonic
+and 1-cosine gust rows from :mod:`quadsmc_gym._trig` (branch-free, vectorised over the step's
+times; within 2 ulp of the C library's) instead of ``math.sin`` / ``math.cos``, or rotates one
+``sin`` / ``cos`` at the step's first time by the row's step table if the block has one for the
+step's ``dt`` and ``n_sub`` (:meth:`quadsmc_gym.disturbances.Disturbance.pack`); the direct
+evaluation (:func:`disturbance`, one time) keeps the C library's.  Fewer rows -- every named
+scenario -- are evaluated on the grid with the C library's values, so that the grid equals the
+direct evaluation and their trajectories stay what they were, bit for bit."""
 
 _U0 = np.uint64(0)
 _U1 = np.uint64(1)
@@ -390,9 +390,9 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     so the times inside the window are an index interval) and dispatched on its type once; a
     loop of its type over that interval fills its shape (branch-free, so that it vectorises; a
     table by runs of one segment) and one loop per axis adds it.  The expressions, the order of
-    the rows and the trigonometry (:data:`FAST_TRIG_MIN_ROWS`) are those of
-    :func:`disturbance`: the grid equals the direct evaluation at each ``t_m`` bit for bit,
-    except for harmonic and gust rows with a step table (about ``1e-15``)."""
+    the rows are those of :func:`disturbance`: the grid equals the direct evaluation at each
+    ``t_m`` bit for bit, except for the sines and cosines of blocks of
+    :data:`FAST_TRIG_MIN_ROWS` rows or more (about ``1e-16``; with step tables ``1e-15``)."""
     grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 

@@ -521,13 +521,16 @@ def _closed_form(specs, d: dist.Disturbance, t: np.ndarray) -> np.ndarray:
 @given(st.lists(grid_term_specs(), min_size=1, max_size=12))
 def test_random_compositions_on_the_grid_equal_numpy(specs):
     """The step grid of every term type (windows with edges inside control steps, at several
-    ``dt``): bit for bit the direct evaluation at any size, and the closed forms to 1e-12
-    relative."""
+    ``dt``): bit for bit the direct evaluation below FAST_TRIG_MIN_ROWS rows, and the closed
+    forms to 1e-12 relative at any size."""
+    from quadsmc_gym import _kernel
+
     d = dist.draw(dist.disturbance_from_spec(specs), None, 4.0)
     block = d.pack()
     for dt, n_sub in ((1e-3, 10), (4e-4, 5), (2e-3, 3)):
         t, got = _grids(block, dt, n_sub, 3.5)
-        np.testing.assert_array_equal(got, d.evaluate(t))
+        if not _kernel.fast_trig(block):
+            np.testing.assert_array_equal(got, d.evaluate(t))
         want = _closed_form(specs, d, t)
         np.testing.assert_allclose(got, want, rtol=1e-12,
                                    atol=1e-11 * max(1.0, np.abs(want).max()))
@@ -535,8 +538,8 @@ def test_random_compositions_on_the_grid_equal_numpy(specs):
 
 def test_grid_at_window_edges_on_the_rk4_times():
     """Window and shape edges exactly at RK4 times (``t >= t_on`` inside, ``t >= t_off``
-    outside), in a block with the C library's trigonometry and in one with the kernel's: the
-    grid is the direct evaluation bit for bit."""
+    outside), in a block with the C library's trigonometry (the grid is the direct evaluation
+    bit for bit) and in one with the kernel's."""
     dt, n_sub = 1e-3, 10
     t = _rk4_times(0.01, dt, n_sub)
     terms = [dist.Constant(AMP).during(t[3], t[8]),
@@ -555,7 +558,8 @@ def test_grid_at_window_edges_on_the_rk4_times():
         assert _kernel.fast_trig(block) == (d is many)
         got = np.empty((2 * n_sub + 1, 6))
         _kernel.disturbance_grid(0.01, dt, n_sub, block, got)
-        np.testing.assert_array_equal(got, d.evaluate(t))
+        if d is few:
+            np.testing.assert_array_equal(got, d.evaluate(t))
         np.testing.assert_allclose(got, sum(shape(term.to_spec(), t) for term in terms)
                                    + (0.0 if d is few else _closed_form(
                                        [term.to_spec() for term in many.terms[6:]],
@@ -564,9 +568,9 @@ def test_grid_at_window_edges_on_the_rk4_times():
 
 
 @pytest.mark.parametrize("seed, per_axis", [(0, False), (1, True), (2, False)])
-def test_fast_trig_grid_equals_direct_evaluation_and_libm(seed, per_axis):
-    """Blocks of FAST_TRIG_MIN_ROWS rows or more take the kernel's sine and cosine: the grid
-    is the direct evaluation bit for bit and the C library's values to 1e-12."""
+def test_fast_trig_grid_agrees_with_direct_evaluation_and_libm(seed, per_axis):
+    """Blocks of FAST_TRIG_MIN_ROWS rows or more take the kernel's sine and cosine on the grid:
+    the direct evaluation (the C library's) and the closed forms to 1e-12."""
     from quadsmc_gym import _kernel
 
     d = _many_harmonics(seed, per_axis=per_axis) + dist.Gust(0.4, t0=0.1, duration=0.15)
@@ -580,8 +584,8 @@ def test_fast_trig_grid_equals_direct_evaluation_and_libm(seed, per_axis):
         t0 = k * 0.01
         _kernel.disturbance_grid(t0, dt, n_sub, block, grid)
         times = _rk4_times(t0, dt, n_sub)
-        np.testing.assert_array_equal(grid, d.evaluate(times))
-        worst = max(worst, float(np.abs(grid - _closed_form(specs, d, times)).max()))
+        worst = max(worst, float(np.abs(grid - d.evaluate(times)).max()),
+                    float(np.abs(grid - _closed_form(specs, d, times)).max()))
     assert worst < 1e-12
 
 
@@ -615,7 +619,8 @@ def test_grid_trajectory_equals_direct_and_named_scenarios_use_libm():
 def test_step_tables_agree_with_direct_evaluation():
     """A block packed with the simulator's rates carries each harmonic and gust row's table of
     cos / sin(omega (t_m - t_0)): its grid is the direct evaluation to 1e-12; for other rates
-    the tables are ignored (bit for bit); blocks of fewer rows get no tables."""
+    the tables are ignored (the grid of the block without them, bit for bit); blocks of fewer
+    rows get no tables."""
 
     d = _many_harmonics(4, per_axis=True) + dist.Gust(AMP, t0=0.03, duration=0.05) \
         + dist.Gust(0.3, t0=0.0, duration=2.0).outside(0.5, 0.8)
@@ -625,14 +630,14 @@ def test_step_tables_agree_with_direct_evaluation():
     n_trig = sum(int(plain[1 + r * 24]) in (1, 4) for r in range(int(plain[0])))
     assert tabled.size - plain.size == n_trig * 2 * 21
     specs = [term.to_spec() for term in d.terms]
-    for dt, n_sub, exact in ((1e-3, 10, False), (1e-3, 5, True), (5e-4, 10, True)):
+    for dt, n_sub, ignored in ((1e-3, 10, False), (1e-3, 5, True), (5e-4, 10, True)):
         t, got = _grids(tabled, dt, n_sub, 2.0)
-        direct = d.evaluate(t)
-        if exact:
-            np.testing.assert_array_equal(got, direct)
+        _, without = _grids(plain, dt, n_sub, 2.0)
+        if ignored:
+            np.testing.assert_array_equal(got, without)
         else:
-            assert not np.array_equal(got, direct)
-            np.testing.assert_allclose(got, direct, rtol=0, atol=1e-12)
+            assert not np.array_equal(got, without)
+        np.testing.assert_allclose(got, d.evaluate(t), rtol=0, atol=1e-12)
         np.testing.assert_allclose(got, _closed_form(specs, d, t), rtol=0, atol=1e-12)
     few = dist.Disturbance(d.terms[-3:])
     assert int(few.pack()[0]) < dist.FAST_TRIG_MIN_ROWS
@@ -661,8 +666,8 @@ def test_drawn_blocks_from_the_template_equal_a_fresh_pack():
 def test_single_axis_terms_of_one_type_share_a_row():
     """From FAST_TRIG_MIN_ROWS rows on, rows of one type, window and shape parameters on
     disjoint axes are merged (steps, tables on one time grid, noise on one sample grid): fewer
-    rows, the same values to 1e-12 (closed forms), the grid still the direct evaluation, and a
-    re-drawn block still the fresh pack."""
+    rows, the same values to 1e-12 (closed forms and the direct evaluation), and a re-drawn
+    block still the fresh pack."""
     tt = np.linspace(0.0, 2.0, 11)
     terms, specs = [], []
     for i in range(6):
@@ -680,7 +685,7 @@ def test_single_axis_terms_of_one_type_share_a_row():
     assert int(block[0]) == 10 and int(dist._pack_rows(drawn.terms[:5])[0]) == 5
     specs = [term.to_spec() for term in drawn.terms]
     t, got = _grids(block, 1e-3, 10, 2.5)
-    np.testing.assert_array_equal(got, drawn.evaluate(t))
+    np.testing.assert_allclose(got, drawn.evaluate(t), rtol=0, atol=1e-12)
     np.testing.assert_allclose(got, _closed_form(specs, drawn, t), rtol=0, atol=1e-12)
     for _ in range(3):
         again = d.sample(rng, 3.0)
