@@ -1099,22 +1099,24 @@ grid of its ``2 n_sub + 1`` times (:func:`quadsmc_gym._kernel.disturbance_grid`)
 Within a control step the disturbance is needed at the equally spaced RK4 times ``t_0 + m
 dt/2``.  With this many rows or more, each row is tested against its window and dispatched on
 its type once per control step, then evaluated over the times inside its window by a loop of
-its own type that the compiler vectorises (a table by a forward walk over its segments); the
-rows are summed in the same order and by the same expressions as the evaluation at one time,
-so the grid equals it bit for bit (with the step tables of :meth:`Disturbance.pack` to
-about ``1e-15``)."""
+its own type that the compiler vectorises (a table by runs of one segment); the rows are
+summed in the same order and by the same expressions as the evaluation at one time, so the
+grid equals it bit for bit below :data:`FAST_TRIG_MIN_ROWS` rows (from there on to about
+``1e-15``)."""
 
 FAST_TRIG_MIN_ROWS = _kernel.FAST_TRIG_MIN_ROWS
-"""Kernel rows from which a block is packed and evaluated for speed: the harmonic and 1-cosine
-gust rows take their sine and cosine from the kernel's branch-free, vectorisable implementation
-(:mod:`quadsmc_gym._trig`, within 2 ulp of the C library's) instead of ``math.sin`` /
-``math.cos``, rows of one type, window and shape parameters on disjoint axes are merged into
+"""Kernel rows from which a block is packed and evaluated for speed: on the grid, the harmonic
+and 1-cosine gust rows take their sine and cosine from the kernel's branch-free, vectorisable
+implementation (:mod:`quadsmc_gym._trig`, within 2 ulp of the C library's) instead of
+``math.sin`` / ``math.cos`` (the direct evaluation at one time keeps the C library's), rows of
+one type, window and shape parameters on disjoint axes are merged into
 one row (single-axis terms of one type; tables on one time grid; noise on one sample grid), and
 the simulator's block carries step tables (:meth:`Disturbance.pack`).
 
 More rows than any named scenario has, so those keep the C library's values, their rows and
 their trajectories bit for bit.  The merged rows add each axis's terms in another order: the
 values agree with the unmerged sum to about ``1e-16`` relative."""
+
 
 def zero() -> Disturbance:
     return Disturbance(name="zero")
