@@ -52,6 +52,7 @@ default rates (21 calls), against a few microseconds for the whole compiled step
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -188,8 +189,9 @@ class Term:
     def _check(self) -> None:  # field validation of the subclass
         pass
 
-    def __getstate__(self):  # (without the cache of the kernel rows)
-        return {k: v for k, v in self.__dict__.items() if k != "_kernel_rows"}
+    def __getstate__(self):  # (without the caches of the kernel rows and step tables)
+        return {k: v for k, v in self.__dict__.items()
+                if k not in ("_kernel_rows", "_step_tables")}
 
     def _set(self, name: str, value) -> None:
         object.__setattr__(self, name, value)
@@ -222,8 +224,8 @@ class Term:
     def evaluate(self, t) -> np.ndarray:
         return Disturbance((self,)).evaluate(t)
 
-    def pack(self) -> np.ndarray:
-        return Disturbance((self,)).pack()
+    def pack(self, rates: tuple[float, int] | None = None) -> np.ndarray:
+        return Disturbance((self,)).pack(rates)
 
     _random: ClassVar[bool] = False
 
@@ -524,7 +526,15 @@ class Noise(Term):
             raise ValueError("noise.duration is required when no horizon is given (the env "
                              "passes its episode length)")
         n = int(math.ceil(span / self.dt - 1e-9)) + 2
-        return dataclasses.replace(self, samples=_coloured(rng, n, self.dt, self.tau, self.form))
+        samples = _coloured(rng, n, self.dt, self.tau, self.form)
+        samples.flags.writeable = False
+        # (a copy with the new samples, without re-running the checks: the fields are this
+        # term's, the samples finite by construction; at every reset of a noisy episode)
+        new = object.__new__(Noise)
+        new.__dict__.update({k: v for k, v in self.__dict__.items()
+                             if k not in ("_kernel_rows", "_step_tables")})
+        object.__setattr__(new, "samples", samples)
+        return new
 
     def _rows(self):
         if self.samples is None:
@@ -698,7 +708,7 @@ class Disturbance:
         (``inf`` if none), used by the metrics (ITAE from ``t_on``, recovery after ``t_off``).
     """
 
-    __slots__ = ("terms", "name", "base", "burst", "_packed")
+    __slots__ = ("terms", "name", "base", "burst", "_packed", "_source", "_templates")
 
     def __init__(self, terms: Sequence[Term] = (), name: str = "custom", *,
                  base: Harmonic | None = None, burst: Harmonic | None = None,
@@ -735,17 +745,20 @@ class Disturbance:
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "burst", burst)
         object.__setattr__(self, "_packed", None)
+        object.__setattr__(self, "_source", None)  # the disturbance this one was drawn from
+        object.__setattr__(self, "_templates", None)  # its packed blocks, by rates and sizes
 
     def __setattr__(self, name, value):
         raise AttributeError("Disturbance is immutable")
 
     def __getstate__(self):
-        return {k: getattr(self, k) for k in self.__slots__ if k != "_packed"}
+        return {k: getattr(self, k) for k in self.__slots__ if not k.startswith("_")}
 
     def __setstate__(self, state):
         for k, v in state.items():
             object.__setattr__(self, k, v)
-        object.__setattr__(self, "_packed", None)
+        for k in ("_packed", "_source", "_templates"):
+            object.__setattr__(self, k, None)
 
     def __repr__(self) -> str:
         return f"Disturbance({list(self.terms)!r}, name={self.name!r})"
@@ -795,14 +808,59 @@ class Disturbance:
         if not any(t._random for t in self.terms):
             return self
         terms = tuple(t.draw(rng, horizon) if t._random else t for t in self.terms)
-        return Disturbance(terms, name=self.name)
+        out = Disturbance(terms, name=self.name)
+        object.__setattr__(out, "_source", self)
+        return out
 
     # ---- the kernel's block ----------------------------------------------------------------
-    def pack(self) -> np.ndarray:
-        """The kernel's disturbance block ``[n_rows, rows (n_rows x N_DROW), data]``."""
+    def pack(self, rates: tuple[float, int] | None = None) -> np.ndarray:
+        """The kernel's disturbance block ``[n_rows, rows (n_rows x N_DROW), data]``.
+
+        ``rates=(sim_dt, n_sub)`` (what the simulator passes) adds, to a block of
+        :data:`FAST_TRIG_MIN_ROWS` rows or more, each harmonic and gust row's step table:
+        ``cos`` / ``sin(omega d_m)`` at the offsets ``d_m = t_m - t_0`` of the ``2 n_sub + 1``
+        RK4 times of a control step (cached on the term).  The grid then takes one ``sin`` /
+        ``cos`` at the step's first time and rotates it to every RK4 time, ``sin(a + omega
+        d_m) = sin a cos(omega d_m) + cos a sin(omega d_m)``, instead of ``2 n_sub + 1`` of
+        them; it agrees with the direct evaluation to about ``1e-15`` (the tests bound it by
+        ``1e-12``).  :meth:`evaluate` and the disturbance reported in ``info`` are evaluated
+        directly; a block evaluated at other rates ignores its tables."""
+        key = None if rates is None else (float(rates[0]), int(rates[1]))
         if self._packed is None:
-            object.__setattr__(self, "_packed", _pack_rows(self.terms))
-        return self._packed
+            object.__setattr__(self, "_packed", {})
+        block = self._packed.get(key)
+        if block is None:
+            block = self._from_template(key)
+            self._packed[key] = block
+        return block
+
+    def _from_template(self, key) -> np.ndarray:
+        """The block of a disturbance drawn from ``self._source``: the source keeps the block
+        of its first draw (for these rates and sample counts) as a template, and later draws
+        copy it and write their noise samples in place -- at each reset of a noisy episode,
+        instead of packing every term again."""
+        src = self._source
+        if src is None:
+            return _pack_rows(self.terms, key)
+        sizes = tuple(t.samples.size for t in self.terms if t._random)
+        if src._templates is None:
+            object.__setattr__(src, "_templates", {})
+        template = src._templates.get((key, sizes))
+        if template is None:
+            fills: list = []
+            block = _pack_rows(self.terms, key, fills)
+            block.flags.writeable = False
+            src._templates[(key, sizes)] = (block, fills)
+            return block
+        block, fills = template
+        out = block.copy()
+        for k, offset, size, cols in fills:
+            if cols is None:
+                out[offset : offset + size] = self.terms[k].samples.reshape(-1)
+            else:  # (the columns of a merged row)
+                view = out[offset : offset + size].reshape(-1, 6)
+                view[:, list(cols)] = self.terms[k].samples[:, list(cols)]
+        return out
 
     to_array = pack
 
@@ -854,20 +912,184 @@ def _term_rows(term: Term) -> tuple[np.ndarray, list[tuple[int, int, np.ndarray]
     return cached
 
 
-def _pack_rows(terms) -> np.ndarray:
+@functools.lru_cache(maxsize=64)
+def _step_times(dt: float, n_sub: int) -> np.ndarray:
+    """``t_m - t_0`` of the RK4 times of a control step, by the kernel's expressions at ``t_0 =
+    0`` (:func:`quadsmc_gym._kernel.disturbance_grid`)."""
+    half = 0.5 * dt
+    out = []
+    for m in range(2 * n_sub + 1):
+        t = 0.0 + (m // 2) * dt
+        out.append(t + half if m % 2 == 1 else t)
+    times = np.array(out)
+    times.flags.writeable = False
+    return times
+
+
+def _step_tables(term: Term, dt: float, n_sub: int) -> list[np.ndarray | None]:
+    """Per kernel row of ``term``: the table ``[cos(w d_m), sin(w d_m)]`` (``d_m = t_m -
+    t_0``) of a harmonic or gust row, else None.  Cached on the term, by rates."""
+    cache = term.__dict__.get("_step_tables")
+    if cache is None:
+        cache = {}
+        object.__setattr__(term, "_step_tables", cache)
+    tables = cache.get((dt, n_sub))
+    if tables is None:
+        rows, _ = _term_rows(term)
+        tables = [None] * rows.shape[0]
+        for r, row in enumerate(rows):
+            code = int(row[D_TYPE])
+            if code in (DT_HARMONIC, DT_GUST):
+                w = row[D_P] if code == DT_HARMONIC else row[D_P + 1]
+                delta = _step_times(dt, n_sub)
+                table = np.concatenate([np.cos(w * delta), np.sin(w * delta)])
+                table.flags.writeable = False
+                tables[r] = table
+        cache[(dt, n_sub)] = tables
+    return tables
+
+
+@dataclass
+class _Rec:
+    """One kernel row while packing: the row, its data arrays by parameter slot, the random
+    terms whose samples its data holds (``(term index, axes or None for all)``) and its step
+    table."""
+
+    row: np.ndarray
+    data: dict
+    src: list
+    table: np.ndarray | None = None
+
+
+_MERGEABLE = (DT_CONST, DT_HARMONIC, DT_SQUARE, DT_RAMP, DT_GUST, DT_TABLE, DT_NOISE)
+
+
+def _row_axes(row: np.ndarray) -> set[int]:
+    """The axes a row adds to (a nonzero amplitude, or a harmonic's nonzero offset)."""
+    harmonic = int(row[D_TYPE]) == DT_HARMONIC
+    return {i for i in range(6)
+            if row[D_A + i] != 0.0 or (harmonic and row[D_B + i] != 0.0)}
+
+
+def _merge_key(rec: _Rec):
+    """Rows with equal keys (type, window, shape parameters; a table's times, a noise term's
+    grid) differ only in their axes' amplitudes and values, and merge if their axes are
+    disjoint."""
+    row = rec.row
+    code = int(row[D_TYPE])
+    if code not in _MERGEABLE:
+        return None
+    window = (row[D_T_ON], row[D_T_OFF], row[D_INSIDE])
+    if code == DT_TABLE:
+        return code, window, row[D_P + 1], rec.data[0].tobytes()
+    if code == DT_NOISE:
+        return code, window, row[D_P + 1], row[D_P + 2]
+    return code, window, tuple(row[D_P : D_P + N_DROW_PARAMS])
+
+
+def _columns(rec: _Rec, slot: int) -> np.ndarray:
+    """The row's per-axis values ``(n, 6)`` (a noise row's samples, a table's values, a
+    one-column table broadcast to the six axes), as a new array."""
+    v = rec.data[slot]
+    if int(rec.row[D_TYPE]) == DT_TABLE and rec.row[D_P + 3] == 1.0:
+        return np.repeat(v[:, None], 6, axis=1)
+    return v.reshape(-1, 6).copy()
+
+
+def _merge_into(a: _Rec, b: _Rec, axes_a: set[int], axes_b: set[int]) -> None:
+    """Row ``b`` added to row ``a`` (disjoint axes): ``b``'s amplitudes, offsets and values on
+    its axes."""
+    ra, rb = a.row, b.row
+    cols = sorted(axes_b)
+    ra[D_A + np.array(cols)] = rb[D_A + np.array(cols)]
+    code = int(ra[D_TYPE])
+    if code == DT_HARMONIC:
+        ra[D_B + np.array(cols)] = rb[D_B + np.array(cols)]
+    both = sorted(axes_a | axes_b)
+    ra[D_LO] = both[0]
+    ra[D_HI] = both[-1] + 1
+    if code in (DT_TABLE, DT_NOISE):
+        slot = 2 if code == DT_TABLE else 0
+        va = _columns(a, slot)
+        va[:, cols] = _columns(b, slot)[:, cols]
+        a.data[slot] = va.reshape(-1)
+        if code == DT_TABLE:
+            ra[D_P + 3] = 6.0
+        a.src = [(k, tuple(sorted(axes_a)) if c is None else c) for k, c in a.src] \
+            + [(k, tuple(cols)) for k, _ in b.src]
+
+
+def _merged(recs: list[_Rec]) -> list[_Rec]:
+    """The rows with rows of equal :func:`_merge_key` and disjoint axes merged into the first
+    (single-axis terms of one type become one row; the sums per axis change order only)."""
+    out: list[_Rec] = []
+    groups: dict = {}
+    for rec in recs:
+        key = _merge_key(rec)
+        axes = _row_axes(rec.row)
+        if key is not None and axes:
+            for target in groups.get(key, ()):
+                target_axes = _row_axes(target.row)
+                if not target_axes & axes:
+                    _merge_into(target, rec, target_axes, axes)
+                    break
+            else:
+                rec = _Rec(rec.row.copy(), dict(rec.data), list(rec.src), rec.table)
+                groups.setdefault(key, []).append(rec)
+                out.append(rec)
+            continue
+        out.append(rec)
+    return out
+
+
+def _pack_rows(terms, rates: tuple[float, int] | None = None,
+               fills: list | None = None) -> np.ndarray:
+    """The block of ``terms`` (:meth:`Disturbance.pack`); ``fills`` (a list) receives ``(term
+    index, offset, size, axes)`` of the data of each random term (its noise samples; ``axes``
+    None: all columns, else the columns it fills of a merged row).
+
+    A block of :data:`FAST_TRIG_MIN_ROWS` rows or more has its rows of one type, window and
+    shape parameters on disjoint axes merged into one (:func:`_merged`), if it still has that
+    many rows after."""
     parts = [_term_rows(term) for term in terms]
     n = sum(rows.shape[0] for rows, _ in parts)
     block_rows = np.concatenate([rows for rows, _ in parts]) if parts else np.zeros((0, N_DROW))
+    fast = n >= FAST_TRIG_MIN_ROWS
+    recs: list[_Rec] = []
+    r0 = 0
+    for k, (term, (rows, arrays)) in enumerate(zip(terms, parts, strict=True)):
+        tables = _step_tables(term, *rates) if rates is not None and fast else None
+        for r in range(rows.shape[0]):
+            data = {j: values for rr, j, values in arrays if rr == r}
+            recs.append(_Rec(block_rows[r0 + r], data,
+                             [(k, None)] if data and term._random else [],
+                             tables[r] if tables is not None else None))
+        r0 += rows.shape[0]
+    if fast:
+        merged = _merged(recs)
+        if len(merged) >= FAST_TRIG_MIN_ROWS:
+            recs = merged
+    n = len(recs)
     size = 1 + n * N_DROW
     data = []
-    r0 = 0
-    for rows, arrays in parts:
-        for r, j, values in arrays:  # the data buffer behind the rows, in row order
-            block_rows[r0 + r, D_P + j] = size
+    for rec in recs:  # the data buffer behind the rows, in row order
+        for j in sorted(rec.data):
+            values = rec.data[j]
+            rec.row[D_P + j] = size
+            if fills is not None and (int(rec.row[D_TYPE]) == DT_NOISE and j == 0):
+                fills.extend((k, size, values.size, cols) for k, cols in rec.src)
             data.append(values)
             size += values.size
-        r0 += rows.shape[0]
-    return np.concatenate([[float(n)], block_rows.ravel(), *data])
+    if rates is not None and fast:  # the step tables, behind the data
+        dt, n_sub = rates
+        for rec in recs:
+            if rec.table is not None:
+                slot = D_P + (2 if int(rec.row[D_TYPE]) == DT_HARMONIC else 3)
+                rec.row[slot : slot + 3] = (size, dt, n_sub)
+                data.append(rec.table)
+                size += rec.table.size
+    rows_out = np.concatenate([rec.row for rec in recs]) if recs else np.zeros(0)
+    return np.concatenate([[float(n)], rows_out, *data])
 
 
 GRID_MIN_ROWS = _kernel.GRID_MIN_ROWS
@@ -877,37 +1099,23 @@ grid of its ``2 n_sub + 1`` times (:func:`quadsmc_gym._kernel.disturbance_grid`)
 Within a control step the disturbance is needed at the equally spaced RK4 times ``t_0 + m
 dt/2``.  With this many rows or more, each row is tested against its window and dispatched on
 its type once per control step, then evaluated over the times inside its window by a loop of
-its own type (a row constant over the step once; a table by a forward walk); the rows are
+its own type that the compiler vectorises (a table by runs of one segment); the rows are
 summed in the same order and by the same expressions as the evaluation at one time, so the
-grid equals it bit for bit unless :data:`RECURRENCE_MIN_ROWS` applies."""
+grid equals it bit for bit below :data:`FAST_TRIG_MIN_ROWS` rows (from there on to about
+``1e-15``)."""
 
-RECURRENCE_MIN_ROWS = _kernel.RECURRENCE_MIN_ROWS
-"""Kernel rows from which the grid evaluates the harmonic and 1-cosine gust rows by angle
-addition.
+FAST_TRIG_MIN_ROWS = _kernel.FAST_TRIG_MIN_ROWS
+"""Kernel rows from which a block is packed and evaluated for speed: on the grid, the harmonic
+and 1-cosine gust rows take their sine and cosine from the kernel's branch-free, vectorisable
+implementation (:mod:`quadsmc_gym._trig`, within 2 ulp of the C library's) instead of
+``math.sin`` / ``math.cos`` (the direct evaluation at one time keeps the C library's), rows of
+one type, window and shape parameters on disjoint axes are merged into
+one row (single-axis terms of one type; tables on one time grid; noise on one sample grid), and
+the simulator's block carries step tables (:meth:`Disturbance.pack`).
 
-With at least this many rows (more than any named scenario has, so those stay bit for bit as
-they were) each harmonic row's ``sin(omega t_m + phase)``, and each gust row's ``cos(omega (t_m
-- t_0))``, is advanced from one ``sin``/``cos`` at the first time by ``s_{m+1} = s_m cos(omega
-dt/2) + c_m sin(omega dt/2)``, ``c_{m+1} = c_m cos(omega dt/2) - s_m sin(omega dt/2)``: four
-trigonometric calls per row and control step (two with the simulator's cache,
-:func:`cache_recurrence`) instead of ``2 n_sub + 1``.  The values agree with the direct
-evaluation to about ``1e-15`` relative (the tests bound them by ``1e-12``).
-:meth:`Disturbance.evaluate` and the disturbance reported in ``info`` are evaluated directly."""
-
-
-def cache_recurrence(block: np.ndarray, dt: float) -> None:
-    """Store ``cos(omega dt/2)``, ``sin(omega dt/2)`` and ``dt`` in the parameter slots 3..5 of
-    each row of the kernel block ``block`` that the grid advances by the recurrence (in place;
-    the kernel computes them itself for any other ``dt``)."""
-    if _kernel.recurrence_rows(block) == 0:
-        return
-    for r in range(int(block[0])):
-        b = 1 + r * N_DROW
-        if int(block[b + D_TYPE]) in (DT_HARMONIC, DT_GUST):
-            w = block[b + D_P] if int(block[b + D_TYPE]) == DT_HARMONIC else block[b + D_P + 1]
-            block[b + D_P + 3] = _kernel.cos_half(w, dt)
-            block[b + D_P + 4] = _kernel.sin_half(w, dt)
-            block[b + D_P + 5] = dt
+More rows than any named scenario has, so those keep the C library's values, their rows and
+their trajectories bit for bit.  The merged rows add each axis's terms in another order: the
+values agree with the unmerged sum to about ``1e-16`` relative."""
 
 
 def zero() -> Disturbance:

@@ -395,7 +395,7 @@ class Simulator:
                 self._callables[i] = d
             else:
                 self._callables.pop(i, None)
-                self._set_dist_block(i, d.pack())
+                self._set_dist_block(i, d.pack((self.scenario.sim_dt, self.n_substeps)))
         if state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
         self.z[i] = z0
@@ -417,7 +417,6 @@ class Simulator:
             self.cfg = new
             self._dist_cap = cap
         self.cfg[i, C_DIST : C_DIST + block.size] = block
-        _dist.cache_recurrence(self.cfg[i, C_DIST:], self.scenario.sim_dt)
 
     def _slow_path(self, rows) -> None:
         """Python callables (the slow path): write their values for the coming control step
