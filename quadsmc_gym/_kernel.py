@@ -14,6 +14,26 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ._lanes import (
+    L_ARM,
+    L_CD,
+    L_DT,
+    L_G,
+    L_IXX,
+    L_IYY,
+    L_IZZ,
+    L_JR,
+    L_KFA,
+    L_KFD,
+    L_MASS,
+    L_ODD,
+    L_OMEGA_BAR,
+    L_U,
+    LANES,
+    N_LANE_ROWS,
+    rhs,
+    rk4_lanes,
+)
 from ._layout import (
     C_AHOVER,
     C_CTRL_DT,
@@ -97,6 +117,7 @@ from ._layout import (
     RT_SINUSOID,
     RT_SMOOTHSTEP,
 )
+from ._trig import fsincos
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -105,65 +126,45 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 # =============================================================================================
 # Dynamics, eq. (1) (equivalently eq. (6) with the rho/q coefficients of eq. (3))
 # =============================================================================================
+@njit(inline="always", **_JIT)
+def _constants(p, omega_bar):
+    """The model constants of :func:`quadsmc_gym._lanes.rhs` from the parameter vector."""
+    return (p[P_MASS], p[P_INERTIA], p[P_INERTIA + 1], p[P_INERTIA + 2], p[P_JR], p[P_KFD],
+            p[P_KFD + 1], p[P_KFD + 2], p[P_KFA], p[P_KFA + 1], p[P_KFA + 2], p[P_ARM],
+            p[P_CD], p[P_G], omega_bar)
+
+
+@njit(inline="always", **_JIT)
+def _derivative_rhs(z, u, delta, omega_bar, p, out, odd):
+    """:func:`quadsmc_gym._lanes.rhs` on arrays: ``out = f(z, u, delta)``."""
+    k = rhs((z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7], z[8], z[9], z[10], z[11]),
+            (u[0], u[1], u[2], u[3], u[4], u[5]),
+            (delta[0], delta[1], delta[2], delta[3], delta[4], delta[5]),
+            _constants(p, omega_bar), odd)
+    out[0] = k[0]
+    out[1] = k[1]
+    out[2] = k[2]
+    out[3] = k[3]
+    out[4] = k[4]
+    out[5] = k[5]
+    out[6] = k[6]
+    out[7] = k[7]
+    out[8] = k[8]
+    out[9] = k[9]
+    out[10] = k[10]
+    out[11] = k[11]
+
+
 @njit(**_JIT)
 def _derivative_printed(z, u, delta, omega_bar, p, out):
     """:func:`derivative` with the printed friction ``(K_fa w) w`` (no flag read)."""
-    m = p[P_MASS]
-    ixx = p[P_INERTIA]
-    iyy = p[P_INERTIA + 1]
-    izz = p[P_INERTIA + 2]
-    jr = p[P_JR]
-    dphi = z[7]
-    dth = z[9]
-    dpsi = z[11]
-    out[0] = z[1]
-    out[1] = (-p[P_KFD] * z[1] + u[2] * u[0]) / m + delta[0]
-    out[2] = z[3]
-    out[3] = (-p[P_KFD + 1] * z[3] + u[2] * u[1]) / m + delta[1]
-    out[4] = z[5]
-    out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
-    out[6] = dphi
-    out[7] = (
-        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * dphi - jr * omega_bar * dth + p[P_ARM] * u[3]
-    ) / ixx + delta[3]
-    out[8] = dth
-    out[9] = (
-        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * dth + jr * omega_bar * dphi + p[P_ARM] * u[4]
-    ) / iyy + delta[4]
-    out[10] = dpsi
-    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * dpsi + p[P_CD] * u[5]) / izz + delta[5]
+    _derivative_rhs(z, u, delta, omega_bar, p, out, False)
 
 
 @njit(**_JIT)
 def _derivative_odd(z, u, delta, omega_bar, p, out):
     """:func:`derivative` with the odd friction ``(K_fa w) |w|`` (no flag read)."""
-    m = p[P_MASS]
-    ixx = p[P_INERTIA]
-    iyy = p[P_INERTIA + 1]
-    izz = p[P_INERTIA + 2]
-    jr = p[P_JR]
-    dphi = z[7]
-    dth = z[9]
-    dpsi = z[11]
-    out[0] = z[1]
-    out[1] = (-p[P_KFD] * z[1] + u[2] * u[0]) / m + delta[0]
-    out[2] = z[3]
-    out[3] = (-p[P_KFD + 1] * z[3] + u[2] * u[1]) / m + delta[1]
-    out[4] = z[5]
-    out[5] = (-p[P_KFD + 2] * z[5] + math.cos(z[6]) * math.cos(z[8]) * u[2]) / m - p[P_G] + delta[2]
-    out[6] = dphi
-    out[7] = (
-        (iyy - izz) * dpsi * dth - p[P_KFA] * dphi * abs(dphi) - jr * omega_bar * dth
-        + p[P_ARM] * u[3]
-    ) / ixx + delta[3]
-    out[8] = dth
-    out[9] = (
-        (izz - ixx) * dpsi * dphi - p[P_KFA + 1] * dth * abs(dth) + jr * omega_bar * dphi
-        + p[P_ARM] * u[4]
-    ) / iyy + delta[4]
-    out[10] = dpsi
-    out[11] = ((ixx - iyy) * dphi * dth - p[P_KFA + 2] * dpsi * abs(dpsi) + p[P_CD] * u[5]) \
-        / izz + delta[5]
+    _derivative_rhs(z, u, delta, omega_bar, p, out, True)
 
 
 @njit(**_JIT)
@@ -915,11 +916,9 @@ def gyro_speed(omega_bar, p):
 def thrust_direction(z, u):
     """``u_x = cos phi sin theta cos psi + sin phi sin psi``,
     ``u_y = cos phi sin theta sin psi - sin phi cos psi`` of the state ``z`` into ``u[0:2]``."""
-    cphi = math.cos(z[6])
-    sphi = math.sin(z[6])
-    sth = math.sin(z[8])
-    cpsi = math.cos(z[10])
-    spsi = math.sin(z[10])
+    sphi, cphi = fsincos(z[6])
+    sth = fsincos(z[8])[0]
+    spsi, cpsi = fsincos(z[10])
     u[0] = cphi * sth * cpsi + sphi * spsi
     u[1] = cphi * sth * spsi - sphi * cpsi
 
@@ -1232,19 +1231,12 @@ def map_rotor(a, cfg, normalized, w, a_used):
 
 
 @njit(**_JIT)
-def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
-    """One control step ``t_k -> t_{k+1}`` of one env: map, integrate, observe.
-
-    Times are ``k * control_dt`` (never accumulated), so the same step index gives the same
-    time bit for bit in every env.
-    """
-    n_sub = int(cfg[C_NSUB])
-    dt = cfg[C_SIM_DT]
-    ctrl_dt = cfg[C_CTRL_DT]
+def _row_input(z, a, cfg, normalized, out, abuf):
+    """The input of one env's step: ``u`` (and in rotor mode the rotor speeds) into ``out``,
+    the normalised action into ``abuf``.  Returns ``(nsat, omega_bar)``."""
     u = out[O_U : O_U + 6]
     w = out[O_ROTOR : O_ROTOR + N_ROTORS]
-    rotor = cfg[C_ROTOR_MODE] != 0.0
-    if rotor:
+    if cfg[C_ROTOR_MODE] != 0.0:
         nsat = map_rotor(a, cfg, normalized, w, abuf)
         ob = gyro_speed(mix_rotor(w, cfg[C_LIFT], u), cfg[C_PARAMS:])
         thrust_direction(z, u)  # reported input: the thrust direction at t_k
@@ -1253,8 +1245,14 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
         ob = cfg[C_OMEGA_BAR]
         for i in range(N_ROTORS):
             w[i] = 0.0
-    t0 = step_index * ctrl_dt
-    rk4_hold(z, u, t0, cfg, n_sub, dt, work, ob)
+    return nsat, ob
+
+
+@njit(**_JIT)
+def _row_output(z, step_index, integ, cfg, out, abuf, nsat):
+    """The end of one env's step at ``t_{k+1}``: integral of the error, observation, reward
+    (``abuf``: the normalised action of the step, ``nsat``: inputs at a bound)."""
+    ctrl_dt = cfg[C_CTRL_DT]
     t1 = (step_index + 1) * ctrl_dt
     # integral of the error at the new time (rectangle rule), clipped (anti wind-up)
     lim = cfg[C_LIM_INT]
@@ -1269,7 +1267,7 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
         integ[i] = min(max(v, -lim), lim)
     err_cost = observe_row(z, t1, integ, cfg, out)
     a_cost = 0.0
-    if rotor:  # deviation of the normalised rotor speeds from hover
+    if cfg[C_ROTOR_MODE] != 0.0:  # deviation of the normalised rotor speeds from hover
         ah = cfg[C_AHOVER]
         for i in range(N_ROTORS):
             a_cost += (abuf[i] - ah) * (abuf[i] - ah)
@@ -1278,6 +1276,19 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
             a_cost += abuf[i] * abuf[i]
     out[O_REWARD] = -(err_cost + cfg[C_WU] * a_cost)
     out[O_NSAT] = nsat
+
+
+@njit(**_JIT)
+def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
+    """One control step ``t_k -> t_{k+1}`` of one env: map, integrate, observe.
+
+    Times are ``k * control_dt`` (never accumulated), so the same step index gives the same
+    time bit for bit in every env.
+    """
+    nsat, ob = _row_input(z, a, cfg, normalized, out, abuf)
+    t0 = step_index * cfg[C_CTRL_DT]
+    rk4_hold(z, out[O_U : O_U + 6], t0, cfg, int(cfg[C_NSUB]), cfg[C_SIM_DT], work, ob)
+    _row_output(z, step_index, integ, cfg, out, abuf, nsat)
 
 
 @njit(**_JIT)
@@ -1301,32 +1312,177 @@ def _all_finite(a):
     return True
 
 
+LANE_MIN_ROWS = 4
+"""Rows of a group from which :func:`step_batch` integrates it in lockstep lanes
+(:func:`quadsmc_gym._lanes.rk4_lanes`, :data:`~quadsmc_gym._lanes.LANES` rows, the free lanes
+padded); a smaller group is stepped row by row (the same bits, fewer operations)."""
+
+
 @njit(**_JIT)
-def step_batch(z, k, integ, a, cfg, normalized):
+def _lane_grid(t0, dt, n_sub, d, work, grid, l, dbuf):
+    """Lane ``l`` of the lanes' disturbance grid: ``Delta`` of the block ``d`` at the times of
+    :func:`rk4_hold` from ``t0``, evaluated as :func:`rk4_hold` evaluates it (on the step's
+    grid, :func:`_grid_into`, or at each time, :func:`disturbance`), so the values are
+    the same bits."""
+    m_all = 2 * n_sub + 1
+    need = _grid_need(d, n_sub)
+    if need > 0:
+        if (work.shape[0] - 7) * N_STATE >= need:
+            buf = work[7:].reshape(-1)
+        else:
+            buf = np.empty(need)
+        g = _grid_into(t0, dt, n_sub, d, buf)
+        for m in range(m_all):
+            for i in range(6):
+                grid[(6 * m + i) * LANES + l] = g[m, i]
+    elif int(d[0]) == 0:  # no term: Delta = 0
+        for m in range(6 * m_all):
+            grid[m * LANES + l] = 0.0
+    else:
+        half = 0.5 * dt
+        for m in range(m_all):
+            j = m // 2
+            t = t0 + j * dt  # the times of _rk4, formed as it forms them
+            if m % 2 == 1:
+                t = t + half
+            disturbance(t, d, dbuf)
+            for i in range(6):
+                grid[(6 * m + i) * LANES + l] = dbuf[i]
+
+
+@njit(**_JIT)
+def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
+                abuf, nsat, dbuf):
+    """One control step of the virtual-mode rows ``rows[:n_rows]`` (``n_rows <= LANES``, all
+    with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row."""
+    m_all = 2 * n_sub + 1
+    for l in range(n_rows):
+        i = rows[l]
+        c = cfg[i]
+        p = c[C_PARAMS:]
+        nsat[l], ob = _row_input(z[i], a[i], c, normalized, out[i], abuf[l])
+        for q in range(N_STATE):
+            lanes[q * LANES + l] = z[i, q]
+        for q in range(6):
+            lanes[(L_U + q) * LANES + l] = out[i, O_U + q]
+        lanes[L_MASS * LANES + l] = p[P_MASS]
+        lanes[L_IXX * LANES + l] = p[P_INERTIA]
+        lanes[L_IYY * LANES + l] = p[P_INERTIA + 1]
+        lanes[L_IZZ * LANES + l] = p[P_INERTIA + 2]
+        lanes[L_JR * LANES + l] = p[P_JR]
+        for q in range(3):
+            lanes[(L_KFD + q) * LANES + l] = p[P_KFD + q]
+            lanes[(L_KFA + q) * LANES + l] = p[P_KFA + q]
+        lanes[L_ARM * LANES + l] = p[P_ARM]
+        lanes[L_CD * LANES + l] = p[P_CD]
+        lanes[L_G * LANES + l] = p[P_G]
+        lanes[L_OMEGA_BAR * LANES + l] = ob
+        lanes[L_ODD * LANES + l] = 1.0 if p[P_ODD_FRICTION] != 0.0 else 0.0
+        dt = c[C_SIM_DT]
+        lanes[L_DT * LANES + l] = dt
+        _lane_grid(k[i] * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, l, dbuf)
+    last = n_rows - 1
+    for l in range(n_rows, LANES):
+        for q in range(N_LANE_ROWS):
+            lanes[q * LANES + l] = lanes[q * LANES + last]
+        for m in range(6 * m_all):
+            grid[m * LANES + l] = grid[m * LANES + last]
+    rk4_lanes(lanes, grid, n_sub)
+    for l in range(n_rows):
+        i = rows[l]
+        for q in range(N_STATE):
+            z[i, q] = lanes[q * LANES + l]
+        _row_output(z[i], k[i], integ[i], cfg[i], out[i], abuf[l], nsat[l])
+        k[i] += 1
+
+
+@njit(**_JIT)
+def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
+           abuf, nsat, dbuf, use_lanes):
+    """Step the group ``rows[:n_rows]``: in lanes, or row by row if it is small."""
+    if use_lanes and n_rows >= LANE_MIN_ROWS:
+        _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
+                    grid, abuf, nsat, dbuf)
+    else:
+        for r in range(n_rows):
+            i = rows[r]
+            step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf[0])
+            k[i] += 1
+
+
+@njit(**_JIT)
+def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, use_lanes):
+    """One control step of the rows ``lo:hi``: the virtual-mode rows in groups of
+    :data:`~quadsmc_gym._lanes.LANES` with the same ``n_sub`` integrated in lockstep lanes
+    (:func:`_step_lanes`), the rotor-mode rows (and, with ``use_lanes=False``, every row)
+    one by one (:func:`step_row`); both give every row the same bits."""
+    work = np.empty((w_rows, N_STATE))
+    lanes = np.empty(N_LANE_ROWS * LANES)
+    grid = np.empty((2 * max_sub + 1) * 6 * LANES)
+    abuf = np.empty((LANES, 6))
+    nsat = np.empty(LANES, dtype=np.int64)
+    rows = np.empty(LANES, dtype=np.int64)
+    dbuf = np.empty(6)
+    n_rows = 0
+    n_sub = -1
+    for i in range(lo, hi):
+        c = cfg[i]
+        if c[C_ROTOR_MODE] != 0.0:
+            step_row(z[i], k[i], integ[i], a[i], c, normalized, out[i], work, abuf[0])
+            k[i] += 1
+            continue
+        ns = int(c[C_NSUB])
+        if n_rows > 0 and ns != n_sub:
+            _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
+                   grid, abuf, nsat, dbuf, use_lanes)
+            n_rows = 0
+        n_sub = ns
+        rows[n_rows] = i
+        n_rows += 1
+        if n_rows == LANES:
+            _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
+                   grid, abuf, nsat, dbuf, use_lanes)
+            n_rows = 0
+    if n_rows > 0:
+        _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
+               abuf, nsat, dbuf, use_lanes)
+
+
+@njit(**_JIT)
+def _max_sub(cfg):
+    """The largest ``n_sub`` of the config rows (for the size of the lanes' grid)."""
+    m = 0
+    for i in range(cfg.shape[0]):
+        m = max(m, int(cfg[i, C_NSUB]))
+    return m
+
+
+@njit(**_JIT)
+def step_batch(z, k, integ, a, cfg, normalized, use_lanes=True):
     """One control step of ``N`` envs, in place on ``z (N,12)``, ``k (N,)`` (int64 step
     counters) and ``integ (N,6)``.
 
     Returns the ``(N, N_OUT)`` output rows, or an empty ``(0, N_OUT)`` array (and changes
-    nothing) if any action is non-finite.
+    nothing) if any action is non-finite.  Virtual-mode rows are integrated in lockstep
+    lanes (:mod:`quadsmc_gym._lanes`), with the same bits as one by one; ``use_lanes=False``
+    steps every row alone (:func:`step_row`, the reference of the tests).
     """
     n = z.shape[0]
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    work = np.empty((work_rows(cfg), N_STATE))
-    abuf = np.empty(6)
-    for i in range(n):
-        step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
-        k[i] += 1
+    _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
+               use_lanes)
     return out
 
 
-_ROWS_PER_CHUNK = 16
-"""Rows per task of :func:`step_batch_parallel` (one scratch allocation per task)."""
+_ROWS_PER_CHUNK = 4 * LANES
+"""Rows per task of :func:`step_batch_parallel` (a multiple of the lanes; one scratch
+allocation per task)."""
 
 
 @njit(parallel=True, **_JIT)
-def step_batch_parallel(z, k, integ, a, cfg, normalized):
+def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
     """:func:`step_batch` with the rows spread over threads (for large ``N``)."""
     n = z.shape[0]
     if not _all_finite(a):
@@ -1336,12 +1492,11 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized):
     # row would serialise the threads on the allocator)
     n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
     w_rows = work_rows(cfg)
+    max_sub = _max_sub(cfg)
     for c in prange(n_chunks):
-        work = np.empty((w_rows, N_STATE))
-        abuf = np.empty(6)
-        for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
-            step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
-            k[i] += 1
+        lo = c * _ROWS_PER_CHUNK
+        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
+                   w_rows, max_sub, use_lanes)
     return out
 
 
