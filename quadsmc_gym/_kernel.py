@@ -33,6 +33,7 @@ from ._lanes import (
     N_LANE_ROWS,
     rhs,
     rk4_lanes,
+    substep,
 )
 from ._layout import (
     C_AHOVER,
@@ -967,10 +968,47 @@ def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
         else:
             buf = np.empty(need)
         grid = _grid_into(t0, dt, n_sub, d, buf)
-    if p[P_ODD_FRICTION] != 0.0:
+    if not rotor:
+        _rk4_held(z, us, t0, p, d, grid, use_grid, n_sub, dt, work, ob,
+                  p[P_ODD_FRICTION] != 0.0)
+    elif p[P_ODD_FRICTION] != 0.0:
         _rk4_odd(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
     else:
         _rk4(z, us, t0, p, d, grid, use_grid, rotor, n_sub, dt, work, ob)
+
+
+@njit(**_JIT)
+def _rk4_held(z, u, t0, p, d, grid, use_grid, n_sub, dt, work, ob, odd):
+    """The RK4 loop of :func:`rk4_hold` in virtual mode (all six inputs held): each substep
+    is :func:`quadsmc_gym._lanes.substep`, the operations of one lane of the lanes' loop
+    (:func:`quadsmc_gym._lanes.rk4_lanes`), so a row has the same bits either way."""
+    dn = work[5, 0:6]
+    dm = work[5, 6:12]
+    de = work[4, 0:6]
+    half = 0.5 * dt
+    c = _constants(p, ob)
+    uu = (u[0], u[1], u[2], u[3], u[4], u[5])
+    zz = (z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7], z[8], z[9], z[10], z[11])
+    if use_grid:
+        for i in range(6):
+            dn[i] = grid[0, i]
+    else:
+        disturbance(t0, d, dn)
+    for j in range(n_sub):
+        if use_grid:
+            for i in range(6):
+                dm[i] = grid[2 * j + 1, i]
+                de[i] = grid[2 * j + 2, i]
+        else:
+            disturbance(t0 + j * dt + half, d, dm)
+            disturbance(t0 + (j + 1) * dt, d, de)
+        zz = substep(zz, uu, (dn[0], dn[1], dn[2], dn[3], dn[4], dn[5]),
+                     (dm[0], dm[1], dm[2], dm[3], dm[4], dm[5]),
+                     (de[0], de[1], de[2], de[3], de[4], de[5]), c, odd, dt)
+        for i in range(6):
+            dn[i] = de[i]
+    for i in range(N_STATE):
+        z[i] = zz[i]
 
 
 @njit(**_JIT)
@@ -1104,11 +1142,19 @@ def integrate(z0, u, t0, cfg, n_sub, dt, allow_grid=True):
 # =============================================================================================
 @njit(**_JIT)
 def observe_row(z, t, integ, cfg, out):
-    """Fill the observation, reference, error, disturbance and status fields of ``out``."""
+    """Fill the observation, reference, error, disturbance and status fields of ``out``;
+    returns the error cost of the reward."""
+    reference(t, cfg[int(cfg[C_REF_AT]):], out[O_REF : O_REF + 6], out[O_DREF : O_DREF + 6],
+              out[O_DDREF : O_DDREF + 6])
+    return _observe(z, t, integ, cfg, out)
+
+
+@njit(**_JIT)
+def _observe(z, t, integ, cfg, out):
+    """:func:`observe_row` with the reference at ``t`` already in ``out``."""
     q = out[O_REF : O_REF + 6]
     dq = out[O_DREF : O_DREF + 6]
     ddq = out[O_DDREF : O_DDREF + 6]
-    reference(t, cfg[int(cfg[C_REF_AT]):], q, dq, ddq)
     disturbance(t, cfg[C_DIST:], out[O_DIST : O_DIST + 6])
     obs = out[O_OBS : O_OBS + N_OBS]
     finite = True
@@ -1265,7 +1311,7 @@ def _row_output(z, step_index, integ, cfg, out, abuf, nsat):
         if v != v:
             v = 0.0
         integ[i] = min(max(v, -lim), lim)
-    err_cost = observe_row(z, t1, integ, cfg, out)
+    err_cost = _observe(z, t1, integ, cfg, out)
     a_cost = 0.0
     if cfg[C_ROTOR_MODE] != 0.0:  # deviation of the normalised rotor speeds from hover
         ah = cfg[C_AHOVER]
@@ -1471,8 +1517,15 @@ def step_batch(z, k, integ, a, cfg, normalized, use_lanes=True):
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
-               use_lanes)
+    if use_lanes and n >= LANE_MIN_ROWS:
+        _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
+                   True)
+    else:  # (no lane group: spare the lanes' scratch)
+        work = np.empty((work_rows(cfg), N_STATE))
+        abuf = np.empty(6)
+        for i in range(n):
+            step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
+            k[i] += 1
     return out
 
 
