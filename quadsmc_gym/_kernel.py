@@ -1149,7 +1149,7 @@ def observe_row(z, t, integ, cfg, out):
     return _observe(z, t, integ, cfg, out)
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _observe(z, t, integ, cfg, out):
     """:func:`observe_row` with the reference at ``t`` already in ``out``."""
     q = out[O_REF : O_REF + 6]
@@ -1276,7 +1276,7 @@ def map_rotor(a, cfg, normalized, w, a_used):
     return nsat
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _row_input(z, a, cfg, normalized, out, abuf):
     """The input of one env's step: ``u`` (and in rotor mode the rotor speeds) into ``out``,
     the normalised action into ``abuf``.  Returns ``(nsat, omega_bar)``."""
@@ -1294,7 +1294,7 @@ def _row_input(z, a, cfg, normalized, out, abuf):
     return nsat, ob
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _row_output(z, step_index, integ, cfg, out, abuf, nsat):
     """The end of one env's step at ``t_{k+1}``: integral of the error, observation, reward
     (``abuf``: the normalised action of the step, ``nsat``: inputs at a bound)."""
