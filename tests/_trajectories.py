@@ -1,8 +1,9 @@
 """Trajectories of every named scenario, for the bit-identity fixture of ``test_terms.py``.
 
-``python tests/_trajectories.py OUT.npz`` writes them (the fixture
-``tests/data/scenario_trajectories.npz`` was written by the fixed-layout kernel that the term
-tables replaced); :func:`record` uses only the public API that both share.
+``PYTHONPATH=. python tests/_trajectories.py OUT.npz`` writes them (the fixture
+``tests/data/scenario_trajectories.npz``: written by the lane kernel with the branch-free
+cosine, ``docs/derivation.md``; rewrite it only where a change of the arithmetic is meant);
+:func:`record` uses only the public API.
 """
 
 from __future__ import annotations

@@ -293,7 +293,7 @@ def test_piecewise_polynomial_closed_form():
 
 
 # ---------------------------------------------------------------------------------------------
-# Bit identity with the kernel the term tables replaced
+# Bit identity with the recorded trajectories
 # ---------------------------------------------------------------------------------------------
 FIXTURE = Path(__file__).parent / "data" / "scenario_trajectories.npz"
 
@@ -308,7 +308,7 @@ def test_paper_scenarios_bit_identical_states(name):
 
 def test_every_named_scenario_bit_identical():
     """States, output rows, reference and disturbance of every named scenario hash to the
-    values recorded with the former fixed-layout kernel."""
+    values recorded in the fixture (``tests/_trajectories.py``)."""
     from _trajectories import digest, record
 
     fixture = np.load(FIXTURE)
