@@ -1365,8 +1365,8 @@ padded); a smaller group is stepped row by row (the same bits, fewer operations)
 
 
 @njit(**_JIT)
-def _lane_grid(t0, dt, n_sub, d, work, grid, l, dbuf):
-    """Lane ``l`` of the lanes' disturbance grid: ``Delta`` of the block ``d`` at the times of
+def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
+    """Lane ``ln`` of the lanes' disturbance grid: ``Delta`` of the block ``d`` at the times of
     :func:`rk4_hold` from ``t0``, evaluated as :func:`rk4_hold` evaluates it (on the step's
     grid, :func:`_grid_into`, or at each time, :func:`disturbance`), so the values are
     the same bits."""
@@ -1380,10 +1380,10 @@ def _lane_grid(t0, dt, n_sub, d, work, grid, l, dbuf):
         g = _grid_into(t0, dt, n_sub, d, buf)
         for m in range(m_all):
             for i in range(6):
-                grid[(6 * m + i) * LANES + l] = g[m, i]
+                grid[(6 * m + i) * LANES + ln] = g[m, i]
     elif int(d[0]) == 0:  # no term: Delta = 0
         for m in range(6 * m_all):
-            grid[m * LANES + l] = 0.0
+            grid[m * LANES + ln] = 0.0
     else:
         half = 0.5 * dt
         for m in range(m_all):
@@ -1393,7 +1393,7 @@ def _lane_grid(t0, dt, n_sub, d, work, grid, l, dbuf):
                 t = t + half
             disturbance(t, d, dbuf)
             for i in range(6):
-                grid[(6 * m + i) * LANES + l] = dbuf[i]
+                grid[(6 * m + i) * LANES + ln] = dbuf[i]
 
 
 @njit(**_JIT)
@@ -1402,43 +1402,43 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
     """One control step of the virtual-mode rows ``rows[:n_rows]`` (``n_rows <= LANES``, all
     with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row."""
     m_all = 2 * n_sub + 1
-    for l in range(n_rows):
-        i = rows[l]
+    for ln in range(n_rows):
+        i = rows[ln]
         c = cfg[i]
         p = c[C_PARAMS:]
-        nsat[l], ob = _row_input(z[i], a[i], c, normalized, out[i], abuf[l])
+        nsat[ln], ob = _row_input(z[i], a[i], c, normalized, out[i], abuf[ln])
         for q in range(N_STATE):
-            lanes[q * LANES + l] = z[i, q]
+            lanes[q * LANES + ln] = z[i, q]
         for q in range(6):
-            lanes[(L_U + q) * LANES + l] = out[i, O_U + q]
-        lanes[L_MASS * LANES + l] = p[P_MASS]
-        lanes[L_IXX * LANES + l] = p[P_INERTIA]
-        lanes[L_IYY * LANES + l] = p[P_INERTIA + 1]
-        lanes[L_IZZ * LANES + l] = p[P_INERTIA + 2]
-        lanes[L_JR * LANES + l] = p[P_JR]
+            lanes[(L_U + q) * LANES + ln] = out[i, O_U + q]
+        lanes[L_MASS * LANES + ln] = p[P_MASS]
+        lanes[L_IXX * LANES + ln] = p[P_INERTIA]
+        lanes[L_IYY * LANES + ln] = p[P_INERTIA + 1]
+        lanes[L_IZZ * LANES + ln] = p[P_INERTIA + 2]
+        lanes[L_JR * LANES + ln] = p[P_JR]
         for q in range(3):
-            lanes[(L_KFD + q) * LANES + l] = p[P_KFD + q]
-            lanes[(L_KFA + q) * LANES + l] = p[P_KFA + q]
-        lanes[L_ARM * LANES + l] = p[P_ARM]
-        lanes[L_CD * LANES + l] = p[P_CD]
-        lanes[L_G * LANES + l] = p[P_G]
-        lanes[L_OMEGA_BAR * LANES + l] = ob
-        lanes[L_ODD * LANES + l] = 1.0 if p[P_ODD_FRICTION] != 0.0 else 0.0
+            lanes[(L_KFD + q) * LANES + ln] = p[P_KFD + q]
+            lanes[(L_KFA + q) * LANES + ln] = p[P_KFA + q]
+        lanes[L_ARM * LANES + ln] = p[P_ARM]
+        lanes[L_CD * LANES + ln] = p[P_CD]
+        lanes[L_G * LANES + ln] = p[P_G]
+        lanes[L_OMEGA_BAR * LANES + ln] = ob
+        lanes[L_ODD * LANES + ln] = 1.0 if p[P_ODD_FRICTION] != 0.0 else 0.0
         dt = c[C_SIM_DT]
-        lanes[L_DT * LANES + l] = dt
-        _lane_grid(k[i] * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, l, dbuf)
+        lanes[L_DT * LANES + ln] = dt
+        _lane_grid(k[i] * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln, dbuf)
     last = n_rows - 1
-    for l in range(n_rows, LANES):
+    for ln in range(n_rows, LANES):
         for q in range(N_LANE_ROWS):
-            lanes[q * LANES + l] = lanes[q * LANES + last]
+            lanes[q * LANES + ln] = lanes[q * LANES + last]
         for m in range(6 * m_all):
-            grid[m * LANES + l] = grid[m * LANES + last]
+            grid[m * LANES + ln] = grid[m * LANES + last]
     rk4_lanes(lanes, grid, n_sub)
-    for l in range(n_rows):
-        i = rows[l]
+    for ln in range(n_rows):
+        i = rows[ln]
         for q in range(N_STATE):
-            z[i, q] = lanes[q * LANES + l]
-        _row_output(z[i], k[i], integ[i], cfg[i], out[i], abuf[l], nsat[l])
+            z[i, q] = lanes[q * LANES + ln]
+        _row_output(z[i], k[i], integ[i], cfg[i], out[i], abuf[ln], nsat[ln])
         k[i] += 1
 
 

@@ -113,30 +113,30 @@ def rk4_lanes(s, grid, n_sub):
         gn = 12 * j * LANES
         gm = gn + 6 * LANES
         ge = gm + 6 * LANES
-        for l in range(LANES):
-            c = (s[L_MASS * LANES + l], s[L_IXX * LANES + l], s[L_IYY * LANES + l],
-                 s[L_IZZ * LANES + l], s[L_JR * LANES + l], s[L_KFD * LANES + l],
-                 s[(L_KFD + 1) * LANES + l], s[(L_KFD + 2) * LANES + l],
-                 s[L_KFA * LANES + l], s[(L_KFA + 1) * LANES + l],
-                 s[(L_KFA + 2) * LANES + l], s[L_ARM * LANES + l], s[L_CD * LANES + l],
-                 s[L_G * LANES + l], s[L_OMEGA_BAR * LANES + l])
-            odd = s[L_ODD * LANES + l] != 0.0
-            dt = s[L_DT * LANES + l]
-            u = _six(s, L_U * LANES + l)
-            z = (s[l], s[LANES + l], s[2 * LANES + l], s[3 * LANES + l], s[4 * LANES + l],
-                 s[5 * LANES + l], s[6 * LANES + l], s[7 * LANES + l], s[8 * LANES + l],
-                 s[9 * LANES + l], s[10 * LANES + l], s[11 * LANES + l])
-            zn = substep(z, u, _six(grid, gn + l), _six(grid, gm + l), _six(grid, ge + l),
+        for ln in range(LANES):
+            c = (s[L_MASS * LANES + ln], s[L_IXX * LANES + ln], s[L_IYY * LANES + ln],
+                 s[L_IZZ * LANES + ln], s[L_JR * LANES + ln], s[L_KFD * LANES + ln],
+                 s[(L_KFD + 1) * LANES + ln], s[(L_KFD + 2) * LANES + ln],
+                 s[L_KFA * LANES + ln], s[(L_KFA + 1) * LANES + ln],
+                 s[(L_KFA + 2) * LANES + ln], s[L_ARM * LANES + ln], s[L_CD * LANES + ln],
+                 s[L_G * LANES + ln], s[L_OMEGA_BAR * LANES + ln])
+            odd = s[L_ODD * LANES + ln] != 0.0
+            dt = s[L_DT * LANES + ln]
+            u = _six(s, L_U * LANES + ln)
+            z = (s[ln], s[LANES + ln], s[2 * LANES + ln], s[3 * LANES + ln], s[4 * LANES + ln],
+                 s[5 * LANES + ln], s[6 * LANES + ln], s[7 * LANES + ln], s[8 * LANES + ln],
+                 s[9 * LANES + ln], s[10 * LANES + ln], s[11 * LANES + ln])
+            zn = substep(z, u, _six(grid, gn + ln), _six(grid, gm + ln), _six(grid, ge + ln),
                          c, odd, dt)
-            s[l] = zn[0]
-            s[LANES + l] = zn[1]
-            s[2 * LANES + l] = zn[2]
-            s[3 * LANES + l] = zn[3]
-            s[4 * LANES + l] = zn[4]
-            s[5 * LANES + l] = zn[5]
-            s[6 * LANES + l] = zn[6]
-            s[7 * LANES + l] = zn[7]
-            s[8 * LANES + l] = zn[8]
-            s[9 * LANES + l] = zn[9]
-            s[10 * LANES + l] = zn[10]
-            s[11 * LANES + l] = zn[11]
+            s[ln] = zn[0]
+            s[LANES + ln] = zn[1]
+            s[2 * LANES + ln] = zn[2]
+            s[3 * LANES + ln] = zn[3]
+            s[4 * LANES + ln] = zn[4]
+            s[5 * LANES + ln] = zn[5]
+            s[6 * LANES + ln] = zn[6]
+            s[7 * LANES + ln] = zn[7]
+            s[8 * LANES + ln] = zn[8]
+            s[9 * LANES + ln] = zn[9]
+            s[10 * LANES + ln] = zn[10]
+            s[11 * LANES + ln] = zn[11]

@@ -133,8 +133,8 @@ def test_derivative_is_the_lanes_right_hand_side():
         s = np.zeros(_lanes.N_LANE_ROWS * _lanes.LANES)
         lanes = _lanes.LANES
 
-        def put(q, v):
-            s[q * lanes : (q + 1) * lanes] = v
+        def put(q, v, s=s):
+            s[q * _lanes.LANES : (q + 1) * _lanes.LANES] = v
 
         for i in range(12):
             put(_lanes.L_Z + i, z[i])
