@@ -33,6 +33,8 @@ PRIVATE_TESTS = {
     "test_rotor.py": "checks the kernel's rotor mixing and thrust direction",
     "test_terms.py": "checks the kernel's recurrence grid of the disturbance block against the "
                      "direct evaluation",
+    "test_lanes.py": "checks the kernel's lockstep lanes against its row-by-row step",
+    "test_trig.py": "checks the kernel's branch-free sin and cos against the C library's",
     "test_vector.py": "checks the vector env against the kernel's batch step",
 }
 """Test files that test a private module of ``quadsmc_gym`` and may import it: file -> why."""
