@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PRIVATE_TESTS = {
     "test_controllers.py": "compares the controllers with the compiled model derivative",
     "test_dynamics.py": "checks the kernel's output row and config offsets",
+    "test_lanes.py": "checks the kernel's lockstep lanes against its row-by-row step",
     "test_model_maths.py": "checks the compiled model derivative against the paper's equations",
     "test_params.py": "checks the packed parameter vector of the kernel",
     "test_properties.py": "checks properties of the compiled model derivative",
