@@ -165,8 +165,9 @@ def gate_values(sigma: np.ndarray, gate: tuple[float, float] | None,
                 eps: np.ndarray | None) -> np.ndarray | float:
     """The residual's gate per axis: ``clip((|sigma|/eps - lo) / (hi - lo), 0, 1)`` (1 where
     ``sigma`` is NaN), or 1.0 without a gate.  Elementwise: a batch gives each row the bits a
-    batch of one gives it."""
-    if gate is None:
+    batch of one gives it.  ``sigma`` is ``None`` before the expert's first call (the base env
+    then refuses the step)."""
+    if gate is None or sigma is None:
         return 1.0
     lo, hi = gate
     g = np.clip((np.abs(sigma) / eps - lo) / (hi - lo), 0.0, 1.0)
@@ -475,7 +476,7 @@ class ResidualEnv(gym.Env):
         a_r = np.clip(a_r, -1.0, 1.0)
         a_e = self._a_expert
         sig = self._signals
-        gate = gate_values(sig["sigma"], self.residual_gate, self._gate_eps)
+        gate = gate_values(sig.get("sigma"), self.residual_gate, self._gate_eps)
         a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.base_env.step(a_env)
         reward = float(reward) - self.residual_weight * float(sum_squares(a_r))
