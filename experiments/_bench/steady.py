@@ -281,7 +281,7 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
     from quadsmc_gym.env import observation
     from quadsmc_gym.layout import OUT
 
-    o_reward, o_status = OUT["reward"].start, OUT["status"].start
+    o_reward, o_status, o_nsat = OUT["reward"].start, OUT["status"].start, OUT["n_saturated"].start
 
     env_id = "QuadSMC-Residual-v0" if residual else "QuadSMC-v0"
     env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
@@ -315,7 +315,9 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
                                                 sim.k >= base._max_steps), None, calls),
         "autoreset": _best_time(lambda: (base._reset_rows(rows), base._observe(rows)), restore,
                                 calls),
-        "info": _best_time(lambda: base._step_info(out), None, calls),
+        "info": _best_time(lambda: base._step_info(out, base.time, out[:, o_nsat] / 6.0,
+                                                   int(np.count_nonzero(out[:, o_status]))),
+                           None, calls),
     }
     if residual:
         from quadsmc_gym.wrappers import expert_step
