@@ -28,6 +28,7 @@ from .wrappers import (
     build_expert,
     check_residual_config,
     check_residual_gate,
+    check_residual_guard,
     expert_step,
     gate_values,
     residual_observation_space,
@@ -63,7 +64,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
     num_envs : int
         Batch size ``N >= 1``.
     scenario : str or Scenario
-    expert, expert_kwargs, residual_scale, residual_weight, include_qhat, signal_bound, residual_gate
+    expert, expert_kwargs, residual_scale, residual_weight, include_qhat, signal_bound, residual_gate,
+    residual_guard
         As :class:`~quadsmc_gym.wrappers.ResidualEnv`.  The expert is built once and reset
         to ``N`` rows; it must be batch-first (``reset(num)``, ``reset_rows(mask)`` and
         ``compute`` on ``(N, 6)`` arrays, as every :mod:`baselines` controller).  Rows reset
@@ -95,6 +97,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                  expert_kwargs: Mapping[str, Any] | None = None, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
                  signal_bound: float = 100.0, residual_gate: Sequence[float] | None = None,
+                 residual_guard: bool = False,
                  reward: RewardConfig | Mapping | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  max_episode_steps: int | None = None,
@@ -124,6 +127,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         """The batched expert (``N`` rows)."""
         self.residual_gate, self._gate_eps = check_residual_gate(residual_gate, self.expert)
         """The gate ``(lo, hi)`` of the residual (``None``: no gate)."""
+        self.residual_guard = check_residual_guard(residual_guard, self.expert)
+        """Whether the residual is dropped on axes where it would push ``sigma`` away from 0."""
         self.expert.reset(self.num_envs)
         self._state_names = _row_state_names(self.expert)
         self._spare = None  # a copy of the expert for rows reset alone
@@ -228,7 +233,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         a_r = np.clip(a_r, -1.0, 1.0)
         a_e = self._a_expert
         sig = self._signals
-        gate = gate_values(sig["sigma"], self.residual_gate, self._gate_eps)
+        gate = gate_values(sig["sigma"], self.residual_gate, self._gate_eps, a_r,
+                           self.residual_guard)
         a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
         base = self.base_env
         next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP

@@ -161,17 +161,38 @@ def check_residual_gate(residual_gate, expert) -> tuple[tuple[float, float] | No
     return (lo, hi), np.broadcast_to(np.asarray(gains.array("eps"), dtype=float), (6,)).copy()
 
 
+def check_residual_guard(residual_guard, expert) -> bool:
+    """``residual_guard`` validated against the ``expert`` (``ValueError`` naming the field):
+    a bool; ``True`` needs an expert with a sliding variable ``sigma``."""
+    if not isinstance(residual_guard, (bool, np.bool_)):
+        raise ValueError(f"residual_guard must be a bool, got {type(residual_guard).__name__} "
+                         f"{residual_guard!r}")
+    if residual_guard and "sigma" not in getattr(expert, "signals", ()):
+        raise ValueError(f"residual_guard needs an expert with a sliding variable 'sigma' (a "
+                         f"baselines NTSMC controller), got {type(expert).__name__}")
+    return bool(residual_guard)
+
+
 def gate_values(sigma: np.ndarray, gate: tuple[float, float] | None,
-                eps: np.ndarray | None) -> np.ndarray | float:
-    """The residual's gate per axis: ``clip((|sigma|/eps - lo) / (hi - lo), 0, 1)`` (1 where
-    ``sigma`` is NaN), or 1.0 without a gate.  Elementwise: a batch gives each row the bits a
-    batch of one gives it.  ``sigma`` is ``None`` before the expert's first call (the base env
-    then refuses the step)."""
-    if gate is None or sigma is None:
+                eps: np.ndarray | None, a_r: np.ndarray | None = None,
+                guard: bool = False) -> np.ndarray | float:
+    """The residual's factor per axis: the gate ``clip((|sigma|/eps - lo) / (hi - lo), 0, 1)``
+    (1 where ``sigma`` is NaN; 1.0 without a gate), and with ``guard`` 0 on every axis where
+    the residual ``a_r`` has the sign of ``sigma`` (``sigma a_r > 0``: it would push ``sigma``
+    away from 0).  Elementwise: a batch gives each row the bits a batch of one gives it.
+    ``sigma`` is ``None`` before the expert's first call (the base env then refuses the
+    step)."""
+    if sigma is None:
         return 1.0
-    lo, hi = gate
-    g = np.clip((np.abs(sigma) / eps - lo) / (hi - lo), 0.0, 1.0)
-    return np.where(np.isnan(g), 1.0, g)
+    if gate is None:
+        g = 1.0
+    else:
+        lo, hi = gate
+        g = np.clip((np.abs(sigma) / eps - lo) / (hi - lo), 0.0, 1.0)
+        g = np.where(np.isnan(g), 1.0, g)
+    if guard:
+        g = np.where(sigma * a_r > 0.0, 0.0, g)
+    return g
 
 
 def residual_observation_space(base_space: spaces.Box, include_qhat: bool,
@@ -329,7 +350,8 @@ class ResidualEnv(gym.Env):
                  expert_kwargs: Mapping[str, Any] | None = None, *, residual_scale: float = 0.2,
                  residual_weight: float = 1e-3, include_qhat: bool = True,
                  signal_bound: float = 100.0,
-                 residual_gate: Sequence[float] | None = None) -> None:
+                 residual_gate: Sequence[float] | None = None,
+                 residual_guard: bool = False) -> None:
         if not isinstance(env, gym.Env):
             raise ValueError(f"env must be a gymnasium.Env (QuadSMC-v0), got {type(env).__name__}")
         cfg = check_residual_config(residual_scale, residual_weight, include_qhat, signal_bound,
@@ -346,6 +368,8 @@ class ResidualEnv(gym.Env):
         self.residual_scale, self.residual_weight, self.include_qhat, self.signal_bound = cfg
         self.residual_gate, self._gate_eps = check_residual_gate(residual_gate, self.expert)
         """The gate ``(lo, hi)`` of the residual (``None``: no gate)."""
+        self.residual_guard = check_residual_guard(residual_guard, self.expert)
+        """Whether the residual is dropped on axes where it would push ``sigma`` away from 0."""
         self.observation_space = residual_observation_space(base_space, self.include_qhat,
                                                             self.signal_bound)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
@@ -476,7 +500,8 @@ class ResidualEnv(gym.Env):
         a_r = np.clip(a_r, -1.0, 1.0)
         a_e = self._a_expert
         sig = self._signals
-        gate = gate_values(sig.get("sigma"), self.residual_gate, self._gate_eps)
+        gate = gate_values(sig.get("sigma"), self.residual_gate, self._gate_eps, a_r,
+                           self.residual_guard)
         a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.base_env.step(a_env)
         reward = float(reward) - self.residual_weight * float(sum_squares(a_r))
@@ -507,6 +532,7 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
                       residual_scale: float = 0.2, residual_weight: float = 1e-3,
                       include_qhat: bool = True, signal_bound: float = 100.0,
                       residual_gate: Sequence[float] | None = None,
+                      residual_guard: bool = False,
                       reward: RewardConfig | Mapping | None = None, **env_kwargs: Any) -> ResidualEnv:
     """Entry point of ``QuadSMC-Residual-v0``: a :class:`~quadsmc_gym.env.QuadSMCEnv` built
     with ``env_kwargs`` (``reward`` defaults to ``RewardConfig(action_weight=0)``, module
@@ -518,7 +544,8 @@ def make_residual_env(scenario: str = "paper-abrupt", *, expert=DEFAULT_EXPERT,
     env = QuadSMCEnv(scenario, reward=reward, **env_kwargs)
     return ResidualEnv(env, expert, expert_kwargs, residual_scale=residual_scale,
                        residual_weight=residual_weight, include_qhat=include_qhat,
-                       signal_bound=signal_bound, residual_gate=residual_gate)
+                       signal_bound=signal_bound, residual_gate=residual_gate,
+                       residual_guard=residual_guard)
 
 
 class SurvivalBonus(gym.RewardWrapper):

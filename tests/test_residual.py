@@ -335,3 +335,80 @@ def test_bad_gate(gate):
 def test_gate_needs_a_sliding_mode_expert():
     with pytest.raises(ValueError, match="residual_gate needs an expert with a sliding variable"):
         gym.make(ID, expert="pid", residual_gate=(0.5, 1.0))
+
+
+# ---- the reaching guard ----------------------------------------------------------------------
+@pytest.mark.parametrize("axis", range(6))
+def test_a_positive_action_raises_the_experts_sigma(axis):
+    """The guard's sign convention: on every axis a positive action increment makes the next
+    ``sigma`` larger (``sigma' = Delta - (Qhat + mu) sw(sigma) + b du`` with ``b > 0`` and an
+    increasing action map), so a residual with the sign of ``sigma`` pushes it away from 0.
+    Fails if any axis's input gain or action map were of the other sign."""
+    kick = np.zeros(6, np.float32)
+    kick[axis] = 0.5
+    nexts = []
+    for a in (np.zeros(6, np.float32), kick):
+        env = gym.make(ID, scenario="paper-nominal", residual_scale=1.0)
+        obs, _ = env.reset(seed=0)
+        env.step(a)
+        nexts.append(env.unwrapped._signals["sigma"].copy())
+    d = nexts[1] - nexts[0]
+    assert d[axis] > 1e-4
+    others = np.delete(np.abs(d), axis)
+    assert np.all(others < 0.25 * d[axis])  # the thrust moves x, y a little (u_x, u_y scale)
+
+
+def test_guard_drops_the_residual_that_pushes_sigma_away():
+    """With ``residual_guard`` an axis keeps ``lambda g a_R`` only where ``sigma a_R <= 0``;
+    so the applied action never moves ``sigma`` away from 0 more than the expert's does."""
+    lo, hi = 0.5, 1.0
+    env = gym.make(ID, scenario="paper-abrupt", residual_gate=(lo, hi), residual_guard=True,
+                   residual_scale=0.3)
+    env.reset(seed=0)
+    eps = 0.03  # Table 3
+    rng = np.random.default_rng(0)
+    dropped = kept = 0
+    for _ in range(300):
+        sigma = env.unwrapped._signals["sigma"].copy()
+        g = np.clip((np.abs(sigma) / eps - lo) / (hi - lo), 0.0, 1.0)
+        a = rng.uniform(-1, 1, 6).astype(np.float32)
+        push = sigma * a > 0
+        obs, _, term, trunc, info = env.step(a)
+        g = np.where(push, 0.0, g)
+        expect = np.clip(info["expert_action"].astype(float) + 0.3 * (g * a), -1, 1)
+        np.testing.assert_allclose(info["applied_action"], expect, rtol=1e-6, atol=1e-7)
+        delta = info["applied_action"].astype(float) - info["expert_action"]
+        assert np.all(delta * sigma <= 1e-7)
+        dropped += int(np.sum(push & (g == 0) & (np.abs(sigma) / eps > hi)))
+        kept += int(np.sum(~push & (np.abs(sigma) / eps > hi)))
+        assert not (term or trunc)
+    assert dropped > 0 and kept > 0
+
+
+def test_guard_without_gate_and_its_vector_env_equals_sync():
+    """The guard alone (no gate) acts on every axis; the native residual vector env applies it
+    row by row with the bits of the single env."""
+    kw = dict(scenario="paper-abrupt", residual_guard=True, residual_scale=0.3)
+    native = gym.make_vec(ID, num_envs=3, vectorization_mode="vector_entry_point", **kw)
+    sync = gym.make_vec(ID, num_envs=3, vectorization_mode="sync", **kw)
+    o1, _ = native.reset(seed=4)
+    o2, _ = sync.reset(seed=4)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(2)
+    for _ in range(150):
+        a = rng.uniform(-1, 1, (3, 6)).astype(np.float32)
+        r1, r2 = native.step(a), sync.step(a)
+        for x, y in zip(r1[:4], r2[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(r1[4]["applied_action"], r2[4]["applied_action"])
+
+
+@pytest.mark.parametrize("guard", ["yes", 1, None])
+def test_bad_guard(guard):
+    with pytest.raises(ValueError, match="residual_guard must be a bool"):
+        gym.make(ID, residual_guard=guard)
+
+
+def test_guard_needs_a_sliding_mode_expert():
+    with pytest.raises(ValueError, match="residual_guard needs an expert with a sliding"):
+        gym.make(ID, expert="pid", residual_guard=True)

@@ -1,7 +1,9 @@
 # The distribution-trained generation of learned rows: residual PPO on the suite-train mixture,
 # plain (experiments/hyperparams/ppo-suite.yml; shipped in results/models/ as
-# ppo-suite-resid-s0..s4) and gated by the expert's sliding variable
-# (experiments/hyperparams/ppo-suite-gated.yml; ppo-suite-gated-resid-s0..s4), each evaluated as
+# ppo-suite-resid-s0..s4), gated by the expert's sliding variable
+# (experiments/hyperparams/ppo-suite-gated.yml; ppo-suite-gated-resid-s0..s4), and gated and
+# guarded (experiments/hyperparams/ppo-suite-guarded.yml; ppo-suite-guarded-resid-s0..s4): the
+# residual never pushes sigma away from 0.  Each is evaluated as
 # experiments.evaluate evaluates the shipped models.
 # The generalisation table scores them on the held-out families (python -m experiments.generalise).
 #
@@ -39,6 +41,15 @@ grid:
     residual: true
     seed: [0, 1, 2, 3, 4]
     hyperparams: experiments/hyperparams/ppo-suite-gated.yml
+    timesteps: 0
+    checkpoint_freq: 500000
+    eval_freq: 100000
+  # python -m experiments.train --seed S --hyperparams experiments/hyperparams/ppo-suite-guarded.yml
+  #     --eval-freq 100000 --checkpoint-freq 500000 --run-name ppo-suite-guarded-resid-sS
+  - algo: ppo
+    residual: true
+    seed: [0, 1, 2, 3, 4]
+    hyperparams: experiments/hyperparams/ppo-suite-guarded.yml
     timesteps: 0
     checkpoint_freq: 500000
     eval_freq: 100000
