@@ -42,6 +42,10 @@ eq. (30); ``g = 1`` where ``sigma`` is NaN): while the expert keeps ``|sigma| <=
 residual has no authority and the trajectory is the expert's, so a policy cannot add error
 where the expert already tracks; it gets full authority from ``|sigma| >= hi eps`` (the
 expert outside its band).
+With ``residual_guard=True`` the residual is also dropped on every axis where it has the sign
+of ``sigma`` (``sigma a_R > 0``): every axis's input raises ``sigma'`` (``b > 0``), so what is
+left can only speed ``sigma``'s return toward 0, never oppose the expert's reaching law
+(``docs/design.md`` section 4.8).
 With ``a_R = 0`` the residual env applies exactly the action that
 :class:`baselines.ControllerPolicy` would (same float32 action), so the trajectory is the
 expert's, bit for bit (``tests/test_residual.py``).
@@ -344,6 +348,10 @@ class ResidualEnv(gym.Env):
         off while the expert holds ``sigma`` inside ``lo`` times its band and fully on beyond
         ``hi`` times it.  Needs an NTSMC expert (``sigma`` and ``gains.eps``).  Default: no
         gate.
+    residual_guard : bool
+        Drop the residual on every axis where it has the sign of the expert's ``sigma`` (it
+        would push ``sigma`` away from 0; module docstring).  Needs an NTSMC expert.  Default
+        off.
     """
 
     def __init__(self, env: gym.Env, expert: str | Callable[..., Any] | Any = DEFAULT_EXPERT,
