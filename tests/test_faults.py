@@ -715,6 +715,25 @@ CKPT = f"rl_model_{STEPS}_steps"
 
 
 # ---- 1. nothing shipped is overwritten by accident ------------------------------------------
+def _share_numba_cache(src: Path, clone: Path) -> None:
+    """Give ``clone`` this checkout's numba cache: the ``*.nbi`` / ``*.nbc`` files of every
+    ``__pycache__`` of the packages, and each cached source's modification time (numba keys
+    its index on the source's stamp), so the clone's first import loads the compiled kernels
+    instead of compiling them again (about a minute and a half of CPU on this machine).  The
+    files land where numba writes its own cache, so ``git status`` still has to ignore them;
+    a stale entry is only recompiled."""
+    for cache in [*src.glob("quadsmc_gym/**/__pycache__"), *src.glob("baselines/**/__pycache__")]:
+        dest = clone / cache.relative_to(src)
+        for f in [*cache.glob("*.nbi"), *cache.glob("*.nbc")]:
+            dest.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(f, dest / f.name)
+        for source in cache.parent.glob("*.py"):
+            st = source.stat()
+            target = clone / source.relative_to(src)
+            if target.is_file() and target.stat().st_size == st.st_size:
+                os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
 def test_smoke_training_from_a_clean_clone_leaves_git_status_clean(tmp_path):
     """``python -m experiments.train`` from a fresh clone writes only below ``runs/`` (ignored);
     ``--publish`` onto the shipped run refuses without ``--overwrite`` and touches nothing."""
@@ -734,6 +753,7 @@ def test_smoke_training_from_a_clean_clone_leaves_git_status_clean(tmp_path):
         subprocess.run(git + ["-C", str(clone), "commit", "--quiet", "-am", "wip"], check=True)
     assert subprocess.run(["git", "-C", str(clone), "status", "--porcelain"], check=True,
                           capture_output=True, text=True).stdout == ""
+    _share_numba_cache(ROOT, clone)
     hp = _tiny_hyperparams(tmp_path)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     cmd = [sys.executable, "-m", "experiments.train", "--algo", "ppo", "--residual", "--seed",
