@@ -25,7 +25,7 @@ README = ROOT / "README.md"
 RUNNABLE_DOCS = ("README.md", "CONTRIBUTING.md")
 MAIN_JOB = ('pip install torch==2.13.0 && pip install -e ".[rl,dev,ray]" && '
             "python -m experiments.evaluate && python -m experiments.tabulate")
-TEST_COMMAND = "python -m pytest -q"
+TEST_COMMAND = "python -m pytest -q -n auto --dist loadfile"
 
 _FENCE = re.compile(r"^```([\w-]*)[^\n]*\n(.*?)^```[ \t]*$", re.S | re.M)
 
