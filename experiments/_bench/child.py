@@ -1,4 +1,5 @@
-"""Measurements in a fresh interpreter (the threading variants of ``vector`` and ``expert``)."""
+"""Measurements in a fresh interpreter (the threading variants of ``vector`` and ``expert``, the
+threaded rows of ``steady``, ``load``)."""
 
 from __future__ import annotations
 
@@ -35,8 +36,10 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
     if what == "steady":
         from .steady import _steady_rates
 
-        return _steady_rates(spec["n"], spec["scenario"], spec["steps"], spec["warmup"],
-                             spec["repeats"], spec["seed"])[0]
+        kwargs = {} if spec.get("info_keys") is None else {"info_keys": tuple(spec["info_keys"])}
+        rates, ended = _steady_rates(spec["n"], spec["scenario"], spec["steps"],
+                                     spec["warmup"], spec["repeats"], spec["seed"], **kwargs)
+        return rates + [float(e) for e in ended] if spec.get("ended") else rates
     if what == "native":
         return _native_rates(spec["n"], spec["scenario"], spec["steps"], spec["repeats"],
                              spec["seed"])

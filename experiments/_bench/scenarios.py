@@ -113,7 +113,9 @@ def _version_child(spec: dict) -> dict:
     The single env: ``warmup`` untimed then ``steps`` timed uniform random actions (drawn
     before the loop), reset on termination or truncation inside the timed loop.  The vector env
     at ``N = n``: ``vector_warmup`` untimed then ``vector_steps`` timed steps cycling through
-    16 pre-drawn batches of uniform random actions (autoreset inside)."""
+    16 pre-drawn batches of uniform random actions (autoreset inside).  Both are timed in the
+    process's CPU time (``time.process_time``; the child runs one kernel thread), so that other
+    processes on a shared machine count little."""
     import time
 
     import gymnasium as gym
@@ -135,13 +137,13 @@ def _version_child(spec: dict) -> dict:
         step, reset = env.step, env.reset
         reset(seed=seed)
         ended = 0
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for a in actions:
             _, _, terminated, truncated, _ = step(a)
             if terminated or truncated:
                 reset()
                 ended += 1
-        return time.perf_counter() - t0, ended
+        return time.process_time() - t0, ended
 
     run(warm)
     elapsed, ended = run(acts)
@@ -155,11 +157,11 @@ def _version_child(spec: dict) -> dict:
 
     def vrun(steps):
         ended = 0
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for j in range(steps):
             _, _, terminated, truncated, _ = venv.step(batches[j % 16])
             ended += int(np.count_nonzero(terminated | truncated))
-        return time.perf_counter() - t0, ended
+        return time.process_time() - t0, ended
 
     vrun(spec["vector_warmup"])
     elapsed, ended = vrun(spec["vector_steps"])
@@ -272,7 +274,7 @@ def _commit_rows(args: BenchArgs) -> tuple[list[Row], str]:
         ended = {name: [o[f"{key}_ended"] for o in res[name]] for name in versions}
         ref = measured("scenarios", ref_case, [o[key] for o in res["before"]], unit, vs=ref_case,
                        note=f"commit {full}; {steps} x {args.scenario_repeats} fresh "
-                            f"interpreters; episodes ended: {ended['before']}")
+                            f"interpreters, CPU time; episodes ended: {ended['before']}")
         cur = measured("scenarios", f"paper-abrupt, {what}, this code", [o[key] for o in res["now"]],
                        unit, vs=ref_case)
         ok = cur.value >= (1.0 - SAME_RATE_TOLERANCE) * ref.value
@@ -352,7 +354,9 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
     timed loop, and the native vector env (``gym.make_vec(..., vectorization_mode=
     "vector_entry_point")``) at ``N = scenario_size`` on random actions,
     ``scenario_vector_warmup`` untimed steps then ``scenario_vector_steps`` timed ones; both
-    with ``OMP_WAIT_POLICY=PASSIVE`` unless it is set.  This code's rows are against the
+    on one kernel thread, timed in CPU time (``time.process_time``: what the process itself
+    spent, so other processes on a shared machine count little), with
+    ``OMP_WAIT_POLICY=PASSIVE`` unless it is set.  This code's rows are against the
     commit's (target: at most 10 % slower); equal episode counts mean the same trajectories.
     Without git or the commit the section says why and skips these rows.
 

@@ -23,6 +23,9 @@ from .vector import _vector_steps
 
 STEADY_TARGET = 1_500_000.0
 """Target: native vector env env-steps/s at ``N = 4096`` on random actions (steady state)."""
+FRESH_STEADY_SIZE = 256
+"""Section ``steady`` times the vector env from this ``N`` on (where the simulator spreads the
+rows over threads) in fresh interpreters."""
 RESIDUAL_TARGET = 300_000.0
 """Target: native residual vector env env-steps/s at ``N = 1024``, expert included."""
 RESIDUAL_TARGET_RATIO = 20.0
@@ -76,45 +79,64 @@ def bench_steady(args: BenchArgs) -> list[Row]:
     Each ``N`` is timed with the full ``info`` (as ``sync``) and with ``info_keys=()`` (no
     ``info``, what a training loop that reads none needs).  The reference row is the single
     env (``gym.make``, the same random actions, reset on episode end): the vector env at
-    ``N = 1`` should not be slower."""
+    ``N = 1`` should not be slower.
+    From ``N = 256`` on (where the vector env spreads its rows over threads) each repeat runs
+    in a fresh interpreter (the same loop after the same warm-up; the numba cache loaded): the
+    threads' rate depends on the state of the process -- the OpenMP runtime's threads, and
+    other threading runtimes that earlier sections load (torch's) -- which a training
+    process does not share with this benchmark."""
     rows: list[Row] = []
     reps = args.vector_repeats
     single = gym.make("QuadSMC-v0", scenario=args.scenario)
     acts = action_stream(single.action_space, args.steps, "random", args.seed)
     _timed_run(single, acts[: args.warmup or 1], args.seed)
+    keys = [(n, lean) for n in args.steady_sizes for lean in (False, True)]
     envs = {}
-    for n in args.steady_sizes:
-        for lean in (False, True):
-            env = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                               scenario=args.scenario, info_keys=() if lean else None)
-            env.reset(seed=args.seed)
-            batches = _random_batches(n, args.seed)
-            _steady_run(env, batches, args.steady_warmup)
-            envs[(n, lean)] = (env, batches)
+    for n, lean in keys:
+        if n >= FRESH_STEADY_SIZE:
+            continue
+        env = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                           scenario=args.scenario, info_keys=() if lean else None)
+        env.reset(seed=args.seed)
+        batches = _random_batches(n, args.seed)
+        _steady_run(env, batches, args.steady_warmup)
+        envs[(n, lean)] = (env, batches)
     single_t = Timing()
-    rates: dict[tuple[int, bool], list[float]] = {key: [] for key in envs}
-    ended: dict[tuple[int, bool], list[int]] = {key: [] for key in envs}
+    rates: dict[tuple[int, bool], list[float]] = {key: [] for key in keys}
+    ended: dict[tuple[int, bool], list[int]] = {key: [] for key in keys}
     steps = {n: _vector_steps(args.steady_env_steps, n, args.steady_steps)
              for n in args.steady_sizes}
     for r in range(reps):
         elapsed, e = _timed_run(single, acts, args.seed + r)
         single_t.rates.append(args.steps / elapsed)
         single_t.episodes.append(e)
-        for key, (env, batches) in envs.items():
-            elapsed, e = _steady_run(env, batches, steps[key[0]])
-            rates[key].append(key[0] * steps[key[0]] / elapsed)
-            ended[key].append(e)
+        for key in keys:
+            n, lean = key
+            if key in envs:
+                env, batches = envs[key]
+                elapsed, e = _steady_run(env, batches, steps[n])
+                rates[key].append(n * steps[n] / elapsed)
+                ended[key].append(e)
+                continue
+            spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": steps[n],
+                    "warmup": args.steady_warmup, "repeats": 1, "seed": args.seed,
+                    "info_keys": [] if lean else None, "ended": True}
+            rate, e = _child(spec, {})
+            rates[key].append(rate)
+            ended[key].append(int(e))
     single_label = "single env (`gym.make`), random actions"
     rows.append(single_t.row("steady", single_label, reference=True,
                              note=f"{args.steps} steps x {reps}"))
-    for (n, lean), (env, _) in envs.items():
-        env.close()
+    for n, lean in keys:
+        if (n, lean) in envs:
+            envs[(n, lean)][0].close()
         full_label = f"vector env, N = {n}"
         label = f"{full_label}, info_keys=()" if lean else full_label
         row = measured("steady", label, rates[(n, lean)], "env-steps/s",
                        vs=full_label if lean else single_label)
         per_step = statistics.median(ended[(n, lean)]) / steps[n]
-        note = (f"{args.steady_warmup} warm-up + {steps[n]} steps x {reps}; "
+        note = (f"{args.steady_warmup} warm-up + {steps[n]} steps x {reps}"
+                f"{' fresh interpreters' if n >= FRESH_STEADY_SIZE else ''}; "
                 f"{per_step:.3g} episodes end / step ({per_step / n:.1%} of the rows); "
                 f"{1e6 / row.value:.2f} us/env-step")
         if n == 1 and not lean:
