@@ -393,8 +393,8 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     loop of its type over that interval fills its shape (branch-free, so that it vectorises; a
     table by runs of one segment) and one loop per axis adds it.  The expressions, the order of
     the rows are those of :func:`disturbance`: the grid equals the direct evaluation at each
-    ``t_m`` bit for bit, except for the sines and cosines of blocks of
-    :data:`FAST_TRIG_MIN_ROWS` rows or more (about ``1e-16``; with step tables ``1e-15``)."""
+    ``t_m`` bit for bit, except for the harmonic and gust rows of a block with step tables
+    for this ``dt`` and ``n_sub`` (:data:`FAST_TRIG_MIN_ROWS` rows or more; about ``1e-15``)."""
     grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 
