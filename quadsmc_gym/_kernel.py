@@ -19,14 +19,13 @@ from ._lanes import (
     L_CD,
     L_DT,
     L_G,
-    L_INV_I,
-    L_INV_MASS,
     L_IXX,
     L_IYY,
     L_IZZ,
     L_JR,
     L_KFA,
     L_KFD,
+    L_MASS,
     L_ODD,
     L_OMEGA_BAR,
     L_U,
@@ -131,9 +130,8 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 @njit(inline="always", **_JIT)
 def _constants(p, omega_bar):
     """The model constants of :func:`quadsmc_gym._lanes.rhs` from the parameter vector."""
-    return (1.0 / p[P_MASS], p[P_INERTIA], p[P_INERTIA + 1], p[P_INERTIA + 2],
-            1.0 / p[P_INERTIA], 1.0 / p[P_INERTIA + 1], 1.0 / p[P_INERTIA + 2], p[P_JR],
-            p[P_KFD], p[P_KFD + 1], p[P_KFD + 2], p[P_KFA], p[P_KFA + 1], p[P_KFA + 2], p[P_ARM],
+    return (p[P_MASS], p[P_INERTIA], p[P_INERTIA + 1], p[P_INERTIA + 2], p[P_JR], p[P_KFD],
+            p[P_KFD + 1], p[P_KFD + 2], p[P_KFA], p[P_KFA + 1], p[P_KFA + 2], p[P_ARM],
             p[P_CD], p[P_G], omega_bar)
 
 
@@ -261,7 +259,7 @@ def disturbance(t, d, out):
             continue
         if typ == DT_HARMONIC:
             arg = d[p] * t + d[p + 1]
-            s = fsin(arg)
+            s = math.sin(arg)
             o = b + D_B
             o0 += d[o] + d[a] * s
             o1 += d[o + 1] + d[a + 1] * s
@@ -278,7 +276,7 @@ def disturbance(t, d, out):
         elif typ == DT_GUST:  # t0, 2 pi / T, t0 + T
             if t >= d[p] and t < d[p + 2]:
                 arg = d[p + 1] * (t - d[p])
-                s = 0.5 * (1.0 - fcos(arg))
+                s = 0.5 * (1.0 - math.cos(arg))
             else:
                 s = 0.0
         elif typ == DT_TABLE or typ == DT_NOISE:
@@ -355,13 +353,14 @@ GRID_MIN_ROWS = 3
 (:func:`disturbance_grid`) instead of evaluating the whole block at each RK4 time."""
 
 FAST_TRIG_MIN_ROWS = 7
-"""Rows of a disturbance block from which the grid rotates one ``sin`` / ``cos`` at the step's
-first time by the row's step table for its harmonic and 1-cosine gust rows, if the block has
-one for the step's ``dt`` and ``n_sub`` (:meth:`quadsmc_gym.disturbances.Disturbance.pack`).
-Every sine and cosine of a disturbance is :mod:`quadsmc_gym._trig`'s (branch-free, vectorised
-over the step's times; within 2 ulp of the C library's), on the grid and in the direct
-evaluation (:func:`disturbance`, one time) alike, so below this many rows -- every named
-scenario -- the grid equals the direct evaluation bit for bit."""
+"""Rows of a disturbance block from which the grid takes the sines and cosines of its harmonic
+and 1-cosine gust rows from :mod:`quadsmc_gym._trig` (branch-free, vectorised over the step's
+times; within 2 ulp of the C library's) instead of ``math.sin`` / ``math.cos``, or rotates one
+``sin`` / ``cos`` at the step's first time by the row's step table if the block has one for the
+step's ``dt`` and ``n_sub`` (:meth:`quadsmc_gym.disturbances.Disturbance.pack`); the direct
+evaluation (:func:`disturbance`, one time) keeps the C library's.  Fewer rows -- every named
+scenario -- are evaluated on the grid with the C library's values, so that the grid equals the
+direct evaluation and their trajectories stay what they were, bit for bit."""
 
 _U0 = np.uint64(0)
 _U1 = np.uint64(1)
@@ -393,8 +392,8 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     loop of its type over that interval fills its shape (branch-free, so that it vectorises; a
     table by runs of one segment) and one loop per axis adds it.  The expressions, the order of
     the rows are those of :func:`disturbance`: the grid equals the direct evaluation at each
-    ``t_m`` bit for bit, except for the harmonic and gust rows of a block with step tables
-    for this ``dt`` and ``n_sub`` (:data:`FAST_TRIG_MIN_ROWS` rows or more; about ``1e-15``)."""
+    ``t_m`` bit for bit, except for the sines and cosines of blocks of
+    :data:`FAST_TRIG_MIN_ROWS` rows or more (about ``1e-16``; with step tables ``1e-15``)."""
     grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
 
 
@@ -456,26 +455,13 @@ def _grid_need(d, n_sub):
 @njit(**_JIT)
 def _grid_into(t0, dt, n_sub, d, buf):
     """:func:`disturbance_grid` into the scratch ``buf`` (:func:`_grid_floats` floats); returns
-    the grid, a ``(2 n_sub + 1, 6)`` view of ``buf``: :func:`_grid_sums`, transposed."""
-    m_all = 2 * n_sub + 1
-    um = np.uint64(m_all)
-    ga = _U6 * um
-    _grid_sums(t0, dt, n_sub, d, buf)
-    for m in range(um):  # the transpose into the grid
-        for i in range(_U6):
-            buf[_U6 * m + i] = buf[ga + i * um + m]
-    return buf[: 6 * m_all].reshape((m_all, 6))
-
-
-@njit(**_JIT)
-def _grid_sums(t0, dt, n_sub, d, buf):
-    """The sums by axis of :func:`disturbance_grid`, ``(6, 2 n_sub + 1)`` axis-major at
-    ``buf[6 (2 n_sub + 1):]`` (the scratch of :func:`_grid_floats` floats).
+    the grid, a ``(2 n_sub + 1, 6)`` view of ``buf``.
 
     One function without array views, addressing ``buf`` by unsigned offsets (no reference
     counting and no index wrap-around in the loops, so that the loops over the times
-    vectorise): the sums at ``6 m_all``, the times at ``12 m_all``, one row's shape and table
-    segments at ``13 m_all`` and ``14 m_all`` (``m_all = 2 n_sub + 1``)."""
+    vectorise): the sums by axis ``(6, m_all)`` at ``6 m_all``, the times at ``12 m_all``, one
+    row's shape and table segments at ``13 m_all`` and ``14 m_all``; the sums are transposed
+    into the grid at 0 at the end."""
     half = 0.5 * dt
     m_all = 2 * n_sub + 1
     um = np.uint64(m_all)
@@ -529,9 +515,12 @@ def _grid_sums(t0, dt, n_sub, d, buf):
                     os = oc + um
                     for m in range(u0, u1):
                         buf[sv + m] = sn * d[oc + m] + cs * d[os + m]
-                else:
+                elif fast:
                     for m in range(u0, u1):
                         buf[sv + m] = fsin(w * buf[tv + m] + ph)
+                else:
+                    for m in range(u0, u1):
+                        buf[sv + m] = math.sin(w * buf[tv + m] + ph)
                 how = _OFFSET_SHAPE
             elif typ == DT_SQUARE:  # period, duty, t0, low
                 period = d[p]
@@ -559,11 +548,18 @@ def _grid_sums(t0, dt, n_sub, d, buf):
                         t = buf[tv + m]
                         c = cs * d[oc + m] - sn * d[os + m]
                         buf[sv + m] = 0.5 * (1.0 - c) if (t >= tg) & (t < te) else 0.0
-                else:
+                elif fast:
                     for m in range(u0, u1):
                         t = buf[tv + m]
                         c = fcos(w * (t - tg))
                         buf[sv + m] = 0.5 * (1.0 - c) if (t >= tg) & (t < te) else 0.0
+                else:
+                    for m in range(u0, u1):
+                        t = buf[tv + m]
+                        if t >= tg and t < te:
+                            buf[sv + m] = 0.5 * (1.0 - math.cos(w * (t - tg)))
+                        else:
+                            buf[sv + m] = 0.0
             elif typ == DT_TABLE:  # times offset, n, values offset, columns (1, or 6 per axis)
                 ot = int(d[p])
                 nt = int(d[p + 1])
@@ -666,6 +662,10 @@ def _grid_sums(t0, dt, n_sub, d, buf):
                         for m in range(s0, s1):
                             buf[g + m] += ai * (v0 + buf[sv + m] * dv)
                     s0 = s1
+    for m in range(um):  # the transpose into the grid
+        for i in range(_U6):
+            buf[_U6 * m + i] = buf[ga + i * um + m]
+    return buf[: 6 * m_all].reshape((m_all, 6))
 
 
 @njit(**_JIT)
@@ -724,7 +724,9 @@ def reference(t, r, q, dq, ddq):
             # A (alpha sin(w t + c) + beta cos(w t + c)); params w, c, alpha, beta
             w = r[p]
             if r[b + R_SHARE] == 0.0:
-                sn, cs = fsincos(w * t + r[p + 1])
+                arg = w * t + r[p + 1]
+                sn = math.sin(arg)
+                cs = math.cos(arg)
             s0 = r[p + 2] * sn + r[p + 3] * cs
             s1 = r[p + 2] * cs - r[p + 3] * sn
             for i in range(lo, hi):
@@ -1255,12 +1257,11 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
 @njit(**_JIT)
 def work_rows(cfg):
     """Rows of the ``(rows, 12)`` scratch of :func:`rk4_hold` for the config rows ``cfg``:
-    7, plus room for the step's grid of ``Delta`` (:func:`_grid_sums`: the lanes evaluate every
-    block on it, :func:`rk4_hold` blocks of :data:`GRID_MIN_ROWS` rows or more)."""
+    7, plus room for the step's grid of ``Delta`` (:func:`disturbance_grid`) when a row's
+    disturbance block is evaluated on it."""
     extra = 0
     for i in range(cfg.shape[0]):
-        # the lanes evaluate every block on the grid (_lane_grid)
-        need = _grid_floats(int(cfg[i, C_DIST]), int(cfg[i, C_NSUB]))
+        need = _grid_need(cfg[i, C_DIST:], int(cfg[i, C_NSUB]))
         extra = max(extra, (need + N_STATE - 1) // N_STATE)
     return 7 + extra
 
@@ -1281,30 +1282,40 @@ padded); a smaller group is stepped row by row (the same bits, fewer operations)
 
 
 @njit(**_JIT)
-def _lane_grid(t0, dt, n_sub, d, work, grid, ln):
+def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
     """Lane ``ln`` of the lanes' disturbance grid: ``Delta`` of the block ``d`` at the times of
-    :func:`rk4_hold` from ``t0``, row by row over the step's times (:func:`_grid_sums`, into
-    the scratch rows 7.. of ``work``, :func:`work_rows`) whatever the number of rows: below
-    :data:`FAST_TRIG_MIN_ROWS` rows the grid is the direct evaluation (:func:`disturbance`, what
-    :func:`rk4_hold` uses below :data:`GRID_MIN_ROWS` rows) bit for bit, so the values are the
-    same bits as the row's alone."""
+    :func:`rk4_hold` from ``t0``, evaluated as :func:`rk4_hold` evaluates it (on the step's
+    grid, :func:`_grid_into`, or at each time, :func:`disturbance`), so the values are
+    the same bits."""
     m_all = 2 * n_sub + 1
-    if int(d[0]) == 0:  # no term: Delta = 0
+    need = _grid_need(d, n_sub)
+    if need > 0:
+        if (work.shape[0] - 7) * N_STATE >= need:
+            buf = work[7:].reshape(-1)
+        else:
+            buf = np.empty(need)
+        g = _grid_into(t0, dt, n_sub, d, buf)
+        for m in range(m_all):
+            for i in range(6):
+                grid[(6 * m + i) * LANES + ln] = g[m, i]
+    elif int(d[0]) == 0:  # no term: Delta = 0
         for m in range(6 * m_all):
             grid[m * LANES + ln] = 0.0
-        return
-    buf = work[7:].reshape(-1)
-    _grid_sums(t0, dt, n_sub, d, buf)
-    ga = 6 * m_all
-    for i in range(6):
-        g = ga + i * m_all
+    else:
+        half = 0.5 * dt
         for m in range(m_all):
-            grid[(6 * m + i) * LANES + ln] = buf[g + m]
+            j = m // 2
+            t = t0 + j * dt  # the times of _rk4, formed as it forms them
+            if m % 2 == 1:
+                t = t + half
+            disturbance(t, d, dbuf)
+            for i in range(6):
+                grid[(6 * m + i) * LANES + ln] = dbuf[i]
 
 
 @njit(**_JIT)
 def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-                abuf, nsat):
+                abuf, nsat, dbuf):
     """One control step of the virtual-mode rows ``rows[:n_rows]`` (``n_rows <= LANES``, all
     with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row."""
     m_all = 2 * n_sub + 1
@@ -1317,12 +1328,10 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
             lanes[q * LANES + ln] = z[i, q]
         for q in range(6):
             lanes[(L_U + q) * LANES + ln] = out[i, O_U + q]
-        lanes[L_INV_MASS * LANES + ln] = 1.0 / p[P_MASS]
+        lanes[L_MASS * LANES + ln] = p[P_MASS]
         lanes[L_IXX * LANES + ln] = p[P_INERTIA]
         lanes[L_IYY * LANES + ln] = p[P_INERTIA + 1]
         lanes[L_IZZ * LANES + ln] = p[P_INERTIA + 2]
-        for q in range(3):
-            lanes[(L_INV_I + q) * LANES + ln] = 1.0 / p[P_INERTIA + q]
         lanes[L_JR * LANES + ln] = p[P_JR]
         for q in range(3):
             lanes[(L_KFD + q) * LANES + ln] = p[P_KFD + q]
@@ -1334,7 +1343,7 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
         lanes[L_ODD * LANES + ln] = 1.0 if p[P_ODD_FRICTION] != 0.0 else 0.0
         dt = c[C_SIM_DT]
         lanes[L_DT * LANES + ln] = dt
-        _lane_grid(k[i] * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln)
+        _lane_grid(k[i] * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln, dbuf)
     last = n_rows - 1
     for ln in range(n_rows, LANES):
         for q in range(N_LANE_ROWS):
@@ -1352,11 +1361,11 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
 
 @njit(**_JIT)
 def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-           abuf, nsat, use_lanes):
+           abuf, nsat, dbuf, use_lanes):
     """Step the group ``rows[:n_rows]``: in lanes, or row by row if it is small."""
     if use_lanes and n_rows >= LANE_MIN_ROWS:
         _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                    grid, abuf, nsat)
+                    grid, abuf, nsat, dbuf)
     else:
         for r in range(n_rows):
             i = rows[r]
@@ -1376,6 +1385,7 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
     abuf = np.empty((LANES, 6))
     nsat = np.empty(LANES, dtype=np.int64)
     rows = np.empty(LANES, dtype=np.int64)
+    dbuf = np.empty(6)
     n_rows = 0
     n_sub = -1
     for i in range(lo, hi):
@@ -1387,18 +1397,18 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
         ns = int(c[C_NSUB])
         if n_rows > 0 and ns != n_sub:
             _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, use_lanes)
+                   grid, abuf, nsat, dbuf, use_lanes)
             n_rows = 0
         n_sub = ns
         rows[n_rows] = i
         n_rows += 1
         if n_rows == LANES:
             _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, use_lanes)
+                   grid, abuf, nsat, dbuf, use_lanes)
             n_rows = 0
     if n_rows > 0:
         _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-               abuf, nsat, use_lanes)
+               abuf, nsat, dbuf, use_lanes)
 
 
 @njit(**_JIT)

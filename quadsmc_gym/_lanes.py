@@ -24,37 +24,34 @@ from 16 on; with fewer it emits scalar code)."""
 # quantities of the lane buffer (each LANES floats): state, held input, model constants
 L_Z = 0  # 12: the state
 L_U = 12  # 6: the held virtual input
-L_INV_MASS, L_IXX, L_IYY, L_IZZ, L_JR = 18, 19, 20, 21, 22  # 1 / M, the inertias, J_r
+L_MASS, L_IXX, L_IYY, L_IZZ, L_JR = 18, 19, 20, 21, 22
 L_KFD = 23  # 3
 L_KFA = 26  # 3
 L_ARM, L_CD, L_G, L_OMEGA_BAR, L_ODD, L_DT = 29, 30, 31, 32, 33, 34
-L_INV_I = 35  # 3: 1 / I_xx, 1 / I_yy, 1 / I_zz
-N_LANE_ROWS = 38
+N_LANE_ROWS = 35
 """Quantities of the lane buffer of :func:`rk4_lanes` (``N_LANE_ROWS * LANES`` floats)."""
 
 
 @njit(inline="always", **_JIT)
 def rhs(z, u, delta, c, odd):
     """Eq. (1): the derivative of the state ``z`` (a 12-tuple) under the input ``u`` and the
-    disturbance ``delta`` (6-tuples), model constants ``c = (1/M, I_xx, I_yy, I_zz, 1/I_xx,
-    1/I_yy, 1/I_zz, J_r, K_fd (3), K_fa (3), l, C_D, g, Omega_bar)`` (the divisions by the mass
-    and the inertias are multiplications by their reciprocals, formed once per step);
-    ``odd``: the friction ``(K_fa w) |w|`` instead of the printed ``(K_fa w) w``.  Returns a
-    12-tuple."""
+    disturbance ``delta`` (6-tuples), model constants ``c = (M, I_xx, I_yy, I_zz, J_r,
+    K_fd (3), K_fa (3), l, C_D, g, Omega_bar)``; ``odd``: the friction ``(K_fa w) |w|``
+    instead of the printed ``(K_fa w) w``.  Returns a 12-tuple."""
     z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z
     u0, u1, u2, u3, u4, u5 = u
     d0, d1, d2, d3, d4, d5 = delta
-    im, ixx, iyy, izz, iix, iiy, iiz, jr, kfd0, kfd1, kfd2, kfa0, kfa1, kfa2, arm, cd, g, ob = c
+    m, ixx, iyy, izz, jr, kfd0, kfd1, kfd2, kfa0, kfa1, kfa2, arm, cd, g, ob = c
     # the friction's second factor: w or |w| (a select, not a branch)
     f7 = abs(z7) if odd else z7
     f9 = abs(z9) if odd else z9
     f11 = abs(z11) if odd else z11
-    o1 = (-kfd0 * z1 + u2 * u0) * im + d0
-    o3 = (-kfd1 * z3 + u2 * u1) * im + d1
-    o5 = (-kfd2 * z5 + fcos(z6) * fcos(z8) * u2) * im - g + d2
-    o7 = ((iyy - izz) * z11 * z9 - kfa0 * z7 * f7 - jr * ob * z9 + arm * u3) * iix + d3
-    o9 = ((izz - ixx) * z11 * z7 - kfa1 * z9 * f9 + jr * ob * z7 + arm * u4) * iiy + d4
-    o11 = ((ixx - iyy) * z7 * z9 - kfa2 * z11 * f11 + cd * u5) * iiz + d5
+    o1 = (-kfd0 * z1 + u2 * u0) / m + d0
+    o3 = (-kfd1 * z3 + u2 * u1) / m + d1
+    o5 = (-kfd2 * z5 + fcos(z6) * fcos(z8) * u2) / m - g + d2
+    o7 = ((iyy - izz) * z11 * z9 - kfa0 * z7 * f7 - jr * ob * z9 + arm * u3) / ixx + d3
+    o9 = ((izz - ixx) * z11 * z7 - kfa1 * z9 * f9 + jr * ob * z7 + arm * u4) / iyy + d4
+    o11 = ((ixx - iyy) * z7 * z9 - kfa2 * z11 * f11 + cd * u5) / izz + d5
     return z1, o1, z3, o3, z5, o5, z7, o7, z9, o9, z11, o11
 
 
@@ -117,9 +114,8 @@ def rk4_lanes(s, grid, n_sub):
         gm = gn + 6 * LANES
         ge = gm + 6 * LANES
         for ln in range(LANES):
-            c = (s[L_INV_MASS * LANES + ln], s[L_IXX * LANES + ln], s[L_IYY * LANES + ln],
-                 s[L_IZZ * LANES + ln], s[L_INV_I * LANES + ln], s[(L_INV_I + 1) * LANES + ln],
-                 s[(L_INV_I + 2) * LANES + ln], s[L_JR * LANES + ln], s[L_KFD * LANES + ln],
+            c = (s[L_MASS * LANES + ln], s[L_IXX * LANES + ln], s[L_IYY * LANES + ln],
+                 s[L_IZZ * LANES + ln], s[L_JR * LANES + ln], s[L_KFD * LANES + ln],
                  s[(L_KFD + 1) * LANES + ln], s[(L_KFD + 2) * LANES + ln],
                  s[L_KFA * LANES + ln], s[(L_KFA + 1) * LANES + ln],
                  s[(L_KFA + 2) * LANES + ln], s[L_ARM * LANES + ln], s[L_CD * LANES + ln],

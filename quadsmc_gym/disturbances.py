@@ -1105,15 +1105,16 @@ grid equals it bit for bit below :data:`FAST_TRIG_MIN_ROWS` rows (from there on 
 ``1e-15``)."""
 
 FAST_TRIG_MIN_ROWS = _kernel.FAST_TRIG_MIN_ROWS
-"""Kernel rows from which a block is packed and evaluated for speed: rows of one type, window and
-shape parameters on disjoint axes are merged into one row (single-axis terms of one type; tables
-on one time grid; noise on one sample grid), and the simulator's block carries step tables
-(:meth:`Disturbance.pack`) from which the grid rotates the harmonic and 1-cosine gust rows'
-sines and cosines.  (Every sine and cosine of a disturbance is the kernel's branch-free,
-vectorisable one, :mod:`quadsmc_gym._trig`, within 2 ulp of the C library's.)
+"""Kernel rows from which a block is packed and evaluated for speed: on the grid, the harmonic
+and 1-cosine gust rows take their sine and cosine from the kernel's branch-free, vectorisable
+implementation (:mod:`quadsmc_gym._trig`, within 2 ulp of the C library's) instead of
+``math.sin`` / ``math.cos`` (the direct evaluation at one time keeps the C library's), rows of
+one type, window and shape parameters on disjoint axes are merged into
+one row (single-axis terms of one type; tables on one time grid; noise on one sample grid), and
+the simulator's block carries step tables (:meth:`Disturbance.pack`).
 
-More rows than any named scenario has, so those keep their rows and the grid's values equal the
-direct evaluation bit for bit.  The merged rows add each axis's terms in another order: the
+More rows than any named scenario has, so those keep the C library's values, their rows and
+their trajectories bit for bit.  The merged rows add each axis's terms in another order: the
 values agree with the unmerged sum to about ``1e-16`` relative."""
 
 

@@ -140,14 +140,13 @@ def test_derivative_is_the_lanes_right_hand_side():
             put(_lanes.L_Z + i, z[i])
         for i in range(6):
             put(_lanes.L_U + i, u[i])
-        for q, v in ((_lanes.L_INV_MASS, 1.0 / PAPER.mass), (_lanes.L_IXX, PAPER.inertia[0]),
+        for q, v in ((_lanes.L_MASS, PAPER.mass), (_lanes.L_IXX, PAPER.inertia[0]),
                      (_lanes.L_IYY, PAPER.inertia[1]), (_lanes.L_IZZ, PAPER.inertia[2]),
                      (_lanes.L_JR, PAPER.rotor_inertia), (_lanes.L_ARM, PAPER.arm_length),
                      (_lanes.L_CD, PAPER.yaw_coefficient), (_lanes.L_G, PAPER.gravity),
                      (_lanes.L_OMEGA_BAR, ob), (_lanes.L_ODD, 1.0), (_lanes.L_DT, dt)):
             put(q, v)
         for i in range(3):
-            put(_lanes.L_INV_I + i, 1.0 / PAPER.inertia[i])
             put(_lanes.L_KFD + i, PAPER.k_fd[i])
             put(_lanes.L_KFA + i, PAPER.k_fa[i])
         grid = np.repeat(np.concatenate([dn, dm, de]), lanes)

@@ -521,14 +521,16 @@ def _closed_form(specs, d: dist.Disturbance, t: np.ndarray) -> np.ndarray:
 @given(st.lists(grid_term_specs(), min_size=1, max_size=12))
 def test_random_compositions_on_the_grid_equal_numpy(specs):
     """The step grid of every term type (windows with edges inside control steps, at several
-    ``dt``): bit for bit the direct evaluation at any size (the block has no step tables), and
-    the closed forms to 1e-12 relative."""
+    ``dt``): bit for bit the direct evaluation below FAST_TRIG_MIN_ROWS rows, and the closed
+    forms to 1e-12 relative at any size."""
+    from quadsmc_gym import _kernel
 
     d = dist.draw(dist.disturbance_from_spec(specs), None, 4.0)
     block = d.pack()
     for dt, n_sub in ((1e-3, 10), (4e-4, 5), (2e-3, 3)):
         t, got = _grids(block, dt, n_sub, 3.5)
-        np.testing.assert_array_equal(got, d.evaluate(t))
+        if not _kernel.fast_trig(block):
+            np.testing.assert_array_equal(got, d.evaluate(t))
         want = _closed_form(specs, d, t)
         np.testing.assert_allclose(got, want, rtol=1e-12,
                                    atol=1e-11 * max(1.0, np.abs(want).max()))
@@ -536,8 +538,8 @@ def test_random_compositions_on_the_grid_equal_numpy(specs):
 
 def test_grid_at_window_edges_on_the_rk4_times():
     """Window and shape edges exactly at RK4 times (``t >= t_on`` inside, ``t >= t_off``
-    outside), in a block below FAST_TRIG_MIN_ROWS rows and in one above (without step tables
-    the grid is the direct evaluation bit for bit in both)."""
+    outside), in a block with the C library's trigonometry (the grid is the direct evaluation
+    bit for bit) and in one with the kernel's."""
     dt, n_sub = 1e-3, 10
     t = _rk4_times(0.01, dt, n_sub)
     terms = [dist.Constant(AMP).during(t[3], t[8]),
@@ -556,7 +558,8 @@ def test_grid_at_window_edges_on_the_rk4_times():
         assert _kernel.fast_trig(block) == (d is many)
         got = np.empty((2 * n_sub + 1, 6))
         _kernel.disturbance_grid(0.01, dt, n_sub, block, got)
-        np.testing.assert_array_equal(got, d.evaluate(t))
+        if d is few:
+            np.testing.assert_array_equal(got, d.evaluate(t))
         np.testing.assert_allclose(got, sum(shape(term.to_spec(), t) for term in terms)
                                    + (0.0 if d is few else _closed_form(
                                        [term.to_spec() for term in many.terms[6:]],
@@ -565,9 +568,9 @@ def test_grid_at_window_edges_on_the_rk4_times():
 
 
 @pytest.mark.parametrize("seed, per_axis", [(0, False), (1, True), (2, False)])
-def test_fast_trig_grid_agrees_with_direct_evaluation(seed, per_axis):
-    """Blocks of FAST_TRIG_MIN_ROWS rows or more (no step tables): the grid is the direct
-    evaluation bit for bit and the closed forms (NumPy's sine) to 1e-12."""
+def test_fast_trig_grid_agrees_with_direct_evaluation_and_libm(seed, per_axis):
+    """Blocks of FAST_TRIG_MIN_ROWS rows or more take the kernel's sine and cosine on the grid:
+    the direct evaluation (the C library's) and the closed forms to 1e-12."""
     from quadsmc_gym import _kernel
 
     d = _many_harmonics(seed, per_axis=per_axis) + dist.Gust(0.4, t0=0.1, duration=0.15)
@@ -581,16 +584,16 @@ def test_fast_trig_grid_agrees_with_direct_evaluation(seed, per_axis):
         t0 = k * 0.01
         _kernel.disturbance_grid(t0, dt, n_sub, block, grid)
         times = _rk4_times(t0, dt, n_sub)
-        np.testing.assert_array_equal(grid, d.evaluate(times))
-        worst = max(worst, float(np.abs(grid - _closed_form(specs, d, times)).max()))
+        worst = max(worst, float(np.abs(grid - d.evaluate(times)).max()),
+                    float(np.abs(grid - _closed_form(specs, d, times)).max()))
     assert worst < 1e-12
 
 
-def test_grid_trajectory_equals_direct_and_named_scenarios_have_no_step_tables():
+def test_grid_trajectory_equals_direct_and_named_scenarios_use_libm():
     from quadsmc_gym import _kernel
     from quadsmc_gym._layout import C_DIST, O_U
 
-    for name in scenario_names():  # no named scenario has step tables (nor merged rows)
+    for name in scenario_names():  # no named scenario takes the kernel's trigonometry
         d = dist.draw(get_scenario(name).disturbance, np.random.default_rng(0), 20.0)
         assert not _kernel.fast_trig(d.pack()), name
     d = _many_harmonics(3) + dist.Gust(0.4, t0=0.1, duration=0.15) + dist.table(

@@ -9,6 +9,7 @@ seeds.  The kernel's threaded path (N >= 256) must equal its serial path and the
 
 from __future__ import annotations
 
+import math
 import pickle
 import subprocess
 import sys
@@ -238,9 +239,7 @@ def test_large_vector_env_equals_small_ones():
 
 def test_disturbance_shares_sines_exactly():
     """The kernel reuses one sine for axes with equal (omega, phase): same values as the
-    direct formula ``b + a sin(omega t + phase)`` (the kernel's sine), also when they differ."""
-    from quadsmc_gym._trig import fsin
-
+    direct formula ``b + a sin(omega t + phase)``, also when they differ."""
     t = np.linspace(0.0, 20.0, 401)
     rng = np.random.default_rng(5)
     for dist in (quadsmc_gym.disturbances.paper_abrupt(),
@@ -250,7 +249,7 @@ def test_disturbance_shares_sines_exactly():
                               (dist.burst, (t >= dist.t_on) & (t < dist.t_off))):
             b, amp, w, ph = (np.array(v) for v in (harmonic.offset, harmonic.amplitude,
                                                     harmonic.omega, harmonic.phase))
-            want = b + amp * np.array([[fsin(wi * ti + pi) for wi, pi in zip(w, ph, strict=True)]
+            want = b + amp * np.array([[math.sin(wi * ti + pi) for wi, pi in zip(w, ph, strict=True)]
                                       for ti in t])
             assert np.array_equal(got[sel], want[sel])
 
