@@ -81,6 +81,33 @@ def test_native_vector_env_rows_compare_with_sync_at_the_same_n(smoke):
     assert any(c.startswith("kernel alone, N = 4, 1 thread") for c in rows)
 
 
+def test_threaded_steady_rows_run_in_fresh_interpreters(monkeypatch):
+    """From FRESH_STEADY_SIZE rows on the steady rows come from fresh interpreters (the
+    child's rate and episode count, one child per repeat); smaller N stay in this process."""
+    from experiments._bench import steady
+
+    calls = []
+    real = steady._child
+
+    def counted(spec, env):
+        calls.append(spec)
+        return real(spec, env)
+
+    monkeypatch.setattr(steady, "FRESH_STEADY_SIZE", 4)
+    monkeypatch.setattr(steady, "_child", counted)
+    args = bench.BenchArgs(steps=50, repeats=1, warmup=5, steady_sizes=(1, 4), steady_steps=5,
+                           steady_warmup=5, steady_env_steps=20, vector_repeats=2)
+    rows = {r.case: r for r in steady.bench_steady(args)}
+    assert sorted((c["n"], c["info_keys"] is None) for c in calls) == [(4, False), (4, False),
+                                                                        (4, True), (4, True)]
+    assert all(c["info_keys"] in (None, []) for c in calls)
+    assert all(c["ended"] and c["repeats"] == 1 for c in calls)
+    for case in ("vector env, N = 4", "vector env, N = 4, info_keys=()"):
+        assert "x 2 fresh interpreters" in rows[case].note and rows[case].value > 0
+        assert "episodes end / step" in rows[case].note
+    assert "fresh interpreters" not in rows["vector env, N = 1"].note
+
+
 def test_steady_residual_and_load_rows_compare_what_they_name(smoke):
     steady = {r.case: r for r in smoke[0]["steady"]}
     single = next(r for c, r in steady.items() if c.startswith("single env"))
