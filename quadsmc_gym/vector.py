@@ -86,6 +86,10 @@ _OUT_SLICES = {"reference": slice(O_REF, O_REF + 6), "reference_velocity": slice
                "reference_acceleration": slice(O_DDREF, O_DDREF + 6), "input": slice(O_U, O_U + 6),
                "error": slice(O_ERR, O_ERR + 6), "disturbance": slice(O_DIST, O_DIST + 6),
                "rotor_speeds": slice(O_ROTOR, O_ROTOR + 4)}
+_COLS_REF, _COLS_DREF, _COLS_DDREF, _COLS_U, _COLS_ERR, _COLS_DIST = (
+    (slice(None), _OUT_SLICES[key]) for key in ("reference", "reference_velocity",
+                                                "reference_acceleration", "input", "error",
+                                                "disturbance"))
 
 
 class QuadSMCVectorEnv(VectorEnv):
@@ -206,7 +210,7 @@ class QuadSMCVectorEnv(VectorEnv):
                              "QuadSMC-v0 (or gymnasium's SyncVectorEnv of it)")
         self.action_mode = action_mode
         self.render_mode = render_mode
-        self.autoreset_mode = mode
+        self._mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode,
                          "render_fps": render_fps(self.scenario.control_dt)}
         self.sim = Simulator(self.scenario, self.num_envs, bounds=bounds, reward=reward,
@@ -249,6 +253,41 @@ class QuadSMCVectorEnv(VectorEnv):
         self._every.setflags(write=False)
         self._no_reasons = np.full(n, None, dtype=object)  # termination_reason of no ended env
         self._no_reasons.setflags(write=False)
+        self._slots = iter(())
+        self._a64 = np.empty((n, self.sim.n_actions))  # the compiled step's float64 actions
+        self._act_shape = (n, self.sim.n_actions)
+        self._ctl = np.array([self._max_steps, self._time_limit or 0, 0.0, self._control_dt,
+                              4.0 if self._rotor else 6.0])  # see _finish
+        self.autoreset_mode = mode
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """After a reset: whether the step is one compiled call (no Python callable, not
+        threaded) and the arrays it is called with (a reset may widen ``sim.cfg``)."""
+        sim = self.sim
+        self._fused = sim.compiled_only and not sim.parallel
+        self._arrays = (sim.z, sim.k, sim.integ, sim.cfg, self._elapsed, self._ended, self._ctl)
+
+    def _new_slots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fresh blocks of the arrays a step returns -- values ``(3, N)`` (reward, time,
+        saturation), flags ``(2, N)`` (terminated, truncated), observation ``(N, 33)`` float32
+        -- for the next ``_SLOT_ROWS // N`` steps (at least one); sets :attr:`_slots` to the
+        rest and returns the first slot."""
+        n = self.num_envs
+        steps = max(1, _SLOT_ROWS // n)
+        self._slots = zip(np.empty((steps, 3, n)), np.empty((steps, 2, n), dtype=np.bool_),
+                          np.empty((steps, n, N_OBS), dtype=np.float32), strict=True)
+        return next(self._slots)
+
+    @property
+    def autoreset_mode(self) -> AutoresetMode:
+        """The autoreset mode (see *Autoreset*)."""
+        return self._mode
+
+    @autoreset_mode.setter
+    def autoreset_mode(self, value: str | AutoresetMode) -> None:
+        self._mode = _autoreset_mode(value)
+        self._ctl[2] = float(self._mode is AutoresetMode.NEXT_STEP)
 
     @property
     def max_episode_steps(self) -> int:
@@ -331,6 +370,7 @@ class QuadSMCVectorEnv(VectorEnv):
             for i in rows:
                 self.sim.reset_env(i, self._rng(i), state=state[i], disturbance=dist[i],
                                    params=plant[i], start_step=start[i])
+            self._refresh()
         self._update_delays(rows)
         self._ready[rows] = True
         self._all_ready = bool(self._ready.all())
@@ -339,83 +379,131 @@ class QuadSMCVectorEnv(VectorEnv):
         self._elapsed[rows] = 0
         self._pending[rows] = self._hover_action
         out = self._observe(rows)
-        self._obs[rows] = self._noisy_obs(observation(out), rows)
+        obs = self._obs.copy()  # (the last one returned is the caller's)
+        obs[rows] = self._noisy_obs(observation(out), rows)
+        self._obs = obs
         info = self._info(out, rows)
         if self.render_mode is not None:
             self._record(rows, out, reset=True)
-        return self._obs.copy(), _scatter(info, rows, n)
+        return obs, _scatter(info, rows, n)
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      dict[str, Any]]:
         if not self._all_ready:
             raise error.ResetNeeded("Cannot call step() before calling reset() on every env")
-        if self._any_ended and self.autoreset_mode == AutoresetMode.DISABLED:
+        if self._any_ended and self._mode is AutoresetMode.DISABLED:
             raise RuntimeError(
                 f"autoreset_mode=DISABLED: envs {np.flatnonzero(self._ended).tolist()} ended; "
                 "reset them with reset(options={'reset_mask': mask}) before stepping")
-        n = self.num_envs
-        a = check_action(actions, (n, self.sim.n_actions), "actions")
-        if self.input_delay:  # apply the previous actions, keep these for the next step
-            if not np.all(np.isfinite(a)):
-                raise ValueError("actions contain NaN or inf; the state was not changed")
-            if self._per_row_delay:  # only the rows whose episode has the delay
-                d = self._delays
-                given = a.copy()
-                a[d] = self._pending[d]
-                self._pending[d] = given[d]
-            else:
-                a, self._pending = self._pending, a.copy()
-        # every row is stepped (ValueError on a non-finite action, nothing changed); rows that
-        # are autoreset now are then overwritten by their reset.  Reward, flags (gym.make's
+        a = actions
+        # a float32 / float64 C array of the right shape goes to the compiled step as it is
+        # (read only; the step checks it is finite); anything else through check_action
+        if self.input_delay or not (type(a) is np.ndarray and (a.dtype is _F32 or a.dtype is _F64)
+                                    and a.shape == self._act_shape and a.flags.c_contiguous):
+            a = check_action(actions, self._act_shape, "actions")
+            if self.input_delay:  # apply the previous actions, keep these for the next step
+                if not np.all(np.isfinite(a)):
+                    raise ValueError("actions contain NaN or inf; the state was not changed")
+                if self._per_row_delay:  # only the rows whose episode has the delay
+                    d = self._delays
+                    given = a.copy()
+                    a[d] = self._pending[d]
+                    self._pending[d] = given[d]
+                else:
+                    a, self._pending = self._pending, a
+        # next-step mode: the rows that ended at the last step are reset now.  When their reset
+        # is a scatter of initial states (drawn here, each from its env's generator), the
+        # compiled call below does it after the kernel step; otherwise it is done afterwards
+        rows, z0, late = _NO_ROWS, _NO_Z0, _NO_ROWS
+        if self._any_ended and self._mode is AutoresetMode.NEXT_STEP:
+            rows = np.flatnonzero(self._ended)
+            z0 = self._reset_states(rows, a)
+            if z0 is None:
+                rows, z0, late = _NO_ROWS, _NO_Z0, rows
+        # one compiled call for the kernel step, the scatter reset, reward, flags (gym.make's
         # TimeLimit per env; next-step resets report 0 / False), the steps since reset and the
-        # float32 observation follow in the same compiled call when the scenario has no Python
-        # callable (one dispatch per step: at small N the call overhead is the step's cost)
-        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
-        limit = 0 if self._time_limit is None else self._time_limit
-        sim = self.sim
-        fin = (self._max_steps, self._elapsed, limit, self._ended, next_step, self._control_dt,
-               4.0 if self._rotor else 6.0)
-        if sim.compiled_only and not sim.parallel:
-            res = _step_finish(sim.z, sim.k, sim.integ, a, sim.cfg, *fin)
-            if res[0].shape[0] == 0:
+        # float32 observation when the scenario has no Python callable (at small N the call
+        # overhead is the step's cost); every row is stepped (ValueError on a non-finite action,
+        # nothing changed), rows reset now are then overwritten by their reset
+        # the step's fresh arrays: the next slots of preallocated blocks (no step writes a
+        # slot another step returned), or new arrays at large N
+        slot = next(self._slots, None)
+        if slot is None:
+            slot = self._new_slots()
+        values, flags, obs = slot
+        if self._fused:
+            out, n_ended, n_status = _step_fused(a, rows, z0, values, flags, obs, self._a64,
+                                                 *self._arrays)
+            if out.shape[0] == 0:
                 raise ValueError("actions contain NaN or inf; the state was not changed")
-            out, values, flags, obs, n_ended, n_status = res
         else:
-            out = sim.step(a)
-            values, flags, obs, n_ended, n_status = _finish_step(out, sim.k, *fin)
-        reward, time, sat = values
-        terminated, truncated, ended = flags
-        extra: dict[str, Any] = {}
-        rows = _NO_ROWS
-        if next_step:
-            if self._any_ended:
-                rows = np.flatnonzero(self._ended)
-        elif self.autoreset_mode == AutoresetMode.SAME_STEP and n_ended:
-            rows = np.flatnonzero(ended)
-            last = out[rows]
-            extra = _final(self._noisy_obs(obs[rows], rows), self._info(last, rows), rows, n)
+            out = self.sim.step(a)
+            n_ended, n_status = _finish(out, rows, z0, values, flags, obs, *self._arrays)
+        time = values[1]
+        sat = values[2]
+        extra = None
+        if n_ended and self._mode is AutoresetMode.SAME_STEP:
+            late = np.flatnonzero(self._ended)
+            extra = _final(self._noisy_obs(obs[late], late), self._info(out[late], late), late,
+                           self.num_envs)
         if self.render_mode is not None:
-            self._record(np.arange(n), out)  # the histories of reset rows restart below
+            self._record(np.arange(self.num_envs), out)  # reset rows' histories restart below
         if rows.size:
-            self._reset_rows(rows)
-            self._update_delays(rows)
-            out[rows] = self._observe(rows)
-            obs[rows] = observation(out[rows])
             self._pending[rows] = self._hover_action
-            self._elapsed[rows] = 0
-            time[rows] = sim.k[rows] * self._control_dt
-            sat[rows] = out[rows, O_NSAT] / (4.0 if self._rotor else 6.0)
-            n_status = int(np.count_nonzero(out[:, O_STATUS]))
+            self._update_delays(rows)
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
-        self._ended = ended
+        if late.size:
+            n_status = self._late_reset(late, out, obs, time, sat)
         self._any_ended = n_ended > 0
         if self._noisy:
-            obs = self._noisy_obs(obs, np.arange(n))
-        self._obs = obs
-        vinfo = self._step_info(out, time, sat, n_status)
-        vinfo.update(extra)
-        return obs.copy(), reward, terminated, truncated, vinfo
+            obs = self._noisy_obs(obs, np.arange(self.num_envs))
+        self._obs = obs  # (never written in place: reset copies it first)
+        info = self._step_info(out, time, sat, n_status)
+        if extra is not None:
+            info.update(extra)
+        return obs, values[0], flags[0], flags[1], info
+
+    def _reset_states(self, rows: np.ndarray, a: np.ndarray) -> np.ndarray | None:
+        """The initial states of envs ``rows`` (``(len(rows), 12)``, or ``(1, 12)`` for all
+        when the scenario's start is deterministic), each drawn from its env's generator --
+        what :meth:`_reset_rows` would scatter -- or ``None`` when a row needs
+        ``Simulator.reset_env`` (a scenario whose reset draws more, or a row whose plant or
+        disturbance a reset option changed).  Nothing is drawn if ``a`` is not finite (the
+        step raises and changes nothing)."""
+        if not self._static_reset:
+            return None
+        sim = self.sim
+        sc = sim.scenario
+        source = sim._source
+        plants, dists = sim.plant_params, sim.disturbances
+        idx = rows.tolist()
+        for i in idx:
+            if plants[i] is not sc.params or dists[i] is not source:
+                return None
+        if not sc.random_start:
+            return sc.sample_initial_state(None).reshape(1, N_STATE)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions contain NaN or inf; the state was not changed")
+        return np.stack([sc.sample_initial_state(self._rng(i)) for i in idx])
+
+    def _late_reset(self, rows: np.ndarray, out: np.ndarray, obs: np.ndarray, time: np.ndarray,
+                    sat: np.ndarray) -> int:
+        """Reset envs ``rows`` after the step (:meth:`_reset_rows`) and write their reset
+        output, observation, time and saturation into the step's arrays; returns the number of
+        nonzero statuses left in ``out``."""
+        sim = self.sim
+        self._reset_rows(rows)
+        self._update_delays(rows)
+        out[rows] = self._observe(rows)
+        obs[rows] = observation(out[rows])
+        self._pending[rows] = self._hover_action
+        self._elapsed[rows] = 0
+        time[rows] = sim.k[rows] * self._control_dt
+        sat[rows] = out[rows, O_NSAT] / (4.0 if self._rotor else 6.0)
+        if self.render_mode is not None:
+            self._record(rows, out[rows], reset=True)
+        return int(np.count_nonzero(out[:, O_STATUS]))
 
     def _step_info(self, out: np.ndarray, time: np.ndarray, sat: np.ndarray,
                    n_status: int) -> dict[str, Any]:
@@ -432,13 +520,12 @@ class QuadSMCVectorEnv(VectorEnv):
             info = {
                 "time": time, "_time": every,
                 "state": sim.z.copy(), "_state": every,
-                "reference": out[:, O_REF : O_REF + 6], "_reference": every,
-                "reference_velocity": out[:, O_DREF : O_DREF + 6], "_reference_velocity": every,
-                "reference_acceleration": out[:, O_DDREF : O_DDREF + 6],
-                "_reference_acceleration": every,
-                "input": out[:, O_U : O_U + 6], "_input": every,
-                "error": out[:, O_ERR : O_ERR + 6], "_error": every,
-                "disturbance": out[:, O_DIST : O_DIST + 6], "_disturbance": every,
+                "reference": out[_COLS_REF], "_reference": every,
+                "reference_velocity": out[_COLS_DREF], "_reference_velocity": every,
+                "reference_acceleration": out[_COLS_DDREF], "_reference_acceleration": every,
+                "input": out[_COLS_U], "_input": every,
+                "error": out[_COLS_ERR], "_error": every,
+                "disturbance": out[_COLS_DIST], "_disturbance": every,
                 "saturation_fraction": sat, "_saturation_fraction": every,
                 "termination_reason": reasons, "_termination_reason": every,
             }
@@ -492,6 +579,7 @@ class QuadSMCVectorEnv(VectorEnv):
         if not self._static_reset:
             for i in rows:
                 sim.reset_env(i, self._rng(i))
+            self._refresh()
             return
         sc = sim.scenario
         source = sim._source
@@ -501,6 +589,7 @@ class QuadSMCVectorEnv(VectorEnv):
         if changed:
             for i in changed:
                 sim.reset_env(i, self._rng(i))
+            self._refresh()
             rows = np.setdiff1d(rows, changed)
             if rows.size == 0:
                 return
@@ -581,23 +670,50 @@ _NO_ROWS = np.zeros(0, dtype=np.intp)
 _MASK_NAMES = {key: f"_{key}" for key in (*INFO_KEYS, "rotor_speeds")}
 
 
-@njit(cache=True, nogil=True)
-def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step, control_dt,
-                 n_act):
-    """Per row of the kernel's output ``out``: the reward, ``terminated`` (a status),
-    ``truncated`` (the scenario's end, or ``elapsed >= time_limit`` when ``time_limit > 0``,
-    as ``TimeLimit``), in next-step mode 0 / False / False for the rows that ended at the last
-    step (``prev_ended``: they are reset now); ``elapsed += 1``; the float32 observation; the
-    time ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
+_NO_Z0 = np.zeros((0, N_STATE))
+_SLOT_ROWS = 512
+"""Rows of the blocks :meth:`QuadSMCVectorEnv._new_slots` allocates at once (one step's
+arrays at ``N >= 512``)."""
+_F32 = np.dtype(np.float32)
+_F64 = np.dtype(np.float64)
 
-    Returns ``(values, flags, obs, number ended, number of nonzero statuses)``: ``values``
-    ``(3, N)`` holds the reward, time and saturation fraction, ``flags`` ``(3, N)``
-    terminated, truncated and ended (few arrays: each returned array costs a boxing).
+
+@njit(cache=True, nogil=True)
+def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended, ctl):
+    """The rest of a step after the kernel's, per row of its output ``out``.
+
+    First the envs ``rows`` (next-step mode: rows that ended at the last step) are reset:
+    state ``z0[j]`` (row 0 for all if ``z0`` has one row), step 0, integral 0, and their
+    rows of ``out`` are replaced by the output at the reset (:func:`_kernel.observe_batch`).
+    Then per row: the reward, ``terminated`` (a status), ``truncated`` (the scenario's end,
+    or ``elapsed >= time_limit`` when ``time_limit > 0``, as ``TimeLimit``), in next-step
+    mode 0 / False / False for the rows that ended at the last step (they are reset now); ``elapsed += 1`` (0 for the reset rows); ``ended`` (read as the last step's,
+    written as this one's: terminated or truncated); the float32 observation; the time
+    ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
+    ``ctl`` holds ``(max_steps, time_limit, next_step, control_dt, n_act)``.
+
+    The results go into the caller's arrays: ``values`` ``(3, N)`` the reward, time and
+    saturation fraction, ``flags`` ``(2, N)`` terminated and truncated, ``obs`` ``(N, 33)``
+    float32 (arrays returned by a compiled function cost a boxing each).  Returns
+    ``(number ended, number of nonzero statuses)``.
     """
+    max_steps = np.int64(ctl[0])
+    time_limit = np.int64(ctl[1])
+    next_step = ctl[2] != 0.0
+    control_dt = ctl[3]
+    n_act = ctl[4]
+    m = rows.shape[0]
+    if m:
+        last = z0.shape[0] - 1
+        for j in range(m):
+            i = rows[j]
+            z[i, :] = z0[min(j, last)]
+            k[i] = 0
+            integ[i, :] = 0.0
+        ob = _kernel.observe_batch(z[rows], k[rows], integ[rows], cfg[rows])
+        for j in range(m):
+            out[rows[j], :] = ob[j]
     n = out.shape[0]
-    values = np.empty((3, n))
-    flags = np.empty((3, n), dtype=np.bool_)
-    obs = np.empty((n, N_OBS), dtype=np.float32)
     count = 0
     n_status = 0
     for i in range(n):
@@ -608,7 +724,7 @@ def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step, 
         if time_limit > 0 and elapsed[i] >= time_limit:
             trunc = True
         r = out[i, O_REWARD]
-        if next_step and prev_ended[i]:
+        if next_step and ended[i]:
             r = 0.0
             term = False
             trunc = False
@@ -617,28 +733,30 @@ def _finish_step(out, k, max_steps, elapsed, time_limit, prev_ended, next_step, 
         values[2, i] = out[i, O_NSAT] / n_act
         flags[0, i] = term
         flags[1, i] = trunc
-        flags[2, i] = term or trunc
+        ended[i] = term or trunc
         count += term or trunc
         for j in range(N_OBS):
             obs[i, j] = np.float32(out[i, O_OBS + j])
-    return values, flags, obs, count, n_status
+    for j in range(m):
+        elapsed[rows[j]] = 0
+    return count, n_status
 
 
 @njit(cache=True, nogil=True)
-def _step_finish(z, k, integ, a, cfg, max_steps, elapsed, time_limit, prev_ended, next_step,
-                 control_dt, n_act):
-    """The single-thread kernel step of normalised actions ``a`` and :func:`_finish_step` in
-    one compiled call.  Returns ``(out, *_finish_step(...))``; ``out`` has no rows (and
-    nothing changed) if an action is not finite.  (The threaded step is not called from here:
-    a cached function calling a ``parallel=True`` one crashes when loaded from numba's cache.)
+def _step_fused(a, rows, z0, values, flags, obs, a64, z, k, integ, cfg, elapsed, ended, ctl):
+    """The single-thread kernel step of normalised actions ``a`` (float32 or float64, copied
+    to the float64 scratch ``a64``) and :func:`_finish` in one compiled call.  Returns
+    ``(out, *_finish(...))``; ``out`` has no rows (and nothing changed) if an action is not
+    finite.  (The threaded step is not called from here: a cached function calling a
+    ``parallel=True`` one crashes when loaded from numba's cache.)
     """
-    out = _kernel.step_batch(z, k, integ, a, cfg, True)
+    a64[:] = a
+    out = _kernel.step_batch(z, k, integ, a64, cfg, True)
     if out.shape[0] == 0:
-        return (out, np.empty((3, 0)), np.empty((3, 0), dtype=np.bool_),
-                np.empty((0, N_OBS), dtype=np.float32), 0, 0)
-    values, flags, obs, count, n_status = _finish_step(
-        out, k, max_steps, elapsed, time_limit, prev_ended, next_step, control_dt, n_act)
-    return out, values, flags, obs, count, n_status
+        return out, 0, 0
+    count, n_status = _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed,
+                              ended, ctl)
+    return out, count, n_status
 
 
 def check_info_keys(info_keys, rotor: bool = False) -> tuple[str, ...] | None:
