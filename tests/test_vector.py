@@ -29,7 +29,9 @@ from quadsmc_gym.vector import QuadSMCVectorEnv
 N = 4
 DURATION = 0.3  # 30 control steps: every env truncates (or terminates) several times in 100 steps
 N_STEPS = 100
-SCENARIOS = ["heldout-random-sinusoid", "hover-nominal"]
+SCENARIOS = ["heldout-random-sinusoid", "hover-nominal", "paper-abrupt"]
+"""A random disturbance (reset row by row), a random start (a scatter of initial states drawn
+per env) and a deterministic start (one initial state for every reset row)."""
 SEEDS = [7, [3, 11, 0, 42]]
 
 
@@ -195,6 +197,87 @@ def test_per_env_initial_states():
     assert np.array_equal(info["state"], z0)
     with pytest.raises(ValueError, match="state"):
         env.reset(options={"state": z0[:2]})
+
+
+@pytest.mark.parametrize("n", [1, N, 256])
+def test_nan_action_before_an_autoreset_changes_nothing(n):
+    """A NaN / inf action in the step that autoresets ended envs (whose initial states are
+    drawn from their generators) raises and changes nothing: state, counters, generators,
+    flags; float32 and float64 actions alike, on the fused (N < 256) and threaded paths."""
+    kw = dict(scenario="hover-nominal", duration=0.05)  # 5 steps: every env truncates
+    env, ref = QuadSMCVectorEnv(n, **kw), QuadSMCVectorEnv(n, **kw)
+    env.reset(seed=2)
+    ref.reset(seed=2)
+    a = np.zeros((n, 6), dtype=np.float32)
+    for _ in range(5):
+        assert_same(env.step(a), ref.step(a))
+    assert env._ended.all()  # the next step resets every env
+    before = [x.copy() for x in (env.sim.z, env.sim.k, env.sim.integ, env._elapsed, env._ended)]
+    states = [g.bit_generator.state for g in env.np_random]
+    for dtype in (np.float32, np.float64):
+        for bad in (np.nan, np.inf):
+            b = np.zeros((n, 6), dtype=dtype)
+            b[n - 1, 2] = bad
+            with pytest.raises(ValueError, match="NaN or inf"):
+                env.step(b)
+    after = (env.sim.z, env.sim.k, env.sim.integ, env._elapsed, env._ended)
+    assert all(x.tobytes() == y.tobytes() for x, y in zip(before, after, strict=True))
+    assert [g.bit_generator.state for g in env.np_random] == states
+    for _ in range(3):  # the autoreset step and the ones after it, as if nothing happened
+        assert_same(env.step(a), ref.step(a))
+
+
+def test_actions_of_any_real_layout_give_the_same_step():
+    """float32 / float64 C arrays go to the compiled step as they are; other dtypes, layouts
+    and lists are converted -- the steps are the same, and the caller's array is unchanged."""
+    kw = dict(scenario="hover-nominal", duration=DURATION)
+    rng = np.random.default_rng(8)
+    base = rng.uniform(-1.5, 1.5, (N, 6))  # (beyond the bounds: clipped by the step)
+    variants = [base, base.astype(np.float32).astype(np.float64), np.asfortranarray(base),
+                np.hstack([base, base])[:, :6], base.tolist(), np.ones((N, 6), dtype=np.int64)]
+    variants[-1][0, 0] = -1
+    results = []
+    for v in variants:
+        env = make_native(**kw)
+        env.reset(seed=4)
+        keep = np.array(v, copy=True)
+        results.append(env.step(v))
+        assert np.array_equal(np.asarray(v), keep)
+    assert_same(results[0], results[2])
+    assert_same(results[0], results[3])
+    assert_same(results[0], results[4])
+    f32 = make_native(**kw)
+    f32.reset(seed=4)
+    assert_same(f32.step(base.astype(np.float32)), results[1])
+    ref = make_sync(**kw)
+    ref.reset(seed=4)
+    assert_same(results[-1], ref.step(variants[-1]))
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step", "disabled"])
+def test_returned_arrays_are_never_written_later(mode):
+    """What a step or reset returns is the caller's: later steps, autoresets and masked
+    resets never write it, and no two steps' arrays share memory."""
+    env = make_native(scenario="hover-nominal", duration=0.05, autoreset_mode=mode)
+    rng = np.random.default_rng(9)
+    kept = [env.reset(seed=1)]
+    copies = [pickle.loads(pickle.dumps(kept[0]))]
+    for t in range(12):
+        if mode == "disabled" and env._ended.any():
+            res = env.reset(options={"reset_mask": env._ended.copy()})
+        else:
+            res = env.step(actions(rng))
+        for old in kept:
+            for x in (*old[:-1], *old[-1].values()):
+                for y in (*res[:-1], *res[-1].values()):
+                    if isinstance(x, np.ndarray) and x.flags.writeable and x.dtype != object:
+                        assert not np.shares_memory(x, y)
+        kept.append(res)
+        copies.append(pickle.loads(pickle.dumps(res)))
+        if t == 5:
+            env.reset(options={"reset_mask": np.array([True, False, True, False])})
+    for res, copy in zip(kept, copies, strict=True):
+        assert_same(res, copy)
 
 
 # ---- the threaded kernel path ----------------------------------------------------------------
