@@ -75,8 +75,10 @@ def bench_steady(args: BenchArgs) -> list[Row]:
     ``vector_repeats`` interleaved repeats, median reported.
     Each ``N`` is timed with the full ``info`` (as ``sync``) and with ``info_keys=()`` (no
     ``info``, what a training loop that reads none needs).  The reference row is the single
-    env (``gym.make``, the same random actions, reset on episode end): the vector env at
-    ``N = 1`` should not be slower."""
+    env (``gym.make``, random actions, reset on episode end): the vector env at ``N = 1``
+    should not be slower.  The ``N = 1`` rows step the single env's action stream (its
+    ``steps`` actions, not the cycled batches), so that both end (and reset) episodes
+    alike -- the notes give the fraction of steps that end one."""
     rows: list[Row] = []
     reps = args.vector_repeats
     single = gym.make("QuadSMC-v0", scenario=args.scenario)
@@ -88,13 +90,16 @@ def bench_steady(args: BenchArgs) -> list[Row]:
             env = gym.make_vec("QuadSMC-v0", num_envs=n, vectorization_mode="vector_entry_point",
                                scenario=args.scenario, info_keys=() if lean else None)
             env.reset(seed=args.seed)
-            batches = _random_batches(n, args.seed)
+            # N = 1: the single env's actions (a cycle of 16 random actions ends far fewer
+            # episodes than a random stream)
+            batches = acts[:, None, :] if n == 1 else _random_batches(n, args.seed)
             _steady_run(env, batches, args.steady_warmup)
             envs[(n, lean)] = (env, batches)
     single_t = Timing()
     rates: dict[tuple[int, bool], list[float]] = {key: [] for key in envs}
     ended: dict[tuple[int, bool], list[int]] = {key: [] for key in envs}
-    steps = {n: _vector_steps(args.steady_env_steps, n, args.steady_steps)
+    steps = {n: args.steps if n == 1 else _vector_steps(args.steady_env_steps, n,
+                                                        args.steady_steps)
              for n in args.steady_sizes}
     for r in range(reps):
         elapsed, e = _timed_run(single, acts, args.seed + r)
@@ -105,8 +110,10 @@ def bench_steady(args: BenchArgs) -> list[Row]:
             rates[key].append(key[0] * steps[key[0]] / elapsed)
             ended[key].append(e)
     single_label = "single env (`gym.make`), random actions"
+    per_step = statistics.median(single_t.episodes) / args.steps
     rows.append(single_t.row("steady", single_label, reference=True,
-                             note=f"{args.steps} steps x {reps}"))
+                             note=f"{args.steps} steps x {reps}; {per_step:.3g} episodes end "
+                                  f"/ step; {1e6 / statistics.median(single_t.rates):.2f} us/step"))
     for (n, lean), (env, _) in envs.items():
         env.close()
         full_label = f"vector env, N = {n}"
