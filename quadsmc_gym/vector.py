@@ -31,6 +31,7 @@ from numba import njit  # noqa: E402
 from . import _kernel  # noqa: E402
 from . import disturbances as _dist  # noqa: E402
 from ._layout import (  # noqa: E402
+    C_CTRL_DT,
     N_OBS,
     N_STATE,
     O_DDREF,
@@ -248,6 +249,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self.info_keys = check_info_keys(info_keys, self._rotor)
         """The ``info`` keys returned (``None``: all of the single env's)."""
         self._static_reset = _draws_only_initial_noise(self.sim)
+        self._fixed_start = (None if self.scenario.random_start else  # every reset's z(0)
+                             self.scenario.sample_initial_state(None).reshape(1, N_STATE))
         self._control_dt = self.scenario.control_dt
         self._every = np.ones(n, dtype=np.bool_)  # the step info's masks (read-only)
         self._every.setflags(write=False)
@@ -257,25 +260,34 @@ class QuadSMCVectorEnv(VectorEnv):
         self._a64 = np.empty((n, self.sim.n_actions))  # the compiled step's float64 actions
         self._act_shape = (n, self.sim.n_actions)
         self._ctl = np.array([self._max_steps, self._time_limit or 0, 0.0, self._control_dt,
-                              4.0 if self._rotor else 6.0])  # see _finish
+                              4.0 if self._rotor else 6.0, 0.0])  # see _finish
         self.autoreset_mode = mode
         self._refresh()
 
     def _refresh(self) -> None:
         """After a reset: whether the step is one compiled call (no Python callable, not
-        threaded) and the arrays it is called with (a reset may widen ``sim.cfg``)."""
+        threaded), whether every env has the same ``sim.cfg`` row (autoresets of the same start
+        then share one output row), whether every env has the scenario's plant and disturbance,
+        and the arrays of the compiled call (a reset may widen
+        ``sim.cfg``)."""
         sim = self.sim
         self._fused = sim.compiled_only and not sim.parallel
+        bits = sim.cfg.view(np.int64)
+        self._ctl[5] = float(self._static_reset and bool((bits == bits[0]).all()))
+        sc, source = sim.scenario, sim._source
+        self._plain_rows = self._static_reset and all(
+            p is sc.params and d is source for p, d in zip(sim.plant_params, sim.disturbances,
+                                                          strict=True))
         self._arrays = (sim.z, sim.k, sim.integ, sim.cfg, self._elapsed, self._ended, self._ctl)
 
     def _new_slots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Fresh blocks of the arrays a step returns -- values ``(3, N)`` (reward, time,
-        saturation), flags ``(2, N)`` (terminated, truncated), observation ``(N, 33)`` float32
+        """Fresh blocks of the arrays a step returns -- values ``(4, N)`` (reward, time,
+        saturation, status), flags ``(2, N)`` (terminated, truncated), observation ``(N, 33)`` float32
         -- for the next ``_SLOT_ROWS // N`` steps (at least one); sets :attr:`_slots` to the
         rest and returns the first slot."""
         n = self.num_envs
         steps = max(1, _SLOT_ROWS // n)
-        self._slots = zip(np.empty((steps, 3, n)), np.empty((steps, 2, n), dtype=np.bool_),
+        self._slots = zip(np.empty((steps, 4, n)), np.empty((steps, 2, n), dtype=np.bool_),
                           np.empty((steps, n, N_OBS), dtype=np.float32), strict=True)
         return next(self._slots)
 
@@ -454,12 +466,12 @@ class QuadSMCVectorEnv(VectorEnv):
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
         if late.size:
-            n_status = self._late_reset(late, out, obs, time, sat)
+            n_status = self._late_reset(late, out, obs, values)
         self._any_ended = n_ended > 0
         if self._noisy:
             obs = self._noisy_obs(obs, np.arange(self.num_envs))
         self._obs = obs  # (never written in place: reset copies it first)
-        info = self._step_info(out, time, sat, n_status)
+        info = self._step_info(out, time, sat, n_status, values[3])
         if extra is not None:
             info.update(extra)
         return obs, values[0], flags[0], flags[1], info
@@ -476,22 +488,22 @@ class QuadSMCVectorEnv(VectorEnv):
         sim = self.sim
         sc = sim.scenario
         source = sim._source
-        plants, dists = sim.plant_params, sim.disturbances
-        idx = rows.tolist()
-        for i in idx:
-            if plants[i] is not sc.params or dists[i] is not source:
-                return None
-        if not sc.random_start:
-            return sc.sample_initial_state(None).reshape(1, N_STATE)
+        if not self._plain_rows:  # some row's plant or disturbance is a reset option's
+            plants, dists = sim.plant_params, sim.disturbances
+            for i in rows.tolist():
+                if plants[i] is not sc.params or dists[i] is not source:
+                    return None
+        if self._fixed_start is not None:
+            return self._fixed_start
         if not np.all(np.isfinite(a)):
             raise ValueError("actions contain NaN or inf; the state was not changed")
-        return np.stack([sc.sample_initial_state(self._rng(i)) for i in idx])
+        return np.stack([sc.sample_initial_state(self._rng(i)) for i in rows.tolist()])
 
-    def _late_reset(self, rows: np.ndarray, out: np.ndarray, obs: np.ndarray, time: np.ndarray,
-                    sat: np.ndarray) -> int:
+    def _late_reset(self, rows: np.ndarray, out: np.ndarray, obs: np.ndarray,
+                    values: np.ndarray) -> int:
         """Reset envs ``rows`` after the step (:meth:`_reset_rows`) and write their reset
-        output, observation, time and saturation into the step's arrays; returns the number of
-        nonzero statuses left in ``out``."""
+        output, observation, time, saturation and status into the step's arrays (``values``:
+        see :func:`_finish`); returns the number of nonzero statuses left in ``out``."""
         sim = self.sim
         self._reset_rows(rows)
         self._update_delays(rows)
@@ -499,22 +511,27 @@ class QuadSMCVectorEnv(VectorEnv):
         obs[rows] = observation(out[rows])
         self._pending[rows] = self._hover_action
         self._elapsed[rows] = 0
-        time[rows] = sim.k[rows] * self._control_dt
-        sat[rows] = out[rows, O_NSAT] / (4.0 if self._rotor else 6.0)
+        values[1, rows] = sim.k[rows] * self._control_dt
+        values[2, rows] = out[rows, O_NSAT] / (4.0 if self._rotor else 6.0)
+        values[3, rows] = out[rows, O_STATUS]
         if self.render_mode is not None:
             self._record(rows, out[rows], reset=True)
         return int(np.count_nonzero(out[:, O_STATUS]))
 
     def _step_info(self, out: np.ndarray, time: np.ndarray, sat: np.ndarray,
-                   n_status: int) -> dict[str, Any]:
+                   n_status: int, status: np.ndarray | None = None) -> dict[str, Any]:
         """The vector ``info`` of a step's output rows ``out`` (every env reports), given the
-        envs' times, saturation fractions and the number of nonzero statuses.
+        envs' times, saturation fractions, the number of nonzero statuses and the statuses
+        (default: those of ``out``).
 
         Every mask is all True: one read-only array shared by the keys, instead of fresh ones
         each step (the values ``VectorEnv._add_info`` would build, without the cost).
         """
         sim = self.sim
-        reasons = self._no_reasons if n_status == 0 else termination_reason(out[:, O_STATUS])
+        if n_status == 0:
+            reasons = self._no_reasons
+        else:
+            reasons = termination_reason(out[:, O_STATUS] if status is None else status)
         every = self._every
         if self.info_keys is None:  # every key, as one literal (the common case)
             info = {
@@ -684,16 +701,18 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
 
     First the envs ``rows`` (next-step mode: rows that ended at the last step) are reset:
     state ``z0[j]`` (row 0 for all if ``z0`` has one row), step 0, integral 0, and their
-    rows of ``out`` are replaced by the output at the reset (:func:`_kernel.observe_batch`).
+    rows of ``out`` are replaced by the output at the reset (:func:`_kernel.observe_batch`'s;
+    computed once if the rows start alike and every row of ``cfg`` is the same).
     Then per row: the reward, ``terminated`` (a status), ``truncated`` (the scenario's end,
     or ``elapsed >= time_limit`` when ``time_limit > 0``, as ``TimeLimit``), in next-step
     mode 0 / False / False for the rows that ended at the last step (they are reset now); ``elapsed += 1`` (0 for the reset rows); ``ended`` (read as the last step's,
     written as this one's: terminated or truncated); the float32 observation; the time
     ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
-    ``ctl`` holds ``(max_steps, time_limit, next_step, control_dt, n_act)``.
+    ``ctl`` holds ``(max_steps, time_limit, next_step, control_dt, n_act, same_cfg)``
+    (``same_cfg``: every row of ``cfg`` is the same, bit for bit).
 
-    The results go into the caller's arrays: ``values`` ``(3, N)`` the reward, time and
-    saturation fraction, ``flags`` ``(2, N)`` terminated and truncated, ``obs`` ``(N, 33)``
+    The results go into the caller's arrays: ``values`` ``(4, N)`` the reward, time,
+    saturation fraction and status, ``flags`` ``(2, N)`` terminated and truncated, ``obs`` ``(N, 33)``
     float32 (arrays returned by a compiled function cost a boxing each).  Returns
     ``(number ended, number of nonzero statuses)``.
     """
@@ -703,16 +722,21 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     control_dt = ctl[3]
     n_act = ctl[4]
     m = rows.shape[0]
-    if m:
-        last = z0.shape[0] - 1
-        for j in range(m):
-            i = rows[j]
-            z[i, :] = z0[min(j, last)]
-            k[i] = 0
-            integ[i, :] = 0.0
-        ob = _kernel.observe_batch(z[rows], k[rows], integ[rows], cfg[rows])
-        for j in range(m):
-            out[rows[j], :] = ob[j]
+    last = z0.shape[0] - 1
+    same_cfg = ctl[5] != 0.0
+    src = -1  # a reset row with the same start (z0 of one row) whose output can be copied
+    for j in range(m):
+        i = rows[j]
+        z[i, :] = z0[min(j, last)]
+        k[i] = 0
+        integ[i, :] = 0.0
+        if last == 0 and src >= 0 and same_cfg:
+            out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
+        else:  # what _kernel.observe_batch gives for the row
+            out[i, :] = 0.0
+            _kernel.observe_row(z[i], k[i] * cfg[i, C_CTRL_DT], integ[i], cfg[i], out[i])
+            out[i, O_NSAT] = 0.0
+            src = i
     n = out.shape[0]
     count = 0
     n_status = 0
@@ -731,6 +755,7 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
         values[0, i] = r
         values[1, i] = k[i] * control_dt
         values[2, i] = out[i, O_NSAT] / n_act
+        values[3, i] = out[i, O_STATUS]
         flags[0, i] = term
         flags[1, i] = trunc
         ended[i] = term or trunc

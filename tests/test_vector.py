@@ -199,6 +199,27 @@ def test_per_env_initial_states():
         env.reset(options={"state": z0[:2]})
 
 
+def test_autoresets_after_a_params_reset_equal_sync():
+    """A reset with other plant parameters: the autoresets restore each env's plant (the
+    scenario's), while the other envs keep theirs -- rows of different ``cfg`` reset together,
+    then alike again -- as ``sync`` does."""
+    import dataclasses
+
+    kw = dict(scenario="paper-abrupt", duration=DURATION)
+    native, sync = make_native(**kw), make_sync(**kw)
+    heavy = dataclasses.replace(native.scenario.params, mass=1.3 * native.scenario.params.mass)
+    opts = {"params": heavy}
+    assert_same(native.reset(seed=3, options=dict(opts)), sync.reset(seed=3, options=dict(opts)))
+    rng = np.random.default_rng(12)
+    restored = 0
+    for _ in range(70):
+        out = native.step(a := actions(rng))
+        assert_same(out, sync.step(a))
+        restored += int((out[2] | out[3]).sum())
+    assert restored >= 2 * N
+    assert all(p is native.scenario.params for p in native.sim.plant_params)
+
+
 @pytest.mark.parametrize("n", [1, N, 256])
 def test_nan_action_before_an_autoreset_changes_nothing(n):
     """A NaN / inf action in the step that autoresets ended envs (whose initial states are
