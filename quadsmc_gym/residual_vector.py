@@ -216,8 +216,10 @@ class QuadSMCResidualVectorEnv(VectorEnv):
             self._obs = self._expert_all(obs)
         else:
             rows = np.flatnonzero(mask)
-            self._obs[rows] = self._expert_rows(rows, obs[rows])
-        return self._obs.copy(), info
+            aug = self._obs.copy()  # (the last one returned is the caller's)
+            aug[rows] = self._expert_rows(rows, obs[rows])
+            self._obs = aug
+        return self._obs, info
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      dict[str, Any]]:
@@ -225,13 +227,13 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         a_r = check_action(actions, (n, 6), "actions")
         if not np.all(np.isfinite(a_r)):
             raise ValueError("actions contain NaN or inf; the state was not changed")
-        a_r = np.clip(a_r, -1.0, 1.0)
+        a_r = _clip1(a_r)
         a_e = self._a_expert
         sig = self._signals
         gate = gate_values(sig["sigma"], self.residual_gate, self._gate_eps)
-        a_env = np.clip(a_e + self.residual_scale * (gate * a_r), -1.0, 1.0).astype(np.float32)
+        a_env = _clip1(a_e + self.residual_scale * (gate * a_r)).astype(np.float32)
         base = self.base_env
-        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        next_step = self.autoreset_mode is AutoresetMode.NEXT_STEP
         # rows the base env resets in this step (next-step mode): their action is ignored
         reset_rows = (np.flatnonzero(base._ended) if next_step and base._any_ended
                       else np.zeros(0, dtype=np.intp))
@@ -245,10 +247,10 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                 self.expert.reset_rows(_mask(reset_rows, n))
             self._obs = self._expert_all(obs)
             if reset_rows.size == 0:
-                info.update(_scatter(extra, None, n))
+                self._add_all(info, extra)
             elif reset_rows.size < n:
                 info.update(_scatter_except(extra, reset_rows, n))
-        elif self.autoreset_mode == AutoresetMode.SAME_STEP:
+        elif self.autoreset_mode is AutoresetMode.SAME_STEP:
             ended = np.flatnonzero(terminated | truncated)
             if ended.size:
                 last = obs.copy()
@@ -265,11 +267,20 @@ class QuadSMCResidualVectorEnv(VectorEnv):
                     info.update(_scatter_except(extra, ended, n))
             else:
                 self._obs = self._expert_all(obs)
-                info.update(_scatter(extra, None, n))
+                self._add_all(info, extra)
         else:
             self._obs = self._expert_all(obs)
-            info.update(_scatter(extra, None, n))
-        return self._obs.copy(), reward, terminated, truncated, info
+            self._add_all(info, extra)
+        # (self._obs is never written in place: a reset copies it first)
+        return self._obs, reward, terminated, truncated, info
+
+    def _add_all(self, info: dict[str, Any], extra: dict[str, Any]) -> None:
+        """Add the residual keys ``extra`` of every env to ``info``, each with the base env's
+        shared read-only all-True mask (as the base env's own keys)."""
+        every = self.base_env._every
+        for key, value in extra.items():
+            info[key] = value
+            info[_MASK_NAMES[key]] = every
 
     def render(self) -> tuple[np.ndarray | None, ...]:
         """The base env's frames (one per env)."""
@@ -314,15 +325,23 @@ class QuadSMCResidualVectorEnv(VectorEnv):
 
     def _residual_info(self, a_e, a_r, a_env, sig, excursions) -> dict[str, Any]:
         """The residual keys of this step's ``info`` (values of the call that gave ``a_e``)."""
-        values = {"expert_action": lambda: a_e.copy(),
-                  "residual_action": lambda: a_r.astype(np.float32),
-                  "applied_action": lambda: a_env,
-                  "expert_s": lambda: np.array(sig["s"], dtype=float),
-                  "expert_sigma": lambda: np.array(sig["sigma"], dtype=float),
-                  "expert_Qhat": lambda: np.array(sig["Qhat"], dtype=float)}
-        if excursions is not None:
-            values["expert_excursions"] = lambda: np.array(excursions).reshape(self.num_envs, 6)
-        return {k: values[k]() for k in self._res_keys if k in values}
+        info: dict[str, Any] = {}
+        for key in self._res_keys:
+            if key == "expert_action":
+                info[key] = a_e.copy()
+            elif key == "residual_action":
+                info[key] = a_r.astype(np.float32)
+            elif key == "applied_action":
+                info[key] = a_env
+            elif key == "expert_s":
+                info[key] = np.array(sig["s"], dtype=float)
+            elif key == "expert_sigma":
+                info[key] = np.array(sig["sigma"], dtype=float)
+            elif key == "expert_Qhat":
+                info[key] = np.array(sig["Qhat"], dtype=float)
+            elif key == "expert_excursions" and excursions is not None:
+                info[key] = np.array(excursions).reshape(self.num_envs, 6)
+        return info
 
 
 def _split_info_keys(info_keys) -> tuple[tuple[str, ...] | None, tuple[str, ...]]:
@@ -351,6 +370,14 @@ def _row_state_names(expert) -> tuple[str, ...]:
     return tuple(k for k, v in vars(expert).items()
                  if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n
                  and before.get(k) is not v)
+
+
+_MASK_NAMES = {key: f"_{key}" for key in RESIDUAL_INFO_KEYS}
+
+
+def _clip1(x: np.ndarray) -> np.ndarray:
+    """``np.clip(x, -1, 1)`` (the same bits, NaN kept), as two ufunc calls."""
+    return np.minimum(np.maximum(x, -1.0), 1.0)
 
 
 def _mask(rows: np.ndarray, n: int) -> np.ndarray:

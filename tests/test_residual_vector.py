@@ -102,6 +102,30 @@ def test_disabled_autoreset_with_reset_mask_equals_sync():
     assert n_masked > 0
 
 
+@pytest.mark.parametrize("mode", ["next_step", "same_step", "disabled"])
+def test_returned_arrays_are_never_written_later(mode):
+    """What a step or reset returns is the caller's: later steps, autoresets and masked
+    resets never write it (the observation is not copied on return)."""
+    import pickle
+
+    env = make_native(scenario="hover-nominal", autoreset_mode=mode, **KW)
+    rng = np.random.default_rng(9)
+    kept = [env.reset(seed=1)]
+    copies = [pickle.loads(pickle.dumps(kept[0]))]
+    for t in range(40):
+        if mode == "disabled" and env.base_env._ended.any():
+            res = env.reset(options={"reset_mask": env.base_env._ended.copy()})
+        else:
+            res = env.step(residuals(rng))
+        assert not np.shares_memory(res[0], kept[-1][0])
+        kept.append(res)
+        copies.append(pickle.loads(pickle.dumps(res)))
+        if t == 5:
+            env.reset(options={"reset_mask": np.array([True, False, True, False])})
+    for res, copy in zip(kept, copies, strict=True):
+        assert_same(res, copy)
+
+
 def test_zero_residual_is_the_expert_and_reset_rows_are_fresh():
     """At a_R = 0 every row flies the expert; a row reset alone (mask) starts its expert
     afresh while the other rows' experts go on untouched (equal to a never-reset env)."""
