@@ -138,8 +138,11 @@ class QuadSMCVectorEnv(VectorEnv):
     Speed
         Ended envs are reset together: for scenarios whose reset draws nothing but the
         initial-state noise (a deterministic disturbance, no ``randomize``) the reset is one
-        scatter of the initial states, with each env's noise drawn from its own generator, so
-        the draws are those of the single env's reset.  Other scenarios reset row by row.
+        scatter of the initial states inside the step's compiled call, with each env's noise
+        drawn from its own generator, so the draws are those of the single env's reset.  Other
+        scenarios reset row by row.  Below 256 envs a step is one compiled call; the arrays
+        it returns are fresh (views into blocks allocated for several steps, never written by
+        a later step) and an action array of float32 or float64 in C order is not copied.
         ``N >= 256`` steps the kernel on numba's threads (``NUMBA_NUM_THREADS``); this module
         sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is set, so idle OpenMP threads sleep instead
         of spinning on shared cores (``python -m experiments.bench --sections load`` measures
