@@ -216,10 +216,8 @@ class QuadSMCResidualVectorEnv(VectorEnv):
             self._obs = self._expert_all(obs)
         else:
             rows = np.flatnonzero(mask)
-            aug = self._obs.copy()  # (the last one returned is the caller's)
-            aug[rows] = self._expert_rows(rows, obs[rows])
-            self._obs = aug
-        return self._obs, info
+            self._obs[rows] = self._expert_rows(rows, obs[rows])
+        return self._obs.copy(), info
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      dict[str, Any]]:
@@ -271,8 +269,7 @@ class QuadSMCResidualVectorEnv(VectorEnv):
         else:
             self._obs = self._expert_all(obs)
             self._add_all(info, extra)
-        # (self._obs is never written in place: a reset copies it first)
-        return self._obs, reward, terminated, truncated, info
+        return self._obs.copy(), reward, terminated, truncated, info
 
     def _add_all(self, info: dict[str, Any], extra: dict[str, Any]) -> None:
         """Add the residual keys ``extra`` of every env to ``info``, each with the base env's

@@ -281,7 +281,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self._plain_rows = self._static_reset and all(
             p is sc.params and d is source for p, d in zip(sim.plant_params, sim.disturbances,
                                                           strict=True))
-        self._arrays = (sim.z, sim.k, sim.integ, sim.cfg, self._elapsed, self._ended, self._ctl)
+        self._arrays = (sim.z, sim.k, sim.integ, sim.cfg, self._elapsed, self._ended, self._obs,
+                        self._ctl)
 
     def _new_slots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh blocks of the arrays a step returns -- values ``(4, N)`` (reward, time,
@@ -394,13 +395,11 @@ class QuadSMCVectorEnv(VectorEnv):
         self._elapsed[rows] = 0
         self._pending[rows] = self._hover_action
         out = self._observe(rows)
-        obs = self._obs.copy()  # (the last one returned is the caller's)
-        obs[rows] = self._noisy_obs(observation(out), rows)
-        self._obs = obs
+        self._obs[rows] = self._noisy_obs(observation(out), rows)
         info = self._info(out, rows)
         if self.render_mode is not None:
             self._record(rows, out, reset=True)
-        return obs, _scatter(info, rows, n)
+        return self._obs.copy(), _scatter(info, rows, n)
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      dict[str, Any]]:
@@ -473,7 +472,8 @@ class QuadSMCVectorEnv(VectorEnv):
         self._any_ended = n_ended > 0
         if self._noisy:
             obs = self._noisy_obs(obs, np.arange(self.num_envs))
-        self._obs = obs  # (never written in place: reset copies it first)
+        if late.size or self._noisy:  # (the compiled call wrote the others to self._obs)
+            self._obs[:] = obs
         info = self._step_info(out, time, sat, n_status, values[3])
         if extra is not None:
             info.update(extra)
@@ -699,7 +699,7 @@ _F64 = np.dtype(np.float64)
 
 
 @njit(cache=True, nogil=True)
-def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended, ctl):
+def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended, last, ctl):
     """The rest of a step after the kernel's, per row of its output ``out``.
 
     First the envs ``rows`` (next-step mode: rows that ended at the last step) are reset:
@@ -708,9 +708,10 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     computed once if the rows start alike and every row of ``cfg`` is the same).
     Then per row: the reward, ``terminated`` (a status), ``truncated`` (the scenario's end,
     or ``elapsed >= time_limit`` when ``time_limit > 0``, as ``TimeLimit``), in next-step
-    mode 0 / False / False for the rows that ended at the last step (they are reset now); ``elapsed += 1`` (0 for the reset rows); ``ended`` (read as the last step's,
-    written as this one's: terminated or truncated); the float32 observation; the time
-    ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
+    mode 0 / False / False for the rows that ended at the last step (they are reset now);
+    ``elapsed += 1`` (0 for the reset rows); ``ended`` (read as the last step's, written as
+    this one's: terminated or truncated); the float32 observation (also into ``last``, the
+    env's own copy); the time ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
     ``ctl`` holds ``(max_steps, time_limit, next_step, control_dt, n_act, same_cfg)``
     (``same_cfg``: every row of ``cfg`` is the same, bit for bit).
 
@@ -725,15 +726,15 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     control_dt = ctl[3]
     n_act = ctl[4]
     m = rows.shape[0]
-    last = z0.shape[0] - 1
+    top = z0.shape[0] - 1
     same_cfg = ctl[5] != 0.0
     src = -1  # a reset row with the same start (z0 of one row) whose output can be copied
     for j in range(m):
         i = rows[j]
-        z[i, :] = z0[min(j, last)]
+        z[i, :] = z0[min(j, top)]
         k[i] = 0
         integ[i, :] = 0.0
-        if last == 0 and src >= 0 and same_cfg:
+        if top == 0 and src >= 0 and same_cfg:
             out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
         else:  # what _kernel.observe_batch gives for the row
             out[i, :] = 0.0
@@ -764,14 +765,17 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
         ended[i] = term or trunc
         count += term or trunc
         for j in range(N_OBS):
-            obs[i, j] = np.float32(out[i, O_OBS + j])
+            v = np.float32(out[i, O_OBS + j])
+            obs[i, j] = v
+            last[i, j] = v
     for j in range(m):
         elapsed[rows[j]] = 0
     return count, n_status
 
 
 @njit(cache=True, nogil=True)
-def _step_fused(a, rows, z0, values, flags, obs, a64, z, k, integ, cfg, elapsed, ended, ctl):
+def _step_fused(a, rows, z0, values, flags, obs, a64, z, k, integ, cfg, elapsed, ended, last,
+                ctl):
     """The single-thread kernel step of normalised actions ``a`` (float32 or float64, copied
     to the float64 scratch ``a64``) and :func:`_finish` in one compiled call.  Returns
     ``(out, *_finish(...))``; ``out`` has no rows (and nothing changed) if an action is not
@@ -783,7 +787,7 @@ def _step_fused(a, rows, z0, values, flags, obs, a64, z, k, integ, cfg, elapsed,
     if out.shape[0] == 0:
         return out, 0, 0
     count, n_status = _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed,
-                              ended, ctl)
+                              ended, last, ctl)
     return out, count, n_status
 
 

@@ -199,6 +199,25 @@ def test_per_env_initial_states():
         env.reset(options={"state": z0[:2]})
 
 
+@pytest.mark.parametrize("n", [N, 256])
+def test_writing_into_returned_arrays_changes_nothing(n):
+    """A caller that writes into what a step returns changes nothing in the env: a masked
+    reset returns the env's own last observation for the rows it leaves alone, as ``sync``."""
+    kw = dict(scenario="hover-nominal", duration=DURATION)
+    native, sync = make_native(n, **kw), make_sync(n, **kw)
+    assert_same(native.reset(seed=2), sync.reset(seed=2))
+    rng = np.random.default_rng(13)
+    mask = np.arange(n) % 2 == 0
+    for t in range(12):
+        res = native.step(a := actions(rng, n))
+        assert_same(res, sync.step(a))
+        for x in (*res[:4], *(v for v in res[4].values() if v.flags.writeable)):
+            x[...] = 7 if x.dtype != object else None
+        if t % 4 == 3:
+            opts = {"reset_mask": mask}
+            assert_same(native.reset(options=dict(opts)), sync.reset(options=dict(opts)))
+
+
 def test_autoresets_after_a_params_reset_equal_sync():
     """A reset with other plant parameters: the autoresets restore each env's plant (the
     scenario's), while the other envs keep theirs -- rows of different ``cfg`` reset together,
