@@ -107,7 +107,8 @@ def test_step_profile_parts_are_a_split_of_the_step(smoke):
     for whole in wholes:
         parts = [r for r in rows if r.vs == whole.case]
         names = {r.case.split(": ")[1] for r in parts}
-        assert {"kernel", "observation", "info", "autoreset"} <= names
+        assert {"kernel", "autoreset draws", "finish (reward, flags, observation, autoreset)",
+                "info"} <= names
         assert ("expert" in names) == whole.case.startswith("residual")
         named = [r for r in parts if not r.case.endswith("python")]
         assert all(r.value > 0 for r in named)

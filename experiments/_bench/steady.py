@@ -282,13 +282,17 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
                  seed: int = 0, warmup: int = 200, calls: int = 20) -> dict[str, float]:
     """Where a native vector env step goes, in seconds per step (best of 5): the whole step,
     and its parts timed one by one on the same states -- the kernel (``Simulator.step``), the
-    observation, reward and flags, the autoreset of the rows ended in a steady-state step,
-    the ``info``, (residual) the expert; ``python`` is the rest (argument checks, masks,
-    copies, the interpreter).  Random actions, after ``warmup`` steps."""
+    initial-state draws of the rows autoreset in a steady-state step, the compiled finish
+    (reward, flags, observation and the scatter autoreset of those rows: ``vector._finish``),
+    the ``info``, (residual) the expert; ``python`` is the rest (argument checks, the step's
+    arrays, the interpreter).  Below 256 rows the step makes the kernel and the finish one
+    compiled call, so the two parts count one call's entry twice.  Random actions, after
+    ``warmup`` steps."""
     from quadsmc_gym.env import observation
     from quadsmc_gym.layout import OUT
+    from quadsmc_gym.vector import _finish
 
-    o_reward, o_status, o_nsat = OUT["reward"].start, OUT["status"].start, OUT["n_saturated"].start
+    o_status, o_nsat = OUT["status"].start, OUT["n_saturated"].start
 
     env_id = "QuadSMC-Residual-v0" if residual else "QuadSMC-v0"
     env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
@@ -300,32 +304,37 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
     sim = base.sim
     ended = max(1, round(_steady_run(env, batches, 20)[1] / 20))  # rows reset per step
     saved = {}
+    live = (sim.z, sim.k, sim.integ, base._elapsed, base._ended)
 
     def save():
-        saved.update(z=sim.z.copy(), k=sim.k.copy(), integ=sim.integ.copy())
+        saved["arrays"] = [x.copy() for x in live]
 
     def restore():
-        sim.z[:] = saved["z"]
-        sim.k[:] = saved["k"]
-        sim.integ[:] = saved["integ"]
+        for x, y in zip(live, saved["arrays"], strict=True):
+            x[...] = y
 
+    rows = np.arange(min(ended, n))
+    base._ended[:] = False
+    base._ended[rows] = True  # the rows the next step resets
     save()
     a = np.asarray(batches[0], dtype=np.float64)
     out = sim.step(a)
     restore()
-    rows = np.arange(min(ended, n))
+    z0 = base._reset_states(rows, a)
+    if z0 is None:  # (a scenario reset row by row: the finish resets nothing)
+        rows, z0 = rows[:0], np.zeros((0, 12))
+    step_arrays = base._new_slots()
+    info_args = (base.time, out[:, o_nsat] / 6.0, int(np.count_nonzero(out[:, o_status])),
+                 out[:, o_status].copy())
     parts = {
-        "step": _best_time(lambda: env.step(batches[0]), None, calls),
+        "step": _best_time(lambda: env.step(batches[0]), restore, calls),
         "kernel": _best_time(lambda: sim.step(a), restore, calls),
-        "observation": _best_time(lambda: observation(out), None, calls),
-        "reward and flags": _best_time(lambda: (out[:, o_reward].copy(), out[:, o_status] != 0,
-                                                sim.k >= base._max_steps), None, calls),
-        "autoreset": _best_time(lambda: (base._reset_rows(rows), base._observe(rows)), restore,
-                                calls),
-        "info": _best_time(lambda: base._step_info(out, base.time, out[:, o_nsat] / 6.0,
-                                                   int(np.count_nonzero(out[:, o_status]))),
-                           None, calls),
+        "autoreset draws": _best_time(lambda: base._reset_states(rows, a), None, calls),
+        "finish (reward, flags, observation, autoreset)": _best_time(
+            lambda: _finish(out, rows, z0, *step_arrays, *base._arrays), restore, calls),
+        "info": _best_time(lambda: base._step_info(out, *info_args), None, calls),
     }
+    restore()
     if residual:
         from quadsmc_gym.wrappers import expert_step
 
