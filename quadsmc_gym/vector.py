@@ -456,10 +456,15 @@ class QuadSMCVectorEnv(VectorEnv):
         time = values[1]
         sat = values[2]
         extra = None
+        same = _NO_ROWS
         if n_ended and self._mode is AutoresetMode.SAME_STEP:
             late = np.flatnonzero(self._ended)
             extra = _final(self._noisy_obs(obs[late], late), self._info(out[late], late), late,
                            self.num_envs)
+            if self.render_mode is None:
+                z0 = self._reset_states(late, a)
+                if z0 is not None:  # a scatter (compiled), as the next-step one
+                    same, late = late, _NO_ROWS
         if self.render_mode is not None:
             self._record(np.arange(self.num_envs), out)  # reset rows' histories restart below
         if rows.size:
@@ -467,6 +472,9 @@ class QuadSMCVectorEnv(VectorEnv):
             self._update_delays(rows)
             if self.render_mode is not None:
                 self._record(rows, out[rows], reset=True)
+        if same.size:
+            n_status = _reset_after(out, same, z0, values, obs, *self._arrays)
+            self._pending[same] = self._hover_action
         if late.size:
             n_status = self._late_reset(late, out, obs, values)
         self._any_ended = n_ended > 0
@@ -702,10 +710,8 @@ _F64 = np.dtype(np.float64)
 def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended, last, ctl):
     """The rest of a step after the kernel's, per row of its output ``out``.
 
-    First the envs ``rows`` (next-step mode: rows that ended at the last step) are reset:
-    state ``z0[j]`` (row 0 for all if ``z0`` has one row), step 0, integral 0, and their
-    rows of ``out`` are replaced by the output at the reset (:func:`_kernel.observe_batch`'s;
-    computed once if the rows start alike and every row of ``cfg`` is the same).
+    First the envs ``rows`` (next-step mode: rows that ended at the last step) are reset
+    (:func:`_scatter_reset`).
     Then per row: the reward, ``terminated`` (a status), ``truncated`` (the scenario's end,
     or ``elapsed >= time_limit`` when ``time_limit > 0``, as ``TimeLimit``), in next-step
     mode 0 / False / False for the rows that ended at the last step (they are reset now);
@@ -726,21 +732,7 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     control_dt = ctl[3]
     n_act = ctl[4]
     m = rows.shape[0]
-    top = z0.shape[0] - 1
-    same_cfg = ctl[5] != 0.0
-    src = -1  # a reset row with the same start (z0 of one row) whose output can be copied
-    for j in range(m):
-        i = rows[j]
-        z[i, :] = z0[min(j, top)]
-        k[i] = 0
-        integ[i, :] = 0.0
-        if top == 0 and src >= 0 and same_cfg:
-            out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
-        else:  # what _kernel.observe_batch gives for the row
-            out[i, :] = 0.0
-            _kernel.observe_row(z[i], k[i] * cfg[i, C_CTRL_DT], integ[i], cfg[i], out[i])
-            out[i, O_NSAT] = 0.0
-            src = i
+    _scatter_reset(out, rows, z0, z, k, integ, cfg, ctl[5] != 0.0)
     n = out.shape[0]
     count = 0
     n_status = 0
@@ -771,6 +763,53 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     for j in range(m):
         elapsed[rows[j]] = 0
     return count, n_status
+
+
+@njit(cache=True, nogil=True)
+def _scatter_reset(out, rows, z0, z, k, integ, cfg, same_cfg):
+    """Reset envs ``rows``: state ``z0[j]`` (row 0 for all if ``z0`` has one row), step 0,
+    integral 0, and their rows of ``out`` replaced by the output at the reset
+    (:func:`_kernel.observe_batch`'s; computed once if the rows start alike and ``same_cfg``:
+    every row of ``cfg`` is the same)."""
+    top = z0.shape[0] - 1
+    src = -1  # a reset row with the same start (z0 of one row) whose output can be copied
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        z[i, :] = z0[min(j, top)]
+        k[i] = 0
+        integ[i, :] = 0.0
+        if top == 0 and src >= 0 and same_cfg:
+            out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
+        else:  # what _kernel.observe_batch gives for the row
+            out[i, :] = 0.0
+            _kernel.observe_row(z[i], k[i] * cfg[i, C_CTRL_DT], integ[i], cfg[i], out[i])
+            out[i, O_NSAT] = 0.0
+            src = i
+
+
+@njit(cache=True, nogil=True)
+def _reset_after(out, rows, z0, values, obs, z, k, integ, cfg, elapsed, ended, last, ctl):
+    """Same-step autoreset: :func:`_scatter_reset` of envs ``rows`` after :func:`_finish`,
+    then their time, saturation fraction, status (``values``), observation (``obs`` and
+    ``last``) and ``elapsed = 0`` from the reset (``ended`` stays: this step's flags).
+    Returns the number of nonzero statuses left in ``out``."""
+    _scatter_reset(out, rows, z0, z, k, integ, cfg, ctl[5] != 0.0)
+    control_dt = ctl[3]
+    n_act = ctl[4]
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        elapsed[i] = 0
+        values[1, i] = k[i] * control_dt
+        values[2, i] = out[i, O_NSAT] / n_act
+        values[3, i] = out[i, O_STATUS]
+        for c in range(N_OBS):
+            v = np.float32(out[i, O_OBS + c])
+            obs[i, c] = v
+            last[i, c] = v
+    n_status = 0
+    for i in range(out.shape[0]):
+        n_status += out[i, O_STATUS] != 0
+    return n_status
 
 
 @njit(cache=True, nogil=True)
