@@ -218,6 +218,22 @@ def test_writing_into_returned_arrays_changes_nothing(n):
             assert_same(native.reset(options=dict(opts)), sync.reset(options=dict(opts)))
 
 
+@pytest.mark.parametrize("scenario", ["hover-nominal", "paper-abrupt"])
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_time_limit_through_autoresets_equals_sync(scenario, mode):
+    """``max_episode_steps`` (each env's ``TimeLimit`` count) restarts at every autoreset."""
+    kw = dict(scenario=scenario, max_episode_steps=7)
+    native, sync = make_native(autoreset_mode=mode, **kw), make_sync(autoreset_mode=mode, **kw)
+    assert_same(native.reset(seed=6), sync.reset(seed=6))
+    rng = np.random.default_rng(14)
+    truncations = 0
+    for _ in range(40):
+        out = native.step(a := actions(rng) * np.float32(0.02))
+        assert_same(out, sync.step(a))
+        truncations += int(out[3].sum())
+    assert truncations >= 3 * N
+
+
 def test_autoresets_after_a_params_reset_equal_sync():
     """A reset with other plant parameters: the autoresets restore each env's plant (the
     scenario's), while the other envs keep theirs -- rows of different ``cfg`` reset together,
