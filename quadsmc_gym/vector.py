@@ -452,7 +452,7 @@ class QuadSMCVectorEnv(VectorEnv):
                 raise ValueError("actions contain NaN or inf; the state was not changed")
         else:
             out = self.sim.step(a)
-            n_ended, n_status = _finish(out, rows, z0, values, flags, obs, *self._arrays)
+            n_ended, n_status = self._finish(out, rows, z0, values, flags, obs)
         time = values[1]
         sat = values[2]
         extra = None
@@ -486,6 +486,14 @@ class QuadSMCVectorEnv(VectorEnv):
         if extra is not None:
             info.update(extra)
         return obs, values[0], flags[0], flags[1], info
+
+    def _finish(self, out: np.ndarray, rows: np.ndarray, z0: np.ndarray, values: np.ndarray,
+                flags: np.ndarray, obs: np.ndarray) -> tuple[int, int]:
+        """The compiled rest of a step after the kernel's (:func:`_finish`) on this env's
+        arrays: the scatter reset of envs ``rows`` from ``z0``, then reward, flags,
+        observation into ``values``, ``flags``, ``obs``; returns ``(number ended, number of
+        nonzero statuses)``."""
+        return _finish(out, rows, z0, values, flags, obs, *self._arrays)
 
     def _reset_states(self, rows: np.ndarray, a: np.ndarray) -> np.ndarray | None:
         """The initial states of envs ``rows`` (``(len(rows), 12)``, or ``(1, 12)`` for all

@@ -283,14 +283,13 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
     """Where a native vector env step goes, in seconds per step (best of 5): the whole step,
     and its parts timed one by one on the same states -- the kernel (``Simulator.step``), the
     initial-state draws of the rows autoreset in a steady-state step, the compiled finish
-    (reward, flags, observation and the scatter autoreset of those rows: ``vector._finish``),
+    (reward, flags, observation and the scatter autoreset of those rows, in a compiled call),
     the ``info``, (residual) the expert; ``python`` is the rest (argument checks, the step's
     arrays, the interpreter).  Below 256 rows the step makes the kernel and the finish one
     compiled call, so the two parts count one call's entry twice.  Random actions, after
     ``warmup`` steps."""
     from quadsmc_gym.env import observation
     from quadsmc_gym.layout import OUT
-    from quadsmc_gym.vector import _finish
 
     o_status, o_nsat = OUT["status"].start, OUT["n_saturated"].start
 
@@ -331,7 +330,7 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
         "kernel": _best_time(lambda: sim.step(a), restore, calls),
         "autoreset draws": _best_time(lambda: base._reset_states(rows, a), None, calls),
         "finish (reward, flags, observation, autoreset)": _best_time(
-            lambda: _finish(out, rows, z0, *step_arrays, *base._arrays), restore, calls),
+            lambda: base._finish(out, rows, z0, *step_arrays), restore, calls),
         "info": _best_time(lambda: base._step_info(out, *info_args), None, calls),
     }
     restore()
