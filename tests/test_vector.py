@@ -29,7 +29,9 @@ from quadsmc_gym.vector import QuadSMCVectorEnv
 N = 4
 DURATION = 0.3  # 30 control steps: every env truncates (or terminates) several times in 100 steps
 N_STEPS = 100
-SCENARIOS = ["heldout-random-sinusoid", "hover-nominal"]
+SCENARIOS = ["heldout-random-sinusoid", "hover-nominal", "paper-abrupt"]
+"""A random disturbance (reset row by row), a random start (a scatter of initial states drawn
+per env) and a deterministic start (one initial state for every reset row)."""
 SEEDS = [7, [3, 11, 0, 42]]
 
 
@@ -195,6 +197,143 @@ def test_per_env_initial_states():
     assert np.array_equal(info["state"], z0)
     with pytest.raises(ValueError, match="state"):
         env.reset(options={"state": z0[:2]})
+
+
+@pytest.mark.parametrize("n", [N, 256])
+def test_writing_into_returned_arrays_changes_nothing(n):
+    """A caller that writes into what a step returns changes nothing in the env: a masked
+    reset returns the env's own last observation for the rows it leaves alone, as ``sync``."""
+    kw = dict(scenario="hover-nominal", duration=DURATION)
+    native, sync = make_native(n, **kw), make_sync(n, **kw)
+    assert_same(native.reset(seed=2), sync.reset(seed=2))
+    rng = np.random.default_rng(13)
+    mask = np.arange(n) % 2 == 0
+    for t in range(12):
+        res = native.step(a := actions(rng, n))
+        assert_same(res, sync.step(a))
+        for x in (*res[:4], *(v for v in res[4].values() if v.flags.writeable)):
+            x[...] = 7 if x.dtype != object else None
+        if t % 4 == 3:
+            opts = {"reset_mask": mask}
+            assert_same(native.reset(options=dict(opts)), sync.reset(options=dict(opts)))
+
+
+@pytest.mark.parametrize("scenario", ["hover-nominal", "paper-abrupt"])
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_time_limit_through_autoresets_equals_sync(scenario, mode):
+    """``max_episode_steps`` (each env's ``TimeLimit`` count) restarts at every autoreset."""
+    kw = dict(scenario=scenario, max_episode_steps=7)
+    native, sync = make_native(autoreset_mode=mode, **kw), make_sync(autoreset_mode=mode, **kw)
+    assert_same(native.reset(seed=6), sync.reset(seed=6))
+    rng = np.random.default_rng(14)
+    truncations = 0
+    for _ in range(40):
+        out = native.step(a := actions(rng) * np.float32(0.02))
+        assert_same(out, sync.step(a))
+        truncations += int(out[3].sum())
+    assert truncations >= 3 * N
+
+
+def test_autoresets_after_a_params_reset_equal_sync():
+    """A reset with other plant parameters: the autoresets restore each env's plant (the
+    scenario's), while the other envs keep theirs -- rows of different ``cfg`` reset together,
+    then alike again -- as ``sync`` does."""
+    import dataclasses
+
+    kw = dict(scenario="paper-abrupt", duration=DURATION)
+    native, sync = make_native(**kw), make_sync(**kw)
+    heavy = dataclasses.replace(native.scenario.params, mass=1.3 * native.scenario.params.mass)
+    opts = {"params": heavy}
+    assert_same(native.reset(seed=3, options=dict(opts)), sync.reset(seed=3, options=dict(opts)))
+    rng = np.random.default_rng(12)
+    restored = 0
+    for _ in range(70):
+        out = native.step(a := actions(rng))
+        assert_same(out, sync.step(a))
+        restored += int((out[2] | out[3]).sum())
+    assert restored >= 2 * N
+    assert all(p is native.scenario.params for p in native.sim.plant_params)
+
+
+@pytest.mark.parametrize("n", [1, N, 256])
+def test_nan_action_before_an_autoreset_changes_nothing(n):
+    """A NaN / inf action in the step that autoresets ended envs (whose initial states are
+    drawn from their generators) raises and changes nothing: state, counters, generators,
+    flags; float32 and float64 actions alike, on the fused (N < 256) and threaded paths."""
+    kw = dict(scenario="hover-nominal", duration=0.05)  # 5 steps: every env truncates
+    env, ref = QuadSMCVectorEnv(n, **kw), QuadSMCVectorEnv(n, **kw)
+    env.reset(seed=2)
+    ref.reset(seed=2)
+    a = np.zeros((n, 6), dtype=np.float32)
+    for _ in range(5):
+        assert_same(env.step(a), ref.step(a))
+    assert env._ended.all()  # the next step resets every env
+    before = [x.copy() for x in (env.sim.z, env.sim.k, env.sim.integ, env._elapsed, env._ended)]
+    states = [g.bit_generator.state for g in env.np_random]
+    for dtype in (np.float32, np.float64):
+        for bad in (np.nan, np.inf):
+            b = np.zeros((n, 6), dtype=dtype)
+            b[n - 1, 2] = bad
+            with pytest.raises(ValueError, match="NaN or inf"):
+                env.step(b)
+    after = (env.sim.z, env.sim.k, env.sim.integ, env._elapsed, env._ended)
+    assert all(x.tobytes() == y.tobytes() for x, y in zip(before, after, strict=True))
+    assert [g.bit_generator.state for g in env.np_random] == states
+    for _ in range(3):  # the autoreset step and the ones after it, as if nothing happened
+        assert_same(env.step(a), ref.step(a))
+
+
+def test_actions_of_any_real_layout_give_the_same_step():
+    """float32 / float64 C arrays go to the compiled step as they are; other dtypes, layouts
+    and lists are converted -- the steps are the same, and the caller's array is unchanged."""
+    kw = dict(scenario="hover-nominal", duration=DURATION)
+    rng = np.random.default_rng(8)
+    base = rng.uniform(-1.5, 1.5, (N, 6))  # (beyond the bounds: clipped by the step)
+    variants = [base, base.astype(np.float32).astype(np.float64), np.asfortranarray(base),
+                np.hstack([base, base])[:, :6], base.tolist(), np.ones((N, 6), dtype=np.int64)]
+    variants[-1][0, 0] = -1
+    results = []
+    for v in variants:
+        env = make_native(**kw)
+        env.reset(seed=4)
+        keep = np.array(v, copy=True)
+        results.append(env.step(v))
+        assert np.array_equal(np.asarray(v), keep)
+    assert_same(results[0], results[2])
+    assert_same(results[0], results[3])
+    assert_same(results[0], results[4])
+    f32 = make_native(**kw)
+    f32.reset(seed=4)
+    assert_same(f32.step(base.astype(np.float32)), results[1])
+    ref = make_sync(**kw)
+    ref.reset(seed=4)
+    assert_same(results[-1], ref.step(variants[-1]))
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step", "disabled"])
+def test_returned_arrays_are_never_written_later(mode):
+    """What a step or reset returns is the caller's: later steps, autoresets and masked
+    resets never write it, and no two steps' arrays share memory."""
+    env = make_native(scenario="hover-nominal", duration=0.05, autoreset_mode=mode)
+    rng = np.random.default_rng(9)
+    kept = [env.reset(seed=1)]
+    copies = [pickle.loads(pickle.dumps(kept[0]))]
+    for t in range(12):
+        if mode == "disabled" and env._ended.any():
+            res = env.reset(options={"reset_mask": env._ended.copy()})
+        else:
+            res = env.step(actions(rng))
+        for old in kept:
+            for x in (*old[:-1], *old[-1].values()):
+                for y in (*res[:-1], *res[-1].values()):
+                    if isinstance(x, np.ndarray) and x.flags.writeable and x.dtype != object:
+                        assert not np.shares_memory(x, y)
+        kept.append(res)
+        copies.append(pickle.loads(pickle.dumps(res)))
+        if t == 5:
+            env.reset(options={"reset_mask": np.array([True, False, True, False])})
+    for res, copy in zip(kept, copies, strict=True):
+        assert_same(res, copy)
 
 
 # ---- the threaded kernel path ----------------------------------------------------------------
