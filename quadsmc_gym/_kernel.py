@@ -1281,12 +1281,19 @@ LANE_MIN_ROWS = 4
 padded); a smaller group is stepped row by row (the same bits, fewer operations)."""
 
 
+_NO_MEMO = np.zeros(0, dtype=np.bool_)
+_NO_SLOT = np.zeros(0, dtype=np.int64)
+_NO_TABLE = np.zeros((0, 1))
+"""No shared disturbance grids (:func:`step_batch_parallel_memo`): the empty arguments of the
+other steps."""
+
+
 @njit(**_JIT)
-def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
-    """Lane ``ln`` of the lanes' disturbance grid: ``Delta`` of the block ``d`` at the times of
-    :func:`rk4_hold` from ``t0``, evaluated as :func:`rk4_hold` evaluates it (on the step's
-    grid, :func:`_grid_into`, or at each time, :func:`disturbance`), so the values are
-    the same bits."""
+def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf):
+    """``Delta`` of the block ``d`` at the times of :func:`rk4_hold` from ``t0`` into
+    ``dst[(6 m + i) stride + off]`` (time ``m``, axis ``i``), evaluated as :func:`rk4_hold`
+    evaluates it (on the step's grid, :func:`_grid_into`, or at each time,
+    :func:`disturbance`), so the values are the same bits."""
     m_all = 2 * n_sub + 1
     need = _grid_need(d, n_sub)
     if need > 0:
@@ -1297,10 +1304,10 @@ def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
         g = _grid_into(t0, dt, n_sub, d, buf)
         for m in range(m_all):
             for i in range(6):
-                grid[(6 * m + i) * LANES + ln] = g[m, i]
+                dst[(6 * m + i) * stride + off] = g[m, i]
     elif int(d[0]) == 0:  # no term: Delta = 0
         for m in range(6 * m_all):
-            grid[m * LANES + ln] = 0.0
+            dst[m * stride + off] = 0.0
     else:
         half = 0.5 * dt
         for m in range(m_all):
@@ -1310,14 +1317,22 @@ def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
                 t = t + half
             disturbance(t, d, dbuf)
             for i in range(6):
-                grid[(6 * m + i) * LANES + ln] = dbuf[i]
+                dst[(6 * m + i) * stride + off] = dbuf[i]
+
+
+@njit(**_JIT)
+def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
+    """Lane ``ln`` of the lanes' disturbance grid (:func:`_grid_to`)."""
+    _grid_to(t0, dt, n_sub, d, work, grid, LANES, ln, dbuf)
 
 
 @njit(**_JIT)
 def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-                abuf, nsat, dbuf):
+                abuf, nsat, dbuf, memo, slot, table):
     """One control step of the virtual-mode rows ``rows[:n_rows]`` (``n_rows <= LANES``, all
-    with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row."""
+    with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row.  A row
+    with ``memo[i]`` (``memo`` empty: none) whose step index ``k`` has a slot (``slot[k] >= 0``)
+    copies its disturbance grid from ``table[slot[k]]`` (:func:`step_batch_parallel_memo`)."""
     m_all = 2 * n_sub + 1
     for ln in range(n_rows):
         i = rows[ln]
@@ -1343,7 +1358,13 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
         lanes[L_ODD * LANES + ln] = 1.0 if p[P_ODD_FRICTION] != 0.0 else 0.0
         dt = c[C_SIM_DT]
         lanes[L_DT * LANES + ln] = dt
-        _lane_grid(k[i] * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln, dbuf)
+        kk = k[i]
+        if memo.shape[0] > 0 and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
+            row = table[slot[kk]]
+            for m in range(6 * m_all):
+                grid[m * LANES + ln] = row[m]
+        else:
+            _lane_grid(kk * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln, dbuf)
     last = n_rows - 1
     for ln in range(n_rows, LANES):
         for q in range(N_LANE_ROWS):
@@ -1361,11 +1382,11 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
 
 @njit(**_JIT)
 def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-           abuf, nsat, dbuf, use_lanes):
+           abuf, nsat, dbuf, use_lanes, memo, slot, table):
     """Step the group ``rows[:n_rows]``: in lanes, or row by row if it is small."""
     if use_lanes and n_rows >= LANE_MIN_ROWS:
         _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                    grid, abuf, nsat, dbuf)
+                    grid, abuf, nsat, dbuf, memo, slot, table)
     else:
         for r in range(n_rows):
             i = rows[r]
@@ -1374,7 +1395,8 @@ def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lane
 
 
 @njit(**_JIT)
-def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, use_lanes):
+def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, use_lanes, memo,
+               slot, table):
     """One control step of the rows ``lo:hi``: the virtual-mode rows in groups of
     :data:`~quadsmc_gym._lanes.LANES` with the same ``n_sub`` integrated in lockstep lanes
     (:func:`_step_lanes`), the rotor-mode rows (and, with ``use_lanes=False``, every row)
@@ -1397,18 +1419,18 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
         ns = int(c[C_NSUB])
         if n_rows > 0 and ns != n_sub:
             _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, dbuf, use_lanes)
+                   grid, abuf, nsat, dbuf, use_lanes, memo, slot, table)
             n_rows = 0
         n_sub = ns
         rows[n_rows] = i
         n_rows += 1
         if n_rows == LANES:
             _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, dbuf, use_lanes)
+                   grid, abuf, nsat, dbuf, use_lanes, memo, slot, table)
             n_rows = 0
     if n_rows > 0:
         _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-               abuf, nsat, dbuf, use_lanes)
+               abuf, nsat, dbuf, use_lanes, memo, slot, table)
 
 
 @njit(**_JIT)
@@ -1436,7 +1458,7 @@ def step_batch(z, k, integ, a, cfg, normalized, use_lanes=True):
     out = np.empty((n, N_OUT))
     if use_lanes and n >= LANE_MIN_ROWS:
         _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
-                   True)
+                   True, _NO_MEMO, _NO_SLOT, _NO_TABLE)
     else:  # (no lane group: spare the lanes' scratch)
         work = np.empty((work_rows(cfg), N_STATE))
         abuf = np.empty(6)
@@ -1466,7 +1488,58 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
     for c in prange(n_chunks):
         lo = c * _ROWS_PER_CHUNK
         _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
-                   w_rows, max_sub, use_lanes)
+                   w_rows, max_sub, use_lanes, _NO_MEMO, _NO_SLOT, _NO_TABLE)
+    return out
+
+
+@njit(parallel=True, **_JIT)
+def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table, keys):
+    """:func:`step_batch_parallel` for rows that share one disturbance block: the rows with
+    ``memo[i]`` (bool, ``(N,)``) hold the same block, rates and control interval, so rows at
+    the same step index ``k`` have the same disturbance grid.  Each distinct ``k`` of those
+    rows (``k < slot.size``) gets a slot of ``table`` (``(cap, 6 (2 n_sub + 1))``, ``cap``
+    rows: the first ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled in
+    parallel by the function the lanes use (:func:`_grid_to`), and the lanes copy it
+    (:func:`_step_lanes`): the same bits as :func:`step_batch_parallel`, with the grid
+    evaluated once per distinct step index instead of once per row."""
+    n = z.shape[0]
+    if not _all_finite(a):
+        return np.empty((0, N_OUT))
+    out = np.empty((n, N_OUT))
+    slot[:] = -1
+    n_keys = 0
+    first = -1
+    cap = min(table.shape[0], keys.shape[0])
+    for i in range(n):
+        kk = k[i]
+        if memo[i] and kk >= 0 and kk < slot.shape[0]:
+            if first < 0:
+                first = i
+            if slot[kk] < 0 and n_keys < cap:
+                slot[kk] = n_keys
+                keys[n_keys] = kk
+                n_keys += 1
+    w_rows = work_rows(cfg)
+    max_sub = _max_sub(cfg)
+    if n_keys > 0:
+        c = cfg[first]
+        d = c[C_DIST:]
+        dt = c[C_SIM_DT]
+        n_sub = int(c[C_NSUB])
+        ctrl = c[C_CTRL_DT]
+        width = table.shape[1]
+        flat = table.reshape(-1)
+        n_fill = (n_keys + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+        for f in prange(n_fill):
+            work = np.empty((w_rows, N_STATE))
+            dbuf = np.empty(6)
+            for j in range(f * _ROWS_PER_CHUNK, min((f + 1) * _ROWS_PER_CHUNK, n_keys)):
+                _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width, dbuf)
+    n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+    for c in prange(n_chunks):
+        lo = c * _ROWS_PER_CHUNK
+        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
+                   w_rows, max_sub, True, memo, slot, table)
     return out
 
 

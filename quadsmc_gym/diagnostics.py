@@ -41,8 +41,9 @@ def compiled_step(sim, action: np.ndarray, *, threaded: bool = False,
     a = np.ascontiguousarray(action, dtype=np.float64)
     if a.shape != (sim.num, sim.n_actions):
         raise ValueError(f"action must have shape ({sim.num}, {sim.n_actions}), got {a.shape}")
-    fn = _kernel.step_batch_parallel if threaded else _kernel.step_batch
-    return lambda: fn(sim.z, sim.k, sim.integ, a, sim.cfg, normalized)
+    if threaded:
+        return lambda: sim.kernel_step(a, normalized)
+    return lambda: _kernel.step_batch(sim.z, sim.k, sim.integ, a, sim.cfg, normalized)
 
 
 def plant_rhs(sim, i: int = 0) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:

@@ -318,6 +318,19 @@ class Simulator:
         mixture)."""
         self._row_ref = [None] * self.num  # the component whose reference row i holds
         self._parallel = self.num >= 256
+        # Rows that hold the scenario's own deterministic disturbance block share its grid per
+        # step index (_kernel.step_batch_parallel_memo); the buffers are made at the first step.
+        self._shared_source = None
+        if (self._parallel and action_mode == "virtual" and not self._components
+                and not isinstance(self._source, _dist.CallableDisturbance)):
+            try:
+                horizon = scenario.max_steps * scenario.control_dt
+                if _dist.draw(self._source, None, horizon) is self._source:
+                    self._shared_source = self._source
+            except Exception:  # a random family needs a generator: nothing to share
+                pass
+        self._memo = np.zeros(self.num, dtype=np.bool_)
+        self._memo_buffers = None
 
     @property
     def parallel(self) -> bool:
@@ -396,6 +409,7 @@ class Simulator:
             else:
                 self._callables.pop(i, None)
                 self._set_dist_block(i, d.pack((self.scenario.sim_dt, self.n_substeps)))
+        self._memo[i] = d is self._shared_source
         if state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
         self.z[i] = z0
@@ -478,15 +492,40 @@ class Simulator:
         if a.shape != (self.num, self.n_actions):
             raise ValueError(f"action must have shape ({self.num}, {self.n_actions}), "
                              f"got {a.shape}")
-        fn = _kernel.step_batch_parallel if self._parallel else _kernel.step_batch
+        fn = _kernel.step_batch
         if not self.compiled_only:
             if not np.all(np.isfinite(a)):
                 raise ValueError("action contains NaN or inf; the state was not changed")
             self._prepare_step()
-        out = fn(self.z, self.k, self.integ, a, self.cfg, normalized)
+        out = self.kernel_step(a, normalized) if self._parallel else \
+            fn(self.z, self.k, self.integ, a, self.cfg, normalized)
         if out.shape[0] == 0:
             raise ValueError("action contains NaN or inf; the state was not changed")
         return out
+
+    def kernel_step(self, a: np.ndarray, normalized: bool = True) -> np.ndarray:
+        """The threaded compiled step of ``a`` (float64 ``(N, n_actions)``, unchecked): what
+        :meth:`step` runs for ``N >= 256``.  Rows holding the scenario's own deterministic
+        disturbance share its grid per step index
+        (:func:`_kernel.step_batch_parallel_memo`; the same bits).  No output rows if an action
+        is not finite."""
+        if self._shared_source is None:
+            return _kernel.step_batch_parallel(self.z, self.k, self.integ, a, self.cfg,
+                                               normalized)
+        slot, table, keys = self._memo_arrays()
+        return _kernel.step_batch_parallel_memo(self.z, self.k, self.integ, a, self.cfg,
+                                                normalized, self._memo, slot, table, keys)
+
+    def _memo_arrays(self):
+        """The slot, table and key buffers of :func:`_kernel.step_batch_parallel_memo`: one
+        slot per step index of an episode, a table row per distinct index."""
+        if self._memo_buffers is None:
+            n_idx = self.scenario.max_steps + 1
+            cap = min(self.num, n_idx)
+            width = 6 * (2 * self.n_substeps + 1)
+            self._memo_buffers = (np.full(n_idx, -1, dtype=np.int64), np.zeros((cap, width)),
+                                  np.zeros(cap, dtype=np.int64))
+        return self._memo_buffers
 
     def _prepare_step(self) -> None:
         rows = sorted(set(self._callables) | (set(range(self.num)) if self._ref_callable

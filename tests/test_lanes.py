@@ -166,3 +166,34 @@ def test_any_batch_size_is_the_single_env(n):
     for _ in range(20):
         a = 0.05 * rng.normal(size=(n, 6))
         assert big.step(a)[-1:].tobytes() == one.step(a[-1:]).tobytes()
+
+
+@pytest.mark.parametrize("disturbance", [None, "harmonics"], ids=["paper-abrupt", "on-the-grid"])
+def test_shared_disturbance_grids_are_each_rows_own_bit_for_bit(disturbance):
+    """A large batch (threaded) whose rows hold the scenario's deterministic disturbance
+    evaluates its grid once per distinct step index (``step_batch_parallel_memo``); rows with
+    their own disturbance (a reset option) and rows past the episode's last index evaluate
+    their own.  The states and outputs are those of the unshared kernel, bit for bit."""
+    sc = get_scenario("paper-abrupt")
+    if disturbance == "harmonics":
+        sc = sc.replace(disturbance=_many_harmonics(3))
+    n = 300
+    sim = Simulator(sc, n)
+    assert sim.parallel and sim._shared_source is not None
+    rng = np.random.default_rng(4)
+    for i in range(n):
+        own = dist.Harmonic(0.5, 1.0, 3.0) if i % 7 == 0 else None
+        start = (int(sc.max_steps - 5) if i % 11 == 0
+                 else max(0, int(rng.integers(0, 200)) * 10 - int(rng.integers(0, 6))))
+        sim.reset_env(i, np.random.default_rng(100 + i), disturbance=own, start_step=start)
+    assert 0 < sim._memo.sum() < n
+    ref = (sim.z.copy(), sim.k.copy(), sim.integ.copy())
+    for _ in range(12):  # windows crossed, rows past max_steps
+        a = rng.uniform(-0.05, 0.05, (n, 6))
+        out = sim.step(a)
+        want = _kernel.step_batch(*ref, a, sim.cfg, True)
+        assert _same(out, want)
+        for x, y in zip((sim.z, sim.k, sim.integ), ref, strict=True):
+            assert _same(x, y)
+    assert (sim.k > sc.max_steps).any()
+    assert len(set(ref[1].tolist())) > 100  # many distinct step indices shared
