@@ -1063,16 +1063,21 @@ def observe_row(z, t, integ, cfg, out):
     returns the error cost of the reward."""
     reference(t, cfg[int(cfg[C_REF_AT]):], out[O_REF : O_REF + 6], out[O_DREF : O_DREF + 6],
               out[O_DDREF : O_DDREF + 6])
-    return _observe(z, t, integ, cfg, out)
+    return _observe(z, t, integ, cfg, out, _NO_PRE)
 
 
 @njit(inline="always", **_JIT)
-def _observe(z, t, integ, cfg, out):
-    """:func:`observe_row` with the reference at ``t`` already in ``out``."""
+def _observe(z, t, integ, cfg, out, pre):
+    """:func:`observe_row` with the reference at ``t`` already in ``out``; ``Delta(t)`` from
+    ``pre[18:24]`` if ``pre`` is not empty (:func:`_step_ends`)."""
     q = out[O_REF : O_REF + 6]
     dq = out[O_DREF : O_DREF + 6]
     ddq = out[O_DDREF : O_DDREF + 6]
-    disturbance(t, cfg[C_DIST:], out[O_DIST : O_DIST + 6])
+    if pre.shape[0] > 0:
+        for i in range(6):
+            out[O_DIST + i] = pre[18 + i]
+    else:
+        disturbance(t, cfg[C_DIST:], out[O_DIST : O_DIST + 6])
     obs = out[O_OBS : O_OBS + N_OBS]
     finite = True
     for i in range(N_STATE):
@@ -1212,9 +1217,10 @@ def _row_input(z, a, cfg, normalized, out, abuf):
 
 
 @njit(inline="always", **_JIT)
-def _row_output(z, step_index, integ, cfg, out, abuf, nsat):
+def _row_output(z, step_index, integ, cfg, out, abuf, nsat, pre):
     """The end of one env's step at ``t_{k+1}``: integral of the error, observation, reward
-    (``abuf``: the normalised action of the step, ``nsat``: inputs at a bound)."""
+    (``abuf``: the normalised action of the step, ``nsat``: inputs at a bound).  ``pre``: empty,
+    or the reference and disturbance at ``t_{k+1}`` as :func:`_step_ends` computes them."""
     ctrl_dt = cfg[C_CTRL_DT]
     t1 = (step_index + 1) * ctrl_dt
     # integral of the error at the new time (rectangle rule), clipped (anti wind-up)
@@ -1222,13 +1228,19 @@ def _row_output(z, step_index, integ, cfg, out, abuf, nsat):
     q = out[O_REF : O_REF + 6]
     dq = out[O_DREF : O_DREF + 6]
     ddq = out[O_DDREF : O_DDREF + 6]
-    reference(t1, cfg[int(cfg[C_REF_AT]):], q, dq, ddq)
+    if pre.shape[0] > 0:
+        for i in range(6):
+            q[i] = pre[i]
+            dq[i] = pre[6 + i]
+            ddq[i] = pre[12 + i]
+    else:
+        reference(t1, cfg[int(cfg[C_REF_AT]):], q, dq, ddq)
     for i in range(6):
         v = integ[i] + (z[2 * i] - q[i]) * ctrl_dt
         if v != v:
             v = 0.0
         integ[i] = min(max(v, -lim), lim)
-    err_cost = _observe(z, t1, integ, cfg, out)
+    err_cost = _observe(z, t1, integ, cfg, out, pre)
     a_cost = 0.0
     if cfg[C_ROTOR_MODE] != 0.0:  # deviation of the normalised rotor speeds from hover
         ah = cfg[C_AHOVER]
@@ -1251,7 +1263,7 @@ def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
     nsat, ob = _row_input(z, a, cfg, normalized, out, abuf)
     t0 = step_index * cfg[C_CTRL_DT]
     rk4_hold(z, out[O_U : O_U + 6], t0, cfg, int(cfg[C_NSUB]), cfg[C_SIM_DT], work, ob)
-    _row_output(z, step_index, integ, cfg, out, abuf, nsat)
+    _row_output(z, step_index, integ, cfg, out, abuf, nsat, _NO_PRE)
 
 
 @njit(**_JIT)
@@ -1284,8 +1296,23 @@ padded); a smaller group is stepped row by row (the same bits, fewer operations)
 _NO_MEMO = np.zeros(0, dtype=np.bool_)
 _NO_SLOT = np.zeros(0, dtype=np.int64)
 _NO_TABLE = np.zeros((0, 1))
-"""No shared disturbance grids (:func:`step_batch_parallel_memo`): the empty arguments of the
+_NO_PRE = np.zeros(0)
+"""No shared step values (:func:`step_batch_parallel_memo`): the empty arguments of the
 other steps."""
+
+N_PRE = 24
+"""Values of a shared step's end (:func:`_step_ends`) at the head of a table row of
+:func:`step_batch_parallel_memo`: ``q_d``, ``q_d'``, ``q_d''`` and ``Delta`` at ``t_{k+1}``."""
+
+
+@njit(**_JIT)
+def _step_ends(step_index, cfg, dst):
+    """The reference (``dst[0:18]``: ``q_d``, ``q_d'``, ``q_d''``) and the disturbance
+    (``dst[18:24]``) at the end ``t_{k+1}`` of step ``k``, as :func:`_row_output` computes them
+    (the same time, the same functions, so the same bits)."""
+    t1 = (step_index + 1) * cfg[C_CTRL_DT]
+    reference(t1, cfg[int(cfg[C_REF_AT]):], dst[0:6], dst[6:12], dst[12:18])
+    disturbance(t1, cfg[C_DIST:], dst[18:24])
 
 
 @njit(**_JIT)
@@ -1362,7 +1389,7 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
         if memo.shape[0] > 0 and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
             row = table[slot[kk]]
             for m in range(6 * m_all):
-                grid[m * LANES + ln] = row[m]
+                grid[m * LANES + ln] = row[N_PRE + m]
         else:
             _lane_grid(kk * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln, dbuf)
     last = n_rows - 1
@@ -1376,7 +1403,12 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
         i = rows[ln]
         for q in range(N_STATE):
             z[i, q] = lanes[q * LANES + ln]
-        _row_output(z[i], k[i], integ[i], cfg[i], out[i], abuf[ln], nsat[ln])
+        kk = k[i]
+        if memo.shape[0] > 0 and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
+            pre = table[slot[kk], :N_PRE]
+        else:
+            pre = _NO_PRE
+        _row_output(z[i], kk, integ[i], cfg[i], out[i], abuf[ln], nsat[ln], pre)
         k[i] += 1
 
 
@@ -1494,14 +1526,16 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
 
 @njit(parallel=True, **_JIT)
 def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table, keys):
-    """:func:`step_batch_parallel` for rows that share one disturbance block: the rows with
-    ``memo[i]`` (bool, ``(N,)``) hold the same block, rates and control interval, so rows at
-    the same step index ``k`` have the same disturbance grid.  Each distinct ``k`` of those
-    rows (``k < slot.size``) gets a slot of ``table`` (``(cap, 6 (2 n_sub + 1))``, ``cap``
-    rows: the first ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled in
-    parallel by the function the lanes use (:func:`_grid_to`), and the lanes copy it
-    (:func:`_step_lanes`): the same bits as :func:`step_batch_parallel`, with the grid
-    evaluated once per distinct step index instead of once per row."""
+    """:func:`step_batch_parallel` for rows that share one disturbance and reference block:
+    the rows with ``memo[i]`` (bool, ``(N,)``) hold the same blocks, rates and control
+    interval, so rows at the same step index ``k`` have the same disturbance grid and the same
+    reference and disturbance at the step's end.  Each distinct ``k`` of those rows
+    (``k < slot.size``) gets a row of ``table`` (``(cap, N_PRE + 6 (2 n_sub + 1))``: the step's
+    end, :func:`_step_ends`, then the grid, :func:`_grid_to`; ``cap`` rows for the first
+    ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled in parallel by the
+    functions the rows' own step uses, and the lanes copy it (:func:`_step_lanes`): the same
+    bits as :func:`step_batch_parallel`, evaluated once per distinct step index instead of
+    once per row."""
     n = z.shape[0]
     if not _all_finite(a):
         return np.empty((0, N_OUT))
@@ -1534,7 +1568,8 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
             work = np.empty((w_rows, N_STATE))
             dbuf = np.empty(6)
             for j in range(f * _ROWS_PER_CHUNK, min((f + 1) * _ROWS_PER_CHUNK, n_keys)):
-                _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width, dbuf)
+                _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width + N_PRE, dbuf)
+                _step_ends(keys[j], c, table[j])
     n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
     for c in prange(n_chunks):
         lo = c * _ROWS_PER_CHUNK

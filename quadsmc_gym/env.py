@@ -254,7 +254,9 @@ class QuadSMCEnv(gym.Env):
     The scenario's ``z(0)`` (``paper-abrupt``: ``[0.5, 0.1] x 6``), plus Gaussian noise of the
     scenario's ``initial_noise`` drawn from ``self.np_random`` (0 for the paper scenarios).
     Random disturbance families are drawn at reset from ``self.np_random`` as well.
-    ``reset(options=...)`` may set ``state`` (12 values, the paper's order), ``disturbance``,
+    ``reset(options=...)`` may set ``state`` (12 values, the paper's order, or a callable
+    ``state(scenario)`` returning them for the episode's scenario, e.g. a mixture's drawn
+    component), ``disturbance``,
     ``params`` (the plant) and ``start_step`` (an int in ``[0, max_steps)``: the episode starts
     at ``t = start_step * control_dt`` and still ends at the scenario's duration; used by
     :class:`~quadsmc_gym.wrappers.ReferenceStateInit`).  ``options`` must be a dict (or

@@ -318,10 +318,12 @@ class Simulator:
         mixture)."""
         self._row_ref = [None] * self.num  # the component whose reference row i holds
         self._parallel = self.num >= 256
-        # Rows that hold the scenario's own deterministic disturbance block share its grid per
-        # step index (_kernel.step_batch_parallel_memo); the buffers are made at the first step.
+        # Rows that hold the scenario's own deterministic disturbance (and its compiled
+        # reference) share their grid and step-end values per step index
+        # (_kernel.step_batch_parallel_memo); the buffers are made at the first step.
         self._shared_source = None
         if (self._parallel and action_mode == "virtual" and not self._components
+                and not self._ref_callable
                 and not isinstance(self._source, _dist.CallableDisturbance)):
             try:
                 horizon = scenario.max_steps * scenario.control_dt
@@ -371,11 +373,14 @@ class Simulator:
         (:attr:`Scenario.params`; the action map keeps :attr:`Scenario.model`).
         ``start_step`` (``0 <= start_step < scenario.max_steps``) starts the episode at
         ``t = start_step * control_dt`` (reference and disturbance at that time); the episode
-        still ends at the scenario's duration.
+        still ends at the scenario's duration.  ``state`` is 12 values, or a callable
+        ``state(scenario) -> 12 values`` called with the row's episode scenario (a mixture's
+        drawn component, else the scenario) after the other draws.
         """
         sc = self.scenario
         start_step = check_start_step(start_step, sc.max_steps)
-        if state is not None:
+        state_fn = state if callable(state) else None
+        if state is not None and state_fn is None:
             z0 = real_array("initial state (reset option 'state')", state, (N_STATE,))
         if disturbance is not None and not callable(getattr(disturbance, "sample", None)):
             raise ValueError("reset option 'disturbance' must be a Disturbance or a random family "
@@ -410,7 +415,10 @@ class Simulator:
                 self._callables.pop(i, None)
                 self._set_dist_block(i, d.pack((self.scenario.sim_dt, self.n_substeps)))
         self._memo[i] = d is self._shared_source
-        if state is None:  # the scenario's z(0) was validated by Scenario
+        if state_fn is not None:
+            z0 = real_array("initial state (reset option 'state', returned by the callable)",
+                            state_fn(sc), (N_STATE,))
+        elif state is None:  # the scenario's z(0) was validated by Scenario
             z0 = sc.sample_initial_state(rng)
         self.z[i] = z0
         self.k[i] = start_step
@@ -506,7 +514,7 @@ class Simulator:
     def kernel_step(self, a: np.ndarray, normalized: bool = True) -> np.ndarray:
         """The threaded compiled step of ``a`` (float64 ``(N, n_actions)``, unchecked): what
         :meth:`step` runs for ``N >= 256``.  Rows holding the scenario's own deterministic
-        disturbance share its grid per step index
+        disturbance share its grid and the step's end per step index
         (:func:`_kernel.step_batch_parallel_memo`; the same bits).  No output rows if an action
         is not finite."""
         if self._shared_source is None:
@@ -522,7 +530,7 @@ class Simulator:
         if self._memo_buffers is None:
             n_idx = self.scenario.max_steps + 1
             cap = min(self.num, n_idx)
-            width = 6 * (2 * self.n_substeps + 1)
+            width = _kernel.N_PRE + 6 * (2 * self.n_substeps + 1)
             self._memo_buffers = (np.full(n_idx, -1, dtype=np.int64), np.zeros((cap, width)),
                                   np.zeros(cap, dtype=np.int64))
         return self._memo_buffers

@@ -727,7 +727,8 @@ class ReferenceStateInit(gym.Wrapper):
     With probability ``1 - default_probability`` a reset starts the episode at a random time
     ``t0 = k0 * control_dt``, ``k0`` uniform in ``[0, max_start_fraction * max_steps)``, in a
     state on the reference: ``q = q_d(t0) + N(0, position_std^2 | angle_std^2)`` and
-    ``q' = q_d'(t0) + N(0, rate_std^2)`` (env ``reset(options={"start_step", "state"})``);
+    ``q' = q_d'(t0) + N(0, rate_std^2)`` (env ``reset(options={"start_step", "state"})``, the
+    reference of the episode's scenario: for a mixture, of the component the reset draws);
     otherwise it is the scenario's own reset (``t = 0``, its ``z(0)``).  The agent then meets
     every phase of the reference from the first iterations instead of only the phases it
     has learned to survive to; with :class:`EarlyTermination` this is DeepMimic's pair of
@@ -760,12 +761,18 @@ class ReferenceStateInit(gym.Wrapper):
             return self.env.reset()
         sc = self.env.unwrapped.scenario
         k0 = int(rng.integers(0, max(1, int(self.max_start_fraction * sc.max_steps))))
-        q, dq, _ = sc.reference.evaluate(k0 * sc.control_dt)
         std = np.array([self.position_std] * 3 + [self.angle_std] * 3)
-        z = np.empty(12)
-        z[0::2] = q + rng.normal(0.0, 1.0, 6) * std
-        z[1::2] = dq + rng.normal(0.0, self.rate_std, 6)
-        return self.env.reset(options={"start_step": k0, "state": z})
+        n_pos = rng.normal(0.0, 1.0, 6) * std
+        n_rate = rng.normal(0.0, self.rate_std, 6)
+
+        def on_reference(episode):  # the episode's reference (a mixture's drawn component)
+            q, dq, _ = episode.reference.evaluate(k0 * episode.control_dt)
+            z = np.empty(12)
+            z[0::2] = q + n_pos
+            z[1::2] = dq + n_rate
+            return z
+
+        return self.env.reset(options={"start_step": k0, "state": on_reference})
 
 
 class ScenarioMix(gym.Wrapper):

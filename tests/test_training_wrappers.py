@@ -221,6 +221,35 @@ def test_reference_state_init_starts_near_the_reference_at_random_times():
     assert i1["time"] == i2["time"]
 
 
+def test_reference_state_init_on_a_mixture_starts_on_the_drawn_components_reference():
+    """A mixture draws its component at reset: RSI's state is on that component's reference
+    (the callable ``state`` reset option), not on the first component's."""
+    from quadsmc_gym.scenarios import mixture
+    from quadsmc_gym.wrappers import ReferenceStateInit
+
+    mix = mixture("rsi-mix", ["paper-abrupt", "circle-abrupt"])
+    env = ReferenceStateInit(gym.make(ENV_ID, scenario=mix), default_probability=0.0,
+                             position_std=0.0, angle_std=0.0, rate_std=0.0)
+    drawn = set()
+    for s in range(12):
+        _, info = env.reset(seed=s)
+        ep = env.unwrapped.sim.episode_scenarios[0]
+        drawn.add(ep.name)
+        q, dq, _ = ep.reference.evaluate(info["time"])
+        np.testing.assert_allclose(info["state"][0::2], q, atol=1e-12)
+        np.testing.assert_allclose(info["state"][1::2], dq, atol=1e-12)
+    assert drawn == {"paper-abrupt", "circle-abrupt"}
+
+
+def test_reset_state_callable_gets_the_episode_scenario_and_is_checked():
+    env = gym.make(ENV_ID, scenario="paper-abrupt")
+    seen = []
+    _, info = env.reset(seed=0, options={"state": lambda sc: seen.append(sc.name) or np.ones(12)})
+    assert seen == ["paper-abrupt"] and np.array_equal(info["state"], np.ones(12))
+    with pytest.raises(ValueError, match="returned by the callable"):
+        env.reset(seed=0, options={"state": lambda sc: np.full(12, np.nan)})
+
+
 def test_reference_state_init_default_and_explicit_options_are_the_plain_reset():
     plain = gym.make(ENV_ID, scenario="paper-abrupt")
     o_plain, i_plain = plain.reset(seed=3)
