@@ -31,9 +31,9 @@ from ._lanes import (
     L_U,
     LANES,
     N_LANE_ROWS,
-    rhs,
+    rhs_scalar,
     rk4_lanes,
-    substep,
+    substep_scalar,
 )
 from ._layout import (
     C_AHOVER,
@@ -138,7 +138,7 @@ def _constants(p, omega_bar):
 @njit(inline="always", **_JIT)
 def _derivative_rhs(z, u, delta, omega_bar, p, out, odd):
     """:func:`quadsmc_gym._lanes.rhs` on arrays: ``out = f(z, u, delta)``."""
-    k = rhs((z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7], z[8], z[9], z[10], z[11]),
+    k = rhs_scalar((z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7], z[8], z[9], z[10], z[11]),
             (u[0], u[1], u[2], u[3], u[4], u[5]),
             (delta[0], delta[1], delta[2], delta[3], delta[4], delta[5]),
             _constants(p, omega_bar), odd)
@@ -897,7 +897,7 @@ def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
 @njit(**_JIT)
 def _rk4_held(z, u, t0, p, d, grid, use_grid, n_sub, dt, work, ob, odd):
     """The RK4 loop of :func:`rk4_hold` in virtual mode (all six inputs held): each substep
-    is :func:`quadsmc_gym._lanes.substep`, the operations of one lane of the lanes' loop
+    is :func:`quadsmc_gym._lanes.substep_scalar`, the operations of one lane of the lanes' loop
     (:func:`quadsmc_gym._lanes.rk4_lanes`), so a row has the same bits either way."""
     dn = work[5, 0:6]
     dm = work[5, 6:12]
@@ -919,7 +919,7 @@ def _rk4_held(z, u, t0, p, d, grid, use_grid, n_sub, dt, work, ob, odd):
         else:
             disturbance(t0 + j * dt + half, d, dm)
             disturbance(t0 + (j + 1) * dt, d, de)
-        zz = substep(zz, uu, (dn[0], dn[1], dn[2], dn[3], dn[4], dn[5]),
+        zz = substep_scalar(zz, uu, (dn[0], dn[1], dn[2], dn[3], dn[4], dn[5]),
                      (dm[0], dm[1], dm[2], dm[3], dm[4], dm[5]),
                      (de[0], de[1], de[2], de[3], de[4], de[5]), c, odd, dt)
         for i in range(6):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from ._trig import fcos
+from ._trig import fcos, fcos_scalar
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -32,27 +32,37 @@ N_LANE_ROWS = 35
 """Quantities of the lane buffer of :func:`rk4_lanes` (``N_LANE_ROWS * LANES`` floats)."""
 
 
-@njit(inline="always", **_JIT)
-def rhs(z, u, delta, c, odd):
-    """Eq. (1): the derivative of the state ``z`` (a 12-tuple) under the input ``u`` and the
-    disturbance ``delta`` (6-tuples), model constants ``c = (M, I_xx, I_yy, I_zz, J_r,
-    K_fd (3), K_fa (3), l, C_D, g, Omega_bar)``; ``odd``: the friction ``(K_fa w) |w|``
-    instead of the printed ``(K_fa w) w``.  Returns a 12-tuple."""
-    z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z
-    u0, u1, u2, u3, u4, u5 = u
-    d0, d1, d2, d3, d4, d5 = delta
-    m, ixx, iyy, izz, jr, kfd0, kfd1, kfd2, kfa0, kfa1, kfa2, arm, cd, g, ob = c
-    # the friction's second factor: w or |w| (a select, not a branch)
-    f7 = abs(z7) if odd else z7
-    f9 = abs(z9) if odd else z9
-    f11 = abs(z11) if odd else z11
-    o1 = (-kfd0 * z1 + u2 * u0) / m + d0
-    o3 = (-kfd1 * z3 + u2 * u1) / m + d1
-    o5 = (-kfd2 * z5 + fcos(z6) * fcos(z8) * u2) / m - g + d2
-    o7 = ((iyy - izz) * z11 * z9 - kfa0 * z7 * f7 - jr * ob * z9 + arm * u3) / ixx + d3
-    o9 = ((izz - ixx) * z11 * z7 - kfa1 * z9 * f9 + jr * ob * z7 + arm * u4) / iyy + d4
-    o11 = ((ixx - iyy) * z7 * z9 - kfa2 * z11 * f11 + cd * u5) / izz + d5
-    return z1, o1, z3, o3, z5, o5, z7, o7, z9, o9, z11, o11
+def _rhs_with(cos):
+    """:func:`rhs` with the cosine ``cos``."""
+
+    def rhs(z, u, delta, c, odd):
+        """Eq. (1): the derivative of the state ``z`` (a 12-tuple) under the input ``u`` and the
+        disturbance ``delta`` (6-tuples), model constants ``c = (M, I_xx, I_yy, I_zz, J_r,
+        K_fd (3), K_fa (3), l, C_D, g, Omega_bar)``; ``odd``: the friction ``(K_fa w) |w|``
+        instead of the printed ``(K_fa w) w``.  Returns a 12-tuple."""
+        z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z
+        u0, u1, u2, u3, u4, u5 = u
+        d0, d1, d2, d3, d4, d5 = delta
+        m, ixx, iyy, izz, jr, kfd0, kfd1, kfd2, kfa0, kfa1, kfa2, arm, cd, g, ob = c
+        # the friction's second factor: w or |w| (a select, not a branch)
+        f7 = abs(z7) if odd else z7
+        f9 = abs(z9) if odd else z9
+        f11 = abs(z11) if odd else z11
+        o1 = (-kfd0 * z1 + u2 * u0) / m + d0
+        o3 = (-kfd1 * z3 + u2 * u1) / m + d1
+        o5 = (-kfd2 * z5 + cos(z6) * cos(z8) * u2) / m - g + d2
+        o7 = ((iyy - izz) * z11 * z9 - kfa0 * z7 * f7 - jr * ob * z9 + arm * u3) / ixx + d3
+        o9 = ((izz - ixx) * z11 * z7 - kfa1 * z9 * f9 + jr * ob * z7 + arm * u4) / iyy + d4
+        o11 = ((ixx - iyy) * z7 * z9 - kfa2 * z11 * f11 + cd * u5) / izz + d5
+        return z1, o1, z3, o3, z5, o5, z7, o7, z9, o9, z11, o11
+
+    return njit(inline="always", **_JIT)(rhs)
+
+
+rhs = _rhs_with(fcos)
+rhs_scalar = _rhs_with(fcos_scalar)
+"""``rhs`` is the lanes' (branch-free cosine, vectorised); ``rhs_scalar`` the scalar code's
+(:func:`quadsmc_gym._trig.fcos_scalar`): the same bits."""
 
 
 @njit(inline="always", **_JIT)
@@ -82,17 +92,26 @@ def _combine(z, w, k1, k2, k3, k4):
     )
 
 
-@njit(inline="always", **_JIT)
-def substep(z, u, dn, dm, de, c, odd, dt):
-    """One classical RK4 step of ``dt`` from the state ``z`` (12-tuple) with the input ``u``
-    held and the disturbance ``dn``, ``dm``, ``de`` at the start, the midpoint (stages k2 and
-    k3) and the end (k4).  Returns the new state (12-tuple)."""
-    half = 0.5 * dt
-    k1 = rhs(z, u, dn, c, odd)
-    k2 = rhs(_axpy(z, half, k1), u, dm, c, odd)
-    k3 = rhs(_axpy(z, half, k2), u, dm, c, odd)
-    k4 = rhs(_axpy(z, dt, k3), u, de, c, odd)
-    return _combine(z, dt / 6.0, k1, k2, k3, k4)
+def _substep_with(f):
+    """:func:`substep` on the right-hand side ``f``."""
+
+    def substep(z, u, dn, dm, de, c, odd, dt):
+        """One classical RK4 step of ``dt`` from the state ``z`` (12-tuple) with the input ``u``
+        held and the disturbance ``dn``, ``dm``, ``de`` at the start, the midpoint (stages k2 and
+        k3) and the end (k4).  Returns the new state (12-tuple)."""
+        half = 0.5 * dt
+        k1 = f(z, u, dn, c, odd)
+        k2 = f(_axpy(z, half, k1), u, dm, c, odd)
+        k3 = f(_axpy(z, half, k2), u, dm, c, odd)
+        k4 = f(_axpy(z, dt, k3), u, de, c, odd)
+        return _combine(z, dt / 6.0, k1, k2, k3, k4)
+
+    return njit(inline="always", **_JIT)(substep)
+
+
+substep = _substep_with(rhs)
+substep_scalar = _substep_with(rhs_scalar)
+"""``substep`` is the lanes' RK4 step, ``substep_scalar`` the scalar code's: the same bits."""
 
 
 @njit(inline="always", **_JIT)

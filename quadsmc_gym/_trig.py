@@ -8,6 +8,9 @@ quadrant chosen by selects, not branches.  Every operation is an IEEE add, multi
 ``floor``, so a scalar call and a vectorised loop give the same bits, and the result is the
 same on every machine (numba does not contract to FMA without ``fastmath``).
 
+:func:`fcos_scalar` is :func:`fcos` with a branch on the quadrant, for code that is not
+vectorised (the same bits, one polynomial instead of two).
+
 Accuracy (``tests/test_trig.py``): within 2 ulp of ``math.sin``/``math.cos`` for
 ``|x| <= 1e5``; the reduction is exact while ``n = round(2x/pi) < 2^20`` (``|x| < 1.6e6``).
 Beyond that the result is not accurate (the kernel's angles never get there: an episode
@@ -21,7 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["fsin", "fcos", "fsincos"]
+__all__ = ["fsin", "fcos", "fcos_scalar", "fsincos"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy", inline="always")
 
@@ -114,3 +117,20 @@ def fsin(x):
 def fcos(x):
     """``cos x`` (module docstring)."""
     return fsincos(x)[1]
+
+
+@njit(**_JIT)
+def fcos_scalar(x):
+    """:func:`fcos` for scalar code: the same operations on the quadrant's polynomial only,
+    chosen by a branch (the selects of :func:`fsincos` evaluate both), so the same bits."""
+    if not (abs(x) <= 1.7976931348623157e308):  # nan and +-inf
+        return math.nan
+    r, y, q = _reduce(x)
+    if q == 0.0:
+        return _kcos(r, y)
+    if q == 1.0:
+        return -_ksin(r, y)
+    if q == 2.0:
+        return -_kcos(r, y)
+    return _ksin(r, y)
+

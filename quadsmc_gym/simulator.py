@@ -333,6 +333,22 @@ class Simulator:
                 pass
         self._memo = np.zeros(self.num, dtype=np.bool_)
         self._memo_buffers = None
+        self._max_steps = scenario.max_steps
+        # the plain reset (reset_env's fast path): a deterministic disturbance, no mixture,
+        # randomisation or callable; (the source, the fixed z(0) or None if it is drawn)
+        self._plain = None
+        if (not self._components and not self.randomize and not self._ref_callable
+                and not isinstance(self._source, _dist.CallableDisturbance)):
+            try:
+                horizon = self._max_steps * scenario.control_dt
+                deterministic = _dist.draw(self._source, None, horizon) is self._source
+            except Exception:  # a random family needs a generator
+                deterministic = False
+            if deterministic:
+                fixed = scenario.initial_noise == 0 and not any(
+                    v > 0 for v in scenario.initial_spread)
+                self._plain = (self._source,
+                               np.array(scenario.initial_state, dtype=float) if fixed else None)
 
     @property
     def parallel(self) -> bool:
@@ -378,7 +394,17 @@ class Simulator:
         drawn component, else the scenario) after the other draws.
         """
         sc = self.scenario
-        start_step = check_start_step(start_step, sc.max_steps)
+        plain = self._plain
+        if (plain is not None and state is None and disturbance is None and params is None
+                and self.disturbances[i] is plain[0] and self.plant_params[i] is sc.params):
+            # the row already holds the scenario's plant and disturbance: only z(0) to set
+            # (the same draws and values as below)
+            self.k[i] = check_start_step(start_step, self._max_steps)
+            self.z[i] = plain[1] if plain[1] is not None else sc.sample_initial_state(rng)
+            self.integ[i] = 0.0
+            self._memo[i] = self._shared_source is not None
+            return
+        start_step = check_start_step(start_step, self._max_steps)
         state_fn = state if callable(state) else None
         if state is not None and state_fn is None:
             z0 = real_array("initial state (reset option 'state')", state, (N_STATE,))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from quadsmc_gym._trig import fcos, fsin, fsincos
+from quadsmc_gym._trig import fcos, fcos_scalar, fsin, fsincos
 
 
 @njit(cache=False)
@@ -60,3 +60,17 @@ def test_scalar_and_loop_agree_bit_for_bit():
     x = np.random.default_rng(1).uniform(-4.0, 4.0, 257)
     s, c = _loop(x)
     assert all(fsin(v) == a and fcos(v) == b for v, a, b in zip(x, s, c, strict=True))
+
+
+def test_scalar_cosine_is_the_branch_free_one_bit_for_bit():
+    """``fcos_scalar`` (a branch on the quadrant) gives :func:`fcos`'s bits: random angles in
+    every quadrant, the multiples of pi/4 (the quadrant boundaries), zeros and specials."""
+    rng = np.random.default_rng(7)
+    x = np.concatenate([rng.uniform(-50.0, 50.0, 20_000), np.arange(-64, 65) * (math.pi / 4),
+                        np.nextafter(np.arange(-8, 9) * (math.pi / 4), math.inf),
+                        [0.0, -0.0, 5e-324, 1e5, -1e5]])
+    _, c = _loop(x)
+    got = np.array([fcos_scalar(v) for v in x])
+    assert got.tobytes() == c.tobytes()
+    assert all(math.isnan(fcos_scalar(v)) for v in (math.nan, math.inf, -math.inf))
+
