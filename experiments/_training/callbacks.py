@@ -300,7 +300,8 @@ class TrackingEvalCallback(EvalCallback):
         super()._log_success_callback(locals_, globals_)
         info = locals_["info"]
         if "error" in info:
-            self._sq.append(np.square(np.asarray(info["error"], dtype=float)))
+            with np.errstate(over="ignore"):  # a diverged episode's error squares to inf
+                self._sq.append(np.square(np.asarray(info["error"], dtype=float)))
 
     def _on_step(self) -> bool:
         before = len(self.evaluations_timesteps)

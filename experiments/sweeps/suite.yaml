@@ -1,16 +1,19 @@
-# The distribution-trained generation of learned rows: residual PPO on the suite-train mixture,
-# plain (experiments/hyperparams/ppo-suite.yml; shipped in results/models/ as
+# The distribution-trained generation of learned rows, all on the suite-train mixture: residual
+# PPO plain (experiments/hyperparams/ppo-suite.yml; shipped in results/models/ as
 # ppo-suite-resid-s0..s4), gated by the expert's sliding variable
 # (experiments/hyperparams/ppo-suite-gated.yml; ppo-suite-gated-resid-s0..s4), and gated and
 # guarded (experiments/hyperparams/ppo-suite-guarded.yml; ppo-suite-guarded-resid-s0..s4): the
-# residual never pushes sigma away from 0.  Each is evaluated as
+# residual never pushes sigma away from 0; residual SAC gated and guarded
+# (experiments/hyperparams/sac-suite-guarded.yml; sac-suite-guarded-resid-s0..s4); pure PPO
+# (experiments/hyperparams/ppo-suite-pure.yml; ppo-suite-pure-s0..s4).  Each is evaluated as
 # experiments.evaluate evaluates the shipped models.
 # The generalisation table scores them on the held-out families (python -m experiments.generalise).
 #
 #   python -m experiments.sweep experiments/sweeps/suite.yaml      # -> runs/sweeps/suite
 #
-# Cost: about 3 min of training per seed (2 M env steps, 64 native vector envs, one torch
-# thread; 157-305 s a seed with two to three other processes on the 2 cores).
+# Cost per seed (one torch thread, two trainings on the 2 cores): residual PPO 3-5 min (2-3 M
+# env steps, 64 native vector envs), residual SAC about 8 min (40 k steps and 10 k expert
+# warm-start steps, one env), pure PPO about 13-16 min (2.5 M steps, 8 envs).
 
 name: suite
 out: runs/sweeps/suite
@@ -53,3 +56,23 @@ grid:
     timesteps: 0
     checkpoint_freq: 500000
     eval_freq: 100000
+  # python -m experiments.train --algo ppo --no-residual --seed S
+  #     --hyperparams experiments/hyperparams/ppo-suite-pure.yml --eval-freq 100000
+  #     --checkpoint-freq 500000 --run-name ppo-suite-pure-sS
+  - algo: ppo
+    residual: false
+    seed: [0, 1, 2, 3, 4]
+    hyperparams: experiments/hyperparams/ppo-suite-pure.yml
+    timesteps: 0
+    checkpoint_freq: 500000
+    eval_freq: 100000
+  # python -m experiments.train --algo sac --residual --seed S
+  #     --hyperparams experiments/hyperparams/sac-suite-guarded.yml --eval-freq 10000
+  #     --checkpoint-freq 20000 --run-name sac-suite-guarded-resid-sS
+  - algo: sac
+    residual: true
+    seed: [0, 1, 2, 3, 4]
+    hyperparams: experiments/hyperparams/sac-suite-guarded.yml
+    timesteps: 0
+    checkpoint_freq: 20000
+    eval_freq: 10000
