@@ -1484,10 +1484,27 @@ def step_batch(z, k, integ, a, cfg, normalized, use_lanes=True):
     lanes (:mod:`quadsmc_gym._lanes`), with the same bits as one by one; ``use_lanes=False``
     steps every row alone (:func:`step_row`, the reference of the tests).
     """
-    n = z.shape[0]
     if not _all_finite(a):
         return np.empty((0, N_OUT))
-    out = np.empty((n, N_OUT))
+    out = np.empty((z.shape[0], N_OUT))
+    _step_into(z, k, integ, a, cfg, normalized, out, use_lanes)
+    return out
+
+
+@njit(**_JIT)
+def step_batch_into(z, k, integ, a, cfg, normalized, out):
+    """:func:`step_batch` writing the output rows into ``out`` (``(N, N_OUT)``); returns
+    False, and changes nothing, if any action is non-finite."""
+    if not _all_finite(a):
+        return False
+    _step_into(z, k, integ, a, cfg, normalized, out, True)
+    return True
+
+
+@njit(**_JIT)
+def _step_into(z, k, integ, a, cfg, normalized, out, use_lanes):
+    """The step of :func:`step_batch` into ``out`` (the actions already checked)."""
+    n = z.shape[0]
     if use_lanes and n >= LANE_MIN_ROWS:
         _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
                    True, _NO_MEMO, _NO_SLOT, _NO_TABLE)
@@ -1497,7 +1514,6 @@ def step_batch(z, k, integ, a, cfg, normalized, use_lanes=True):
         for i in range(n):
             step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
             k[i] += 1
-    return out
 
 
 _ROWS_PER_CHUNK = 4 * LANES

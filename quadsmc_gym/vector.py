@@ -33,6 +33,7 @@ from . import disturbances as _dist  # noqa: E402
 from ._layout import (  # noqa: E402
     C_CTRL_DT,
     N_OBS,
+    N_OUT,
     N_STATE,
     O_DDREF,
     O_DIST,
@@ -284,15 +285,17 @@ class QuadSMCVectorEnv(VectorEnv):
         self._arrays = (sim.z, sim.k, sim.integ, sim.cfg, self._elapsed, self._ended, self._obs,
                         self._ctl)
 
-    def _new_slots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _new_slots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """Fresh blocks of the arrays a step returns -- values ``(4, N)`` (reward, time,
         saturation, status), flags ``(2, N)`` (terminated, truncated), observation ``(N, 33)`` float32
-        -- for the next ``_SLOT_ROWS // N`` steps (at least one); sets :attr:`_slots` to the
-        rest and returns the first slot."""
+        and, for the compiled step below 256 envs, the kernel's output rows ``(N, N_OUT)`` (the
+        info's arrays are views of them) -- for the next ``_SLOT_ROWS // N`` steps (at least
+        one); sets :attr:`_slots` to the rest and returns the first slot."""
         n = self.num_envs
         steps = max(1, _SLOT_ROWS // n)
+        outs = np.empty((steps, n, N_OUT)) if self._fused else [None] * steps
         self._slots = zip(np.empty((steps, 4, n)), np.empty((steps, 2, n), dtype=np.bool_),
-                          np.empty((steps, n, N_OBS), dtype=np.float32), strict=True)
+                          np.empty((steps, n, N_OBS), dtype=np.float32), outs, strict=True)
         return next(self._slots)
 
     @property
@@ -444,11 +447,11 @@ class QuadSMCVectorEnv(VectorEnv):
         slot = next(self._slots, None)
         if slot is None:
             slot = self._new_slots()
-        values, flags, obs = slot
+        values, flags, obs, out = slot
         if self._fused:
-            out, n_ended, n_status = _step_fused(a, rows, z0, values, flags, obs, self._a64,
-                                                 *self._arrays)
-            if out.shape[0] == 0:
+            ok, n_ended, n_status = _step_fused(a, rows, z0, values, flags, obs, out, self._a64,
+                                                *self._arrays)
+            if not ok:
                 raise ValueError("actions contain NaN or inf; the state was not changed")
         else:
             out = self.sim.step(a)
@@ -821,21 +824,20 @@ def _reset_after(out, rows, z0, values, obs, z, k, integ, cfg, elapsed, ended, l
 
 
 @njit(cache=True, nogil=True)
-def _step_fused(a, rows, z0, values, flags, obs, a64, z, k, integ, cfg, elapsed, ended, last,
-                ctl):
+def _step_fused(a, rows, z0, values, flags, obs, out, a64, z, k, integ, cfg, elapsed, ended,
+                last, ctl):
     """The single-thread kernel step of normalised actions ``a`` (float32 or float64, copied
-    to the float64 scratch ``a64``) and :func:`_finish` in one compiled call.  Returns
-    ``(out, *_finish(...))``; ``out`` has no rows (and nothing changed) if an action is not
-    finite.  (The threaded step is not called from here: a cached function calling a
-    ``parallel=True`` one crashes when loaded from numba's cache.)
+    to the float64 scratch ``a64``) into the output rows ``out`` and :func:`_finish` in one
+    compiled call.  Returns ``(ok, *_finish(...))``; ``ok`` is False (and nothing changed) if
+    an action is not finite.  (The threaded step is not called from here: a cached function
+    calling a ``parallel=True`` one crashes when loaded from numba's cache.)
     """
     a64[:] = a
-    out = _kernel.step_batch(z, k, integ, a64, cfg, True)
-    if out.shape[0] == 0:
-        return out, 0, 0
+    if not _kernel.step_batch_into(z, k, integ, a64, cfg, True, out):
+        return False, 0, 0
     count, n_status = _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed,
                               ended, last, ctl)
-    return out, count, n_status
+    return True, count, n_status
 
 
 def check_info_keys(info_keys, rotor: bool = False) -> tuple[str, ...] | None:
