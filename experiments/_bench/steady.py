@@ -344,7 +344,7 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
     z0 = base._reset_states(rows, a)
     if z0 is None:  # (a scenario reset row by row: the finish resets nothing)
         rows, z0 = rows[:0], np.zeros((0, 12))
-    step_arrays = base._new_slots()
+    step_arrays = base._new_slots()[:3]  # values, flags, observation (not the output rows)
     info_args = (base.time, out[:, o_nsat] / 6.0, int(np.count_nonzero(out[:, o_status])),
                  out[:, o_status].copy())
     parts = {
