@@ -212,7 +212,8 @@ def test_learning_curves_draw_the_expert_on_each_curves_own_scenario(tmp_path):
     np.testing.assert_array_equal(curves.loc[~mixture, "expert_tanh_rmse_all"],
                                   curves.loc[~mixture, "eval_scenario"].map(levels))
     pure = curves["controller"].str.endswith("-pure")
-    assert (curves.loc[pure, "eval_scenario"] == "paper-nominal").all()
+    assert (curves.loc[pure & ~mixture, "eval_scenario"] == "paper-nominal").all()
+    assert (pure & mixture).any()  # ppo-suite-pure learns on the mixture
     assert out.exists()
 
 
