@@ -1428,11 +1428,12 @@ def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lane
 
 @njit(**_JIT)
 def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, use_lanes, memo,
-               slot, table):
+               slot, table, skip):
     """One control step of the rows ``lo:hi``: the virtual-mode rows in groups of
     :data:`~quadsmc_gym._lanes.LANES` with the same ``n_sub`` integrated in lockstep lanes
     (:func:`_step_lanes`), the rotor-mode rows (and, with ``use_lanes=False``, every row)
-    one by one (:func:`step_row`); both give every row the same bits."""
+    one by one (:func:`step_row`); both give every row the same bits.  Rows ``i`` with
+    ``skip[i] >= 0`` (``skip`` empty: none) are left as they are (rows the caller resets)."""
     work = np.empty((w_rows, N_STATE))
     lanes = np.empty(N_LANE_ROWS * LANES)
     grid = np.empty((2 * max_sub + 1) * 6 * LANES)
@@ -1442,7 +1443,10 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
     dbuf = np.empty(6)
     n_rows = 0
     n_sub = -1
+    skipping = skip.shape[0] > 0
     for i in range(lo, hi):
+        if skipping and skip[i] >= 0:
+            continue
         c = cfg[i]
         if c[C_ROTOR_MODE] != 0.0:
             step_row(z[i], k[i], integ[i], a[i], c, normalized, out[i], work, abuf[0])
@@ -1507,7 +1511,7 @@ def _step_into(z, k, integ, a, cfg, normalized, out, use_lanes):
     n = z.shape[0]
     if use_lanes and n >= LANE_MIN_ROWS:
         _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
-                   True, _NO_MEMO, _NO_SLOT, _NO_TABLE)
+                   True, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
     else:  # (no lane group: spare the lanes' scratch)
         work = np.empty((work_rows(cfg), N_STATE))
         abuf = np.empty(6)
@@ -1536,7 +1540,7 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
     for c in prange(n_chunks):
         lo = c * _ROWS_PER_CHUNK
         _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
-                   w_rows, max_sub, use_lanes, _NO_MEMO, _NO_SLOT, _NO_TABLE)
+                   w_rows, max_sub, use_lanes, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
     return out
 
 
@@ -1548,50 +1552,91 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     reference and disturbance at the step's end.  Each distinct ``k`` of those rows
     (``k < slot.size``) gets a row of ``table`` (``(cap, N_PRE + 6 (2 n_sub + 1))``: the step's
     end, :func:`_step_ends`, then the grid, :func:`_grid_to`; ``cap`` rows for the first
-    ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled in parallel by the
-    functions the rows' own step uses, and the lanes copy it (:func:`_step_lanes`): the same
-    bits as :func:`step_batch_parallel`, evaluated once per distinct step index instead of
-    once per row."""
+    ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled by the functions the
+    rows' own step uses (:func:`memo_prepare`, :func:`memo_rows`), and the lanes copy it (:func:`_step_lanes`): the
+    same bits as :func:`step_batch_parallel`, evaluated once per distinct step index instead
+    of once per row."""
     n = z.shape[0]
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
+    left, first = memo_prepare(k, cfg, memo, slot, table, keys, _NO_SLOT)
+    w_rows = work_rows(cfg)
+    max_sub = _max_sub(cfg)
+    for f in prange((left + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK):
+        memo_rows(keys, f * _ROWS_PER_CHUNK, min((f + 1) * _ROWS_PER_CHUNK, left), cfg[first],
+                  table, w_rows)
+    n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+    for c in prange(n_chunks):
+        lo = c * _ROWS_PER_CHUNK
+        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
+                   w_rows, max_sub, True, memo, slot, table, _NO_SLOT)
+    return out
+
+
+MEMO_SERIAL_WORK = 256
+"""Distinct step indices times disturbance rows up to which :func:`memo_prepare` fills the
+shared table on the calling thread: waking the sleeping OpenMP threads for a parallel region
+(``OMP_WAIT_POLICY=PASSIVE``) costs about as much as that many rows' evaluations."""
+
+
+@njit(**_JIT)
+def _memo_keys(k, memo, slot, keys, skip):
+    """The distinct step indices ``k`` of the rows with ``memo[i]`` (and not ``skip[i] >=
+    0``) into ``keys``, their positions into ``slot`` (``-1`` elsewhere), at most ``min(
+    table rows, keys.size)`` of them; returns ``(number of keys, first such row)``."""
     slot[:] = -1
     n_keys = 0
     first = -1
-    cap = min(table.shape[0], keys.shape[0])
-    for i in range(n):
+    cap = keys.shape[0]
+    skipping = skip.shape[0] > 0
+    for i in range(k.shape[0]):
         kk = k[i]
-        if memo[i] and kk >= 0 and kk < slot.shape[0]:
+        if memo[i] and kk >= 0 and kk < slot.shape[0] and not (skipping and skip[i] >= 0):
             if first < 0:
                 first = i
             if slot[kk] < 0 and n_keys < cap:
                 slot[kk] = n_keys
                 keys[n_keys] = kk
                 n_keys += 1
-    w_rows = work_rows(cfg)
-    max_sub = _max_sub(cfg)
-    if n_keys > 0:
-        c = cfg[first]
-        d = c[C_DIST:]
-        dt = c[C_SIM_DT]
-        n_sub = int(c[C_NSUB])
-        ctrl = c[C_CTRL_DT]
-        width = table.shape[1]
-        flat = table.reshape(-1)
-        n_fill = (n_keys + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
-        for f in prange(n_fill):
-            work = np.empty((w_rows, N_STATE))
-            dbuf = np.empty(6)
-            for j in range(f * _ROWS_PER_CHUNK, min((f + 1) * _ROWS_PER_CHUNK, n_keys)):
-                _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width + N_PRE, dbuf)
-                _step_ends(keys[j], c, table[j])
-    n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
-    for c in prange(n_chunks):
-        lo = c * _ROWS_PER_CHUNK
-        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
-                   w_rows, max_sub, True, memo, slot, table)
-    return out
+    return n_keys, first
+
+
+@njit(**_JIT)
+def memo_rows(keys, lo, hi, c, table, w_rows):
+    """Rows ``lo:hi`` of the shared table (:func:`step_batch_parallel_memo`) from the config
+    row ``c`` of a row that holds the shared blocks."""
+    work = np.empty((w_rows, N_STATE))
+    dbuf = np.empty(6)
+    d = c[C_DIST:]
+    dt = c[C_SIM_DT]
+    n_sub = int(c[C_NSUB])
+    ctrl = c[C_CTRL_DT]
+    width = table.shape[1]
+    flat = table.reshape(-1)
+    for j in range(lo, hi):
+        _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width + N_PRE, dbuf)
+        _step_ends(keys[j], c, table[j])
+
+
+@njit(**_JIT)
+def memo_prepare(k, cfg, memo, slot, table, keys, skip):
+    """The shared table of :func:`step_batch_parallel_memo` for the rows ``memo`` at their
+    step indices ``k`` (rows with ``skip[i] >= 0`` left out; ``skip`` empty: none): the keys
+    (:func:`_memo_keys`), and the table's rows on this thread if they are few (up to
+    :data:`MEMO_SERIAL_WORK`).  Returns ``(rows left for the caller to fill, config row)``:
+    the caller fills rows ``0:left`` over its threads with :func:`memo_rows` (``left = 0``:
+    done).  (A cached function calling a ``parallel=True`` one fails when loaded from numba's
+    cache, so the parallel loop stays in each caller.)"""
+    n_keys, first = _memo_keys(k, memo, slot, keys[: min(table.shape[0], keys.shape[0])],
+                               skip)
+    if n_keys == 0:
+        return 0, 0
+    c = cfg[first]
+    if n_keys * max(1, int(c[C_DIST])) <= MEMO_SERIAL_WORK:
+        memo_rows(keys, 0, n_keys, c, table, work_rows(cfg))
+        return 0, first
+    return n_keys, first
 
 
 @njit(**_JIT)

@@ -26,7 +26,7 @@ from gymnasium import error, logger  # noqa: E402
 from gymnasium.utils import seeding  # noqa: E402
 from gymnasium.vector import AutoresetMode, VectorEnv  # noqa: E402
 from gymnasium.vector.utils import batch_space  # noqa: E402
-from numba import njit  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 from . import _kernel  # noqa: E402
 from . import disturbances as _dist  # noqa: E402
@@ -262,6 +262,7 @@ class QuadSMCVectorEnv(VectorEnv):
         self._no_reasons.setflags(write=False)
         self._slots = iter(())
         self._a64 = np.empty((n, self.sim.n_actions))  # the compiled step's float64 actions
+        self._pos = np.empty(n, dtype=np.int64)  # (scratch of the threaded step)
         self._act_shape = (n, self.sim.n_actions)
         self._ctl = np.array([self._max_steps, self._time_limit or 0, 0.0, self._control_dt,
                               4.0 if self._rotor else 6.0, 0.0])  # see _finish
@@ -276,6 +277,11 @@ class QuadSMCVectorEnv(VectorEnv):
         ``sim.cfg``)."""
         sim = self.sim
         self._fused = sim.compiled_only and not sim.parallel
+        self._threaded = sim.compiled_only and sim.parallel
+        if sim._shared_source is None:  # (no shared table: every row steps on its own)
+            self._memo = (sim._memo, _kernel._NO_SLOT, _kernel._NO_TABLE, _kernel._NO_SLOT)
+        else:
+            self._memo = (sim._memo, *sim._memo_arrays())
         bits = sim.cfg.view(np.int64)
         self._ctl[5] = float(self._static_reset and bool((bits == bits[0]).all()))
         sc, source = sim.scenario, sim._source
@@ -293,7 +299,7 @@ class QuadSMCVectorEnv(VectorEnv):
         one); sets :attr:`_slots` to the rest and returns the first slot."""
         n = self.num_envs
         steps = max(1, _SLOT_ROWS // n)
-        outs = np.empty((steps, n, N_OUT)) if self._fused else [None] * steps
+        outs = np.empty((steps, n, N_OUT)) if self._fused or self._threaded else [None] * steps
         self._slots = zip(np.empty((steps, 4, n)), np.empty((steps, 2, n), dtype=np.bool_),
                           np.empty((steps, n, N_OBS), dtype=np.float32), outs, strict=True)
         return next(self._slots)
@@ -451,6 +457,12 @@ class QuadSMCVectorEnv(VectorEnv):
         if self._fused:
             ok, n_ended, n_status = _step_fused(a, rows, z0, values, flags, obs, out, self._a64,
                                                 *self._arrays)
+            if not ok:
+                raise ValueError("actions contain NaN or inf; the state was not changed")
+        elif self._threaded:
+            ok, n_ended, n_status = _step_threaded(a, rows, z0, values, flags, obs, out,
+                                                   self._a64, self._pos, *self._arrays,
+                                                   *self._memo)
             if not ok:
                 raise ValueError("actions contain NaN or inf; the state was not changed")
         else:
@@ -722,32 +734,40 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     """The rest of a step after the kernel's, per row of its output ``out``.
 
     First the envs ``rows`` (next-step mode: rows that ended at the last step) are reset
-    (:func:`_scatter_reset`).
-    Then per row: the reward, ``terminated`` (a status), ``truncated`` (the scenario's end,
-    or ``elapsed >= time_limit`` when ``time_limit > 0``, as ``TimeLimit``), in next-step
-    mode 0 / False / False for the rows that ended at the last step (they are reset now);
-    ``elapsed += 1`` (0 for the reset rows); ``ended`` (read as the last step's, written as
-    this one's: terminated or truncated); the float32 observation (also into ``last``, the
-    env's own copy); the time ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.
-    ``ctl`` holds ``(max_steps, time_limit, next_step, control_dt, n_act, same_cfg)``
-    (``same_cfg``: every row of ``cfg`` is the same, bit for bit).
-
-    The results go into the caller's arrays: ``values`` ``(4, N)`` the reward, time,
-    saturation fraction and status, ``flags`` ``(2, N)`` terminated and truncated, ``obs`` ``(N, 33)``
-    float32 (arrays returned by a compiled function cost a boxing each).  Returns
-    ``(number ended, number of nonzero statuses)``.
+    (:func:`_scatter_reset`), then every row is finished (:func:`_finish_rows`).  The results
+    go into the caller's arrays: ``values`` ``(4, N)`` the reward, time, saturation fraction
+    and status, ``flags`` ``(2, N)`` terminated and truncated, ``obs`` ``(N, 33)`` float32
+    (arrays returned by a compiled function cost a boxing each).  Returns ``(number ended,
+    number of nonzero statuses)``.
     """
+    _scatter_reset(out, rows, z0, z, k, integ, cfg, ctl[5] != 0.0)
+    count, n_status = _finish_rows(out, 0, out.shape[0], values, flags, obs, k, elapsed, ended,
+                                   last, ctl)
+    for j in range(rows.shape[0]):
+        elapsed[rows[j]] = 0
+    return count, n_status
+
+
+@njit(cache=True, nogil=True)
+def _finish_rows(out, lo, hi, values, flags, obs, k, elapsed, ended, last, ctl):
+    """Rows ``lo:hi`` of :func:`_finish` after the resets: the reward, ``terminated`` (a
+    status), ``truncated`` (the scenario's end, or ``elapsed >= time_limit`` when
+    ``time_limit > 0``, as ``TimeLimit``), in next-step mode 0 / False / False for the rows
+    that ended at the last step (they are reset now); ``elapsed += 1`` (the caller sets the
+    reset rows' to 0); ``ended`` (read as the last step's, written as this one's: terminated
+    or truncated); the float32 observation (also into ``last``, the env's own copy); the time
+    ``k * control_dt`` and the saturation fraction (of ``n_act`` inputs) of ``info``.  ``ctl``
+    holds ``(max_steps, time_limit, next_step, control_dt, n_act, same_cfg)`` (``same_cfg``:
+    every row of ``cfg`` is the same, bit for bit).  Returns ``(number ended, number of
+    nonzero statuses)`` of the rows."""
     max_steps = np.int64(ctl[0])
     time_limit = np.int64(ctl[1])
     next_step = ctl[2] != 0.0
     control_dt = ctl[3]
     n_act = ctl[4]
-    m = rows.shape[0]
-    _scatter_reset(out, rows, z0, z, k, integ, cfg, ctl[5] != 0.0)
-    n = out.shape[0]
     count = 0
     n_status = 0
-    for i in range(n):
+    for i in range(lo, hi):
         elapsed[i] += 1
         term = out[i, O_STATUS] != 0
         n_status += term
@@ -771,31 +791,84 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
             v = np.float32(out[i, O_OBS + j])
             obs[i, j] = v
             last[i, j] = v
-    for j in range(m):
-        elapsed[rows[j]] = 0
     return count, n_status
 
 
 @njit(cache=True, nogil=True)
-def _scatter_reset(out, rows, z0, z, k, integ, cfg, same_cfg):
-    """Reset envs ``rows``: state ``z0[j]`` (row 0 for all if ``z0`` has one row), step 0,
-    integral 0, and their rows of ``out`` replaced by the output at the reset
-    (:func:`_kernel.observe_batch`'s; computed once if the rows start alike and ``same_cfg``:
-    every row of ``cfg`` is the same)."""
+def _reset_row(i, j, src, out, z0, z, k, integ, cfg, same_cfg):
+    """Reset env ``i`` to ``z0[j]`` (row 0 if ``z0`` has one row), step 0, integral 0, and its
+    row of ``out`` to the output at the reset (:func:`_kernel.observe_batch`'s), copied from
+    row ``src`` if that one was reset to the same start (``src >= 0``, ``z0`` of one row and
+    ``same_cfg``: every row of ``cfg`` is the same).  Returns the ``src`` for the next reset."""
     top = z0.shape[0] - 1
-    src = -1  # a reset row with the same start (z0 of one row) whose output can be copied
+    z[i, :] = z0[min(j, top)]
+    k[i] = 0
+    integ[i, :] = 0.0
+    if top == 0 and src >= 0 and same_cfg:
+        out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
+        return src
+    out[i, :] = 0.0  # what _kernel.observe_batch gives for the row
+    _kernel.observe_row(z[i], k[i] * cfg[i, C_CTRL_DT], integ[i], cfg[i], out[i])
+    out[i, O_NSAT] = 0.0
+    return i
+
+
+@njit(cache=True, nogil=True)
+def _scatter_reset(out, rows, z0, z, k, integ, cfg, same_cfg):
+    """Reset envs ``rows`` (:func:`_reset_row`): state ``z0[j]`` (row 0 for all if ``z0`` has
+    one row), step 0, integral 0, and their rows of ``out`` replaced by the output at the
+    reset (computed once if the rows start alike and ``same_cfg``)."""
+    src = -1
     for j in range(rows.shape[0]):
-        i = rows[j]
-        z[i, :] = z0[min(j, top)]
-        k[i] = 0
-        integ[i, :] = 0.0
-        if top == 0 and src >= 0 and same_cfg:
-            out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
-        else:  # what _kernel.observe_batch gives for the row
-            out[i, :] = 0.0
-            _kernel.observe_row(z[i], k[i] * cfg[i, C_CTRL_DT], integ[i], cfg[i], out[i])
-            out[i, O_NSAT] = 0.0
-            src = i
+        src = _reset_row(rows[j], j, src, out, z0, z, k, integ, cfg, same_cfg)
+
+
+_CHUNK = 4 * _kernel.LANES
+"""Rows per task of :func:`_step_threaded` (as the threaded kernel's)."""
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _step_threaded(a, rows, z0, values, flags, obs, out, a64, pos, z, k, integ, cfg, elapsed,
+                   ended, last, ctl, memo, slot, table, keys):
+    """:func:`_step_fused` on numba's threads (``N >= 256``): the threaded kernel step
+    (:func:`_kernel.step_batch_parallel_memo`'s, the shared table filled first), the scatter
+    reset of envs ``rows`` and :func:`_finish_rows` in one parallel region, chunk by chunk.
+    The envs reset now are not stepped (their step would be overwritten by the reset); ``pos``
+    ``(N,)`` int64 scratch.  Returns ``(ok, number ended, number of nonzero statuses)``, the
+    same values and bits as the kernel step followed by :func:`_finish`."""
+    n = z.shape[0]
+    a64[:] = a
+    if not _kernel._all_finite(a64):
+        return False, 0, 0
+    pos[:] = -1
+    for j in range(rows.shape[0]):
+        pos[rows[j]] = j
+    left, first = _kernel.memo_prepare(k, cfg, memo, slot, table, keys, pos)
+    w_rows = _kernel.work_rows(cfg)
+    max_sub = _kernel._max_sub(cfg)
+    for f in prange((left + _CHUNK - 1) // _CHUNK):
+        _kernel.memo_rows(keys, f * _CHUNK, min((f + 1) * _CHUNK, left), cfg[first], table,
+                          w_rows)
+    same_cfg = ctl[5] != 0.0
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    counts = np.zeros((n_chunks, 2), dtype=np.int64)
+    for c in prange(n_chunks):
+        lo = c * _CHUNK
+        hi = min(lo + _CHUNK, n)
+        _kernel._step_rows(z, k, integ, a64, cfg, True, out, lo, hi, w_rows, max_sub, True,
+                           memo, slot, table, pos)
+        src = -1
+        for i in range(lo, hi):
+            if pos[i] >= 0:
+                src = _reset_row(i, pos[i], src, out, z0, z, k, integ, cfg, same_cfg)
+        count, n_status = _finish_rows(out, lo, hi, values, flags, obs, k, elapsed, ended,
+                                       last, ctl)
+        for i in range(lo, hi):
+            if pos[i] >= 0:
+                elapsed[i] = 0
+        counts[c, 0] = count
+        counts[c, 1] = n_status
+    return True, counts[:, 0].sum(), counts[:, 1].sum()
 
 
 @njit(cache=True, nogil=True)

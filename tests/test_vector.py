@@ -376,6 +376,31 @@ def test_large_vector_env_equals_small_ones():
             assert x[:N].tobytes() == y.tobytes()
 
 
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_threaded_step_with_autoresets_equals_small_env(scenario, mode):
+    """N = 256 (the threaded step: kernel, scatter reset and finish in one parallel call; the
+    rows reset at a step are not integrated) equals the same rows of an N = 4 env, bit for
+    bit, through many autoresets: observations, rewards, flags and the info."""
+    kw = dict(scenario=scenario, duration=DURATION, autoreset_mode=mode)
+    big, small = make_native(256, **kw), make_native(N, **kw)
+    big.reset(seed=3)
+    small.reset(seed=3)
+    rng = np.random.default_rng(8)
+    ended = np.zeros(N, dtype=int)
+    for _ in range(N_STEPS):
+        a = rng.uniform(-1.0, 1.0, (256, 6)).astype(np.float32)
+        a[N:] *= np.float32(0.05)
+        r_big, r_small = big.step(a), small.step(a[:N])
+        for x, y in zip(r_big[:4], r_small[:4], strict=True):
+            assert x[:N].tobytes() == y.tobytes()
+        for key in ("state", "error", "input", "disturbance", "time"):
+            assert r_big[4][key][:N].tobytes() == r_small[4][key].tobytes(), key
+        ended += r_small[2] | r_small[3]
+    assert np.all(ended >= 2)
+    assert big._threaded and not small._threaded
+
+
 def test_disturbance_shares_sines_exactly():
     """The kernel reuses one sine for axes with equal (omega, phase): same values as the
     direct formula ``b + a sin(omega t + phase)``, also when they differ."""
