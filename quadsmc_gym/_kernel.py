@@ -1058,112 +1058,65 @@ def integrate(z0, u, t0, cfg, n_sub, dt, allow_grid=True):
 # Observation, reward, termination; the env step
 # =============================================================================================
 @njit(**_JIT)
-def observe_row(z, t, integ, cfg, out):
-    """Fill the observation, reference, error, disturbance and status fields of ``out``;
-    returns the error cost of the reward."""
-    reference(t, cfg[int(cfg[C_REF_AT]):], out[O_REF : O_REF + 6], out[O_DREF : O_DREF + 6],
-              out[O_DDREF : O_DDREF + 6])
-    return _observe(z, t, integ, cfg, out, _NO_PRE)
-
-
-@njit(inline="always", **_JIT)
-def _observe(z, t, integ, cfg, out, pre):
-    """:func:`observe_row` with the reference at ``t`` already in ``out``; ``Delta(t)`` from
-    ``pre[18:24]`` if ``pre`` is not empty (:func:`_step_ends`)."""
-    q = out[O_REF : O_REF + 6]
-    dq = out[O_DREF : O_DREF + 6]
-    ddq = out[O_DDREF : O_DDREF + 6]
-    if pre.shape[0] > 0:
-        for i in range(6):
-            out[O_DIST + i] = pre[18 + i]
-    else:
-        disturbance(t, cfg[C_DIST:], out[O_DIST : O_DIST + 6])
-    obs = out[O_OBS : O_OBS + N_OBS]
-    finite = True
-    for i in range(N_STATE):
-        if not math.isfinite(z[i]):
-            finite = False
-    err_cost = 0.0
-    for i in range(6):
-        e = z[2 * i] - q[i]
-        de = z[2 * i + 1] - dq[i]
-        out[O_ERR + i] = e
-        obs[i] = e
-        obs[6 + i] = de
-        obs[12 + i] = integ[i]
-        obs[18 + i] = dq[i]
-        obs[24 + i] = ddq[i]
-        err_cost += cfg[C_WERR + i] * e * e
-    for i in range(3):
-        obs[30 + i] = z[6 + 2 * i]
-    for i in range(N_OBS):
-        hi = cfg[C_OBS_HIGH + i]
-        v = obs[i]
-        if v != v:
-            v = 0.0
-        obs[i] = min(max(v, -hi), hi)
-    status = 0
-    if not finite:
-        status = 1
-    else:
-        lim_pos = cfg[C_LIM_POS]
-        lim_vel = cfg[C_LIM_VEL]
-        lim_rate = cfg[C_LIM_RATE]
-        for i in range(3):
-            if abs(z[2 * i] - q[i]) > lim_pos:
-                status = 2
-        if status == 0:
-            for i in range(3):
-                if abs(z[2 * i + 1]) > lim_vel:
-                    status = 3
-        if status == 0 and (abs(z[6]) > cfg[C_LIM_TILT] or abs(z[8]) > cfg[C_LIM_TILT]):
-            status = 4
-        if status == 0:
-            for i in range(3):
-                if abs(z[7 + 2 * i]) > lim_rate:
-                    status = 5
-    out[O_STATUS] = status
-    # a diverged (non-finite, overflowing or merely huge) state: the largest penalty the
-    # clipped error can give, so the terminal reward stays finite even in float32 (a learner's
-    # buffers), never NaN or -inf (within the limits only a yaw error of turns reaches it)
-    cap = 0.0
-    for i in range(6):
-        cap += cfg[C_WERR + i] * cfg[C_OBS_HIGH + i] * cfg[C_OBS_HIGH + i]
-    if not err_cost <= cap:
-        err_cost = cap
-    return err_cost
+def observe_row(z, i, k, integ, cfg, out):
+    """Fill the observation, reference, error, disturbance and status fields of row ``i`` of
+    ``out`` from row ``i`` of ``z``, ``integ`` and ``cfg`` at its time ``k[i] * control_dt``
+    (without stepping: :func:`_rows_output` with ``stepped=False``)."""
+    _rows_output(z, k, integ, cfg, out, _NO_ABUF, _NO_SLOT, i, 1, _NO_SLOT, _NO_MEMO, _NO_SLOT,
+                 _NO_TABLE, False)
 
 
 @njit(**_JIT)
-def map_input(a, cfg, normalized, u, a_used):
-    """Map an action to the physical input ``u`` and the normalised action ``a_used``.
+def _rows_input(z, a, cfg, normalized, out, abuf, rows, lo, n_rows, nsat, obar):
+    """The input of the steps of the envs ``rows[:n_rows]`` (``rows`` empty: ``lo .. lo +
+    n_rows``): ``u`` (and in rotor mode the rotor speeds) into their rows of ``out``, the
+    normalised action into ``abuf[ln]``, the number of inputs at a bound into ``nsat[ln]``
+    and ``Omega_bar`` into ``obar[ln]`` (``ln``: the row's place in the group).
 
-    ``normalized``: ``a`` in [-1, 1] (clipped), ``u = trim + half * a``; otherwise ``a`` is
-    already physical.  If the saturate flag is set ``u`` is clipped to ``[u_lo, u_hi]``.
-    Returns the number of inputs at a bound.
-    """
-    nsat = 0
-    saturate = cfg[C_SATURATE] != 0.0
-    for i in range(6):
-        half = cfg[C_UHALF + i]
-        trim = cfg[C_UTRIM + i]
-        if normalized:
-            ai = min(max(a[i], -1.0), 1.0)
-            ui = trim + half * ai
-        else:
-            ui = a[i]
-        if saturate:
-            lo = cfg[C_ULO + i]
-            hi = cfg[C_UHI + i]
-            if ui <= lo:
-                ui = lo
-                nsat += 1
-            elif ui >= hi:
-                ui = hi
-                nsat += 1
-        u[i] = ui
-        a_used[i] = (ui - trim) / half
-    return nsat
+    Virtual mode: ``normalized``: ``a`` in [-1, 1] (clipped), ``u = trim + half * a``;
+    otherwise ``a`` is already physical.  If the saturate flag is set ``u`` is clipped to
+    ``[u_lo, u_hi]``.  Rotor mode: :func:`map_rotor`, the mixer and the thrust direction at
+    ``t_k`` (the reported input).
+
+    The row functions of the step work on groups of rows of the ``(N, ...)`` arrays, not on
+    row views: every array view, and every array argument of an inlined or called function,
+    is a reference count the compiled code updates atomically, which at a few microseconds a
+    row cost a third of the step."""
+    indexed = rows.shape[0] > 0
+    for ln in range(n_rows):
+        i = rows[ln] if indexed else lo + ln
+        if cfg[i, C_ROTOR_MODE] != 0.0:
+            u = out[i, O_U : O_U + 6]
+            w = out[i, O_ROTOR : O_ROTOR + N_ROTORS]
+            nsat[ln] = map_rotor(a[i], cfg[i], normalized, w, abuf[ln])
+            obar[ln] = gyro_speed(mix_rotor(w, cfg[i, C_LIFT], u), cfg[i, C_PARAMS:])
+            thrust_direction(z[i], u)
+            continue
+        n_at = 0
+        saturate = cfg[i, C_SATURATE] != 0.0
+        for j in range(6):
+            half = cfg[i, C_UHALF + j]
+            trim = cfg[i, C_UTRIM + j]
+            if normalized:
+                aj = min(max(a[i, j], -1.0), 1.0)
+                uj = trim + half * aj
+            else:
+                uj = a[i, j]
+            if saturate:
+                u_lo = cfg[i, C_ULO + j]
+                u_hi = cfg[i, C_UHI + j]
+                if uj <= u_lo:
+                    uj = u_lo
+                    n_at += 1
+                elif uj >= u_hi:
+                    uj = u_hi
+                    n_at += 1
+            out[i, O_U + j] = uj
+            abuf[ln, j] = (uj - trim) / half
+        for j in range(N_ROTORS):
+            out[i, O_ROTOR + j] = 0.0
+        nsat[ln] = n_at
+        obar[ln] = cfg[i, C_OMEGA_BAR]
 
 
 @njit(**_JIT)
@@ -1198,72 +1151,130 @@ def map_rotor(a, cfg, normalized, w, a_used):
     return nsat
 
 
-@njit(inline="always", **_JIT)
-def _row_input(z, a, cfg, normalized, out, abuf):
-    """The input of one env's step: ``u`` (and in rotor mode the rotor speeds) into ``out``,
-    the normalised action into ``abuf``.  Returns ``(nsat, omega_bar)``."""
-    u = out[O_U : O_U + 6]
-    w = out[O_ROTOR : O_ROTOR + N_ROTORS]
-    if cfg[C_ROTOR_MODE] != 0.0:
-        nsat = map_rotor(a, cfg, normalized, w, abuf)
-        ob = gyro_speed(mix_rotor(w, cfg[C_LIFT], u), cfg[C_PARAMS:])
-        thrust_direction(z, u)  # reported input: the thrust direction at t_k
-    else:
-        nsat = map_input(a, cfg, normalized, u, abuf)
-        ob = cfg[C_OMEGA_BAR]
-        for i in range(N_ROTORS):
-            w[i] = 0.0
-    return nsat, ob
-
-
-@njit(inline="always", **_JIT)
-def _row_output(z, step_index, integ, cfg, out, abuf, nsat, pre):
-    """The end of one env's step at ``t_{k+1}``: integral of the error, observation, reward
-    (``abuf``: the normalised action of the step, ``nsat``: inputs at a bound).  ``pre``: empty,
-    or the reference and disturbance at ``t_{k+1}`` as :func:`_step_ends` computes them."""
-    ctrl_dt = cfg[C_CTRL_DT]
-    t1 = (step_index + 1) * ctrl_dt
-    # integral of the error at the new time (rectangle rule), clipped (anti wind-up)
-    lim = cfg[C_LIM_INT]
-    q = out[O_REF : O_REF + 6]
-    dq = out[O_DREF : O_DREF + 6]
-    ddq = out[O_DDREF : O_DDREF + 6]
-    if pre.shape[0] > 0:
-        for i in range(6):
-            q[i] = pre[i]
-            dq[i] = pre[6 + i]
-            ddq[i] = pre[12 + i]
-    else:
-        reference(t1, cfg[int(cfg[C_REF_AT]):], q, dq, ddq)
-    for i in range(6):
-        v = integ[i] + (z[2 * i] - q[i]) * ctrl_dt
-        if v != v:
-            v = 0.0
-        integ[i] = min(max(v, -lim), lim)
-    err_cost = _observe(z, t1, integ, cfg, out, pre)
-    a_cost = 0.0
-    if cfg[C_ROTOR_MODE] != 0.0:  # deviation of the normalised rotor speeds from hover
-        ah = cfg[C_AHOVER]
-        for i in range(N_ROTORS):
-            a_cost += (abuf[i] - ah) * (abuf[i] - ah)
-    else:
-        for i in range(6):
-            a_cost += abuf[i] * abuf[i]
-    out[O_REWARD] = -(err_cost + cfg[C_WU] * a_cost)
-    out[O_NSAT] = nsat
+@njit(**_JIT)
+def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot, table,
+                 stepped):
+    """The end of the steps of the envs ``rows[:n_rows]`` (``rows`` empty: ``lo .. lo +
+    n_rows``) at ``t_{k+1}`` (``k[i]``: the step's index, not yet advanced): the reference,
+    the integral of the error, observation, error, disturbance, status and reward
+    (``abuf[ln]``: the normalised action of the step, ``nsat[ln]``: inputs at a bound).  A row
+    with ``memo[i]`` whose index has a slot of the shared table takes the reference and
+    disturbance at ``t_{k+1}`` from ``table[slot[k], :N_PRE]`` (:func:`_step_ends`: the same
+    bits).  ``stepped=False``: the output at ``t_k`` without a step (no integral, reward or
+    saturation: :func:`observe_row`)."""
+    indexed = rows.shape[0] > 0
+    shared = memo.shape[0] > 0
+    for ln in range(n_rows):
+        i = rows[ln] if indexed else lo + ln
+        kk = k[i]
+        ctrl_dt = cfg[i, C_CTRL_DT]
+        t1 = (kk + 1) * ctrl_dt if stepped else kk * ctrl_dt
+        srow = -1
+        if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
+            srow = slot[kk]
+            for j in range(6):
+                out[i, O_REF + j] = table[srow, j]
+                out[i, O_DREF + j] = table[srow, 6 + j]
+                out[i, O_DDREF + j] = table[srow, 12 + j]
+                out[i, O_DIST + j] = table[srow, 18 + j]
+        else:
+            at = int(cfg[i, C_REF_AT])
+            reference(t1, cfg[i, at:], out[i, O_REF : O_REF + 6],
+                      out[i, O_DREF : O_DREF + 6], out[i, O_DDREF : O_DDREF + 6])
+        if stepped:
+            # integral of the error at the new time (rectangle rule), clipped (anti wind-up)
+            lim = cfg[i, C_LIM_INT]
+            for j in range(6):
+                v = integ[i, j] + (z[i, 2 * j] - out[i, O_REF + j]) * ctrl_dt
+                if v != v:
+                    v = 0.0
+                integ[i, j] = min(max(v, -lim), lim)
+        if srow < 0:
+            disturbance(t1, cfg[i, C_DIST:], out[i, O_DIST : O_DIST + 6])
+        finite = True
+        for j in range(N_STATE):
+            if not math.isfinite(z[i, j]):
+                finite = False
+        err_cost = 0.0
+        for j in range(6):
+            e = z[i, 2 * j] - out[i, O_REF + j]
+            de = z[i, 2 * j + 1] - out[i, O_DREF + j]
+            out[i, O_ERR + j] = e
+            out[i, O_OBS + j] = e
+            out[i, O_OBS + 6 + j] = de
+            out[i, O_OBS + 12 + j] = integ[i, j]
+            out[i, O_OBS + 18 + j] = out[i, O_DREF + j]
+            out[i, O_OBS + 24 + j] = out[i, O_DDREF + j]
+            err_cost += cfg[i, C_WERR + j] * e * e
+        for j in range(3):
+            out[i, O_OBS + 30 + j] = z[i, 6 + 2 * j]
+        for j in range(N_OBS):
+            hi = cfg[i, C_OBS_HIGH + j]
+            v = out[i, O_OBS + j]
+            if v != v:
+                v = 0.0
+            out[i, O_OBS + j] = min(max(v, -hi), hi)
+        status = 0
+        if not finite:
+            status = 1
+        else:
+            lim_pos = cfg[i, C_LIM_POS]
+            lim_vel = cfg[i, C_LIM_VEL]
+            lim_rate = cfg[i, C_LIM_RATE]
+            for j in range(3):
+                if abs(z[i, 2 * j] - out[i, O_REF + j]) > lim_pos:
+                    status = 2
+            if status == 0:
+                for j in range(3):
+                    if abs(z[i, 2 * j + 1]) > lim_vel:
+                        status = 3
+            if status == 0 and (abs(z[i, 6]) > cfg[i, C_LIM_TILT]
+                                or abs(z[i, 8]) > cfg[i, C_LIM_TILT]):
+                status = 4
+            if status == 0:
+                for j in range(3):
+                    if abs(z[i, 7 + 2 * j]) > lim_rate:
+                        status = 5
+        out[i, O_STATUS] = status
+        if not stepped:
+            continue
+        # a diverged (non-finite, overflowing or merely huge) state: the largest penalty the
+        # clipped error can give, so the terminal reward stays finite even in float32 (a
+        # learner's buffers), never NaN or -inf (within the limits only a yaw error of turns
+        # reaches it)
+        cap = 0.0
+        for j in range(6):
+            cap += cfg[i, C_WERR + j] * cfg[i, C_OBS_HIGH + j] * cfg[i, C_OBS_HIGH + j]
+        if not err_cost <= cap:
+            err_cost = cap
+        a_cost = 0.0
+        if cfg[i, C_ROTOR_MODE] != 0.0:  # deviation of the normalised rotor speeds from hover
+            ah = cfg[i, C_AHOVER]
+            for j in range(N_ROTORS):
+                a_cost += (abuf[ln, j] - ah) * (abuf[ln, j] - ah)
+        else:
+            for j in range(6):
+                a_cost += abuf[ln, j] * abuf[ln, j]
+        out[i, O_REWARD] = -(err_cost + cfg[i, C_WU] * a_cost)
+        out[i, O_NSAT] = nsat[ln]
 
 
 @njit(**_JIT)
-def step_row(z, step_index, integ, a, cfg, normalized, out, work, abuf):
-    """One control step ``t_k -> t_{k+1}`` of one env: map, integrate, observe.
+def step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar):
+    """One control step ``t_k -> t_{k+1}`` of env ``i`` (row ``i`` of the ``(N, ...)``
+    arrays; ``k[i]`` advanced by one): map, integrate, observe; ``abuf`` ``(>= 1, 6)``,
+    ``nsat`` ``(>= 1,)`` int64 and ``obar`` ``(>= 1,)`` scratch.
 
     Times are ``k * control_dt`` (never accumulated), so the same step index gives the same
     time bit for bit in every env.
     """
-    nsat, ob = _row_input(z, a, cfg, normalized, out, abuf)
-    t0 = step_index * cfg[C_CTRL_DT]
-    rk4_hold(z, out[O_U : O_U + 6], t0, cfg, int(cfg[C_NSUB]), cfg[C_SIM_DT], work, ob)
-    _row_output(z, step_index, integ, cfg, out, abuf, nsat, _NO_PRE)
+    _rows_input(z, a, cfg, normalized, out, abuf, _NO_SLOT, i, 1, nsat, obar)
+    t0 = k[i] * cfg[i, C_CTRL_DT]
+    rk4_hold(z[i], out[i, O_U : O_U + 6], t0, cfg[i], int(cfg[i, C_NSUB]), cfg[i, C_SIM_DT],
+             work, obar[0])
+    _rows_output(z, k, integ, cfg, out, abuf, _NO_SLOT, i, 1, nsat, _NO_MEMO, _NO_SLOT,
+                 _NO_TABLE, True)
+    k[i] += 1
 
 
 @njit(**_JIT)
@@ -1296,7 +1307,7 @@ padded); a smaller group is stepped row by row (the same bits, fewer operations)
 _NO_MEMO = np.zeros(0, dtype=np.bool_)
 _NO_SLOT = np.zeros(0, dtype=np.int64)
 _NO_TABLE = np.zeros((0, 1))
-_NO_PRE = np.zeros(0)
+_NO_ABUF = np.zeros((0, 6))
 """No shared step values (:func:`step_batch_parallel_memo`): the empty arguments of the
 other steps."""
 
@@ -1308,7 +1319,7 @@ N_PRE = 24
 @njit(**_JIT)
 def _step_ends(step_index, cfg, dst):
     """The reference (``dst[0:18]``: ``q_d``, ``q_d'``, ``q_d''``) and the disturbance
-    (``dst[18:24]``) at the end ``t_{k+1}`` of step ``k``, as :func:`_row_output` computes them
+    (``dst[18:24]``) at the end ``t_{k+1}`` of step ``k``, as :func:`_rows_output` computes them
     (the same time, the same functions, so the same bits)."""
     t1 = (step_index + 1) * cfg[C_CTRL_DT]
     reference(t1, cfg[int(cfg[C_REF_AT]):], dst[0:6], dst[6:12], dst[12:18])
@@ -1355,43 +1366,43 @@ def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
 
 @njit(**_JIT)
 def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-                abuf, nsat, dbuf, memo, slot, table):
+                abuf, nsat, obar, dbuf, memo, slot, table):
     """One control step of the virtual-mode rows ``rows[:n_rows]`` (``n_rows <= LANES``, all
     with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row.  A row
     with ``memo[i]`` (``memo`` empty: none) whose step index ``k`` has a slot (``slot[k] >= 0``)
     copies its disturbance grid from ``table[slot[k]]`` (:func:`step_batch_parallel_memo`)."""
     m_all = 2 * n_sub + 1
+    shared = memo.shape[0] > 0
+    _rows_input(z, a, cfg, normalized, out, abuf, rows, 0, n_rows, nsat, obar)
     for ln in range(n_rows):
         i = rows[ln]
-        c = cfg[i]
-        p = c[C_PARAMS:]
-        nsat[ln], ob = _row_input(z[i], a[i], c, normalized, out[i], abuf[ln])
         for q in range(N_STATE):
             lanes[q * LANES + ln] = z[i, q]
         for q in range(6):
             lanes[(L_U + q) * LANES + ln] = out[i, O_U + q]
-        lanes[L_MASS * LANES + ln] = p[P_MASS]
-        lanes[L_IXX * LANES + ln] = p[P_INERTIA]
-        lanes[L_IYY * LANES + ln] = p[P_INERTIA + 1]
-        lanes[L_IZZ * LANES + ln] = p[P_INERTIA + 2]
-        lanes[L_JR * LANES + ln] = p[P_JR]
+        lanes[L_MASS * LANES + ln] = cfg[i, C_PARAMS + P_MASS]
+        lanes[L_IXX * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA]
+        lanes[L_IYY * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA + 1]
+        lanes[L_IZZ * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA + 2]
+        lanes[L_JR * LANES + ln] = cfg[i, C_PARAMS + P_JR]
         for q in range(3):
-            lanes[(L_KFD + q) * LANES + ln] = p[P_KFD + q]
-            lanes[(L_KFA + q) * LANES + ln] = p[P_KFA + q]
-        lanes[L_ARM * LANES + ln] = p[P_ARM]
-        lanes[L_CD * LANES + ln] = p[P_CD]
-        lanes[L_G * LANES + ln] = p[P_G]
-        lanes[L_OMEGA_BAR * LANES + ln] = ob
-        lanes[L_ODD * LANES + ln] = 1.0 if p[P_ODD_FRICTION] != 0.0 else 0.0
-        dt = c[C_SIM_DT]
+            lanes[(L_KFD + q) * LANES + ln] = cfg[i, C_PARAMS + P_KFD + q]
+            lanes[(L_KFA + q) * LANES + ln] = cfg[i, C_PARAMS + P_KFA + q]
+        lanes[L_ARM * LANES + ln] = cfg[i, C_PARAMS + P_ARM]
+        lanes[L_CD * LANES + ln] = cfg[i, C_PARAMS + P_CD]
+        lanes[L_G * LANES + ln] = cfg[i, C_PARAMS + P_G]
+        lanes[L_OMEGA_BAR * LANES + ln] = obar[ln]
+        lanes[L_ODD * LANES + ln] = 1.0 if cfg[i, C_PARAMS + P_ODD_FRICTION] != 0.0 else 0.0
+        dt = cfg[i, C_SIM_DT]
         lanes[L_DT * LANES + ln] = dt
         kk = k[i]
-        if memo.shape[0] > 0 and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
-            row = table[slot[kk]]
+        if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
+            srow = slot[kk]
             for m in range(6 * m_all):
-                grid[m * LANES + ln] = row[N_PRE + m]
+                grid[m * LANES + ln] = table[srow, N_PRE + m]
         else:
-            _lane_grid(kk * c[C_CTRL_DT], dt, n_sub, c[C_DIST:], work, grid, ln, dbuf)
+            _lane_grid(kk * cfg[i, C_CTRL_DT], dt, n_sub, cfg[i, C_DIST:], work, grid, ln,
+                       dbuf)
     last = n_rows - 1
     for ln in range(n_rows, LANES):
         for q in range(N_LANE_ROWS):
@@ -1403,27 +1414,22 @@ def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work,
         i = rows[ln]
         for q in range(N_STATE):
             z[i, q] = lanes[q * LANES + ln]
-        kk = k[i]
-        if memo.shape[0] > 0 and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
-            pre = table[slot[kk], :N_PRE]
-        else:
-            pre = _NO_PRE
-        _row_output(z[i], kk, integ[i], cfg[i], out[i], abuf[ln], nsat[ln], pre)
-        k[i] += 1
+    _rows_output(z, k, integ, cfg, out, abuf, rows, 0, n_rows, nsat, memo, slot, table, True)
+    for ln in range(n_rows):
+        k[rows[ln]] += 1
 
 
 @njit(**_JIT)
 def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-           abuf, nsat, dbuf, use_lanes, memo, slot, table):
+           abuf, nsat, obar, dbuf, use_lanes, memo, slot, table):
     """Step the group ``rows[:n_rows]``: in lanes, or row by row if it is small."""
     if use_lanes and n_rows >= LANE_MIN_ROWS:
         _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                    grid, abuf, nsat, dbuf, memo, slot, table)
+                    grid, abuf, nsat, obar, dbuf, memo, slot, table)
     else:
         for r in range(n_rows):
             i = rows[r]
-            step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf[0])
-            k[i] += 1
+            step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar)
 
 
 @njit(**_JIT)
@@ -1439,6 +1445,7 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
     grid = np.empty((2 * max_sub + 1) * 6 * LANES)
     abuf = np.empty((LANES, 6))
     nsat = np.empty(LANES, dtype=np.int64)
+    obar = np.empty(LANES)
     rows = np.empty(LANES, dtype=np.int64)
     dbuf = np.empty(6)
     n_rows = 0
@@ -1447,26 +1454,24 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
     for i in range(lo, hi):
         if skipping and skip[i] >= 0:
             continue
-        c = cfg[i]
-        if c[C_ROTOR_MODE] != 0.0:
-            step_row(z[i], k[i], integ[i], a[i], c, normalized, out[i], work, abuf[0])
-            k[i] += 1
+        if cfg[i, C_ROTOR_MODE] != 0.0:
+            step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar)
             continue
-        ns = int(c[C_NSUB])
+        ns = int(cfg[i, C_NSUB])
         if n_rows > 0 and ns != n_sub:
             _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, dbuf, use_lanes, memo, slot, table)
+                   grid, abuf, nsat, obar, dbuf, use_lanes, memo, slot, table)
             n_rows = 0
         n_sub = ns
         rows[n_rows] = i
         n_rows += 1
         if n_rows == LANES:
             _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, dbuf, use_lanes, memo, slot, table)
+                   grid, abuf, nsat, obar, dbuf, use_lanes, memo, slot, table)
             n_rows = 0
     if n_rows > 0:
         _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-               abuf, nsat, dbuf, use_lanes, memo, slot, table)
+               abuf, nsat, obar, dbuf, use_lanes, memo, slot, table)
 
 
 @njit(**_JIT)
@@ -1514,10 +1519,11 @@ def _step_into(z, k, integ, a, cfg, normalized, out, use_lanes):
                    True, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
     else:  # (no lane group: spare the lanes' scratch)
         work = np.empty((work_rows(cfg), N_STATE))
-        abuf = np.empty(6)
+        abuf = np.empty((1, 6))
+        nsat = np.empty(1, dtype=np.int64)
+        obar = np.empty(1)
         for i in range(n):
-            step_row(z[i], k[i], integ[i], a[i], cfg[i], normalized, out[i], work, abuf)
-            k[i] += 1
+            step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar)
 
 
 _ROWS_PER_CHUNK = 4 * LANES
@@ -1644,9 +1650,9 @@ def observe_batch(z, k, integ, cfg):
     """Output rows (observation etc.) at the current time without stepping."""
     n = z.shape[0]
     out = np.zeros((n, N_OUT))
+    _rows_output(z, k, integ, cfg, out, _NO_ABUF, _NO_SLOT, 0, n, _NO_SLOT, _NO_MEMO, _NO_SLOT,
+                 _NO_TABLE, False)
     for i in range(n):
-        t = k[i] * cfg[i, C_CTRL_DT]
-        observe_row(z[i], t, integ[i], cfg[i], out[i])
         out[i, O_NSAT] = 0.0  # (rotor speeds, like u, are 0 before the first step)
     return out
 

@@ -31,7 +31,6 @@ from numba import njit, prange  # noqa: E402
 from . import _kernel  # noqa: E402
 from . import disturbances as _dist  # noqa: E402
 from ._layout import (  # noqa: E402
-    C_CTRL_DT,
     N_OBS,
     N_OUT,
     N_STATE,
@@ -808,7 +807,7 @@ def _reset_row(i, j, src, out, z0, z, k, integ, cfg, same_cfg):
         out[i, :] = out[src, :]  # the same (z, t, integ, cfg): the same output
         return src
     out[i, :] = 0.0  # what _kernel.observe_batch gives for the row
-    _kernel.observe_row(z[i], k[i] * cfg[i, C_CTRL_DT], integ[i], cfg[i], out[i])
+    _kernel.observe_row(z, i, k, integ, cfg, out)
     out[i, O_NSAT] = 0.0
     return i
 
