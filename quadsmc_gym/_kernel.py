@@ -1365,113 +1365,106 @@ def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
 
 
 @njit(**_JIT)
-def _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-                abuf, nsat, obar, dbuf, memo, slot, table):
-    """One control step of the virtual-mode rows ``rows[:n_rows]`` (``n_rows <= LANES``, all
-    with ``n_sub`` substeps) in lockstep lanes; the free lanes repeat the last row.  A row
-    with ``memo[i]`` (``memo`` empty: none) whose step index ``k`` has a slot (``slot[k] >= 0``)
-    copies its disturbance grid from ``table[slot[k]]`` (:func:`step_batch_parallel_memo`)."""
-    m_all = 2 * n_sub + 1
-    shared = memo.shape[0] > 0
-    _rows_input(z, a, cfg, normalized, out, abuf, rows, 0, n_rows, nsat, obar)
-    for ln in range(n_rows):
-        i = rows[ln]
-        for q in range(N_STATE):
-            lanes[q * LANES + ln] = z[i, q]
-        for q in range(6):
-            lanes[(L_U + q) * LANES + ln] = out[i, O_U + q]
-        lanes[L_MASS * LANES + ln] = cfg[i, C_PARAMS + P_MASS]
-        lanes[L_IXX * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA]
-        lanes[L_IYY * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA + 1]
-        lanes[L_IZZ * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA + 2]
-        lanes[L_JR * LANES + ln] = cfg[i, C_PARAMS + P_JR]
-        for q in range(3):
-            lanes[(L_KFD + q) * LANES + ln] = cfg[i, C_PARAMS + P_KFD + q]
-            lanes[(L_KFA + q) * LANES + ln] = cfg[i, C_PARAMS + P_KFA + q]
-        lanes[L_ARM * LANES + ln] = cfg[i, C_PARAMS + P_ARM]
-        lanes[L_CD * LANES + ln] = cfg[i, C_PARAMS + P_CD]
-        lanes[L_G * LANES + ln] = cfg[i, C_PARAMS + P_G]
-        lanes[L_OMEGA_BAR * LANES + ln] = obar[ln]
-        lanes[L_ODD * LANES + ln] = 1.0 if cfg[i, C_PARAMS + P_ODD_FRICTION] != 0.0 else 0.0
-        dt = cfg[i, C_SIM_DT]
-        lanes[L_DT * LANES + ln] = dt
-        kk = k[i]
-        if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
-            srow = slot[kk]
-            for m in range(6 * m_all):
-                grid[m * LANES + ln] = table[srow, N_PRE + m]
-        else:
-            _lane_grid(kk * cfg[i, C_CTRL_DT], dt, n_sub, cfg[i, C_DIST:], work, grid, ln,
-                       dbuf)
-    last = n_rows - 1
-    for ln in range(n_rows, LANES):
-        for q in range(N_LANE_ROWS):
-            lanes[q * LANES + ln] = lanes[q * LANES + last]
-        for m in range(6 * m_all):
-            grid[m * LANES + ln] = grid[m * LANES + last]
-    rk4_lanes(lanes, grid, n_sub)
-    for ln in range(n_rows):
-        i = rows[ln]
-        for q in range(N_STATE):
-            z[i, q] = lanes[q * LANES + ln]
-    _rows_output(z, k, integ, cfg, out, abuf, rows, 0, n_rows, nsat, memo, slot, table, True)
-    for ln in range(n_rows):
-        k[rows[ln]] += 1
-
-
-@njit(**_JIT)
-def _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-           abuf, nsat, obar, dbuf, use_lanes, memo, slot, table):
-    """Step the group ``rows[:n_rows]``: in lanes, or row by row if it is small."""
-    if use_lanes and n_rows >= LANE_MIN_ROWS:
-        _step_lanes(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                    grid, abuf, nsat, obar, dbuf, memo, slot, table)
-    else:
-        for r in range(n_rows):
-            i = rows[r]
-            step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar)
-
-
-@njit(**_JIT)
 def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, use_lanes, memo,
                slot, table, skip):
-    """One control step of the rows ``lo:hi``: the virtual-mode rows in groups of
-    :data:`~quadsmc_gym._lanes.LANES` with the same ``n_sub`` integrated in lockstep lanes
-    (:func:`_step_lanes`), the rotor-mode rows (and, with ``use_lanes=False``, every row)
-    one by one (:func:`step_row`); both give every row the same bits.  Rows ``i`` with
-    ``skip[i] >= 0`` (``skip`` empty: none) are left as they are (rows the caller resets)."""
+    """One control step of the rows ``lo:hi``; rows ``i`` with ``skip[i] >= 0`` (``skip``
+    empty: none) are left as they are (rows the caller resets).
+
+    The rotor-mode rows (and, with ``use_lanes=False``, every row) are stepped one by one
+    (:func:`step_row`).  The virtual-mode rows get their inputs in one call
+    (:func:`_rows_input`), are integrated in groups of :data:`~quadsmc_gym._lanes.LANES`
+    consecutive rows with the same ``n_sub`` in lockstep lanes (:func:`rk4_lanes`; the free
+    lanes repeat the group's last row; a group under :data:`LANE_MIN_ROWS` rows row by row,
+    :func:`rk4_hold`), and end in one call (:func:`_rows_output`): every row gets the bits of
+    :func:`step_row`.  A row with ``memo[i]`` (``memo`` empty: none) whose step index ``k``
+    has a slot (``slot[k] >= 0``) copies its disturbance grid from ``table[slot[k]]``
+    (:func:`step_batch_parallel_memo`).  The shared arrays are passed to a function once per
+    call, not per group (each array argument is an atomic reference count, and on threads
+    the counts of one array are contended)."""
+    m = hi - lo
     work = np.empty((w_rows, N_STATE))
     lanes = np.empty(N_LANE_ROWS * LANES)
     grid = np.empty((2 * max_sub + 1) * 6 * LANES)
-    abuf = np.empty((LANES, 6))
-    nsat = np.empty(LANES, dtype=np.int64)
-    obar = np.empty(LANES)
-    rows = np.empty(LANES, dtype=np.int64)
+    rows = np.empty(m, dtype=np.int64)
+    abuf = np.empty((max(m, 1), 6))
+    nsat = np.empty(max(m, 1), dtype=np.int64)
+    obar = np.empty(max(m, 1))
     dbuf = np.empty(6)
-    n_rows = 0
-    n_sub = -1
     skipping = skip.shape[0] > 0
+    n_v = 0
     for i in range(lo, hi):
         if skipping and skip[i] >= 0:
             continue
-        if cfg[i, C_ROTOR_MODE] != 0.0:
+        if not use_lanes or cfg[i, C_ROTOR_MODE] != 0.0:
             step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar)
             continue
-        ns = int(cfg[i, C_NSUB])
-        if n_rows > 0 and ns != n_sub:
-            _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, obar, dbuf, use_lanes, memo, slot, table)
-            n_rows = 0
-        n_sub = ns
-        rows[n_rows] = i
-        n_rows += 1
-        if n_rows == LANES:
-            _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes,
-                   grid, abuf, nsat, obar, dbuf, use_lanes, memo, slot, table)
-            n_rows = 0
-    if n_rows > 0:
-        _flush(z, k, integ, a, cfg, normalized, out, rows, n_rows, n_sub, work, lanes, grid,
-               abuf, nsat, obar, dbuf, use_lanes, memo, slot, table)
+        rows[n_v] = i
+        n_v += 1
+    if n_v == 0:
+        return
+    _rows_input(z, a, cfg, normalized, out, abuf, rows, 0, n_v, nsat, obar)
+    shared = memo.shape[0] > 0
+    g0 = 0
+    while g0 < n_v:  # the groups: runs of rows with one n_sub, at most LANES
+        n_sub = int(cfg[rows[g0], C_NSUB])
+        g1 = g0 + 1
+        while g1 < n_v and g1 - g0 < LANES and int(cfg[rows[g1], C_NSUB]) == n_sub:
+            g1 += 1
+        n_rows = g1 - g0
+        if n_rows < LANE_MIN_ROWS:  # row by row (the same bits, fewer operations)
+            for g in range(g0, g1):
+                i = rows[g]
+                rk4_hold(z[i], out[i, O_U : O_U + 6], k[i] * cfg[i, C_CTRL_DT], cfg[i], n_sub,
+                         cfg[i, C_SIM_DT], work, obar[g])
+            g0 = g1
+            continue
+        m_all = 2 * n_sub + 1
+        for ln in range(n_rows):
+            g = g0 + ln
+            i = rows[g]
+            for q in range(N_STATE):
+                lanes[q * LANES + ln] = z[i, q]
+            for q in range(6):
+                lanes[(L_U + q) * LANES + ln] = out[i, O_U + q]
+            lanes[L_MASS * LANES + ln] = cfg[i, C_PARAMS + P_MASS]
+            lanes[L_IXX * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA]
+            lanes[L_IYY * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA + 1]
+            lanes[L_IZZ * LANES + ln] = cfg[i, C_PARAMS + P_INERTIA + 2]
+            lanes[L_JR * LANES + ln] = cfg[i, C_PARAMS + P_JR]
+            for q in range(3):
+                lanes[(L_KFD + q) * LANES + ln] = cfg[i, C_PARAMS + P_KFD + q]
+                lanes[(L_KFA + q) * LANES + ln] = cfg[i, C_PARAMS + P_KFA + q]
+            lanes[L_ARM * LANES + ln] = cfg[i, C_PARAMS + P_ARM]
+            lanes[L_CD * LANES + ln] = cfg[i, C_PARAMS + P_CD]
+            lanes[L_G * LANES + ln] = cfg[i, C_PARAMS + P_G]
+            lanes[L_OMEGA_BAR * LANES + ln] = obar[g]
+            odd = cfg[i, C_PARAMS + P_ODD_FRICTION] != 0.0
+            lanes[L_ODD * LANES + ln] = 1.0 if odd else 0.0
+            dt = cfg[i, C_SIM_DT]
+            lanes[L_DT * LANES + ln] = dt
+            kk = k[i]
+            if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
+                srow = slot[kk]
+                for q in range(6 * m_all):
+                    grid[q * LANES + ln] = table[srow, N_PRE + q]
+            else:
+                _lane_grid(kk * cfg[i, C_CTRL_DT], dt, n_sub, cfg[i, C_DIST:], work, grid, ln,
+                           dbuf)
+        last = n_rows - 1
+        for ln in range(n_rows, LANES):
+            for q in range(N_LANE_ROWS):
+                lanes[q * LANES + ln] = lanes[q * LANES + last]
+            for q in range(6 * m_all):
+                grid[q * LANES + ln] = grid[q * LANES + last]
+        rk4_lanes(lanes, grid, n_sub)
+        for ln in range(n_rows):
+            i = rows[g0 + ln]
+            for q in range(N_STATE):
+                z[i, q] = lanes[q * LANES + ln]
+        g0 = g1
+    _rows_output(z, k, integ, cfg, out, abuf, rows, 0, n_v, nsat, memo, slot, table, True)
+    for g in range(n_v):
+        k[rows[g]] += 1
 
 
 @njit(**_JIT)
@@ -1527,8 +1520,22 @@ def _step_into(z, k, integ, a, cfg, normalized, out, use_lanes):
 
 
 _ROWS_PER_CHUNK = 4 * LANES
-"""Rows per task of :func:`step_batch_parallel` (a multiple of the lanes; one scratch
-allocation per task)."""
+"""Rows per task of the table fill of :func:`step_batch_parallel_memo` and the least of a
+step's task (:func:`chunk_rows`)."""
+
+
+STEP_TASKS = 16
+"""Tasks of a threaded step (:func:`chunk_rows`): a few per thread for up to 8 threads."""
+
+
+@njit(**_JIT)
+def chunk_rows(n):
+    """Rows per task of a threaded step of ``n`` rows: :data:`STEP_TASKS` tasks, a multiple
+    of :data:`~quadsmc_gym._lanes.LANES`, at least :data:`_ROWS_PER_CHUNK` (each task passes
+    the shared arrays to its functions once: their reference counts, contended between the
+    threads, are paid per task)."""
+    per = (n + STEP_TASKS - 1) // STEP_TASKS
+    return max(_ROWS_PER_CHUNK, (per + LANES - 1) // LANES * LANES)
 
 
 @njit(parallel=True, **_JIT)
@@ -1538,15 +1545,16 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    # contiguous chunks of _ROWS_PER_CHUNK rows, each with its own scratch (allocating it per
-    # row would serialise the threads on the allocator)
-    n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+    # contiguous chunks of rows, each with its own scratch (allocating it per row would
+    # serialise the threads on the allocator)
+    per = chunk_rows(n)
+    n_chunks = (n + per - 1) // per
     w_rows = work_rows(cfg)
     max_sub = _max_sub(cfg)
     for c in prange(n_chunks):
-        lo = c * _ROWS_PER_CHUNK
-        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
-                   w_rows, max_sub, use_lanes, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
+        lo = c * per
+        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + per, n), w_rows, max_sub,
+                   use_lanes, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
     return out
 
 
@@ -1559,7 +1567,7 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     (``k < slot.size``) gets a row of ``table`` (``(cap, N_PRE + 6 (2 n_sub + 1))``: the step's
     end, :func:`_step_ends`, then the grid, :func:`_grid_to`; ``cap`` rows for the first
     ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled by the functions the
-    rows' own step uses (:func:`memo_prepare`, :func:`memo_rows`), and the lanes copy it (:func:`_step_lanes`): the
+    rows' own step uses (:func:`memo_prepare`, :func:`memo_rows`), and the lanes copy it (:func:`_step_rows`): the
     same bits as :func:`step_batch_parallel`, evaluated once per distinct step index instead
     of once per row."""
     n = z.shape[0]
@@ -1572,11 +1580,12 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     for f in prange((left + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK):
         memo_rows(keys, f * _ROWS_PER_CHUNK, min((f + 1) * _ROWS_PER_CHUNK, left), cfg[first],
                   table, w_rows)
-    n_chunks = (n + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK
+    per = chunk_rows(n)
+    n_chunks = (n + per - 1) // per
     for c in prange(n_chunks):
-        lo = c * _ROWS_PER_CHUNK
-        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + _ROWS_PER_CHUNK, n),
-                   w_rows, max_sub, True, memo, slot, table, _NO_SLOT)
+        lo = c * per
+        _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + per, n), w_rows, max_sub,
+                   True, memo, slot, table, _NO_SLOT)
     return out
 
 

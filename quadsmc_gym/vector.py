@@ -822,8 +822,8 @@ def _scatter_reset(out, rows, z0, z, k, integ, cfg, same_cfg):
         src = _reset_row(rows[j], j, src, out, z0, z, k, integ, cfg, same_cfg)
 
 
-_CHUNK = 4 * _kernel.LANES
-"""Rows per task of :func:`_step_threaded` (as the threaded kernel's)."""
+_FILL_CHUNK = 4 * _kernel.LANES
+"""Rows of the shared table per task of :func:`_step_threaded` (as the threaded kernel's)."""
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -845,15 +845,16 @@ def _step_threaded(a, rows, z0, values, flags, obs, out, a64, pos, z, k, integ, 
     left, first = _kernel.memo_prepare(k, cfg, memo, slot, table, keys, pos)
     w_rows = _kernel.work_rows(cfg)
     max_sub = _kernel._max_sub(cfg)
-    for f in prange((left + _CHUNK - 1) // _CHUNK):
-        _kernel.memo_rows(keys, f * _CHUNK, min((f + 1) * _CHUNK, left), cfg[first], table,
-                          w_rows)
+    for f in prange((left + _FILL_CHUNK - 1) // _FILL_CHUNK):
+        _kernel.memo_rows(keys, f * _FILL_CHUNK, min((f + 1) * _FILL_CHUNK, left), cfg[first],
+                          table, w_rows)
     same_cfg = ctl[5] != 0.0
-    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    per = _kernel.chunk_rows(n)  # (rows per task)
+    n_chunks = (n + per - 1) // per
     counts = np.zeros((n_chunks, 2), dtype=np.int64)
     for c in prange(n_chunks):
-        lo = c * _CHUNK
-        hi = min(lo + _CHUNK, n)
+        lo = c * per
+        hi = min(lo + per, n)
         _kernel._step_rows(z, k, integ, a64, cfg, True, out, lo, hi, w_rows, max_sub, True,
                            memo, slot, table, pos)
         src = -1
