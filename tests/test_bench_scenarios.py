@@ -20,7 +20,8 @@ from quadsmc_gym import references as refs
 
 TINY = dict(sections=("scenarios",), warmup=10, scenario_size=4, scenario_steps=60,
             scenario_slow_steps=20, scenario_vector_steps=3, scenario_vector_warmup=2,
-            scenario_kernel_calls=3, scenario_repeats=1)
+            scenario_kernel_calls=3, scenario_repeats=1, steady_steps=3, steady_warmup=2,
+            vector_repeats=1)
 
 
 def _commit_available(commit: str) -> bool:
@@ -78,12 +79,16 @@ def test_bad_commit_gives_a_note_and_the_other_rows():
     assert "'no-such-commit-0' not found" in ref.note
     single = [r for r in rows if "single env" in r.case]
     kernel = [r for r in rows if "kernel alone, N = 4, 1 thread" in r.case]
-    assert len(single) == 7 and len(kernel) == 4
+    vector = [r for r in rows if "vector env, N = 4, steady state" in r.case]
+    assert len(single) == 7 and len(kernel) == 4 and len(vector) == 4
+    assert vector[0].case.startswith("paper-abrupt, ")
     for r in single[1:]:
         assert r.vs == ref.case
     for r in kernel:
         assert r.vs == kernel[0].case
-    for r in [*single[1:4], *kernel[1:]]:
+    for r in vector:
+        assert r.vs == vector[0].case and "fresh interpreters" in r.note
+    for r in [*single[1:4], *kernel[1:], *vector[1:]]:
         assert "target <= 1.25x" in r.note
     for r in single[:4]:
         assert "kernel rows" in r.note

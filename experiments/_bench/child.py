@@ -37,7 +37,15 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
         from .steady import _steady_rates
 
         kwargs = {} if spec.get("info_keys") is None else {"info_keys": tuple(spec["info_keys"])}
-        rates, ended = _steady_rates(spec["n"], spec["scenario"], spec["steps"],
+        scenario = spec["scenario"]
+        if spec.get("disturbance"):  # one of the scenarios section's on paper-abrupt
+            from quadsmc_gym.scenarios import get_scenario
+
+            from .scenarios import benchmark_disturbances
+
+            d = benchmark_disturbances()[spec["disturbance"]][0]
+            scenario = get_scenario(scenario).replace(name=d.name, disturbance=d)
+        rates, ended = _steady_rates(spec["n"], scenario, spec["steps"],
                                      spec["warmup"], spec["repeats"], spec["seed"], **kwargs)
         return rates + [float(e) for e in ended] if spec.get("ended") else rates
     if what == "native":

@@ -24,6 +24,7 @@ from quadsmc_gym import disturbances as dist
 from quadsmc_gym.diagnostics import compiled_step
 from quadsmc_gym.scenarios import Scenario
 
+from .child import _child
 from .common import ROOT, BenchArgs, Row, Timing, _layer_run, measured
 from .single import _timed_run, action_stream
 
@@ -367,7 +368,12 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
     amplitudes: 8 terms of mixed types, 8 harmonics, and the 8 mixed types as 48 single-axis
     terms (target: at most 25 % more time per step than ``paper-abrupt``).  With random
     actions episodes end within ~0.2 s, so the single-env rows include a reset every ~20
-    steps (noise terms are drawn at each reset).
+    steps (noise terms are drawn at each reset).  Then the native vector env at ``N =
+    scenario_size`` (threaded) on the same four disturbances in steady state, as section
+    ``steady`` times it (random actions, ``steady_warmup`` untimed steps, ``steady_steps``
+    timed ones, a fresh interpreter per repeat, interleaved): rows with the scenario's own
+    deterministic disturbance share its evaluation per step index (docs/design.md), a
+    disturbance with a noise term is drawn per episode and evaluated by every row.
 
     *The slow path*: the single env with ``paper-abrupt``'s disturbance and the paper's
     reference as Python callables (``f(t) -> 6 values``, ``f(t) -> (q_d, q_d', q_d'')``;
@@ -429,6 +435,7 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
     if why:
         rows[0].note += (f"; no comparison with the package before composable disturbance "
                          f"terms: {why}")
+    v_rows = _vector_rows(args, cases[:4])
     k_rows = []
     for (c, _, _), kr in zip(kernels, k_rates, strict=True):
         label = f"{c.label.split(', single env')[0]}, kernel alone, N = {n}, 1 thread"
@@ -439,4 +446,31 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
         if k_rows:
             row.note += "; " + _cost_note(row, k_rows[0])
         k_rows.append(row)
-    return commit_rows + rows + k_rows
+    return commit_rows + rows + v_rows + k_rows
+
+
+def _vector_rows(args: BenchArgs, cases: list[_Case]) -> list[Row]:
+    """The native vector env at ``N = scenario_size`` in steady state on the disturbances of
+    ``cases`` (``paper-abrupt`` first), fresh interpreters, repeats interleaved
+    (:func:`bench_scenarios`)."""
+    n = args.scenario_size
+    labels = [""] + list(benchmark_disturbances())
+    rates: list[list[float]] = [[] for _ in labels]
+    for _ in range(args.vector_repeats):
+        for label, r in zip(labels, rates, strict=True):
+            spec = {"what": "steady", "n": n, "scenario": "paper-abrupt", "disturbance": label,
+                    "steps": args.steady_steps, "warmup": args.steady_warmup, "repeats": 1,
+                    "seed": args.seed}
+            r.extend(_child(spec, {}))
+    rows: list[Row] = []
+    for c, r in zip(cases, rates, strict=True):
+        label = f"{c.label.split(', single env')[0]}, vector env, N = {n}, steady state"
+        row = measured("scenarios", label, r, "env-steps/s",
+                       vs=rows[0].case if rows else label,
+                       note=f"{args.steady_warmup} warm-up + {args.steady_steps} steps x "
+                            f"{args.vector_repeats} fresh interpreters, random actions")
+        row.note += f"; {1e6 / row.value:.3g} us/env-step"
+        if rows:
+            row.note += "; " + _cost_note(row, rows[0])
+        rows.append(row)
+    return rows
