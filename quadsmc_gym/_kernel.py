@@ -1066,7 +1066,7 @@ def observe_row(z, i, k, integ, cfg, out):
                  _NO_TABLE, False)
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _rows_input(z, a, cfg, normalized, out, abuf, rows, lo, n_rows, nsat, obar):
     """The input of the steps of the envs ``rows[:n_rows]`` (``rows`` empty: ``lo .. lo +
     n_rows``): ``u`` (and in rotor mode the rotor speeds) into their rows of ``out``, the
@@ -1151,7 +1151,7 @@ def map_rotor(a, cfg, normalized, w, a_used):
     return nsat
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot, table,
                  stepped):
     """The end of the steps of the envs ``rows[:n_rows]`` (``rows`` empty: ``lo .. lo +
