@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from time import perf_counter
 from typing import Any
 
 # numba's OpenMP threads spin-wait between parallel regions by default; on shared cores the
@@ -26,7 +27,7 @@ from gymnasium import error, logger  # noqa: E402
 from gymnasium.utils import seeding  # noqa: E402
 from gymnasium.vector import AutoresetMode, VectorEnv  # noqa: E402
 from gymnasium.vector.utils import batch_space  # noqa: E402
-from numba import njit, prange  # noqa: E402
+from numba import get_num_threads, njit, prange, set_num_threads  # noqa: E402
 
 from . import _kernel  # noqa: E402
 from . import disturbances as _dist  # noqa: E402
@@ -262,6 +263,7 @@ class QuadSMCVectorEnv(VectorEnv):
         self._slots = iter(())
         self._a64 = np.empty((n, self.sim.n_actions))  # the compiled step's float64 actions
         self._pos = np.empty(n, dtype=np.int64)  # (scratch of the threaded step)
+        self._threads = ThreadChooser(get_num_threads())
         self._act_shape = (n, self.sim.n_actions)
         self._ctl = np.array([self._max_steps, self._time_limit or 0, 0.0, self._control_dt,
                               4.0 if self._rotor else 6.0, 0.0])  # see _finish
@@ -459,9 +461,17 @@ class QuadSMCVectorEnv(VectorEnv):
             if not ok:
                 raise ValueError("actions contain NaN or inf; the state was not changed")
         elif self._threaded:
+            chooser = self._threads
+            k = chooser.next()
+            if k != chooser.all:
+                set_num_threads(k)
+            t0 = perf_counter()
             ok, n_ended, n_status = _step_threaded(a, rows, z0, values, flags, obs, out,
                                                    self._a64, self._pos, *self._arrays,
                                                    *self._memo)
+            chooser.record(k, perf_counter() - t0)
+            if k != chooser.all:
+                set_num_threads(chooser.all)
             if not ok:
                 raise ValueError("actions contain NaN or inf; the state was not changed")
         else:
@@ -820,6 +830,57 @@ def _scatter_reset(out, rows, z0, z, k, integ, cfg, same_cfg):
     src = -1
     for j in range(rows.shape[0]):
         src = _reset_row(rows[j], j, src, out, z0, z, k, integ, cfg, same_cfg)
+
+
+class ThreadChooser:
+    """Picks, step by step, the number of numba threads of the threaded vector step: all of
+    them or one, whichever the measured step times say is faster.
+
+    On shared cores a parallel region waits for its slowest thread, and a thread the OS has
+    descheduled makes the threaded step slower than one thread would be.  The chooser keeps an
+    exponential average (weight :attr:`ALPHA`) of the wall time of the steps run with each
+    count; every :attr:`PROBE_EVERY` steps it runs :attr:`PROBE_STEPS` steps with the other
+    count, then keeps the count with the smaller average.  The first :attr:`SKIP` steps (the
+    numba cache loads) are not recorded.  The thread count changes no result: a row's bits do
+    not depend on the thread it runs on."""
+
+    PROBE_EVERY = 100
+    PROBE_STEPS = 3
+    ALPHA = 0.3
+    SKIP = 2
+
+    def __init__(self, n_threads: int) -> None:
+        self.all = max(1, int(n_threads))
+        """The thread count of numba (``NUMBA_NUM_THREADS``; 1: nothing to choose)."""
+        self.current = self.all
+        """The count the chooser keeps between probes."""
+        self.mean: dict[int, float] = {}
+        """The averaged step time per thread count (s)."""
+        self._step = 0
+        self._probe = 0  # probe steps left
+
+    def next(self) -> int:
+        """The thread count for the next step."""
+        if self.all == 1:
+            return 1
+        if self._probe == 0 and self._step >= self.SKIP and (
+                self._step == self.SKIP + 1 or self._step % self.PROBE_EVERY == 0):
+            self._probe = self.PROBE_STEPS
+        if self._probe > 0:
+            return 1 if self.current == self.all else self.all
+        return self.current
+
+    def record(self, n_threads: int, seconds: float) -> None:
+        """The wall time of a step run with ``n_threads`` threads."""
+        self._step += 1
+        if self.all == 1 or self._step <= self.SKIP:
+            return
+        old = self.mean.get(n_threads)
+        self.mean[n_threads] = seconds if old is None else old + self.ALPHA * (seconds - old)
+        if self._probe > 0 and n_threads != self.current:
+            self._probe -= 1
+            if self._probe == 0 and len(self.mean) == 2:
+                self.current = min(self.mean, key=self.mean.__getitem__)
 
 
 _FILL_CHUNK = 4 * _kernel.LANES

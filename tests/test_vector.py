@@ -401,6 +401,62 @@ def test_threaded_step_with_autoresets_equals_small_env(scenario, mode):
     assert big._threaded and not small._threaded
 
 
+def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
+    """The chooser runs the other thread count for a few steps every ``PROBE_EVERY`` steps and
+    keeps the count whose averaged step time is smaller; with one thread it never changes."""
+    from quadsmc_gym.vector import ThreadChooser
+
+    for fast, slow in ((1, 2), (2, 1)):
+        c = ThreadChooser(2)
+        counts = []
+        for _ in range(450):
+            k = c.next()
+            counts.append(k)
+            c.record(k, 0.5 if k == fast else 1.0)
+        assert c.current == fast and set(c.mean) == {1, 2}
+        late = counts[10:]
+        assert late.count(slow) == c.PROBE_STEPS * 4  # probes at steps 100, 200, 300, 400
+        assert counts[c.SKIP + 1 : c.SKIP + 1 + c.PROBE_STEPS] == [1] * c.PROBE_STEPS
+    c = ThreadChooser(1)
+    for _ in range(300):
+        assert c.next() == 1
+        c.record(1, 1.0)
+    assert c.current == 1 and not c.mean
+
+
+def test_thread_count_changes_no_result():
+    """The threaded step with the thread count switched at every step (numba's threads, one)
+    equals the step that keeps all threads, bit for bit, through autoresets."""
+    kw = dict(scenario="paper-abrupt", duration=DURATION)
+    steady, switching = make_native(256, **kw), make_native(256, **kw)
+
+    class Alternate:
+        all = steady._threads.all
+
+        def __init__(self):
+            self.n = 0
+
+        def next(self):
+            self.n += 1
+            return 1 if self.n % 2 else self.all
+
+        def record(self, n_threads, seconds):
+            pass
+
+    switching._threads = Alternate()
+    steady.reset(seed=9)
+    switching.reset(seed=9)
+    rng = np.random.default_rng(2)
+    for _ in range(60):
+        a = rng.uniform(-1.0, 1.0, (256, 6)).astype(np.float32)
+        for x, y in zip(steady.step(a)[:4], switching.step(a)[:4], strict=True):
+            assert x.tobytes() == y.tobytes()
+    assert switching._threads.n == 60
+    from numba import get_num_threads
+
+    assert get_num_threads() == steady._threads.all  # restored after each step
+
+
 def test_disturbance_shares_sines_exactly():
     """The kernel reuses one sine for axes with equal (omega, phase): same values as the
     direct formula ``b + a sin(omega t + phase)``, also when they differ."""
