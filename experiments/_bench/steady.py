@@ -307,8 +307,9 @@ def step_profile(n: int, scenario: str = "paper-abrupt", residual: bool = False,
     initial-state draws of the rows autoreset in a steady-state step, the compiled finish
     (reward, flags, observation and the scatter autoreset of those rows, in a compiled call),
     the ``info``, (residual) the expert; ``python`` is the rest (argument checks, the step's
-    arrays, the interpreter).  Below 256 rows the step makes the kernel and the finish one
-    compiled call, so the two parts count one call's entry twice.  Random actions, after
+    arrays, the interpreter).  The step makes the kernel and the finish one compiled call (from
+    256 rows a parallel one, the kernel part timed here as the threaded kernel), so the two
+    parts count one call's entry twice.  Random actions, after
     ``warmup`` steps."""
     from quadsmc_gym.env import observation
     from quadsmc_gym.layout import OUT
