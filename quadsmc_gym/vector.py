@@ -838,16 +838,15 @@ class ThreadChooser:
 
     On shared cores a parallel region waits for its slowest thread, and a thread the OS has
     descheduled makes the threaded step slower than one thread would be.  The chooser keeps an
-    exponential average (weight :attr:`ALPHA`) of the wall time of the steps run with each
-    count; every :attr:`PROBE_EVERY` steps it runs :attr:`PROBE_STEPS` steps with the other
-    count, then keeps the count with the smaller average.  The first :attr:`SKIP` steps (the
-    numba cache loads) are not recorded.  The thread count changes no result: a row's bits do
-    not depend on the thread it runs on."""
+    exponential average (weight :attr:`ALPHA`) of the wall time of the recent steps run with
+    the current count; every :attr:`PROBE_EVERY` steps it runs :attr:`PROBE_STEPS` steps
+    with the other count and switches if their mean is smaller (both measured on the same
+    stretch of the run, so the state of the episodes and of the machine is comparable).  The
+    thread count changes no result: a row's bits do not depend on the thread it runs on."""
 
     PROBE_EVERY = 100
     PROBE_STEPS = 3
     ALPHA = 0.3
-    SKIP = 2
 
     def __init__(self, n_threads: int) -> None:
         self.all = max(1, int(n_threads))
@@ -855,17 +854,20 @@ class ThreadChooser:
         self.current = self.all
         """The count the chooser keeps between probes."""
         self.mean: dict[int, float] = {}
-        """The averaged step time per thread count (s)."""
+        """The last measured step time per thread count (s): the average of the current
+        count's recent steps, the other's last probe."""
         self._step = 0
         self._probe = 0  # probe steps left
+        self._probe_sum = 0.0
 
     def next(self) -> int:
         """The thread count for the next step."""
         if self.all == 1:
             return 1
-        if self._probe == 0 and self._step >= self.SKIP and (
-                self._step == self.SKIP + 1 or self._step % self.PROBE_EVERY == 0):
+        if self._probe == 0 and self._step > 0 and self._step % self.PROBE_EVERY == 0 \
+                and self.current in self.mean:
             self._probe = self.PROBE_STEPS
+            self._probe_sum = 0.0
         if self._probe > 0:
             return 1 if self.current == self.all else self.all
         return self.current
@@ -873,14 +875,19 @@ class ThreadChooser:
     def record(self, n_threads: int, seconds: float) -> None:
         """The wall time of a step run with ``n_threads`` threads."""
         self._step += 1
-        if self.all == 1 or self._step <= self.SKIP:
+        if self.all == 1:
             return
-        old = self.mean.get(n_threads)
-        self.mean[n_threads] = seconds if old is None else old + self.ALPHA * (seconds - old)
-        if self._probe > 0 and n_threads != self.current:
-            self._probe -= 1
-            if self._probe == 0 and len(self.mean) == 2:
-                self.current = min(self.mean, key=self.mean.__getitem__)
+        if n_threads == self.current:
+            old = self.mean.get(n_threads)
+            self.mean[n_threads] = seconds if old is None else old + self.ALPHA * (seconds - old)
+            return
+        self._probe_sum += seconds
+        self._probe -= 1
+        if self._probe == 0:
+            probe = self._probe_sum / self.PROBE_STEPS
+            self.mean[n_threads] = probe
+            if probe < self.mean[self.current]:
+                self.current = n_threads
 
 
 _FILL_CHUNK = 4 * _kernel.LANES

@@ -413,10 +413,13 @@ def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
             k = c.next()
             counts.append(k)
             c.record(k, 0.5 if k == fast else 1.0)
-        assert c.current == fast and set(c.mean) == {1, 2}
-        late = counts[10:]
-        assert late.count(slow) == c.PROBE_STEPS * 4  # probes at steps 100, 200, 300, 400
-        assert counts[c.SKIP + 1 : c.SKIP + 1 + c.PROBE_STEPS] == [1] * c.PROBE_STEPS
+        assert c.current == fast and c.mean == {1: 0.5 if fast == 1 else 1.0,
+                                                2: 0.5 if fast == 2 else 1.0}
+        assert counts[:100] == [2] * 100  # all threads until the first probe
+        assert counts[100:103] == [1] * c.PROBE_STEPS  # the first probe: one thread
+        # then the faster count, and a probe of the slower one every PROBE_EVERY steps
+        assert counts[103:].count(slow) == 3 * c.PROBE_STEPS  # probes at 200, 300, 400
+        assert all(k == fast for k in counts[403:])
     c = ThreadChooser(1)
     for _ in range(300):
         assert c.next() == 1
