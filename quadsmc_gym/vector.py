@@ -144,10 +144,12 @@ class QuadSMCVectorEnv(VectorEnv):
         scenarios reset row by row.  Below 256 envs a step is one compiled call; the arrays
         it returns are fresh (views into blocks allocated for several steps, never written by
         a later step) and an action array of float32 or float64 in C order is not copied.
-        ``N >= 256`` steps the kernel on numba's threads (``NUMBA_NUM_THREADS``); this module
-        sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is set, so idle OpenMP threads sleep instead
-        of spinning on shared cores (``python -m experiments.bench --sections load`` measures
-        both, idle and with every core busy).
+        ``N >= 256`` steps the kernel, the autoreset and the finish in one call on numba's
+        threads (``NUMBA_NUM_THREADS``), or on one thread while the measured step times say
+        that is faster (:class:`ThreadChooser`: on cores shared with other busy processes);
+        this module sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is set, so idle OpenMP threads
+        sleep instead of spinning on shared cores (``python -m experiments.bench --sections
+        load`` measures both, idle and with every core busy).
 
     Reset options
         ``"state"``: an initial state ``(12,)`` for all envs or ``(N, 12)`` (row ``i`` for env
