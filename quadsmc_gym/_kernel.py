@@ -1097,26 +1097,29 @@ def _rows_input(z, a, cfg, normalized, out, abuf, rows, lo, n_rows, nsat, obar):
         for j in range(6):
             half = cfg[i, C_UHALF + j]
             trim = cfg[i, C_UTRIM + j]
-            if normalized:
-                aj = min(max(a[i, j], -1.0), 1.0)
-                uj = trim + half * aj
-            else:
-                uj = a[i, j]
-            if saturate:
-                u_lo = cfg[i, C_ULO + j]
-                u_hi = cfg[i, C_UHI + j]
-                if uj <= u_lo:
-                    uj = u_lo
-                    n_at += 1
-                elif uj >= u_hi:
-                    uj = u_hi
-                    n_at += 1
+            uj, at = _map_one(a[i, j], trim, half, cfg[i, C_ULO + j], cfg[i, C_UHI + j],
+                              normalized, saturate)
+            n_at += at
             out[i, O_U + j] = uj
             abuf[ln, j] = (uj - trim) / half
         for j in range(N_ROTORS):
             out[i, O_ROTOR + j] = 0.0
         nsat[ln] = n_at
         obar[ln] = cfg[i, C_OMEGA_BAR]
+
+
+@njit(inline="always", **_JIT)
+def _map_one(a, trim, half, lo, hi, normalized, saturate):
+    """One input of an action ``a``: ``trim + half * clip(a, -1, 1)`` if ``normalized``, else
+    ``a`` as it is; clipped to ``[lo, hi]`` if ``saturate``.  Returns ``(input, 1 if it is at a
+    bound else 0)``."""
+    u = trim + half * min(max(a, -1.0), 1.0) if normalized else a
+    if saturate:
+        if u <= lo:
+            return lo, 1
+        if u >= hi:
+            return hi, 1
+    return u, 0
 
 
 @njit(**_JIT)
@@ -1134,18 +1137,8 @@ def map_rotor(a, cfg, normalized, w, a_used):
     trim = 0.5 * (lo + hi)
     half = 0.5 * (hi - lo)
     for i in range(N_ROTORS):
-        if normalized:
-            ai = min(max(a[i], -1.0), 1.0)
-            wi = trim + half * ai
-        else:
-            wi = a[i]
-        if saturate:
-            if wi <= lo:
-                wi = lo
-                nsat += 1
-            elif wi >= hi:
-                wi = hi
-                nsat += 1
+        wi, at = _map_one(a[i], trim, half, lo, hi, normalized, saturate)
+        nsat += at
         w[i] = wi
         a_used[i] = (wi - trim) / half
     return nsat
@@ -1519,9 +1512,9 @@ def _step_into(z, k, integ, a, cfg, normalized, out, use_lanes):
             step_row(z, i, k, integ, a, cfg, normalized, out, work, abuf, nsat, obar)
 
 
-_ROWS_PER_CHUNK = 4 * LANES
-"""Rows per task of the table fill of :func:`step_batch_parallel_memo` and the least of a
-step's task (:func:`chunk_rows`)."""
+FILL_ROWS = 4 * LANES
+"""Rows per task of the shared table's fill (:func:`step_batch_parallel_memo`, the vector
+env's threaded step) and the fewest rows of a step's task (:func:`chunk_rows`)."""
 
 
 STEP_TASKS = 16
@@ -1531,11 +1524,11 @@ STEP_TASKS = 16
 @njit(**_JIT)
 def chunk_rows(n):
     """Rows per task of a threaded step of ``n`` rows: :data:`STEP_TASKS` tasks, a multiple
-    of :data:`~quadsmc_gym._lanes.LANES`, at least :data:`_ROWS_PER_CHUNK` (each task passes
+    of :data:`~quadsmc_gym._lanes.LANES`, at least :data:`FILL_ROWS` (each task passes
     the shared arrays to its functions once: their reference counts, contended between the
     threads, are paid per task)."""
     per = (n + STEP_TASKS - 1) // STEP_TASKS
-    return max(_ROWS_PER_CHUNK, (per + LANES - 1) // LANES * LANES)
+    return max(FILL_ROWS, (per + LANES - 1) // LANES * LANES)
 
 
 @njit(parallel=True, **_JIT)
@@ -1577,8 +1570,8 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     left, first = memo_prepare(k, cfg, memo, slot, table, keys, _NO_SLOT)
     w_rows = work_rows(cfg)
     max_sub = _max_sub(cfg)
-    for f in prange((left + _ROWS_PER_CHUNK - 1) // _ROWS_PER_CHUNK):
-        memo_rows(keys, f * _ROWS_PER_CHUNK, min((f + 1) * _ROWS_PER_CHUNK, left), cfg[first],
+    for f in prange((left + FILL_ROWS - 1) // FILL_ROWS):
+        memo_rows(keys, f * FILL_ROWS, min((f + 1) * FILL_ROWS, left), cfg[first],
                   table, w_rows)
     per = chunk_rows(n)
     n_chunks = (n + per - 1) // per
@@ -1659,10 +1652,9 @@ def observe_batch(z, k, integ, cfg):
     """Output rows (observation etc.) at the current time without stepping."""
     n = z.shape[0]
     out = np.zeros((n, N_OUT))
+    # (u, the rotor speeds and the saturation count stay 0 before the first step)
     _rows_output(z, k, integ, cfg, out, _NO_ABUF, _NO_SLOT, 0, n, _NO_SLOT, _NO_MEMO, _NO_SLOT,
                  _NO_TABLE, False)
-    for i in range(n):
-        out[i, O_NSAT] = 0.0  # (rotor speeds, like u, are 0 before the first step)
     return out
 
 

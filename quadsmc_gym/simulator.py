@@ -526,13 +526,14 @@ class Simulator:
         if a.shape != (self.num, self.n_actions):
             raise ValueError(f"action must have shape ({self.num}, {self.n_actions}), "
                              f"got {a.shape}")
-        fn = _kernel.step_batch
         if not self.compiled_only:
             if not np.all(np.isfinite(a)):
                 raise ValueError("action contains NaN or inf; the state was not changed")
             self._prepare_step()
-        out = self.kernel_step(a, normalized) if self._parallel else \
-            fn(self.z, self.k, self.integ, a, self.cfg, normalized)
+        if self._parallel:
+            out = self.kernel_step(a, normalized)
+        else:
+            out = _kernel.step_batch(self.z, self.k, self.integ, a, self.cfg, normalized)
         if out.shape[0] == 0:
             raise ValueError("action contains NaN or inf; the state was not changed")
         return out

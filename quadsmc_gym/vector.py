@@ -820,7 +820,6 @@ def _reset_row(i, j, src, out, z0, z, k, integ, cfg, same_cfg):
         return src
     out[i, :] = 0.0  # what _kernel.observe_batch gives for the row
     _kernel.observe_row(z, i, k, integ, cfg, out)
-    out[i, O_NSAT] = 0.0
     return i
 
 
@@ -892,10 +891,6 @@ class ThreadChooser:
                 self.current = n_threads
 
 
-_FILL_CHUNK = 4 * _kernel.LANES
-"""Rows of the shared table per task of :func:`_step_threaded` (as the threaded kernel's)."""
-
-
 @njit(parallel=True, cache=True, nogil=True)
 def _step_threaded(a, rows, z0, values, flags, obs, out, a64, pos, z, k, integ, cfg, elapsed,
                    ended, last, ctl, memo, slot, table, keys):
@@ -915,9 +910,9 @@ def _step_threaded(a, rows, z0, values, flags, obs, out, a64, pos, z, k, integ, 
     left, first = _kernel.memo_prepare(k, cfg, memo, slot, table, keys, pos)
     w_rows = _kernel.work_rows(cfg)
     max_sub = _kernel._max_sub(cfg)
-    for f in prange((left + _FILL_CHUNK - 1) // _FILL_CHUNK):
-        _kernel.memo_rows(keys, f * _FILL_CHUNK, min((f + 1) * _FILL_CHUNK, left), cfg[first],
-                          table, w_rows)
+    fill = _kernel.FILL_ROWS
+    for f in prange((left + fill - 1) // fill):
+        _kernel.memo_rows(keys, f * fill, min((f + 1) * fill, left), cfg[first], table, w_rows)
     same_cfg = ctl[5] != 0.0
     per = _kernel.chunk_rows(n)  # (rows per task)
     n_chunks = (n + per - 1) // per

@@ -103,7 +103,7 @@ UNSATURATED = Simulator(get_scenario("paper-abrupt-reference"), 1, saturate=Fals
 
 @given(any_actions)
 def test_kernel_clips_normalised_actions_even_without_saturation(a):
-    """``map_input`` clips ``a`` to [-1, 1] itself; the physical bounds (``saturate``) are a
+    """The kernel's input map clips ``a`` to [-1, 1] itself; the physical bounds (``saturate``) are a
     separate, second clip.  With saturation off, the applied input is still the map of the
     clipped action."""
     sim = UNSATURATED
