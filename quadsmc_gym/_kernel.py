@@ -1659,6 +1659,32 @@ def observe_batch(z, k, integ, cfg):
 
 
 @njit(**_JIT)
+def first_order(w, spec, axes, x):
+    """First-order noise of several terms in one call.  Row ``r`` of ``spec`` is ``(lo, n, a,
+    c, out, m)``: the term's ``n m`` white-noise values ``w[lo:]`` (sample-major, ``m`` axes:
+    ``axes[r, :m]``) give ``x_0 = w_0``, ``x_{j+1} = a x_j + c w_{j+1}`` on each axis, written
+    into the ``(n, 6)`` samples at ``x[out:]`` (flat; 0 on the other axes).  The expressions are
+    :func:`linear_recursion`'s for a one-state filter: the same bits."""
+    for r in range(spec.shape[0]):
+        lo = int(spec[r, 0])
+        n = int(spec[r, 1])
+        a = spec[r, 2]
+        c = spec[r, 3]
+        o = int(spec[r, 4])
+        m = int(spec[r, 5])
+        for q in range(6 * n):
+            x[o + q] = 0.0
+        for q in range(m):
+            x[o + axes[r, q]] = w[lo + q]
+        for j in range(1, n):
+            for q in range(m):
+                i = axes[r, q]
+                v = 0.0
+                v += a * x[o + 6 * (j - 1) + i] + c * w[lo + m * j + q]
+                x[o + 6 * j + i] = v
+
+
+@njit(**_JIT)
 def linear_recursion(phi, lq, x0, w):
     """``x_0 = x0``, ``x_{j+1} = phi x_j + lq w_{j+1}`` for a ``k``-state filter on 6 axes:
     ``phi``, ``lq`` ``(k, k)``, ``x0`` ``(k, 6)``, ``w`` ``(n, k, 6)`` -> ``(n, k, 6)`` (the

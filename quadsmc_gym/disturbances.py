@@ -521,20 +521,35 @@ class Noise(Term):
             raise ValueError("noise: a noise term needs a seed source: seed=<int>, or the "
                              "generator of sample(rng) (the env's np_random at reset); got "
                              "neither")
+        samples = _coloured(rng, self._n_samples(horizon), self.dt, self.tau, self.form,
+                            self._axes())
+        samples.flags.writeable = False
+        return self._with_samples(samples)
+
+    def _axes(self) -> tuple[int, ...]:
+        """The axes the term acts on (nonzero amplitude): the axes whose samples are drawn."""
+        return tuple(i for i, v in enumerate(self.amplitude) if v != 0.0)
+
+    def _n_samples(self, horizon: float | None) -> int:
+        """The number of grid samples drawn on ``[0, duration or horizon]``."""
         span = self.duration if self.duration is not None else horizon
         if span is None:
             raise ValueError("noise.duration is required when no horizon is given (the env "
                              "passes its episode length)")
-        n = int(math.ceil(span / self.dt - 1e-9)) + 2
-        samples = _coloured(rng, n, self.dt, self.tau, self.form)
-        samples.flags.writeable = False
-        # (a copy with the new samples, without re-running the checks: the fields are this
-        # term's, the samples finite by construction; at every reset of a noisy episode)
+        return int(math.ceil(span / self.dt - 1e-9)) + 2
+
+    def _with_samples(self, samples: np.ndarray, fields: dict | None = None) -> Noise:
+        """A copy with ``samples``, without re-running the checks (the fields are this term's,
+        the samples finite by construction; at every reset of a noisy episode); ``fields``:
+        :meth:`_fields` if the caller has it."""
         new = object.__new__(Noise)
-        new.__dict__.update({k: v for k, v in self.__dict__.items()
-                             if k not in ("_kernel_rows", "_step_tables")})
-        object.__setattr__(new, "samples", samples)
+        new.__dict__.update(self._fields() if fields is None else fields)
+        new.__dict__["samples"] = samples
         return new
+
+    def _fields(self) -> dict:
+        """The attributes a drawn copy inherits (not the per-term caches)."""
+        return {k: v for k, v in self.__dict__.items() if k not in _TERM_CACHES}
 
     def _rows(self):
         if self.samples is None:
@@ -562,13 +577,29 @@ def _expm(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str) -> np.ndarray:
-    """``(n, 6)`` unit-variance samples at ``t = j dt`` of the stationary filtered process."""
+def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str,
+              axes: tuple[int, ...] = tuple(range(6))) -> np.ndarray:
+    """``(n, 6)`` unit-variance samples at ``t = j dt`` of the stationary filtered process on
+    ``axes`` (0 on the others, which draw nothing from ``rng``)."""
+    w = rng.standard_normal((n, NOISE_STATES[form], len(axes)))
+    return _filtered(w, _filter(dt, tau, form), axes)
+
+
+NOISE_STATES = {"first-order": 1, "dryden": 2}
+"""States of each noise form's filter: the white-noise draws per sample and axis."""
+
+_TERM_CACHES = ("_kernel_rows", "_step_tables")
+"""Per-term caches a drawn copy of a noise term does not inherit."""
+
+
+@functools.lru_cache(maxsize=256)
+def _filter(dt: float, tau: float, form: str) -> tuple:
+    """The exact discretisation of a noise form's filter on the grid ``dt`` (a function of
+    ``dt``, ``tau`` and the form only, so computed once): ``(a, c)`` of ``x_{j+1} = a x_j + c
+    w_{j+1}`` (first order, ``x_0 = w_0``), or ``(Phi, Lq, Lp, C, scale)`` (Dryden)."""
     if form == "first-order":
         a = math.exp(-dt / tau)
-        w = rng.standard_normal((n, 1, 6))
-        c = math.sqrt(1.0 - a * a)
-        return _kernel.linear_recursion(np.array([[a]]), np.array([[c]]), w[0], w)[:, 0]
+        return a, math.sqrt(1.0 - a * a)
     # dryden: y = (1 + sqrt3 tau s)/(1 + tau s)^2 w; state (x, x'), (tau s + 1)^2 x = w
     A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
     B = np.array([[0.0], [1.0 / tau**2]])
@@ -588,9 +619,29 @@ def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str
     scale = 1.0 / math.sqrt(float(C @ P @ C))
     Lq = np.linalg.cholesky(Q + 1e-300 * np.eye(2))
     Lp = np.linalg.cholesky(P)
-    w = rng.standard_normal((n, 2, 6))
+    for arr in (Phi, Lq, Lp, C):
+        arr.flags.writeable = False
+    return Phi, Lq, Lp, C, scale
+
+
+def _filtered(w: np.ndarray, coeffs: tuple, axes: tuple[int, ...]) -> np.ndarray:
+    """The ``(n, 6)`` samples of one noise term from its white noise ``w`` ``(n, k, m)`` on its
+    ``m`` axes and its filter (:func:`_filter`)."""
+    n, _, m = w.shape
+    if len(coeffs) == 2:
+        x = np.empty(6 * n)
+        idx = np.zeros((1, 6), dtype=np.int64)
+        idx[0, :m] = axes
+        _kernel.first_order(w.reshape(-1), np.array([[0.0, n, *coeffs, 0.0, m]]), idx, x)
+        return x.reshape(n, 6)
+    Phi, Lq, Lp, C, scale = coeffs
     x = _kernel.linear_recursion(Phi, Lq, Lp @ w[0], w)
-    return scale * np.einsum("k,nkj->nj", C, x)
+    y = scale * np.einsum("k,nkj->nj", C, x)
+    if m == 6:
+        return y
+    out = np.zeros((n, 6))
+    out[:, list(axes)] = y
+    return out
 
 
 # ---- term constructors ------------------------------------------------------------------------
@@ -708,7 +759,7 @@ class Disturbance:
         (``inf`` if none), used by the metrics (ITAE from ``t_on``, recovery after ``t_off``).
     """
 
-    __slots__ = ("terms", "name", "base", "burst", "_packed", "_source", "_templates")
+    __slots__ = ("terms", "name", "base", "burst", "_packed", "_source", "_templates", "_plans")
 
     def __init__(self, terms: Sequence[Term] = (), name: str = "custom", *,
                  base: Harmonic | None = None, burst: Harmonic | None = None,
@@ -747,6 +798,7 @@ class Disturbance:
         object.__setattr__(self, "_packed", None)
         object.__setattr__(self, "_source", None)  # the disturbance this one was drawn from
         object.__setattr__(self, "_templates", None)  # its packed blocks, by rates and sizes
+        object.__setattr__(self, "_plans", None)  # what sample() draws, by horizon
 
     def __setattr__(self, name, value):
         raise AttributeError("Disturbance is immutable")
@@ -757,7 +809,7 @@ class Disturbance:
     def __setstate__(self, state):
         for k, v in state.items():
             object.__setattr__(self, k, v)
-        for k in ("_packed", "_source", "_templates"):
+        for k in ("_packed", "_source", "_templates", "_plans"):
             object.__setattr__(self, k, None)
 
     def __repr__(self) -> str:
@@ -805,12 +857,75 @@ class Disturbance:
                horizon: float | None = None) -> Disturbance:
         """Itself if deterministic; else a copy with every :class:`Noise` term drawn (from
         its ``seed``, else from ``rng``) on ``[0, horizon]``."""
-        if not any(t._random for t in self.terms):
+        plan = self._draw_plan(horizon)
+        if plan is None:
             return self
-        terms = tuple(t.draw(rng, horizon) if t._random else t for t in self.terms)
-        out = Disturbance(terms, name=self.name)
-        object.__setattr__(out, "_source", self)
+        seeded, fresh, total, spec, axes, size = plan
+        terms = list(self.terms)
+        for k, drawn in seeded:  # (the same samples at every draw)
+            terms[k] = drawn
+        if fresh:
+            if rng is None:
+                fresh[0][1].draw(None)  # (raises: no seed source)
+            # one draw for every term: the generator's stream in the terms' order, the
+            # values of a draw per term; the first-order filters in one compiled call
+            w = rng.standard_normal(total)
+            x = np.empty(size)
+            _kernel.first_order(w, spec, axes, x)
+            for k, term, fields, lo, hi, shape, coeffs, at in fresh:
+                if at >= 0:  # first order: (n, 6) at x[at:]
+                    samples = x[at : at + 6 * shape[0]].reshape(-1, 6)
+                else:
+                    samples = _filtered(w[lo:hi].reshape(shape), coeffs, term._axes())
+                samples.flags.writeable = False
+                terms[k] = term._with_samples(samples, fields)
+        out = object.__new__(Disturbance)
+        for slot, value in (("terms", tuple(terms)), ("name", self.name), ("base", self.base),
+                            ("burst", self.burst), ("_packed", None), ("_source", self),
+                            ("_templates", None), ("_plans", None)):
+            object.__setattr__(out, slot, value)
         return out
+
+    def _draw_plan(self, horizon: float | None):
+        """What :meth:`sample` draws on ``[0, horizon]`` (cached per horizon): ``None`` if no
+        term is random, else ``(seeded, fresh, total, spec, axes, size)``: the seeded noise
+        terms already drawn ``[(index, term)]``; the others ``[(index, term, its fields, lo,
+        hi, (n, k, m), filter, at)]`` with their slice ``lo:hi`` of the ``total`` white-noise
+        values drawn from the generator (``n`` samples of ``k`` filter states on the term's
+        ``m`` axes); the first-order terms' rows ``spec`` and ``axes`` of
+        :func:`quadsmc_gym._kernel.first_order`, which writes their samples into ``size``
+        floats, term by term at ``at`` (-1: a Dryden term, filtered in numpy)."""
+        plans = self._plans
+        if plans is None:
+            plans = {}
+            object.__setattr__(self, "_plans", plans)
+        if horizon in plans:
+            return plans[horizon]
+        plan = None
+        if any(t._random for t in self.terms):
+            seeded, fresh, total, spec, axes, size = [], [], 0, [], [], 0
+            for k, t in enumerate(self.terms):
+                if not t._random:
+                    continue
+                if t.seed is not None:
+                    seeded.append((k, t.draw(None, horizon)))
+                    continue
+                on = t._axes()
+                shape = (t._n_samples(horizon), NOISE_STATES[t.form], len(on))
+                coeffs = _filter(t.dt, t.tau, t.form)
+                at = -1
+                if len(coeffs) == 2:
+                    at = size
+                    spec.append((total, shape[0], *coeffs, at, len(on)))
+                    axes.append(on + (0,) * (6 - len(on)))
+                    size += 6 * shape[0]
+                n_w = shape[0] * shape[1] * shape[2]
+                fresh.append((k, t, t._fields(), total, total + n_w, shape, coeffs, at))
+                total += n_w
+            plan = (seeded, fresh, total, np.array(spec, dtype=float).reshape(-1, 6),
+                    np.array(axes, dtype=np.int64).reshape(-1, 6), size)
+        plans[horizon] = plan
+        return plan
 
     # ---- the kernel's block ----------------------------------------------------------------
     def pack(self, rates: tuple[float, int] | None = None) -> np.ndarray:
@@ -842,24 +957,27 @@ class Disturbance:
         src = self._source
         if src is None:
             return _pack_rows(self.terms, key)
-        sizes = tuple(t.samples.size for t in self.terms if t._random)
         if src._templates is None:
-            object.__setattr__(src, "_templates", {})
+            object.__setattr__(src, "_templates", {
+                "random": [k for k, t in enumerate(src.terms) if t._random]})
+        terms = self.terms
+        sizes = tuple(terms[k].samples.size for k in src._templates["random"])
         template = src._templates.get((key, sizes))
         if template is None:
             fills: list = []
-            block = _pack_rows(self.terms, key, fills)
+            block = _pack_rows(terms, key, fills)
             block.flags.writeable = False
+            # (the columns of a merged row: a slice if they are contiguous)
+            fills = [(k, offset, size, _column_index(cols)) for k, offset, size, cols in fills]
             src._templates[(key, sizes)] = (block, fills)
             return block
         block, fills = template
         out = block.copy()
         for k, offset, size, cols in fills:
             if cols is None:
-                out[offset : offset + size] = self.terms[k].samples.reshape(-1)
+                out[offset : offset + size] = terms[k].samples.reshape(-1)
             else:  # (the columns of a merged row)
-                view = out[offset : offset + size].reshape(-1, 6)
-                view[:, list(cols)] = self.terms[k].samples[:, list(cols)]
+                out[offset : offset + size].reshape(-1, 6)[:, cols] = terms[k].samples[:, cols]
         return out
 
     to_array = pack
@@ -872,6 +990,15 @@ class Disturbance:
 
     def to_spec(self) -> list[dict[str, Any]]:
         return [t.to_spec() for t in self.terms]
+
+
+def _column_index(cols):
+    """A merged row's columns (a sequence of axes, or None: all) as an index: a slice if they
+    are contiguous, else a list."""
+    if cols is None:
+        return None
+    cols = [int(c) for c in cols]
+    return slice(cols[0], cols[-1] + 1) if cols == list(range(cols[0], cols[-1] + 1)) else cols
 
 
 def _term_rows(term: Term) -> tuple[np.ndarray, list[tuple[int, int, np.ndarray]]]:

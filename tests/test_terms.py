@@ -160,6 +160,108 @@ def test_noise_is_seeded_coloured_and_interpolated(form):
     assert np.array_equal(e1, e2) and not own.random
 
 
+def _reference_noise(w, dt, tau, form):
+    """The noise forms' exact discretisation from white noise ``w`` ``(n, k)`` of one axis, by
+    scipy (independent of the package's Van Loan and recursion): first order ``x_0 = w_0``,
+    ``x_{j+1} = a x_j + sqrt(1 - a^2) w_{j+1}``; Dryden ``(1 + sqrt3 tau s) / (1 + tau s)^2``
+    in state form, stationary start, scaled to unit variance."""
+    import scipy.linalg
+
+    if form == "first-order":
+        a = math.exp(-dt / tau)
+        x = np.empty(w.shape[0])
+        x[0] = w[0, 0]
+        for j in range(1, w.shape[0]):
+            x[j] = a * x[j - 1] + math.sqrt(1.0 - a * a) * w[j, 0]
+        return x
+    A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
+    B = np.array([[0.0], [1.0 / tau**2]])
+    C = np.array([1.0, math.sqrt(3.0) * tau])
+    M = np.zeros((4, 4))
+    M[:2, :2], M[:2, 2:], M[2:, 2:] = -A, B @ B.T, A.T
+    E = scipy.linalg.expm(M * dt)
+    Phi = E[2:, 2:].T
+    Q = Phi @ E[:2, 2:]
+    P = scipy.linalg.solve_discrete_lyapunov(Phi, 0.5 * (Q + Q.T))
+    Lq, Lp = np.linalg.cholesky(0.5 * (Q + Q.T)), np.linalg.cholesky(0.5 * (P + P.T))
+    x = np.empty((w.shape[0], 2))
+    x[0] = Lp @ w[0]
+    for j in range(1, w.shape[0]):
+        x[j] = Phi @ x[j - 1] + Lq @ w[j]
+    return (x @ C) / math.sqrt(C @ P @ C)
+
+
+@pytest.mark.parametrize("form", ["first-order", "dryden"])
+def test_noise_draws_one_stream_in_term_order_on_the_active_axes(form):
+    """A disturbance's noise terms draw, in the terms' order, ``n`` samples of ``k`` filter
+    states on each axis they act on (nonzero amplitude) and nothing for the others; the
+    samples are the filter's exact discretisation of those draws (against an independent
+    scipy construction), and one ``sample`` draws what the terms' own draws would."""
+    amps = ([0.5, 1.0, 2.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.3, 0.0, 0.0, 0.0])
+    terms = [dist.noise(amplitude=amps[0], tau=0.3, form=form, dt=0.01),
+             dist.Harmonic(amplitude=0.2, omega=1.0),
+             dist.noise(amplitude=amps[1], tau=0.7, form=form, dt=0.05, duration=2.0),
+             dist.noise(amplitude=1.0, tau=0.4, form="first-order", dt=0.02, seed=3)]
+    d = dist.Disturbance(terms)
+    k = 1 if form == "first-order" else 2
+    horizon = 3.0
+    ns = (int(math.ceil(horizon / 0.01 - 1e-9)) + 2, int(math.ceil(2.0 / 0.05 - 1e-9)) + 2)
+    for rep in range(2):  # (the second draw uses the cached plan)
+        rng = np.random.default_rng(10 + rep)
+        drawn = d.sample(rng, horizon)
+        after = rng.standard_normal(4)
+        ref = np.random.default_rng(10 + rep)
+        w1 = ref.standard_normal((ns[0], k, 5))  # axes 0, 1, 2, 4, 5
+        w2 = ref.standard_normal((ns[1], k, 1))  # axis 2
+        assert np.array_equal(after, ref.standard_normal(4))  # nothing else drawn
+        # the terms' own draws give the same samples
+        rng = np.random.default_rng(10 + rep)
+        one_by_one = [t.draw(rng, horizon) for t in (terms[0], terms[2])]
+        for a, b in zip((drawn.terms[0], drawn.terms[2]), one_by_one, strict=True):
+            assert np.array_equal(a.samples, b.samples)
+        s1, s2 = drawn.terms[0].samples, drawn.terms[2].samples
+        assert s1.shape == (ns[0], 6) and s2.shape == (ns[1], 6)
+        assert np.all(s1[:, 3] == 0.0) and np.all(s2[:, [0, 1, 3, 4, 5]] == 0.0)
+        for q, axis in enumerate((0, 1, 2, 4, 5)):
+            np.testing.assert_allclose(s1[:, axis], _reference_noise(w1[:, :, q], 0.01, 0.3, form),
+                                       rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(s2[:, 2], _reference_noise(w2[:, :, 0], 0.05, 0.7, form),
+                                   rtol=1e-9, atol=1e-9)
+        assert drawn.terms[1] is terms[1]
+        seeded = terms[3].draw(None, horizon)
+        assert np.array_equal(drawn.terms[3].samples, seeded.samples)
+    with pytest.raises(ValueError, match="seed"):
+        d.sample(None, horizon)
+
+
+def test_first_order_batch_equals_the_general_recursion():
+    """The compiled first-order filter over several terms gives the bits of the k-state
+    recursion with ``k = 1`` on each term (the form the samples had before it)."""
+    from quadsmc_gym import _kernel
+
+    rng = np.random.default_rng(0)
+    terms = [(37, 0.9, (0, 1, 2, 3, 4, 5)), (5, 0.2, (4,)), (60, 0.99, (1, 3))]
+    w_parts, spec, axes, lo, at = [], [], [], 0, 0
+    for n, a, on in terms:
+        w_parts.append(rng.standard_normal(n * len(on)))
+        c = math.sqrt(1.0 - a * a)
+        spec.append((lo, n, a, c, at, len(on)))
+        axes.append(on + (0,) * (6 - len(on)))
+        lo += n * len(on)
+        at += 6 * n
+    x = np.full(at, np.nan)
+    _kernel.first_order(np.concatenate(w_parts), np.array(spec), np.array(axes), x)
+    at = 0
+    for (n, a, on), w in zip(terms, w_parts, strict=True):
+        c = math.sqrt(1.0 - a * a)
+        want = _kernel.linear_recursion(np.array([[a]]), np.array([[c]]),
+                                        w.reshape(n, 1, -1)[0], w.reshape(n, 1, -1))[:, 0]
+        got = x[at : at + 6 * n].reshape(n, 6)
+        assert np.array_equal(got[:, list(on)], want)
+        assert np.all(got[:, [i for i in range(6) if i not in on]] == 0.0)
+        at += 6 * n
+
+
 def test_noise_episode_in_env_is_seeded():
     sc = get_scenario("hover-nominal").replace(
         disturbance=dist.paper_nominal() + dist.noise(0.5, tau=0.2, form="dryden"),
