@@ -838,26 +838,33 @@ class ThreadChooser:
     them or one, whichever the measured step times say is faster.
 
     On shared cores a parallel region waits for its slowest thread, and a thread the OS has
-    descheduled makes the threaded step slower than one thread would be.  The chooser keeps an
-    exponential average (weight :attr:`ALPHA`) of the wall time of the recent steps run with
-    the current count; every :attr:`PROBE_EVERY` steps it runs :attr:`PROBE_STEPS` steps
-    with the other count and switches if their mean is smaller (both measured on the same
-    stretch of the run, so the state of the episodes and of the machine is comparable).  The
-    thread count changes no result: a row's bits do not depend on the thread it runs on."""
+    descheduled makes the threaded step slower than one thread would be.  The chooser keeps the
+    wall times of the last :attr:`PROBE_STEPS` steps run with the current count; after
+    ``every`` steps (first :attr:`PROBE_EVERY`) it runs :attr:`PROBE_STEPS` steps with the
+    other count and compares the two means (the same number of steps on the same stretch of
+    the run).  All threads are chosen, or kept, only if their mean is below :attr:`MARGIN`
+    times one thread's: on a loaded machine the two are often within the noise of each other,
+    and then one thread is the count that cannot lose to itself.  A
+    probe that confirms the current count doubles ``every`` (up to :attr:`MAX_EVERY`), so a
+    steady machine pays for few probes; a switch resets it.  The thread count changes no
+    result: a row's bits do not depend on the thread it runs on."""
 
     PROBE_EVERY = 100
-    PROBE_STEPS = 3
-    ALPHA = 0.3
+    PROBE_STEPS = 5
+    MAX_EVERY = 800
+    MARGIN = 0.9
 
     def __init__(self, n_threads: int) -> None:
         self.all = max(1, int(n_threads))
         """The thread count of numba (``NUMBA_NUM_THREADS``; 1: nothing to choose)."""
         self.current = self.all
         """The count the chooser keeps between probes."""
+        self.every = self.PROBE_EVERY
+        """Steps of the current count before the next probe."""
         self.mean: dict[int, float] = {}
-        """The last measured step time per thread count (s): the average of the current
-        count's recent steps, the other's last probe."""
-        self._step = 0
+        """The last compared mean step time per thread count (s)."""
+        self._recent: list[float] = []  # the current count's last PROBE_STEPS step times
+        self._since = 0  # steps of the current count since the last probe
         self._probe = 0  # probe steps left
         self._probe_sum = 0.0
 
@@ -865,8 +872,8 @@ class ThreadChooser:
         """The thread count for the next step."""
         if self.all == 1:
             return 1
-        if self._probe == 0 and self._step > 0 and self._step % self.PROBE_EVERY == 0 \
-                and self.current in self.mean:
+        if (self._probe == 0 and self._since >= self.every
+                and len(self._recent) == self.PROBE_STEPS):
             self._probe = self.PROBE_STEPS
             self._probe_sum = 0.0
         if self._probe > 0:
@@ -875,20 +882,29 @@ class ThreadChooser:
 
     def record(self, n_threads: int, seconds: float) -> None:
         """The wall time of a step run with ``n_threads`` threads."""
-        self._step += 1
         if self.all == 1:
             return
         if n_threads == self.current:
-            old = self.mean.get(n_threads)
-            self.mean[n_threads] = seconds if old is None else old + self.ALPHA * (seconds - old)
+            self._since += 1
+            self._recent.append(seconds)
+            if len(self._recent) > self.PROBE_STEPS:
+                del self._recent[0]
             return
         self._probe_sum += seconds
         self._probe -= 1
-        if self._probe == 0:
-            probe = self._probe_sum / self.PROBE_STEPS
-            self.mean[n_threads] = probe
-            if probe < self.mean[self.current]:
-                self.current = n_threads
+        if self._probe > 0:
+            return
+        probe = self._probe_sum / self.PROBE_STEPS
+        recent = sum(self._recent) / len(self._recent)
+        self.mean = {n_threads: probe, self.current: recent}
+        self._since = 0
+        one, every = (recent, probe) if n_threads == self.all else (probe, recent)
+        if (every < self.MARGIN * one) != (self.current == self.all):  # the other count wins
+            self.current = n_threads
+            self._recent = []
+            self.every = self.PROBE_EVERY
+        else:
+            self.every = min(2 * self.every, self.MAX_EVERY)
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -402,24 +402,50 @@ def test_threaded_step_with_autoresets_equals_small_env(scenario, mode):
 
 
 def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
-    """The chooser runs the other thread count for a few steps every ``PROBE_EVERY`` steps and
-    keeps the count whose averaged step time is smaller; with one thread it never changes."""
+    """The chooser runs the other thread count for ``PROBE_STEPS`` steps after ``every`` steps
+    of the current one, keeps the count whose mean step time is smaller (all threads only if
+    faster by ``MARGIN``), and doubles ``every`` after a probe that confirms the current count;
+    with one thread it never changes."""
     from quadsmc_gym.vector import ThreadChooser
 
-    for fast, slow in ((1, 2), (2, 1)):
+    P = ThreadChooser.PROBE_STEPS
+
+    def run(times, steps):
         c = ThreadChooser(2)
         counts = []
-        for _ in range(450):
+        for _ in range(steps):
             k = c.next()
             counts.append(k)
-            c.record(k, 0.5 if k == fast else 1.0)
-        assert c.current == fast and c.mean == {1: 0.5 if fast == 1 else 1.0,
-                                                2: 0.5 if fast == 2 else 1.0}
-        assert counts[:100] == [2] * 100  # all threads until the first probe
-        assert counts[100:103] == [1] * c.PROBE_STEPS  # the first probe: one thread
-        # then the faster count, and a probe of the slower one every PROBE_EVERY steps
-        assert counts[103:].count(slow) == 3 * c.PROBE_STEPS  # probes at 200, 300, 400
-        assert all(k == fast for k in counts[403:])
+            c.record(k, times[k])
+        return c, counts
+
+    # one thread faster: the first probe switches to it, then probes after 100, 200, 400 steps
+    c, counts = run({1: 0.5, 2: 1.0}, 900)
+    assert counts[:100] == [2] * 100 and counts[100 : 100 + P] == [1] * P
+    assert c.current == 1 and c.mean == {1: 0.5, 2: 1.0}
+    probes = [i for i in range(1, len(counts)) if counts[i] == 2 and counts[i - 1] == 1]
+    a = 100 + P
+    assert probes == [a + 100, a + 100 + P + 200, a + 100 + P + 200 + P + 400]
+    assert c.every == ThreadChooser.MAX_EVERY
+    # all threads faster: they stay, the one-thread probes get rarer
+    c, counts = run({1: 1.0, 2: 0.5}, 900)
+    assert c.current == 2 and counts[100 : 100 + P] == [1] * P
+    assert counts.count(1) == 3 * P  # probes after 100, 200 and 400 steps of all threads
+    # a tie, or all threads faster by less than MARGIN: one thread
+    for fast in (1.0, 0.95):
+        c, _ = run({1: 1.0, 2: fast}, 200)
+        assert c.current == 1
+        c, counts = run({1: 1.0, 2: fast}, 600)  # and it does not go back
+        assert c.current == 1 and counts[-100:] == [1] * 100
+    # all threads faster than MARGIN while on one thread: back to all
+    c = ThreadChooser(2)
+    times = {1: 1.0, 2: 1.0}
+    for i in range(400):
+        if i == 150:
+            times = {1: 1.0, 2: 0.5}
+        k = c.next()
+        c.record(k, times[k])
+    assert c.current == 2
     c = ThreadChooser(1)
     for _ in range(300):
         assert c.next() == 1
