@@ -1685,6 +1685,19 @@ def first_order(w, spec, axes, x):
 
 
 @njit(**_JIT)
+def noise_fill(x, fills, out):
+    """Copy drawn noise samples into a disturbance block: for each row ``(at, n, offset, c0,
+    c1)`` of ``fills``, the columns ``c0:c1`` of the ``(n, 6)`` samples at ``x[at:]`` into the
+    ``(n, 6)`` values at ``out[offset:]`` (flat, sample-major)."""
+    for r in range(fills.shape[0]):
+        at = fills[r, 0]
+        o = fills[r, 2]
+        for j in range(fills[r, 1]):
+            for i in range(fills[r, 3], fills[r, 4]):
+                out[o + 6 * j + i] = x[at + 6 * j + i]
+
+
+@njit(**_JIT)
 def linear_recursion(phi, lq, x0, w):
     """``x_0 = x0``, ``x_{j+1} = phi x_j + lq w_{j+1}`` for a ``k``-state filter on 6 axes:
     ``phi``, ``lq`` ``(k, k)``, ``x0`` ``(k, 6)``, ``w`` ``(n, k, 6)`` -> ``(n, k, 6)`` (the

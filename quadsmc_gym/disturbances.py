@@ -759,7 +759,8 @@ class Disturbance:
         (``inf`` if none), used by the metrics (ITAE from ``t_on``, recovery after ``t_off``).
     """
 
-    __slots__ = ("terms", "name", "base", "burst", "_packed", "_source", "_templates", "_plans")
+    __slots__ = ("_terms", "name", "base", "burst", "_packed", "_source", "_templates", "_plans",
+                 "_draw")
 
     def __init__(self, terms: Sequence[Term] = (), name: str = "custom", *,
                  base: Harmonic | None = None, burst: Harmonic | None = None,
@@ -791,7 +792,7 @@ class Disturbance:
             if not isinstance(term, Term):
                 raise ValueError(f"Disturbance term {k} must be a Term (one of "
                                  f"{sorted(TERM_TYPES)}), got {type(term).__name__}")
-        object.__setattr__(self, "terms", terms)
+        object.__setattr__(self, "_terms", terms)
         object.__setattr__(self, "name", str(name))
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "burst", burst)
@@ -799,18 +800,28 @@ class Disturbance:
         object.__setattr__(self, "_source", None)  # the disturbance this one was drawn from
         object.__setattr__(self, "_templates", None)  # its packed blocks, by rates and sizes
         object.__setattr__(self, "_plans", None)  # what sample() draws, by horizon
+        object.__setattr__(self, "_draw", None)  # a draw's values until terms are asked for
 
     def __setattr__(self, name, value):
         raise AttributeError("Disturbance is immutable")
 
     def __getstate__(self):
-        return {k: getattr(self, k) for k in self.__slots__ if not k.startswith("_")}
+        return {"terms": self.terms, "name": self.name, "base": self.base, "burst": self.burst}
 
     def __setstate__(self, state):
-        for k, v in state.items():
-            object.__setattr__(self, k, v)
-        for k in ("_packed", "_source", "_templates", "_plans"):
+        object.__setattr__(self, "_terms", tuple(state["terms"]))
+        for k in ("name", "base", "burst"):
+            object.__setattr__(self, k, state[k])
+        for k in ("_packed", "_source", "_templates", "_plans", "_draw"):
             object.__setattr__(self, k, None)
+
+    @property
+    def terms(self) -> tuple[Term, ...]:
+        """The terms, in the order they are summed (a draw's noise terms with their samples)."""
+        terms = self._terms
+        if terms is None:  # a draw: its noise terms made on first use
+            terms = self._drawn_terms()
+        return terms
 
     def __repr__(self) -> str:
         return f"Disturbance({list(self.terms)!r}, name={self.name!r})"
@@ -837,11 +848,15 @@ class Disturbance:
 
     @property
     def t_on(self) -> float:
+        if self._source is not None:  # (a draw has its source's windows)
+            return self._source.t_on
         on = [t.t_on for t in self.terms if math.isfinite(t.t_on)]
         return min(on) if on else math.inf
 
     @property
     def t_off(self) -> float:
+        if self._source is not None:
+            return self._source.t_off
         if not math.isfinite(self.t_on):
             return math.inf
         off = [t.t_off for t in self.terms if math.isfinite(t.t_on)]
@@ -850,6 +865,8 @@ class Disturbance:
     @property
     def random(self) -> bool:
         """Whether :meth:`sample` draws from its generator (noise terms without a seed)."""
+        if self._source is not None:
+            return self._source.random
         return any(t._random and getattr(t, "seed", None) is None for t in self.terms)
 
     # ---- sampling --------------------------------------------------------------------------
@@ -860,10 +877,8 @@ class Disturbance:
         plan = self._draw_plan(horizon)
         if plan is None:
             return self
-        seeded, fresh, total, spec, axes, size = plan
-        terms = list(self.terms)
-        for k, drawn in seeded:  # (the same samples at every draw)
-            terms[k] = drawn
+        fresh, total, spec, axes, size = plan[1:6]
+        w = x = None
         if fresh:
             if rng is None:
                 fresh[0][1].draw(None)  # (raises: no seed source)
@@ -872,29 +887,43 @@ class Disturbance:
             w = rng.standard_normal(total)
             x = np.empty(size)
             _kernel.first_order(w, spec, axes, x)
-            for k, term, fields, lo, hi, shape, coeffs, at in fresh:
-                if at >= 0:  # first order: (n, 6) at x[at:]
-                    samples = x[at : at + 6 * shape[0]].reshape(-1, 6)
-                else:
-                    samples = _filtered(w[lo:hi].reshape(shape), coeffs, term._axes())
-                samples.flags.writeable = False
-                terms[k] = term._with_samples(samples, fields)
+            x.flags.writeable = False
         out = object.__new__(Disturbance)
-        for slot, value in (("terms", tuple(terms)), ("name", self.name), ("base", self.base),
+        for slot, value in (("_terms", None), ("name", self.name), ("base", self.base),
                             ("burst", self.burst), ("_packed", None), ("_source", self),
-                            ("_templates", None), ("_plans", None)):
+                            ("_templates", None), ("_plans", None), ("_draw", (w, x, plan))):
             object.__setattr__(out, slot, value)
         return out
 
+    def _drawn_terms(self) -> tuple[Term, ...]:
+        """The terms of a draw (:meth:`sample`): the source's, its noise terms with the drawn
+        samples (the first-order ones views of the filtered values)."""
+        w, x, plan = self._draw
+        seeded, fresh = plan[0], plan[1]
+        terms = list(self._source.terms)
+        for k, drawn in seeded:  # (the same samples at every draw)
+            terms[k] = drawn
+        for k, term, fields, lo, hi, shape, coeffs, at in fresh:
+            if at >= 0:  # first order: (n, 6) at x[at:]
+                samples = x[at : at + 6 * shape[0]].reshape(-1, 6)
+            else:
+                samples = _filtered(w[lo:hi].reshape(shape), coeffs, term._axes())
+                samples.flags.writeable = False
+            terms[k] = term._with_samples(samples, fields)
+        terms = tuple(terms)
+        object.__setattr__(self, "_terms", terms)
+        return terms
+
     def _draw_plan(self, horizon: float | None):
         """What :meth:`sample` draws on ``[0, horizon]`` (cached per horizon): ``None`` if no
-        term is random, else ``(seeded, fresh, total, spec, axes, size)``: the seeded noise
+        term is random, else ``(seeded, fresh, total, spec, axes, size, sizes)``: the seeded noise
         terms already drawn ``[(index, term)]``; the others ``[(index, term, its fields, lo,
         hi, (n, k, m), filter, at)]`` with their slice ``lo:hi`` of the ``total`` white-noise
         values drawn from the generator (``n`` samples of ``k`` filter states on the term's
         ``m`` axes); the first-order terms' rows ``spec`` and ``axes`` of
         :func:`quadsmc_gym._kernel.first_order`, which writes their samples into ``size``
-        floats, term by term at ``at`` (-1: a Dryden term, filtered in numpy)."""
+        floats, term by term at ``at`` (-1: a Dryden term, filtered in numpy); ``sizes`` the
+        samples' sizes of the random terms in order (what the block's template depends on)."""
         plans = self._plans
         if plans is None:
             plans = {}
@@ -903,12 +932,13 @@ class Disturbance:
             return plans[horizon]
         plan = None
         if any(t._random for t in self.terms):
-            seeded, fresh, total, spec, axes, size = [], [], 0, [], [], 0
+            seeded, fresh, total, spec, axes, size, sizes = [], [], 0, [], [], 0, []
             for k, t in enumerate(self.terms):
                 if not t._random:
                     continue
                 if t.seed is not None:
                     seeded.append((k, t.draw(None, horizon)))
+                    sizes.append(seeded[-1][1].samples.size)
                     continue
                 on = t._axes()
                 shape = (t._n_samples(horizon), NOISE_STATES[t.form], len(on))
@@ -921,9 +951,10 @@ class Disturbance:
                     size += 6 * shape[0]
                 n_w = shape[0] * shape[1] * shape[2]
                 fresh.append((k, t, t._fields(), total, total + n_w, shape, coeffs, at))
+                sizes.append(6 * shape[0])
                 total += n_w
             plan = (seeded, fresh, total, np.array(spec, dtype=float).reshape(-1, 6),
-                    np.array(axes, dtype=np.int64).reshape(-1, 6), size)
+                    np.array(axes, dtype=np.int64).reshape(-1, 6), size, tuple(sizes))
         plans[horizon] = plan
         return plan
 
@@ -957,27 +988,28 @@ class Disturbance:
         src = self._source
         if src is None:
             return _pack_rows(self.terms, key)
+        w, x, plan = self._draw
         if src._templates is None:
-            object.__setattr__(src, "_templates", {
-                "random": [k for k, t in enumerate(src.terms) if t._random]})
-        terms = self.terms
-        sizes = tuple(terms[k].samples.size for k in src._templates["random"])
-        template = src._templates.get((key, sizes))
+            object.__setattr__(src, "_templates", {})
+        template = src._templates.get((key, plan[6]))
         if template is None:
             fills: list = []
-            block = _pack_rows(terms, key, fills)
+            block = _pack_rows(self.terms, key, fills)
             block.flags.writeable = False
-            # (the columns of a merged row: a slice if they are contiguous)
-            fills = [(k, offset, size, _column_index(cols)) for k, offset, size, cols in fills]
-            src._templates[(key, sizes)] = (block, fills)
+            src._templates[(key, plan[6])] = (block, *_template_fills(fills, plan))
             return block
-        block, fills = template
+        block, fast, slow = template
         out = block.copy()
-        for k, offset, size, cols in fills:
-            if cols is None:
-                out[offset : offset + size] = terms[k].samples.reshape(-1)
-            else:  # (the columns of a merged row)
-                out[offset : offset + size].reshape(-1, 6)[:, cols] = terms[k].samples[:, cols]
+        if fast.shape[0]:
+            _kernel.noise_fill(x, fast, out)
+        if slow:
+            terms = self.terms
+            for k, offset, size, cols in slow:
+                if cols is None:
+                    out[offset : offset + size] = terms[k].samples.reshape(-1)
+                else:  # (the columns of a merged row)
+                    view = out[offset : offset + size].reshape(-1, 6)
+                    view[:, cols] = terms[k].samples[:, cols]
         return out
 
     to_array = pack
@@ -990,6 +1022,23 @@ class Disturbance:
 
     def to_spec(self) -> list[dict[str, Any]]:
         return [t.to_spec() for t in self.terms]
+
+
+def _template_fills(fills, plan) -> tuple[np.ndarray, list]:
+    """The fills of a block's template (:func:`_pack_rows`' ``(term index, offset, size,
+    columns)``) split into those :func:`quadsmc_gym._kernel.noise_fill` copies from a draw's
+    first-order values, rows ``(at, n, offset, first column, end column)``, and the others
+    (seeded or Dryden terms, or columns that are not contiguous), copied from the terms."""
+    at = {k: (a, shape[0]) for k, _, _, _, _, shape, _, a in plan[1] if a >= 0}
+    fast, slow = [], []
+    for k, offset, size, cols in fills:
+        cols = _column_index(cols)
+        if k in at and not isinstance(cols, list):
+            c0, c1 = (0, 6) if cols is None else (cols.start, cols.stop)
+            fast.append((at[k][0], at[k][1], offset, c0, c1))
+        else:
+            slow.append((k, offset, size, cols))
+    return np.array(fast, dtype=np.int64).reshape(-1, 5), slow
 
 
 def _column_index(cols):

@@ -337,6 +337,7 @@ class Simulator:
         # the plain reset (reset_env's fast path): a deterministic disturbance, no mixture,
         # randomisation or callable; (the source, the fixed z(0) or None if it is drawn)
         self._plain = None
+        self._noisy = None
         if (not self._components and not self.randomize and not self._ref_callable
                 and not isinstance(self._source, _dist.CallableDisturbance)):
             try:
@@ -344,11 +345,15 @@ class Simulator:
                 deterministic = _dist.draw(self._source, None, horizon) is self._source
             except Exception:  # a random family needs a generator
                 deterministic = False
+            fixed = scenario.initial_noise == 0 and not any(
+                v > 0 for v in scenario.initial_spread)
+            z0 = np.array(scenario.initial_state, dtype=float) if fixed else None
             if deterministic:
-                fixed = scenario.initial_noise == 0 and not any(
-                    v > 0 for v in scenario.initial_spread)
-                self._plain = (self._source,
-                               np.array(scenario.initial_state, dtype=float) if fixed else None)
+                self._plain = (self._source, z0)
+            elif isinstance(self._source, _dist.Disturbance):
+                # the noisy reset (reset_env's fast path): a sum of terms whose noise terms are
+                # drawn at each reset, and nothing else drawn but z(0)
+                self._noisy = (self._source, z0, horizon, (scenario.sim_dt, self.n_substeps))
 
     @property
     def parallel(self) -> bool:
@@ -403,6 +408,20 @@ class Simulator:
             self.z[i] = plain[1] if plain[1] is not None else sc.sample_initial_state(rng)
             self.integ[i] = 0.0
             self._memo[i] = self._shared_source is not None
+            return
+        noisy = self._noisy
+        if (noisy is not None and state is None and disturbance is None and params is None
+                and self.plant_params[i] is sc.params):
+            # the plant stays, the disturbance's noise is drawn: the draws and values below
+            self.k[i] = check_start_step(start_step, self._max_steps)
+            d = noisy[0].sample(rng, noisy[2])
+            self.disturbances[i] = d
+            if self._callables:
+                self._callables.pop(i, None)
+            self._set_dist_block(i, d.pack(noisy[3]))
+            self._memo[i] = False
+            self.z[i] = noisy[1] if noisy[1] is not None else sc.sample_initial_state(rng)
+            self.integ[i] = 0.0
             return
         start_step = check_start_step(start_step, self._max_steps)
         state_fn = state if callable(state) else None

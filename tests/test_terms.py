@@ -234,6 +234,56 @@ def test_noise_draws_one_stream_in_term_order_on_the_active_axes(form):
         d.sample(None, horizon)
 
 
+def test_a_draw_is_a_disturbance_like_any_other():
+    """A drawn disturbance (its terms made on first use) packs, evaluates, compares, pickles
+    and reports its window like one built from the same terms."""
+    amp = [0.5, 0.0, 0.3, 0.0, 0.2, 0.1]
+    d = dist.Disturbance([dist.Harmonic(amplitude=amp, omega=2.0).during(1.0, 3.0),
+                          dist.noise(amp, tau=0.4, dt=0.02),
+                          dist.noise([0, 1, 0, 0, 0, 0], tau=0.4, dt=0.02, form="dryden"),
+                          dist.Constant(amp, t_on=0.5)], name="drawn")
+    rates = (0.001, 10)
+    t = np.linspace(0.0, 4.0, 333)
+    for rep in range(3):  # the first draw packs the template, the others copy it
+        drawn = d.sample(np.random.default_rng(rep), 4.0)
+        block = drawn.pack(rates)
+        built = dist.Disturbance(drawn.terms, name="drawn")
+        assert np.array_equal(block, built.pack(rates)) and np.array_equal(block[:1], [4.0])
+        assert np.array_equal(drawn.evaluate(t), built.evaluate(t))
+        assert drawn == built
+        assert (drawn.t_on, drawn.t_off) == (0.5, math.inf) == (built.t_on, built.t_off)
+        assert drawn.random and built.random
+        again = pickle.loads(pickle.dumps(d.sample(np.random.default_rng(rep), 4.0)))
+        assert np.array_equal(again.pack(rates), block)  # (noise terms equal by identity)
+        assert np.array_equal(again.evaluate(t), drawn.evaluate(t))
+
+
+def test_noisy_reset_fast_path_equals_the_general_reset():
+    """A scenario whose only draws are its noise terms and ``z(0)`` resets through the
+    simulator's fast path; the general path (taken when ``params`` is given) draws the same."""
+    amp = [0.5, 0.4, 0.3, 0.2, 0.15, 0.1]
+    for noise in (0.0, 0.01):
+        sc = get_scenario("paper-abrupt").replace(
+            disturbance=dist.paper_abrupt() + dist.noise(amp, tau=0.5, dt=0.05),
+            initial_noise=noise)
+        fast, general = Simulator(sc, 3), Simulator(sc, 3)
+        assert fast._noisy is not None
+        for rep in range(3):
+            for i in range(3):
+                fast.reset_env(i, np.random.default_rng(10 * rep + i), start_step=rep)
+                general.reset_env(i, np.random.default_rng(10 * rep + i), start_step=rep,
+                                  params=sc.params)
+            assert np.array_equal(fast.cfg, general.cfg) and np.array_equal(fast.z, general.z)
+            assert np.array_equal(fast.k, general.k)
+            tt = np.linspace(0.0, 20.0, 501)
+            assert all(np.array_equal(a.evaluate(tt), b.evaluate(tt))
+                       for a, b in zip(fast.disturbances, general.disturbances, strict=True))
+            for _ in range(20):
+                fast.step(np.zeros((3, 6)))
+                general.step(np.zeros((3, 6)))
+            assert np.array_equal(fast.z, general.z)
+
+
 def test_first_order_batch_equals_the_general_recursion():
     """The compiled first-order filter over several terms gives the bits of the k-state
     recursion with ``k = 1`` on each term (the form the samples had before it)."""
