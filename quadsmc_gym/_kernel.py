@@ -1698,6 +1698,21 @@ def noise_fill(x, fills, out):
 
 
 @njit(**_JIT)
+def noise_rows(w, spec, axes, x, block, fills, cfg, rows, c_dist):
+    """The noisy reset of several rows (``Simulator.reset_noisy``): row ``j`` of ``w`` holds
+    the white noise of config row ``rows[j]``; its first-order noise (:func:`first_order`) goes
+    to ``x[j]`` and the disturbance block ``block`` with those samples (:func:`noise_fill`) to
+    ``cfg[rows[j], c_dist:]``."""
+    m = block.shape[0]
+    for j in range(rows.shape[0]):
+        first_order(w[j], spec, axes, x[j])
+        i = rows[j]
+        for q in range(m):
+            cfg[i, c_dist + q] = block[q]
+        noise_fill(x[j], fills, cfg[i, c_dist:])
+
+
+@njit(**_JIT)
 def linear_recursion(phi, lq, x0, w):
     """``x_0 = x0``, ``x_{j+1} = phi x_j + lq w_{j+1}`` for a ``k``-state filter on 6 axes:
     ``phi``, ``lq`` ``(k, k)``, ``x0`` ``(k, 6)``, ``w`` ``(n, k, 6)`` -> ``(n, k, 6)`` (the

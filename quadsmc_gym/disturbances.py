@@ -895,6 +895,39 @@ class Disturbance:
             object.__setattr__(out, slot, value)
         return out
 
+    def _template(self, rates: tuple[float, int], horizon: float):
+        """The block template of this disturbance's draws on ``[0, horizon]`` packed at
+        ``rates`` if a draw made it and every noise sample of it comes from the first-order
+        values (:meth:`_sample_rows` can fill it), else ``None``: ``(block, fills, plan)``."""
+        plan = self._draw_plan(horizon)
+        if plan is None or self._templates is None:
+            return None
+        template = self._templates.get(((float(rates[0]), int(rates[1])), plan[6]))
+        if template is None or template[2]:
+            return None
+        return template[0], template[1], plan
+
+    def _sample_rows(self, rngs, plan) -> tuple[list[Disturbance], np.ndarray, np.ndarray]:
+        """:meth:`sample` for each generator of ``rngs`` with the plan ``plan`` (the same
+        values): the draws, their white noise ``(len(rngs), total)`` (drawn here, one call per
+        generator in order) and the array ``(len(rngs), size)`` their first-order values go to
+        (filled by the caller, :func:`quadsmc_gym._kernel.noise_rows`)."""
+        total, size = plan[2], plan[5]
+        w = np.empty((len(rngs), total))
+        for j, rng in enumerate(rngs):
+            w[j] = rng.standard_normal(total)
+        x = np.empty((len(rngs), size))
+        draws = []
+        for j in range(len(rngs)):
+            out = object.__new__(Disturbance)
+            for slot, value in (("_terms", None), ("name", self.name), ("base", self.base),
+                                ("burst", self.burst), ("_packed", None), ("_source", self),
+                                ("_templates", None), ("_plans", None),
+                                ("_draw", (w[j], x[j], plan))):
+                object.__setattr__(out, slot, value)
+            draws.append(out)
+        return draws, w, x
+
     def _drawn_terms(self) -> tuple[Term, ...]:
         """The terms of a draw (:meth:`sample`): the source's, its noise terms with the drawn
         samples (the first-order ones views of the filtered values)."""

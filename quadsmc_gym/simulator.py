@@ -471,6 +471,46 @@ class Simulator:
         if i in self._callables or self._ref_callable:
             self._slow_path([i])
 
+    def reset_noisy(self, rows, rngs) -> None:
+        """:meth:`reset_env` of rows ``rows`` without options, row ``rows[j]`` from
+        ``rngs[j]``: the same draws and values.  For a scenario whose only draws are its noise
+        terms and ``z(0)`` (the fast path of :meth:`reset_env`), once a draw has made the
+        disturbance's block template, the rows that hold the scenario's plant are reset
+        together: each generator draws its white noise (one call), and one compiled call
+        filters it and writes every row's block (:func:`_kernel.noise_rows`)."""
+        rows = [int(i) for i in rows]
+        noisy = self._noisy
+        sc = self.scenario
+        batch = []
+        if noisy is not None:
+            template = noisy[0]._template(noisy[3], noisy[2])
+            if template is not None and template[0].size <= self._dist_cap:
+                batch = [j for j, i in enumerate(rows)
+                         if self.plant_params[i] is sc.params and i not in self._callables]
+        if len(batch) < 2:
+            for i, rng in zip(rows, rngs, strict=True):
+                self.reset_env(i, rng)
+            return
+        block, fills, plan = template
+        in_batch = set(batch)
+        for j, (i, rng) in enumerate(zip(rows, rngs, strict=True)):
+            if j not in in_batch:
+                self.reset_env(i, rng)
+        idx = np.array([rows[j] for j in batch], dtype=np.int64)
+        gens = [rngs[j] for j in batch]
+        draws, w, x = noisy[0]._sample_rows(gens, plan)
+        _kernel.noise_rows(w, plan[3], plan[4], x, block, fills, self.cfg, idx, C_DIST)
+        x.flags.writeable = False
+        for i, d in zip(idx.tolist(), draws, strict=True):
+            self.disturbances[i] = d
+        self._memo[idx] = False
+        self.k[idx] = 0
+        if noisy[1] is not None:
+            self.z[idx] = noisy[1]
+        else:  # each row's z(0) after its disturbance, from its generator
+            self.z[idx] = np.stack([sc.sample_initial_state(g) for g in gens])
+        self.integ[idx] = 0.0
+
     # ---- the variable-length blocks -----------------------------------------------------------
     def _set_dist_block(self, i: int, block: np.ndarray) -> None:
         """Write the disturbance block of row ``i``, widening every row if needed (the

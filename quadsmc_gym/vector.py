@@ -639,8 +639,11 @@ class QuadSMCVectorEnv(VectorEnv):
         draws nothing but the initial-state noise."""
         sim = self.sim
         if not self._static_reset:
-            for i in rows:
-                sim.reset_env(i, self._rng(i))
+            if sim._noisy is not None:  # (only noise terms drawn: their rows together)
+                sim.reset_noisy(rows, [self._rng(i) for i in rows.tolist()])
+            else:
+                for i in rows:
+                    sim.reset_env(i, self._rng(i))
             self._refresh()
             return
         sc = sim.scenario

@@ -122,6 +122,51 @@ def test_equals_sync_vector_env(scenario, seed, mode):
         assert g_native.bit_generator.state == g_sync.bit_generator.state
 
 
+@pytest.mark.parametrize("initial_noise", [0.0, 0.01])
+def test_noise_rows_reset_together_equal_sync(initial_noise):
+    """A disturbance with first-order noise terms (drawn at every reset) and, optionally, a
+    random ``z(0)``: the native env resets its ended rows together
+    (``Simulator.reset_noisy``), bit for bit what ``sync`` and the single env do row by row,
+    at N = 4 and threaded at N = 256 (rows 0-3 against the N = 4 env)."""
+    from quadsmc_gym import disturbances as dist
+    from quadsmc_gym import get_scenario
+
+    amp = [0.5, 0.4, 0.3, 0.2, 0.15, 0.1]
+    sc = get_scenario("paper-abrupt").replace(
+        disturbance=dist.paper_abrupt() + dist.noise(amp, tau=0.5, dt=0.05)
+        + dist.noise([0, 0, 0.4, 0, 0, 0], tau=1.0, dt=0.02), initial_noise=initial_noise,
+        duration=DURATION)
+    native, sync = make_native(scenario=sc), make_sync(scenario=sc)
+    big = make_native(256, scenario=sc)
+    assert_same(native.reset(seed=5), sync.reset(seed=5))
+    big.reset(seed=5)
+    calls = []
+    original = type(big.sim).reset_noisy
+
+    def counted(sim, rows, rngs):
+        calls.append(len(rows))
+        return original(sim, rows, rngs)
+
+    big.sim.reset_noisy = counted.__get__(big.sim)
+    rng = np.random.default_rng(2)
+    ended = np.zeros(N, dtype=int)
+    for _ in range(N_STEPS):
+        a = rng.uniform(-1.0, 1.0, (256, 6)).astype(np.float32)
+        a[N:] *= np.float32(0.05)
+        a[N::2] = rng.uniform(-1.0, 1.0, (126, 6)).astype(np.float32)  # (many resets a step)
+        out_native, out_sync = native.step(a[:N]), sync.step(a[:N])
+        assert_same(out_native, out_sync)
+        r_big = big.step(a)
+        for x, y in zip(r_big[:4], out_native[:4], strict=True):
+            assert x[:N].tobytes() == y.tobytes()
+        for key in ("state", "disturbance"):
+            assert r_big[4][key][:N].tobytes() == out_native[4][key].tobytes(), key
+        ended += out_native[2] | out_native[3]
+    assert np.all(ended >= 2) and max(calls) > 20  # many rows reset together
+    for g_native, g_sync in zip(native.np_random, sync.np_random, strict=True):
+        assert g_native.bit_generator.state == g_sync.bit_generator.state
+
+
 @pytest.mark.parametrize("n", [1, N, 300])  # 300: the threaded kernel, outside the fused call
 def test_info_keys_select_the_full_info(n):
     """A subset of ``info_keys`` returns exactly those entries of the full info (and their
