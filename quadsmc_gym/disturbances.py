@@ -888,6 +888,11 @@ class Disturbance:
             x = np.empty(size)
             _kernel.first_order(w, spec, axes, x)
             x.flags.writeable = False
+        return self._drawn(w, x, plan)
+
+    def _drawn(self, w, x, plan) -> Disturbance:
+        """A draw of this disturbance from the plan ``plan`` (:meth:`_draw_plan`): white noise
+        ``w`` and its first-order values ``x``; its terms are made when they are asked for."""
         out = object.__new__(Disturbance)
         for slot, value in (("_terms", None), ("name", self.name), ("base", self.base),
                             ("burst", self.burst), ("_packed", None), ("_source", self),
@@ -917,16 +922,7 @@ class Disturbance:
         for j, rng in enumerate(rngs):
             w[j] = rng.standard_normal(total)
         x = np.empty((len(rngs), size))
-        draws = []
-        for j in range(len(rngs)):
-            out = object.__new__(Disturbance)
-            for slot, value in (("_terms", None), ("name", self.name), ("base", self.base),
-                                ("burst", self.burst), ("_packed", None), ("_source", self),
-                                ("_templates", None), ("_plans", None),
-                                ("_draw", (w[j], x[j], plan))):
-                object.__setattr__(out, slot, value)
-            draws.append(out)
-        return draws, w, x
+        return [self._drawn(w[j], x[j], plan) for j in range(len(rngs))], w, x
 
     def _drawn_terms(self) -> tuple[Term, ...]:
         """The terms of a draw (:meth:`sample`): the source's, its noise terms with the drawn

@@ -901,8 +901,8 @@ class ThreadChooser:
         recent = sum(self._recent) / len(self._recent)
         self.mean = {n_threads: probe, self.current: recent}
         self._since = 0
-        one, every = (recent, probe) if n_threads == self.all else (probe, recent)
-        if (every < self.MARGIN * one) != (self.current == self.all):  # the other count wins
+        mean_one, mean_all = (recent, probe) if n_threads == self.all else (probe, recent)
+        if (mean_all < self.MARGIN * mean_one) != (self.current == self.all):  # the other wins
             self.current = n_threads
             self._recent = []
             self.every = self.PROBE_EVERY
