@@ -894,10 +894,16 @@ class Disturbance:
         """A draw of this disturbance from the plan ``plan`` (:meth:`_draw_plan`): white noise
         ``w`` and its first-order values ``x``; its terms are made when they are asked for."""
         out = object.__new__(Disturbance)
-        for slot, value in (("_terms", None), ("name", self.name), ("base", self.base),
-                            ("burst", self.burst), ("_packed", None), ("_source", self),
-                            ("_templates", None), ("_plans", None), ("_draw", (w, x, plan))):
-            object.__setattr__(out, slot, value)
+        set_ = object.__setattr__
+        set_(out, "_terms", None)
+        set_(out, "name", self.name)
+        set_(out, "base", self.base)
+        set_(out, "burst", self.burst)
+        set_(out, "_packed", None)
+        set_(out, "_source", self)
+        set_(out, "_templates", None)
+        set_(out, "_plans", None)
+        set_(out, "_draw", (w, x, plan))
         return out
 
     def _template(self, rates: tuple[float, int], horizon: float):
@@ -920,7 +926,7 @@ class Disturbance:
         total, size = plan[2], plan[5]
         w = np.empty((len(rngs), total))
         for j, rng in enumerate(rngs):
-            w[j] = rng.standard_normal(total)
+            rng.standard_normal(out=w[j])
         x = np.empty((len(rngs), size))
         return [self._drawn(w[j], x[j], plan) for j in range(len(rngs))], w, x
 
