@@ -235,13 +235,23 @@ def _interp(x, d, ot, n, ov):
 def disturbance(t, d, out):
     """Matched disturbance ``Delta(t)`` (6 axes) from the disturbance block ``d`` (a term
     table, :mod:`quadsmc_gym._layout`): ``Delta_i = sum over active rows of A_i s(t)``, rows
-    summed in order.
+    summed in order (:func:`disturbance_rows` of every row)."""
+    disturbance_rows(t, d, 0, int(d[0]), out, False)
+
+
+@njit(inline="always", **_JIT)
+def disturbance_rows(t, d, r0, r1, out, seeded):
+    """The sum of the rows ``r0:r1`` of :func:`disturbance` into ``out``, added to the sums
+    already in ``out`` if ``seeded`` (those of the rows ``0:r0``: the result has the bits of
+    all rows ``0:r1``), else from 0.
 
     The six sums are kept in registers and every row adds to all six (a row's amplitudes and
     offsets are 0 outside its axes ``lo .. hi``, and adding ``+0`` changes no sum)."""
-    o0 = o1 = o2 = o3 = o4 = o5 = 0.0
-    n = int(d[0])
-    for r in range(n):
+    if seeded:
+        o0, o1, o2, o3, o4, o5 = out[0], out[1], out[2], out[3], out[4], out[5]
+    else:
+        o0 = o1 = o2 = o3 = o4 = o5 = 0.0
+    for r in range(r0, r1):
         b = 1 + r * N_DROW
         inside = t >= d[b + D_T_ON] and t < d[b + D_T_OFF]
         if inside != (d[b + D_INSIDE] != 0.0):
@@ -394,7 +404,8 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     the rows are those of :func:`disturbance`: the grid equals the direct evaluation at each
     ``t_m`` bit for bit, except for the sines and cosines of blocks of
     :data:`FAST_TRIG_MIN_ROWS` rows or more (about ``1e-16``; with step tables ``1e-15``)."""
-    grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)))
+    grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)), 0,
+                            int(d[0]), False)
 
 
 @njit(inline="always", **_JIT)
@@ -453,9 +464,13 @@ def _grid_need(d, n_sub):
 
 
 @njit(**_JIT)
-def _grid_into(t0, dt, n_sub, d, buf):
-    """:func:`disturbance_grid` into the scratch ``buf`` (:func:`_grid_floats` floats); returns
-    the grid, a ``(2 n_sub + 1, 6)`` view of ``buf``.
+def _grid_into(t0, dt, n_sub, d, buf, r0, r1, seeded):
+    """:func:`disturbance_grid` of the rows ``r0:r1`` of the block ``d`` into the scratch
+    ``buf`` (:func:`_grid_floats` floats); returns the grid, a ``(2 n_sub + 1, 6)`` view of
+    ``buf``.  ``seeded``: added to the sums already in ``buf`` (axis-major at ``6 m_all``: the
+    grid of the rows ``0:r0``, so that the result has the bits of all rows ``0:r1``), else
+    from 0.  The sines and cosines are those of the whole block (its number of rows, not
+    ``r1 - r0``).
 
     One function without array views, addressing ``buf`` by unsigned offsets (no reference
     counting and no index wrap-around in the loops, so that the loops over the times
@@ -471,11 +486,12 @@ def _grid_into(t0, dt, n_sub, d, buf):
     tv = ga + _U6 * um  # the times
     sv = tv + um  # the row's shape values (or segment fractions)
     jv = sv + um  # the row's segments
-    for q in range(ga, tv):
-        buf[q] = 0.0
+    if not seeded:
+        for q in range(ga, tv):
+            buf[q] = 0.0
     for m in range(m_all):
         buf[tv + np.uint64(m)] = _time(t0, dt, half, m)
-    for r in range(n):
+    for r in range(r0, r1):
         b = 1 + r * N_DROW
         ma = _first_at(d[b + D_T_ON], t0, dt, half, m_all)  # inside: ma <= m < mb
         mb = _first_at(d[b + D_T_OFF], t0, dt, half, m_all)
@@ -884,7 +900,7 @@ def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
             buf = work[7:].reshape(-1)
         else:
             buf = np.empty(need)
-        grid = _grid_into(t0, dt, n_sub, d, buf)
+        grid = _grid_into(t0, dt, n_sub, d, buf, 0, int(d[0]), False)
     if not rotor:
         _rk4_held(z, us, t0, p, d, grid, use_grid, n_sub, dt, work, ob,
                   p[P_ODD_FRICTION] != 0.0)
@@ -1153,7 +1169,7 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
     (``abuf[ln]``: the normalised action of the step, ``nsat[ln]``: inputs at a bound).  A row
     with ``memo[i]`` whose index has a slot of the shared table takes the reference and
     disturbance at ``t_{k+1}`` from ``table[slot[k], :N_PRE]`` (:func:`_step_ends`: the same
-    bits).  ``stepped=False``: the output at ``t_k`` without a step (no integral, reward or
+    bits), the disturbance's rows of its own after the shared ones added to it.  ``stepped=False``: the output at ``t_k`` without a step (no integral, reward or
     saturation: :func:`observe_row`)."""
     indexed = rows.shape[0] > 0
     shared = memo.shape[0] > 0
@@ -1163,8 +1179,10 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
         ctrl_dt = cfg[i, C_CTRL_DT]
         t1 = (kk + 1) * ctrl_dt if stepped else kk * ctrl_dt
         srow = -1
+        own = False  # rows of its own after the shared ones: Delta(t_{k+1}) evaluated here
         if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
             srow = slot[kk]
+            own = _own_rows(cfg, i)
             for j in range(6):
                 out[i, O_REF + j] = table[srow, j]
                 out[i, O_DREF + j] = table[srow, 6 + j]
@@ -1184,6 +1202,10 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
                 integ[i, j] = min(max(v, -lim), lim)
         if srow < 0:
             disturbance(t1, cfg[i, C_DIST:], out[i, O_DIST : O_DIST + 6])
+        elif own:  # the shared rows' sums from the table, then its own rows
+            d = cfg[i, C_DIST:]
+            disturbance_rows(t1, d, shared_rows(d), int(d[0]), out[i, O_DIST : O_DIST + 6],
+                             True)
         finite = True
         for j in range(N_STATE):
             if not math.isfinite(z[i, j]):
@@ -1312,19 +1334,23 @@ N_PRE = 24
 @njit(**_JIT)
 def _step_ends(step_index, cfg, dst):
     """The reference (``dst[0:18]``: ``q_d``, ``q_d'``, ``q_d''``) and the disturbance
-    (``dst[18:24]``) at the end ``t_{k+1}`` of step ``k``, as :func:`_rows_output` computes them
+    (``dst[18:24]``; of the block's shared rows, :func:`shared_rows`: all rows of a block
+    without noise) at the end ``t_{k+1}`` of step ``k``, as :func:`_rows_output` computes them
     (the same time, the same functions, so the same bits)."""
     t1 = (step_index + 1) * cfg[C_CTRL_DT]
     reference(t1, cfg[int(cfg[C_REF_AT]):], dst[0:6], dst[6:12], dst[12:18])
-    disturbance(t1, cfg[C_DIST:], dst[18:24])
+    d = cfg[C_DIST:]
+    disturbance_rows(t1, d, 0, shared_rows(d), dst[18:24], False)
 
 
 @njit(**_JIT)
-def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf):
+def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf, r1=-1):
     """``Delta`` of the block ``d`` at the times of :func:`rk4_hold` from ``t0`` into
     ``dst[(6 m + i) stride + off]`` (time ``m``, axis ``i``), evaluated as :func:`rk4_hold`
     evaluates it (on the step's grid, :func:`_grid_into`, or at each time,
-    :func:`disturbance`), so the values are the same bits."""
+    :func:`disturbance`), so the values are the same bits.  ``r1 >= 0``: the grid of the
+    block's rows ``0:r1`` only (a block on the grid; the shared table of rows whose blocks
+    differ from row ``r1`` on, :func:`shared_rows`)."""
     m_all = 2 * n_sub + 1
     need = _grid_need(d, n_sub)
     if need > 0:
@@ -1332,7 +1358,7 @@ def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf):
             buf = work[7:].reshape(-1)
         else:
             buf = np.empty(need)
-        g = _grid_into(t0, dt, n_sub, d, buf)
+        g = _grid_into(t0, dt, n_sub, d, buf, 0, int(d[0]) if r1 < 0 else r1, False)
         for m in range(m_all):
             for i in range(6):
                 dst[(6 * m + i) * stride + off] = g[m, i]
@@ -1355,6 +1381,52 @@ def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf):
 def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
     """Lane ``ln`` of the lanes' disturbance grid (:func:`_grid_to`)."""
     _grid_to(t0, dt, n_sub, d, work, grid, LANES, ln, dbuf)
+
+
+@njit(**_JIT)
+def shared_rows(d):
+    """The leading rows of the block ``d`` that rows drawn from one disturbance have in
+    common: the rows before its first noise row (all rows if it has none).  The shared table
+    (:func:`step_batch_parallel_memo`) holds their grid; a block with rows after them adds
+    those to it (:func:`_lane_grid_from`)."""
+    n = int(d[0])
+    for r in range(n):
+        if int(d[1 + r * N_DROW + D_TYPE]) == DT_NOISE:
+            return r
+    return n
+
+
+@njit(inline="always", **_JIT)
+def _own_rows(cfg, i):
+    """Whether the disturbance block of config row ``i`` has rows after its shared rows
+    (:func:`shared_rows`), read in place (no array view: no reference count)."""
+    n = int(cfg[i, C_DIST])
+    for r in range(n):
+        if int(cfg[i, C_DIST + 1 + r * N_DROW + D_TYPE]) == DT_NOISE:
+            return True
+    return False
+
+
+@njit(**_JIT)
+def _lane_grid_from(t0, dt, n_sub, d, work, grid, ln, table, srow, r0):
+    """Lane ``ln`` of the lanes' disturbance grid for a block on the grid whose rows ``0:r0``
+    have their grid in the shared table row ``srow``: those sums, then the rows ``r0:`` added
+    in order (:func:`_grid_into`), the bits of the whole block's grid."""
+    m_all = 2 * n_sub + 1
+    um = np.uint64(m_all)
+    need = _grid_need(d, n_sub)
+    if (work.shape[0] - 7) * N_STATE >= need:
+        buf = work[7:].reshape(-1)
+    else:
+        buf = np.empty(need)
+    ga = _U6 * um
+    for m in range(m_all):
+        for i in range(6):
+            buf[ga + np.uint64(i) * um + np.uint64(m)] = table[srow, N_PRE + 6 * m + i]
+    g = _grid_into(t0, dt, n_sub, d, buf, r0, int(d[0]), True)
+    for m in range(m_all):
+        for i in range(6):
+            grid[(6 * m + i) * LANES + ln] = g[m, i]
 
 
 @njit(**_JIT)
@@ -1438,8 +1510,13 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
             kk = k[i]
             if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
                 srow = slot[kk]
-                for q in range(6 * m_all):
-                    grid[q * LANES + ln] = table[srow, N_PRE + q]
+                if not _own_rows(cfg, i):
+                    for q in range(6 * m_all):
+                        grid[q * LANES + ln] = table[srow, N_PRE + q]
+                else:  # (rows of its own after the shared ones)
+                    d = cfg[i, C_DIST:]
+                    _lane_grid_from(kk * cfg[i, C_CTRL_DT], dt, n_sub, d, work, grid, ln,
+                                    table, srow, shared_rows(d))
             else:
                 _lane_grid(kk * cfg[i, C_CTRL_DT], dt, n_sub, cfg[i, C_DIST:], work, grid, ln,
                            dbuf)
@@ -1554,9 +1631,11 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
 @njit(parallel=True, **_JIT)
 def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table, keys):
     """:func:`step_batch_parallel` for rows that share one disturbance and reference block:
-    the rows with ``memo[i]`` (bool, ``(N,)``) hold the same blocks, rates and control
-    interval, so rows at the same step index ``k`` have the same disturbance grid and the same
-    reference and disturbance at the step's end.  Each distinct ``k`` of those rows
+    the rows with ``memo[i]`` (bool, ``(N,)``) hold the same reference block, rates and control
+    interval and disturbance blocks that agree in their shared rows (:func:`shared_rows`: the
+    whole block, or the rows before the first noise row of draws of one disturbance), so rows
+    at the same step index ``k`` have the same grid of those rows and the same reference and
+    sum of those rows at the step's end; a row adds its own rows after them in order.  Each distinct ``k`` of those rows
     (``k < slot.size``) gets a row of ``table`` (``(cap, N_PRE + 6 (2 n_sub + 1))``: the step's
     end, :func:`_step_ends`, then the grid, :func:`_grid_to`; ``cap`` rows for the first
     ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled by the functions the
@@ -1622,8 +1701,9 @@ def memo_rows(keys, lo, hi, c, table, w_rows):
     ctrl = c[C_CTRL_DT]
     width = table.shape[1]
     flat = table.reshape(-1)
+    r1 = shared_rows(d)
     for j in range(lo, hi):
-        _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width + N_PRE, dbuf)
+        _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width + N_PRE, dbuf, r1)
         _step_ends(keys[j], c, table[j])
 
 

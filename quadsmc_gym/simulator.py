@@ -322,9 +322,13 @@ class Simulator:
         # reference) share their grid and step-end values per step index
         # (_kernel.step_batch_parallel_memo); the buffers are made at the first step.
         self._shared_source = None
-        if (self._parallel and action_mode == "virtual" and not self._components
-                and not self._ref_callable
-                and not isinstance(self._source, _dist.CallableDisturbance)):
+        self._can_share = (self._parallel and action_mode == "virtual" and not self._components
+                           and not self._ref_callable
+                           and not isinstance(self._source, _dist.CallableDisturbance))
+        # a disturbance drawn per episode whose blocks share their leading rows (the rows
+        # before the first noise row): whether they do, found at the first noisy reset
+        self._noisy_shares = None
+        if self._can_share:
             try:
                 horizon = scenario.max_steps * scenario.control_dt
                 if _dist.draw(self._source, None, horizon) is self._source:
@@ -419,7 +423,7 @@ class Simulator:
             if self._callables:
                 self._callables.pop(i, None)
             self._set_dist_block(i, d.pack(noisy[3]))
-            self._memo[i] = False
+            self._memo[i] = self._shares_rows(i)
             self.z[i] = noisy[1] if noisy[1] is not None else sc.sample_initial_state(rng)
             self.integ[i] = 0.0
             return
@@ -503,13 +507,31 @@ class Simulator:
         x.flags.writeable = False
         for i, d in zip(idx.tolist(), draws, strict=True):
             self.disturbances[i] = d
-        self._memo[idx] = False
+        self._memo[idx] = self._shares_rows(int(idx[0]))
         self.k[idx] = 0
         if noisy[1] is not None:
             self.z[idx] = noisy[1]
         else:  # each row's z(0) after its disturbance, from its generator
             self.z[idx] = np.stack([sc.sample_initial_state(g) for g in gens])
         self.integ[idx] = 0.0
+
+    def _shares_rows(self, i: int) -> bool:
+        """Whether the rows of the noisy reset share the leading rows of their disturbance
+        blocks through the table of the threaded step (``i``: a row just reset that way): a
+        block on the grid with rows before its first noise row, in a step that can share
+        (:func:`_kernel.shared_rows`; the same bits as its own grid)."""
+        if self._noisy_shares is None:
+            block = self.cfg[i, C_DIST:]
+            n = int(block[0])
+            self._noisy_shares = bool(self._can_share and n >= _kernel.GRID_MIN_ROWS
+                                      and 0 < _kernel.shared_rows(block) < n)
+        return self._noisy_shares
+
+    @property
+    def shares_steps(self) -> bool:
+        """Rows of the threaded step share their disturbance grid and step ends per step
+        index (:func:`_kernel.step_batch_parallel_memo`)."""
+        return self._shared_source is not None or bool(self._noisy_shares)
 
     # ---- the variable-length blocks -----------------------------------------------------------
     def _set_dist_block(self, i: int, block: np.ndarray) -> None:
@@ -603,7 +625,7 @@ class Simulator:
         disturbance share its grid and the step's end per step index
         (:func:`_kernel.step_batch_parallel_memo`; the same bits).  No output rows if an action
         is not finite."""
-        if self._shared_source is None:
+        if not self.shares_steps:
             return _kernel.step_batch_parallel(self.z, self.k, self.integ, a, self.cfg,
                                                normalized)
         slot, table, keys = self._memo_arrays()

@@ -281,7 +281,7 @@ class QuadSMCVectorEnv(VectorEnv):
         sim = self.sim
         self._fused = sim.compiled_only and not sim.parallel
         self._threaded = sim.compiled_only and sim.parallel
-        if sim._shared_source is None:  # (no shared table: every row steps on its own)
+        if not sim.shares_steps:  # (no shared table: every row steps on its own)
             self._memo = (sim._memo, _kernel._NO_SLOT, _kernel._NO_TABLE, _kernel._NO_SLOT)
         else:
             self._memo = (sim._memo, *sim._memo_arrays())

@@ -127,7 +127,8 @@ def test_noise_rows_reset_together_equal_sync(initial_noise):
     """A disturbance with first-order noise terms (drawn at every reset) and, optionally, a
     random ``z(0)``: the native env resets its ended rows together
     (``Simulator.reset_noisy``), bit for bit what ``sync`` and the single env do row by row,
-    at N = 4 and threaded at N = 256 (rows 0-3 against the N = 4 env)."""
+    at N = 4 and threaded at N = 256 (rows 0-3 against the N = 4 env), where the rows share
+    the grid and step-end sums of the terms before the noise through the step's table."""
     from quadsmc_gym import disturbances as dist
     from quadsmc_gym import get_scenario
 
@@ -163,6 +164,8 @@ def test_noise_rows_reset_together_equal_sync(initial_noise):
             assert r_big[4][key][:N].tobytes() == out_native[4][key].tobytes(), key
         ended += out_native[2] | out_native[3]
     assert np.all(ended >= 2) and max(calls) > 20  # many rows reset together
+    # the threaded rows share the grid of the rows before the noise per step index
+    assert big.sim.shares_steps and big.sim._memo.all()
     for g_native, g_sync in zip(native.np_random, sync.np_random, strict=True):
         assert g_native.bit_generator.state == g_sync.bit_generator.state
 
