@@ -1169,7 +1169,8 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
     (``abuf[ln]``: the normalised action of the step, ``nsat[ln]``: inputs at a bound).  A row
     with ``memo[i]`` whose index has a slot of the shared table takes the reference and
     disturbance at ``t_{k+1}`` from ``table[slot[k], :N_PRE]`` (:func:`_step_ends`: the same
-    bits), the disturbance's rows of its own after the shared ones added to it.  ``stepped=False``: the output at ``t_k`` without a step (no integral, reward or
+    bits), the disturbance's rows of its own after the shared ones added to it.
+    ``stepped=False``: the output at ``t_k`` without a step (no integral, reward or
     saturation: :func:`observe_row`)."""
     indexed = rows.shape[0] > 0
     shared = memo.shape[0] > 0
@@ -1635,13 +1636,14 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     interval and disturbance blocks that agree in their shared rows (:func:`shared_rows`: the
     whole block, or the rows before the first noise row of draws of one disturbance), so rows
     at the same step index ``k`` have the same grid of those rows and the same reference and
-    sum of those rows at the step's end; a row adds its own rows after them in order.  Each distinct ``k`` of those rows
-    (``k < slot.size``) gets a row of ``table`` (``(cap, N_PRE + 6 (2 n_sub + 1))``: the step's
-    end, :func:`_step_ends`, then the grid, :func:`_grid_to`; ``cap`` rows for the first
-    ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch), filled by the functions the
-    rows' own step uses (:func:`memo_prepare`, :func:`memo_rows`), and the lanes copy it (:func:`_step_rows`): the
-    same bits as :func:`step_batch_parallel`, evaluated once per distinct step index instead
-    of once per row."""
+    sum of those rows at the step's end; a row adds its own rows after them in order.  Each
+    distinct ``k`` of those rows (``k < slot.size``) gets a row of ``table`` (``(cap, N_PRE +
+    6 (2 n_sub + 1))``: the step's end, :func:`_step_ends`, then the grid, :func:`_grid_to`;
+    ``cap`` rows for the first ``cap`` distinct indices; ``keys`` ``(cap,)`` int64 scratch),
+    filled by the functions the rows' own step uses (:func:`memo_prepare`,
+    :func:`memo_rows`), and the lanes copy it (:func:`_step_rows`): the same bits as
+    :func:`step_batch_parallel`, evaluated once per distinct step index instead of once per
+    row."""
     n = z.shape[0]
     if not _all_finite(a):
         return np.empty((0, N_OUT))
