@@ -41,7 +41,8 @@ Sections (``docs/design.md``):
     ``residual_sizes``.
 ``load``
     the native vector env at ``N = load_size``, threaded and on one thread, on the machine as
-    it is and with one busy process per core.
+    it is and with one busy process per core (interleaved pairs of fresh interpreters, judged
+    by the median of the pairs' ratios).
 ``profile``
     where a vector env step and a residual vector env step go (kernel, observation, reward,
     autoreset, info, expert, Python).

@@ -20,7 +20,8 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--cold-repeats", "1", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
          "--sb3-n-steps", "16", "--sb3-envs", "2", "--sb3-repeats", "1",
          "--steady-sizes", "1", "4", "--residual-sizes", "1", "4", "--steady-steps", "5",
-         "--steady-warmup", "5", "--load-size", "4", "--scenario-size", "4",
+         "--steady-warmup", "5", "--load-size", "4", "--load-steps", "3",
+         "--load-repeats", "2", "--scenario-size", "4",
          "--scenario-steps", "50", "--scenario-slow-steps", "20", "--scenario-vector-steps", "3",
          "--scenario-vector-warmup", "2", "--scenario-kernel-calls", "3",
          "--scenario-repeats", "1", "--reference-commit", "",
@@ -125,6 +126,10 @@ def test_steady_residual_and_load_rows_compare_what_they_name(smoke):
     for r in load:
         if ", threaded" in r.case:
             assert r.vs == r.case.split(", threaded")[0] + ", 1 thread, " + r.case.split(", ")[-1]
+        # two pairs of fresh interpreters, the spinning variant in the first only
+        assert f"x {1 if 'ACTIVE' in r.case else 2} fresh interpreters" in r.note
+        if ", threaded," in r.case and "ACTIVE" not in r.case:
+            assert "2 pairs)" in r.note and "paired ratio to 1 thread: median" in r.note
 
 
 def test_step_profile_parts_are_a_split_of_the_step(smoke):

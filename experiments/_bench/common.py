@@ -72,6 +72,12 @@ class BenchArgs:
     in steady state."""
     load_size: int = 4096
     """load: ``N`` of the vector env timed idle and with a busy process per core."""
+    load_steps: int = 600
+    """load: timed vector steps per fresh interpreter (after ``steady_warmup`` untimed ones);
+    longer than ``steady_steps``: under load a step's time is heavy-tailed."""
+    load_repeats: int = 8
+    """load: interleaved pairs of fresh interpreters (threaded, one thread) per load; the
+    spinning-thread variant runs in the first ``vector_repeats`` of them."""
     expert_episodes: int = 1000
     """expert: batched episodes (rows of one simulator and one controller)."""
     expert_scenario: str = "paper-abrupt"
@@ -140,7 +146,8 @@ class BenchArgs:
                        "vector_min_steps", "sync_min_steps", "vector_repeats", "expert_episodes",
                        "expert_repeats", "coldstart_repeats", "sb3_timesteps", "sb3_n_steps",
                        "sb3_envs", "sb3_repeats", "steady_steps", "steady_env_steps",
-                       "load_size", "scenario_size", "scenario_steps", "scenario_slow_steps",
+                       "load_size", "load_steps", "load_repeats", "scenario_size",
+                       "scenario_steps", "scenario_slow_steps",
                        "scenario_vector_steps", "scenario_kernel_calls", "scenario_repeats")
         for name in ("training_budget_s", "training_eval_s"):
             v = getattr(self, name)

@@ -241,27 +241,34 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 def bench_load(args: BenchArgs) -> list[Row]:
     """The native vector env at ``N = load_size`` on random actions (as section ``steady``)
     with numba's threads (``NUMBA_NUM_THREADS`` = the number of cores, the default) and with
-    one thread (``NUMBA_NUM_THREADS=1``), each in a fresh interpreter, first on the machine as
-    it is ("idle") and then with one busy process per core (pure-Python loops started and
-    stopped by this benchmark), ``vector_repeats`` interleaved repeats, median reported.  The
-    threaded env should never be slower than its own single-thread rate when the cores are
-    shared: each threaded row's ratio is against the one-thread row of the same load.  The
-    vector env sets ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP threads sleep) unless it is set;
-    the ``ACTIVE`` rows show what spinning threads cost."""
+    one thread (``NUMBA_NUM_THREADS=1``), each in a fresh interpreter (``steady_warmup``
+    untimed steps, then ``load_steps`` timed ones), first on the machine as it is ("idle")
+    and then with one busy process per core (pure-Python loops started and stopped by this
+    benchmark): ``load_repeats`` interleaved pairs (threaded, one thread), median reported.
+    The threaded env should never be slower than its own single-thread rate when the cores
+    are shared: each threaded row's ratio is against the one-thread row of the same load, and
+    its note gives the ratio of each pair (the two runs next to each other in time, so under
+    the same load), their median and range; the target is a median paired ratio of at least
+    1.  The vector env sets ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP threads sleep) unless it
+    is set; the ``ACTIVE`` rows (the first ``vector_repeats`` pairs) show what spinning
+    threads cost."""
     n = args.load_size
     cores = os.cpu_count() or 1
-    spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": args.steady_steps,
+    spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": args.load_steps,
             "warmup": args.steady_warmup, "repeats": 1, "seed": args.seed}
     variants = {"threaded": {"NUMBA_NUM_THREADS": str(cores)},
                 "threaded, OMP_WAIT_POLICY=ACTIVE": {"NUMBA_NUM_THREADS": str(cores),
                                                      "OMP_WAIT_POLICY": "ACTIVE"},
                 "1 thread": {"NUMBA_NUM_THREADS": "1"}}
+    active_reps = min(args.vector_repeats, args.load_repeats)
     rates: dict[tuple[str, str], list[float]] = {}
     for load in ("idle", "busy"):
         procs = _busy(cores) if load == "busy" else []
         try:
-            for _ in range(args.vector_repeats):
+            for rep in range(args.load_repeats):
                 for name, env in variants.items():
+                    if "ACTIVE" in name and rep >= active_reps:
+                        continue
                     rates.setdefault((load, name), []).extend(_child(spec, env))
         finally:
             _stop(procs)
@@ -272,11 +279,14 @@ def bench_load(args: BenchArgs) -> list[Row]:
         one = f"N = {n}, 1 thread, {what}"
         row = measured("load", label, r, "env-steps/s", vs="" if name == "1 thread" else one,
                        reference=(load == "idle" and name == "1 thread"))
-        row.note = (f"{args.steady_warmup} warm-up + {args.steady_steps} steps x "
-                    f"{args.vector_repeats}; {1e6 / row.value:.2f} us/env-step")
+        row.note = (f"{args.steady_warmup} warm-up + {args.load_steps} steps x {len(r)} fresh "
+                    f"interpreters; {1e6 / row.value:.2f} us/env-step")
         if name == "threaded":
-            ok = row.value >= statistics.median(rates[(load, "1 thread")])
-            row.note += f"; threaded >= 1 thread: {'met' if ok else 'NOT met'}"
+            pairs = [a / b for a, b in zip(r, rates[(load, "1 thread")])]
+            mid = statistics.median(pairs)
+            row.note += (f"; paired ratio to 1 thread: median {mid:.2f} (range "
+                         f"{min(pairs):.2f} - {max(pairs):.2f}, {len(pairs)} pairs); threaded "
+                         f">= 1 thread: {'met' if mid >= 1.0 else 'NOT met'}")
         elif name != "1 thread":
             row.note += "; spinning OpenMP threads (the vector env's default is PASSIVE)"
         rows.append(row)
