@@ -1168,7 +1168,7 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
     the integral of the error, observation, error, disturbance, status and reward
     (``abuf[ln]``: the normalised action of the step, ``nsat[ln]``: inputs at a bound).  A row
     with ``memo[i]`` whose index has a slot of the shared table takes the reference and
-    disturbance at ``t_{k+1}`` from ``table[slot[k], :N_PRE]`` (:func:`_step_ends`: the same
+    disturbance at ``t_{k+1}`` from ``table[slot[k], :N_ENDS]`` (:func:`_step_ends`: the same
     bits), the disturbance's rows of its own after the shared ones added to it.
     ``stepped=False``: the output at ``t_k`` without a step (no integral, reward or
     saturation: :func:`observe_row`)."""
@@ -1183,7 +1183,7 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
         own = False  # rows of its own after the shared ones: Delta(t_{k+1}) evaluated here
         if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
             srow = slot[kk]
-            own = _own_rows(cfg, i)
+            own = table[srow, N_ENDS] < cfg[i, C_DIST]
             for j in range(6):
                 out[i, O_REF + j] = table[srow, j]
                 out[i, O_DREF + j] = table[srow, 6 + j]
@@ -1205,8 +1205,8 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
             disturbance(t1, cfg[i, C_DIST:], out[i, O_DIST : O_DIST + 6])
         elif own:  # the shared rows' sums from the table, then its own rows
             d = cfg[i, C_DIST:]
-            disturbance_rows(t1, d, shared_rows(d), int(d[0]), out[i, O_DIST : O_DIST + 6],
-                             True)
+            disturbance_rows(t1, d, int(table[srow, N_ENDS]), int(d[0]),
+                             out[i, O_DIST : O_DIST + 6], True)
         finite = True
         for j in range(N_STATE):
             if not math.isfinite(z[i, j]):
@@ -1327,9 +1327,13 @@ _NO_ABUF = np.zeros((0, 6))
 """No shared step values (:func:`step_batch_parallel_memo`): the empty arguments of the
 other steps."""
 
-N_PRE = 24
+N_ENDS = 24
 """Values of a shared step's end (:func:`_step_ends`) at the head of a table row of
 :func:`step_batch_parallel_memo`: ``q_d``, ``q_d'``, ``q_d''`` and ``Delta`` at ``t_{k+1}``."""
+
+N_PRE = N_ENDS + 1
+"""Values before the grid in a table row: the step's ends and the number of shared rows of
+the blocks (:func:`shared_rows`; read there, not found again in every row's block)."""
 
 
 @njit(**_JIT)
@@ -1337,11 +1341,14 @@ def _step_ends(step_index, cfg, dst):
     """The reference (``dst[0:18]``: ``q_d``, ``q_d'``, ``q_d''``) and the disturbance
     (``dst[18:24]``; of the block's shared rows, :func:`shared_rows`: all rows of a block
     without noise) at the end ``t_{k+1}`` of step ``k``, as :func:`_rows_output` computes them
-    (the same time, the same functions, so the same bits)."""
+    (the same time, the same functions, so the same bits); ``dst[24]``: the number of shared
+    rows."""
     t1 = (step_index + 1) * cfg[C_CTRL_DT]
     reference(t1, cfg[int(cfg[C_REF_AT]):], dst[0:6], dst[6:12], dst[12:18])
     d = cfg[C_DIST:]
-    disturbance_rows(t1, d, 0, shared_rows(d), dst[18:24], False)
+    r1 = shared_rows(d)
+    disturbance_rows(t1, d, 0, r1, dst[18:24], False)
+    dst[N_ENDS] = r1
 
 
 @njit(**_JIT)
@@ -1395,17 +1402,6 @@ def shared_rows(d):
         if int(d[1 + r * N_DROW + D_TYPE]) == DT_NOISE:
             return r
     return n
-
-
-@njit(inline="always", **_JIT)
-def _own_rows(cfg, i):
-    """Whether the disturbance block of config row ``i`` has rows after its shared rows
-    (:func:`shared_rows`), read in place (no array view: no reference count)."""
-    n = int(cfg[i, C_DIST])
-    for r in range(n):
-        if int(cfg[i, C_DIST + 1 + r * N_DROW + D_TYPE]) == DT_NOISE:
-            return True
-    return False
 
 
 @njit(**_JIT)
@@ -1511,13 +1507,12 @@ def _step_rows(z, k, integ, a, cfg, normalized, out, lo, hi, w_rows, max_sub, us
             kk = k[i]
             if shared and memo[i] and kk < slot.shape[0] and slot[kk] >= 0:
                 srow = slot[kk]
-                if not _own_rows(cfg, i):
+                if not table[srow, N_ENDS] < cfg[i, C_DIST]:
                     for q in range(6 * m_all):
                         grid[q * LANES + ln] = table[srow, N_PRE + q]
                 else:  # (rows of its own after the shared ones)
-                    d = cfg[i, C_DIST:]
-                    _lane_grid_from(kk * cfg[i, C_CTRL_DT], dt, n_sub, d, work, grid, ln,
-                                    table, srow, shared_rows(d))
+                    _lane_grid_from(kk * cfg[i, C_CTRL_DT], dt, n_sub, cfg[i, C_DIST:], work,
+                                    grid, ln, table, srow, int(table[srow, N_ENDS]))
             else:
                 _lane_grid(kk * cfg[i, C_CTRL_DT], dt, n_sub, cfg[i, C_DIST:], work, grid, ln,
                            dbuf)

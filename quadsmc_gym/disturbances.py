@@ -1261,7 +1261,7 @@ def _pack_rows(terms, rates: tuple[float, int] | None = None,
 
     A block of :data:`FAST_TRIG_MIN_ROWS` rows or more has its rows of one type, window and
     shape parameters on disjoint axes merged into one (:func:`_merged`), if it still has that
-    many rows after."""
+    many rows after, and its noise rows after all the others (in their order)."""
     parts = [_term_rows(term) for term in terms]
     n = sum(rows.shape[0] for rows, _ in parts)
     block_rows = np.concatenate([rows for rows, _ in parts]) if parts else np.zeros((0, N_DROW))
@@ -1280,6 +1280,10 @@ def _pack_rows(terms, rates: tuple[float, int] | None = None,
         merged = _merged(recs)
         if len(merged) >= FAST_TRIG_MIN_ROWS:
             recs = merged
+        # noise rows last: the rows before them are what the draws of one disturbance share
+        # (the threaded step evaluates those once per step index, :func:`_kernel.shared_rows`)
+        recs = ([rec for rec in recs if int(rec.row[D_TYPE]) != DT_NOISE]
+                + [rec for rec in recs if int(rec.row[D_TYPE]) == DT_NOISE])
     n = len(recs)
     size = 1 + n * N_DROW
     data = []

@@ -14,8 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from quadsmc_gym import _kernel
 from quadsmc_gym import disturbances as dist
 from quadsmc_gym import references as refs
+from quadsmc_gym._layout import D_TYPE, DT_NOISE, N_DROW
 from quadsmc_gym.scenarios import get_scenario, scenario_names
 from quadsmc_gym.simulator import Simulator
 
@@ -287,7 +289,6 @@ def test_noisy_reset_fast_path_equals_the_general_reset():
 def test_first_order_batch_equals_the_general_recursion():
     """The compiled first-order filter over several terms gives the bits of the k-state
     recursion with ``k = 1`` on each term (the form the samples had before it)."""
-    from quadsmc_gym import _kernel
 
     rng = np.random.default_rng(0)
     terms = [(37, 0.9, (0, 1, 2, 3, 4, 5)), (5, 0.2, (4,)), (60, 0.99, (1, 3))]
@@ -835,6 +836,11 @@ def test_single_axis_terms_of_one_type_share_a_row():
     block = drawn.pack()
     # 6 harmonics, 1 step, 1 + 1 tables, 1 noise
     assert int(block[0]) == 10 and int(dist._pack_rows(drawn.terms[:5])[0]) == 5
+    # the noise row is summed last (after the rows of later terms): the rows before it are
+    # what the draws share in the threaded step
+    types = [int(block[1 + r * N_DROW + D_TYPE]) for r in range(10)]
+    assert types.count(DT_NOISE) == 1 and types[-1] == DT_NOISE
+    assert _kernel.shared_rows(block) == 9
     specs = [term.to_spec() for term in drawn.terms]
     t, got = _grids(block, 1e-3, 10, 2.5)
     np.testing.assert_allclose(got, drawn.evaluate(t), rtol=0, atol=1e-12)

@@ -282,7 +282,7 @@ def bench_load(args: BenchArgs) -> list[Row]:
         row.note = (f"{args.steady_warmup} warm-up + {args.load_steps} steps x {len(r)} fresh "
                     f"interpreters; {1e6 / row.value:.2f} us/env-step")
         if name == "threaded":
-            pairs = [a / b for a, b in zip(r, rates[(load, "1 thread")])]
+            pairs = [a / b for a, b in zip(r, rates[(load, "1 thread")], strict=True)]
             mid = statistics.median(pairs)
             row.note += (f"; paired ratio to 1 thread: median {mid:.2f} (range "
                          f"{min(pairs):.2f} - {max(pairs):.2f}, {len(pairs)} pairs); threaded "
