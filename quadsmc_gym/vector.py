@@ -12,6 +12,7 @@ loop over the envs.
 from __future__ import annotations
 
 import os
+import statistics
 from collections.abc import Sequence
 from time import perf_counter
 from typing import Any
@@ -841,19 +842,20 @@ class ThreadChooser:
     them or one, whichever the measured step times say is faster.
 
     On shared cores a parallel region waits for its slowest thread, and a thread the OS has
-    descheduled makes the threaded step slower than one thread would be.  The chooser keeps the
-    wall times of the last :attr:`PROBE_STEPS` steps run with the current count; after
-    ``every`` steps (first :attr:`PROBE_EVERY`) it runs :attr:`PROBE_STEPS` steps with the
-    other count and compares the two means (the same number of steps on the same stretch of
-    the run).  All threads are chosen, or kept, only if their mean is below :attr:`MARGIN`
-    times one thread's: on a loaded machine the two are often within the noise of each other,
-    and then one thread is the count that cannot lose to itself.  A
-    probe that confirms the current count doubles ``every`` (up to :attr:`MAX_EVERY`), so a
-    steady machine pays for few probes; a switch resets it.  The thread count changes no
-    result: a row's bits do not depend on the thread it runs on."""
+    descheduled makes the threaded step slower than one thread would be.  After ``every``
+    steps of the current count (first :attr:`PROBE_EVERY`) the chooser probes: it alternates
+    the two counts for :attr:`PROBE_STEPS` steps each (the other count first), so that both
+    are timed under the same load, and compares the median step times (under load a step's
+    time is heavy-tailed: a mean follows its few descheduled steps).  All threads are chosen,
+    or kept, only if their median is below :attr:`MARGIN` times one thread's: on a loaded
+    machine the two are often within the noise of each other, and then one thread is the
+    count that cannot lose to itself.  A probe that confirms the current count doubles
+    ``every`` (up to :attr:`MAX_EVERY`), so a steady machine pays for few probes; a switch
+    resets it.  The thread count changes no result: a row's bits do not depend on the thread
+    it runs on."""
 
     PROBE_EVERY = 100
-    PROBE_STEPS = 5
+    PROBE_STEPS = 8
     MAX_EVERY = 800
     MARGIN = 0.9
 
@@ -864,47 +866,42 @@ class ThreadChooser:
         """The count the chooser keeps between probes."""
         self.every = self.PROBE_EVERY
         """Steps of the current count before the next probe."""
-        self.mean: dict[int, float] = {}
-        """The last compared mean step time per thread count (s)."""
-        self._recent: list[float] = []  # the current count's last PROBE_STEPS step times
+        self.median: dict[int, float] = {}
+        """The last probe's median step time per thread count (s)."""
         self._since = 0  # steps of the current count since the last probe
         self._probe = 0  # probe steps left
-        self._probe_sum = 0.0
+        self._times: dict[int, list[float]] = {}  # the probe's step times per count
 
     def next(self) -> int:
         """The thread count for the next step."""
         if self.all == 1:
             return 1
-        if (self._probe == 0 and self._since >= self.every
-                and len(self._recent) == self.PROBE_STEPS):
-            self._probe = self.PROBE_STEPS
-            self._probe_sum = 0.0
-        if self._probe > 0:
+        if self._probe == 0 and self._since >= self.every:
+            self._probe = 2 * self.PROBE_STEPS
+            self._times = {1: [], self.all: []}
+        if self._probe > 0 and self._probe % 2 == 0:  # the other count, then the current
             return 1 if self.current == self.all else self.all
         return self.current
 
     def record(self, n_threads: int, seconds: float) -> None:
-        """The wall time of a step run with ``n_threads`` threads."""
+        """The wall time of a step run with ``n_threads`` threads (the count :meth:`next`
+        returned)."""
         if self.all == 1:
             return
-        if n_threads == self.current:
+        if self._probe == 0:
             self._since += 1
-            self._recent.append(seconds)
-            if len(self._recent) > self.PROBE_STEPS:
-                del self._recent[0]
             return
-        self._probe_sum += seconds
+        self._times[n_threads].append(seconds)
         self._probe -= 1
         if self._probe > 0:
             return
-        probe = self._probe_sum / self.PROBE_STEPS
-        recent = sum(self._recent) / len(self._recent)
-        self.mean = {n_threads: probe, self.current: recent}
+        one = statistics.median(self._times[1])
+        every = statistics.median(self._times[self.all])
+        self.median = {1: one, self.all: every}
         self._since = 0
-        mean_one, mean_all = (recent, probe) if n_threads == self.all else (probe, recent)
-        if (mean_all < self.MARGIN * mean_one) != (self.current == self.all):  # the other wins
-            self.current = n_threads
-            self._recent = []
+        best = self.all if every < self.MARGIN * one else 1
+        if best != self.current:
+            self.current = best
             self.every = self.PROBE_EVERY
         else:
             self.every = min(2 * self.every, self.MAX_EVERY)

@@ -450,34 +450,45 @@ def test_threaded_step_with_autoresets_equals_small_env(scenario, mode):
 
 
 def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
-    """The chooser runs the other thread count for ``PROBE_STEPS`` steps after ``every`` steps
-    of the current one, keeps the count whose mean step time is smaller (all threads only if
-    faster by ``MARGIN``), and doubles ``every`` after a probe that confirms the current count;
-    with one thread it never changes."""
+    """After ``every`` steps of the current count the chooser alternates the two counts for
+    ``PROBE_STEPS`` steps each (the other first), keeps the count whose median step time is
+    smaller (all threads only if faster by ``MARGIN``), and doubles ``every`` after a probe
+    that confirms the current count; heavy-tailed times do not move a median; with one thread
+    it never changes."""
     from quadsmc_gym.vector import ThreadChooser
 
     P = ThreadChooser.PROBE_STEPS
 
-    def run(times, steps):
+    def run(times, steps, tail=None):
         c = ThreadChooser(2)
         counts = []
-        for _ in range(steps):
+        for j in range(steps):
             k = c.next()
             counts.append(k)
-            c.record(k, times[k])
+            t = times[k]
+            if tail is not None and tail(j, k):
+                t *= 20.0  # a descheduled step
+            c.record(k, t)
         return c, counts
+
+    def probes(counts, current):
+        """Start indices of the probes (runs that alternate, starting off ``current``)."""
+        return [j for j in range(2, len(counts))
+                if counts[j] != current and counts[j - 1] == counts[j - 2] == current]
 
     # one thread faster: the first probe switches to it, then probes after 100, 200, 400 steps
     c, counts = run({1: 0.5, 2: 1.0}, 900)
-    assert counts[:100] == [2] * 100 and counts[100 : 100 + P] == [1] * P
-    assert c.current == 1 and c.mean == {1: 0.5, 2: 1.0}
-    probes = [i for i in range(1, len(counts)) if counts[i] == 2 and counts[i - 1] == 1]
-    a = 100 + P
-    assert probes == [a + 100, a + 100 + P + 200, a + 100 + P + 200 + P + 400]
+    assert counts[:100] == [2] * 100 and counts[100 : 100 + 2 * P] == [1, 2] * P
+    assert c.current == 1 and c.median == {1: 0.5, 2: 1.0}
+    a = 100 + 2 * P
+    starts = [a + 100, a + 100 + 2 * P + 200, a + 100 + 2 * P + 200 + 2 * P + 400]
+    assert probes(counts[a:], 1) == [s - a for s in starts]
+    for s in starts:
+        assert counts[s : s + 2 * P] == [2, 1] * P
     assert c.every == ThreadChooser.MAX_EVERY
     # all threads faster: they stay, the one-thread probes get rarer
     c, counts = run({1: 1.0, 2: 0.5}, 900)
-    assert c.current == 2 and counts[100 : 100 + P] == [1] * P
+    assert c.current == 2 and counts[100 : 100 + 2 * P] == [1, 2] * P
     assert counts.count(1) == 3 * P  # probes after 100, 200 and 400 steps of all threads
     # a tie, or all threads faster by less than MARGIN: one thread
     for fast in (1.0, 0.95):
@@ -485,6 +496,10 @@ def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
         assert c.current == 1
         c, counts = run({1: 1.0, 2: fast}, 600)  # and it does not go back
         assert c.current == 1 and counts[-100:] == [1] * 100
+    # one thread faster, with a few very slow one-thread steps in every probe (under load):
+    # the median is not moved, one thread is chosen (a mean would keep all threads)
+    c, counts = run({1: 0.7, 2: 1.0}, 600, tail=lambda j, k: k == 1 and j % 6 == 0)
+    assert c.current == 1 and c.median[1] == 0.7
     # all threads faster than MARGIN while on one thread: back to all
     c = ThreadChooser(2)
     times = {1: 1.0, 2: 1.0}
@@ -498,7 +513,7 @@ def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
     for _ in range(300):
         assert c.next() == 1
         c.record(1, 1.0)
-    assert c.current == 1 and not c.mean
+    assert c.current == 1 and not c.median
 
 
 def test_thread_count_changes_no_result():
