@@ -371,7 +371,8 @@ def bench_scenarios(args: BenchArgs) -> list[Row]:
     steps (noise terms are drawn at each reset).  Then the native vector env at ``N =
     scenario_size`` (threaded) on the same four disturbances in steady state, as section
     ``steady`` times it (random actions, ``steady_warmup`` untimed steps, ``steady_steps``
-    timed ones, a fresh interpreter per repeat, interleaved): rows with the scenario's own
+    timed ones, a fresh interpreter per repeat, ``scenario_repeats`` repeats interleaved):
+    rows with the scenario's own
     deterministic disturbance share its evaluation per step index (docs/design.md), a
     disturbance with a noise term is drawn per episode and evaluated by every row.
 
@@ -456,7 +457,7 @@ def _vector_rows(args: BenchArgs, cases: list[_Case]) -> list[Row]:
     n = args.scenario_size
     labels = [""] + list(benchmark_disturbances())
     rates: list[list[float]] = [[] for _ in labels]
-    for _ in range(args.vector_repeats):
+    for _ in range(args.scenario_repeats):
         for label, r in zip(labels, rates, strict=True):
             spec = {"what": "steady", "n": n, "scenario": "paper-abrupt", "disturbance": label,
                     "steps": args.steady_steps, "warmup": args.steady_warmup, "repeats": 1,
@@ -468,7 +469,7 @@ def _vector_rows(args: BenchArgs, cases: list[_Case]) -> list[Row]:
         row = measured("scenarios", label, r, "env-steps/s",
                        vs=rows[0].case if rows else label,
                        note=f"{args.steady_warmup} warm-up + {args.steady_steps} steps x "
-                            f"{args.vector_repeats} fresh interpreters, random actions")
+                            f"{args.scenario_repeats} fresh interpreters, random actions")
         row.note += f"; {1e6 / row.value:.3g} us/env-step"
         if rows:
             row.note += "; " + _cost_note(row, rows[0])
