@@ -868,6 +868,8 @@ class ThreadChooser:
         """Steps of the current count before the next probe."""
         self.median: dict[int, float] = {}
         """The last probe's median step time per thread count (s)."""
+        self.steps = {1: 0, self.all: 0}
+        """Steps run with each thread count so far."""
         self._since = 0  # steps of the current count since the last probe
         self._probe = 0  # probe steps left
         self._times: dict[int, list[float]] = {}  # the probe's step times per count
@@ -886,6 +888,7 @@ class ThreadChooser:
     def record(self, n_threads: int, seconds: float) -> None:
         """The wall time of a step run with ``n_threads`` threads (the count :meth:`next`
         returned)."""
+        self.steps[n_threads] += 1
         if self.all == 1:
             return
         if self._probe == 0:

@@ -130,6 +130,7 @@ def test_steady_residual_and_load_rows_compare_what_they_name(smoke):
         assert f"x {1 if 'ACTIVE' in r.case else 2} fresh interpreters" in r.note
         if ", threaded," in r.case and "ACTIVE" not in r.case:
             assert "2 pairs)" in r.note and "paired ratio to 1 thread: median" in r.note
+            assert "of the timed steps on one thread" in r.note
 
 
 def test_step_profile_parts_are_a_split_of_the_step(smoke):

@@ -480,6 +480,7 @@ def test_thread_chooser_keeps_the_faster_count_and_probes_the_other():
     c, counts = run({1: 0.5, 2: 1.0}, 900)
     assert counts[:100] == [2] * 100 and counts[100 : 100 + 2 * P] == [1, 2] * P
     assert c.current == 1 and c.median == {1: 0.5, 2: 1.0}
+    assert c.steps == {1: counts.count(1), 2: counts.count(2)}
     a = 100 + 2 * P
     starts = [a + 100, a + 100 + 2 * P + 200, a + 100 + 2 * P + 200 + 2 * P + 400]
     assert probes(counts[a:], 1) == [s - a for s in starts]

@@ -45,8 +45,12 @@ def _child_main(spec: dict[str, Any]) -> list[float]:
 
             d = benchmark_disturbances()[spec["disturbance"]][0]
             scenario = get_scenario(scenario).replace(name=d.name, disturbance=d)
+        threads: list[float] = []
         rates, ended = _steady_rates(spec["n"], scenario, spec["steps"],
-                                     spec["warmup"], spec["repeats"], spec["seed"], **kwargs)
+                                     spec["warmup"], spec["repeats"], spec["seed"],
+                                     threads=threads, **kwargs)
+        if spec.get("threads"):  # the rates, then the fraction of steps on one thread
+            return rates + threads
         return rates + [float(e) for e in ended] if spec.get("ended") else rates
     if what == "native":
         return _native_rates(spec["n"], spec["scenario"], spec["steps"], spec["repeats"],

@@ -52,19 +52,27 @@ def _steady_run(env, batches: np.ndarray, steps: int) -> tuple[float, int]:
 
 
 def _steady_rates(n: int, scenario: str, steps: int, warmup: int, repeats: int, seed: int,
-                  env_id: str = "QuadSMC-v0", **kwargs: Any) -> tuple[list[float], list[int]]:
+                  env_id: str = "QuadSMC-v0", threads: list | None = None,
+                  **kwargs: Any) -> tuple[list[float], list[int]]:
     """Env-steps/s of the native vector env ``env_id`` at ``N = n`` on random actions after
-    ``warmup`` untimed steps (autoresets in steady state), and the episodes ended per repeat."""
+    ``warmup`` untimed steps (autoresets in steady state), and the episodes ended per repeat.
+    ``threads`` (a list) receives the fraction of the timed steps the thread chooser ran on
+    one thread (0 without a chooser)."""
     env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
                        scenario=scenario, **kwargs)
     env.reset(seed=seed)
     batches = _random_batches(n, seed)
     _steady_run(env, batches, warmup)
+    chooser = getattr(env, "_threads", None)
+    one_before = chooser.steps[1] if chooser is not None else 0
     rates, ended = [], []
     for _ in range(repeats):
         elapsed, e = _steady_run(env, batches, steps)
         rates.append(n * steps / elapsed)
         ended.append(e)
+    if threads is not None:
+        one = chooser.steps[1] - one_before if chooser is not None and chooser.all > 1 else 0
+        threads.append(one / (steps * repeats))
     env.close()
     return rates, ended
 
@@ -254,8 +262,9 @@ def bench_load(args: BenchArgs) -> list[Row]:
     benchmark): ``load_repeats`` interleaved pairs (threaded, one thread), median reported.
     The threaded env should never be slower than its own single-thread rate when the cores
     are shared: each threaded row's ratio is against the one-thread row of the same load, and
-    its note gives the ratio of each pair (the two runs next to each other in time, so under
-    the same load), their median with its 95 % bootstrap interval, and their range.  The
+    its note gives the share of the timed steps the thread chooser ran on one thread, the
+    ratio of each pair (the two runs next to each other in time, so under the same load),
+    their median with its 95 % bootstrap interval, and their range.  The
     target is that the threaded env is not slower than one thread: the interval reaches 1 or
     above (one run's rate under load varies by about +-10 %, so a median of 8 pairs resolves
     a few percent, not less; when the threads lose, the chooser runs one thread and the two
@@ -265,13 +274,14 @@ def bench_load(args: BenchArgs) -> list[Row]:
     n = args.load_size
     cores = os.cpu_count() or 1
     spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": args.load_steps,
-            "warmup": args.steady_warmup, "repeats": 1, "seed": args.seed}
+            "warmup": args.steady_warmup, "repeats": 1, "seed": args.seed, "threads": True}
     variants = {"threaded": {"NUMBA_NUM_THREADS": str(cores)},
                 "threaded, OMP_WAIT_POLICY=ACTIVE": {"NUMBA_NUM_THREADS": str(cores),
                                                      "OMP_WAIT_POLICY": "ACTIVE"},
                 "1 thread": {"NUMBA_NUM_THREADS": "1"}}
     active_reps = min(args.vector_repeats, args.load_repeats)
     rates: dict[tuple[str, str], list[float]] = {}
+    one_thread: dict[tuple[str, str], list[float]] = {}  # fraction of steps on one thread
     for load in ("idle", "busy"):
         procs = _busy(cores) if load == "busy" else []
         try:
@@ -279,7 +289,9 @@ def bench_load(args: BenchArgs) -> list[Row]:
                 for name, env in variants.items():
                     if "ACTIVE" in name and rep >= active_reps:
                         continue
-                    rates.setdefault((load, name), []).extend(_child(spec, env))
+                    rate, frac = _child(spec, env)
+                    rates.setdefault((load, name), []).append(rate)
+                    one_thread.setdefault((load, name), []).append(frac)
         finally:
             _stop(procs)
     rows = []
@@ -296,6 +308,8 @@ def bench_load(args: BenchArgs) -> list[Row]:
             mid = float(np.median(pairs))
             lo, hi = _median_interval(pairs, args.seed)
             ok = hi >= 1.0
+            row.note += (f"; the chooser ran {statistics.median(one_thread[(load, name)]):.0%} "
+                         f"of the timed steps on one thread (median over the runs)")
             row.note += (f"; paired ratio to 1 thread: median {mid:.2f}, 95 % interval "
                          f"[{lo:.2f}, {hi:.2f}] (range {pairs.min():.2f} - {pairs.max():.2f}, "
                          f"{len(pairs)} pairs); threaded >= 1 thread: "
