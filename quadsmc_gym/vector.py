@@ -899,10 +899,10 @@ class ThreadChooser:
         if self._probe > 0:
             return
         one = statistics.median(self._times[1])
-        every = statistics.median(self._times[self.all])
-        self.median = {1: one, self.all: every}
+        many = statistics.median(self._times[self.all])
+        self.median = {1: one, self.all: many}
         self._since = 0
-        best = self.all if every < self.MARGIN * one else 1
+        best = self.all if many < self.MARGIN * one else 1
         if best != self.current:
             self.current = best
             self.every = self.PROBE_EVERY

@@ -264,13 +264,13 @@ def bench_load(args: BenchArgs) -> list[Row]:
     are shared: each threaded row's ratio is against the one-thread row of the same load, and
     its note gives the share of the timed steps the thread chooser ran on one thread, the
     ratio of each pair (the two runs next to each other in time, so under the same load),
-    their median with its 95 % bootstrap interval, and their range.  The
-    target is that the threaded env is not slower than one thread: the interval reaches 1 or
-    above (one run's rate under load varies by about +-10 %, so a median of 8 pairs resolves
-    a few percent, not less; when the threads lose, the chooser runs one thread and the two
-    rates differ by the chooser's probes, about 1 %).  The vector env sets ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP threads sleep) unless it
-    is set; the ``ACTIVE`` rows (the first ``vector_repeats`` pairs) show what spinning
-    threads cost."""
+    their median with its 95 % bootstrap interval, and their range.  The target is that the
+    threaded env is not slower than one thread: the interval reaches 1 or above (one run's
+    rate under load varies by about +-10 %, so a median of 8 pairs resolves a few percent,
+    not less; when the threads lose, the chooser runs one thread and the two rates differ by
+    the chooser's probes, about 1 %).  The vector env sets ``OMP_WAIT_POLICY=PASSIVE`` (idle
+    OpenMP threads sleep) unless it is set; the ``ACTIVE`` rows (the first
+    ``vector_repeats`` pairs) show what spinning threads cost."""
     n = args.load_size
     cores = os.cpu_count() or 1
     spec = {"what": "steady", "n": n, "scenario": args.scenario, "steps": args.load_steps,
