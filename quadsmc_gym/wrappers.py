@@ -616,7 +616,7 @@ class TrackingReward(gym.Wrapper):
     .. math::
 
         r = \max\Big(r_{floor},\; 1 - \sum_i (E_i / s_i)^2 - w_r \sum_i \dot E_i^2\Big)
-            - P\,[\text{terminated}]
+            + \frac{w_p}{6} \sum_i e^{-(E_i / p_i)^2} - P\,[\text{terminated}]
 
     with the true error ``E = q - q_d`` and its rate ``E' = q' - q_d'`` from ``info``
     (``state``, ``reference_velocity``), ``s`` = ``error_scale`` (one number or six: the error
@@ -626,7 +626,11 @@ class TrackingReward(gym.Wrapper):
     terminating (``-P``) only if ``floor > -P (1 - gamma)`` (the shipped recipes' floor -1 is
     below -50 * 0.01 = -0.5: far from the reference, crashing can look better).  The reward
     has a gradient toward the reference at every distance (no plateau, unlike ``exp(-E^2)``),
-    and a diverged step is worth ``floor - P`` (never NaN).  The rate term damps the motion: on
+    and a diverged step is worth ``floor - P`` (never NaN).  The optional precision term
+    (``precision_weight`` ``w_p`` > 0, ``precision_scale`` ``p``) adds up to ``w_p`` for errors
+    well inside ``p``: the quadratic's gradient vanishes at the reference (``2 E / s^2``), the
+    precision term's is largest at ``|E_i| = p_i / sqrt(2)``, so it rewards closing the last
+    few centimetres; it is never negative, so an alive step still beats a terminating one.  The rate term damps the motion: on
     the ``paper`` preset a negative angular rate below about -1.9 rad/s cannot be recovered
     (the printed friction ``-K_fa phi'^2``, docs/derivation.md M15).
 
@@ -640,10 +644,15 @@ class TrackingReward(gym.Wrapper):
         Lower bound of an alive step's reward.
     termination_penalty : float >= 0
         Subtracted on a terminating step.
+    precision_weight : float >= 0
+        Weight ``w_p`` of the precision term (0: none).
+    precision_scale : float or 6 floats > 0
+        Its error scale ``p`` per axis.
     """
 
     def __init__(self, env: gym.Env, error_scale=1.0, rate_weight: float = 0.0,
-                 floor: float = -1.0, termination_penalty: float = 50.0) -> None:
+                 floor: float = -1.0, termination_penalty: float = 50.0,
+                 precision_weight: float = 0.0, precision_scale=0.05) -> None:
         super().__init__(env)
         self.error_scale = _check_scale("TrackingReward", "error_scale", error_scale)
         self.rate_weight = _check_nonneg("TrackingReward", "rate_weight", rate_weight)
@@ -653,6 +662,9 @@ class TrackingReward(gym.Wrapper):
                                            and floor <= 1.0):
             raise ValueError(f"TrackingReward.floor must be in (-inf, 1], got {floor!r}")
         self.floor = float(floor)
+        self.precision_weight = _check_nonneg("TrackingReward", "precision_weight",
+                                              precision_weight)
+        self.precision_scale = _check_scale("TrackingReward", "precision_scale", precision_scale)
 
     def tracking_reward(self, info: Mapping[str, Any]) -> float:
         """The alive part of the reward for one step's ``info``."""
@@ -665,7 +677,11 @@ class TrackingReward(gym.Wrapper):
                 cost += self.rate_weight * float(np.sum(rate * rate))
         if not math.isfinite(cost):
             return self.floor
-        return max(self.floor, 1.0 - cost)
+        r = max(self.floor, 1.0 - cost)
+        if self.precision_weight:
+            q = np.asarray(info["error"], dtype=float) / self.precision_scale
+            r += self.precision_weight * float(np.mean(np.exp(-q * q)))
+        return r
 
     def step(self, action):
         obs, _, terminated, truncated, info = self.env.step(action)

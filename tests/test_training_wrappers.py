@@ -39,6 +39,30 @@ def test_tracking_reward_is_the_documented_formula():
     assert plain.step(_A)[1] > env.step(_A)[1]
 
 
+def test_tracking_reward_precision_term_is_the_documented_formula():
+    scale, prec = 0.5, np.array([0.05, 0.05, 0.1, 0.02, 0.02, 0.05])
+    env = TrackingReward(gym.make(ENV_ID, scenario="paper-nominal"), error_scale=scale,
+                         precision_weight=0.4, precision_scale=prec)
+    base = TrackingReward(gym.make(ENV_ID, scenario="paper-nominal"), error_scale=scale)
+    env.reset(seed=0)
+    base.reset(seed=0)
+    for _ in range(20):
+        _, r, _, _, info = env.step(_A)
+        _, r0, _, _, _ = base.step(_A)
+        bonus = 0.4 / 6 * np.sum(np.exp(-(info["error"] / prec) ** 2))
+        assert r == pytest.approx(r0 + bonus, rel=1e-12, abs=1e-12)
+    # on the reference the term is worth its whole weight; far from it, nothing
+    zero_err = {"error": np.zeros(6), "state": np.zeros(12), "reference_velocity": np.zeros(6)}
+    assert env.tracking_reward(zero_err) == pytest.approx(1.4, abs=1e-15)
+    far = dict(zero_err, error=np.full(6, 1.0))
+    assert env.tracking_reward(far) == pytest.approx(base.tracking_reward(far), abs=1e-12)
+    # its gradient at 3 cm is larger than the quadratic's: it rewards closing the last centimetres
+    near = [dict(zero_err, error=np.full(6, e)) for e in (0.03, 0.031)]
+    d_prec = env.tracking_reward(near[0]) - env.tracking_reward(near[1])
+    d_base = base.tracking_reward(near[0]) - base.tracking_reward(near[1])
+    assert d_prec > 2 * d_base > 0
+
+
 def test_tracking_reward_floor_and_termination_penalty():
     # full thrust from hover with no disturbance: z error reaches the 10 m limit at t = 1.43 s
     env = TrackingReward(gym.make(ENV_ID, scenario="paper-abrupt-reference"), error_scale=2.0,
@@ -68,6 +92,9 @@ def test_tracking_reward_of_a_non_finite_info_is_the_floor():
     ({"rate_weight": -1.0}, "rate_weight"),
     ({"floor": 2.0}, "floor"),
     ({"termination_penalty": float("nan")}, "termination_penalty"),
+    ({"precision_weight": -0.1}, "precision_weight"),
+    ({"precision_scale": 0.0}, "precision_scale"),
+    ({"precision_scale": [0.05] * 5}, "precision_scale"),
 ])
 def test_tracking_reward_bad_arguments_raise(kwargs, field):
     with pytest.raises(ValueError, match=f"TrackingReward.{field}"):
