@@ -123,7 +123,8 @@ def test_benchmark_sweeps_reproduce_the_shipped_runs():
     assert {t.config.get("hyperparams") for t in suite.trials} == {
         "experiments/hyperparams/ppo-suite.yml", "experiments/hyperparams/ppo-suite-gated.yml",
         "experiments/hyperparams/ppo-suite-guarded.yml", "experiments/hyperparams/ppo-suite-pure.yml",
-        "experiments/hyperparams/sac-suite-guarded.yml"}
+        "experiments/hyperparams/sac-suite-guarded.yml",
+        "experiments/hyperparams/sac-suite-pure.yml"}
     assert {t.config["env_kwargs"] == {} for t in s.trials} == {True}
     assert set(sweep.controller_labels(s.trials).values()) == {
         "ppo-resid", "ppo-pure", "sac-resid", "sac-pure"}
