@@ -626,13 +626,14 @@ class TrackingReward(gym.Wrapper):
     terminating (``-P``) only if ``floor > -P (1 - gamma)`` (the shipped recipes' floor -1 is
     below -50 * 0.01 = -0.5: far from the reference, crashing can look better).  The reward
     has a gradient toward the reference at every distance (no plateau, unlike ``exp(-E^2)``),
-    and a diverged step is worth ``floor - P`` (never NaN).  The optional precision term
-    (``precision_weight`` ``w_p`` > 0, ``precision_scale`` ``p``) adds up to ``w_p`` for errors
-    well inside ``p``: the quadratic's gradient vanishes at the reference (``2 E / s^2``), the
-    precision term's is largest at ``|E_i| = p_i / sqrt(2)``, so it rewards closing the last
-    few centimetres; it is never negative, so an alive step still beats a terminating one.  The rate term damps the motion: on
+    and a diverged step is worth ``floor - P`` (never NaN).  The rate term damps the motion: on
     the ``paper`` preset a negative angular rate below about -1.9 rad/s cannot be recovered
-    (the printed friction ``-K_fa phi'^2``, docs/derivation.md M15).
+    (the printed friction ``-K_fa phi'^2``, docs/derivation.md M15).  The optional precision
+    term (``precision_weight`` ``w_p`` > 0, ``precision_scale`` ``p``) adds up to ``w_p`` for
+    errors well inside ``p``: the quadratic's gradient vanishes at the reference (``2 E /
+    s^2``), the precision term's is largest at ``|E_i| = p_i / sqrt(2)``, so it rewards closing
+    the last few centimetres; it is never negative, so an alive step still beats a terminating
+    one.
 
     Parameters
     ----------
