@@ -281,6 +281,8 @@ def load_policy(run_dir: str | os.PathLike, *, device: str = "cpu") -> LoadedPol
     else:
         raise RunFileError(cfg_path, f"hyperparams must be a JSON object, got {hp!r}")
 
+    if norm is not None and norm.get("norm_obs", True) is False:
+        norm = None  # reward-only normalisation: the policy acts on raw observations
     vecnorm = None
     if norm is not None:
         if not vn_path.exists():

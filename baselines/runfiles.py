@@ -203,8 +203,9 @@ def load_vecnormalize(path: str | os.PathLike, venv: Any = None):
     if not isinstance(obj, VecNormalize):
         raise RunFileError(path, f"{what}: expected a pickled VecNormalize, got "
                                  f"{type(obj).__module__}.{type(obj).__name__}")
-    rms = getattr(obj, "obs_rms", None)
-    if getattr(obj, "norm_obs", True) and rms is None:
+    state = vars(obj)  # not getattr: an unpickled wrapper without its venv recurses on a miss
+    rms = state.get("obs_rms")
+    if state.get("norm_obs", True) and rms is None:
         raise RunFileError(path, f"{what} hold no observation statistics (obs_rms)")
     if venv is not None:
         want, got = tuple(venv.observation_space.shape), tuple(obj.observation_space.shape)

@@ -7,10 +7,11 @@ A hyperparameter file names them in its ``callback:`` list (rl-zoo3's format)::
       - experiments._training.callbacks.ExpertWarmStart: {steps: 10000, noise: 0.3}
       - experiments._training.callbacks.ActorDelay: {steps: 5000}
       - experiments._training.callbacks.ActorAverage: {start: 300000, decay: null}
+      - experiments._training.callbacks.ExpertImitation: {rounds: 12, epochs: 10}
 
 ``python -m rl_zoo3.train`` instantiates them and passes them to ``model.learn``.
 ``experiments.train`` reads their settings (:func:`experiments._training.hyperparams.resolve`)
-and applies ``ResidualInit`` and ``ExpertWarmStart`` before ``learn`` (so a resumed run or a
+and applies ``ResidualInit``, ``ExpertWarmStart`` and ``ExpertImitation`` before ``learn`` (so a resumed run or a
 ``--trained-agent`` continuation is never re-initialised), and uses ``ActorDelay`` and
 ``ActorAverage`` as callbacks, the average saved with every checkpoint.
 """
@@ -144,6 +145,40 @@ class ExpertWarmStart(BaseCallback):
                                                    self.noise, seed, obs=self.model._last_obs)
         self.model._last_obs = last
         self.model._last_episode_starts = np.asarray(dones, dtype=bool)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+# ---- imitation of the expert (pure policies) ------------------------------------------------------
+class ExpertImitation(BaseCallback):
+    """At the start of training an untrained pure model, regress its actor onto the expert's
+    actions on DART data (:func:`experiments._training.imitation.imitate`; the keyword
+    arguments are :class:`~experiments._training.imitation.ImitationSettings`'), so that
+    reinforcement learning starts from the expert's behaviour.  The collection env flies the
+    training env's scenario (``gym.make`` keyword arguments of the first training env's spec)
+    and is seeded from the model's seed.  ``record`` holds what was done (None until then)."""
+
+    def __init__(self, verbose: int = 0, **settings: Any) -> None:
+        super().__init__(verbose)
+        from experiments._training.imitation import settings_from
+
+        self.settings = settings_from(settings)
+        self.record: dict[str, Any] | None = None
+
+    def _on_training_start(self) -> None:
+        if not _is_untrained(self.model):
+            return
+        from experiments._training.imitation import imitate
+
+        vn = self.model.get_vec_normalize_env()
+        if vn is not None and vn.norm_obs:
+            raise ValueError("ExpertImitation: the observations are normalised (VecNormalize "
+                             "norm_obs); the actor is fitted on raw observations, set "
+                             "normalize: \"{'norm_obs': False, ...}\"")
+        spec = self.model.get_env().get_attr("spec", [0])[0]
+        kwargs = dict(getattr(spec, "kwargs", None) or {})
+        self.record = imitate(self.model, self.settings, kwargs, int(self.model.seed or 0))
 
     def _on_step(self) -> bool:
         return True

@@ -308,7 +308,35 @@ def _build_model(args: TrainArgs, recipe: Recipe, venv, latest, progress: dict[s
         if args.algo == "sac" and recipe.warmstart_steps > 0:
             progress["warmstart_steps"] = warmstart_replay(
                 model, venv, recipe.warmstart_steps, recipe.warmstart_noise, args.seed)[0]
+        if recipe.imitation is not None:
+            _imitate(args, recipe, model, venv, progress)
     return model, venv
+
+
+def _imitate(args: TrainArgs, recipe: Recipe, model, venv, progress: dict[str, Any]) -> None:
+    """Fit a fresh pure model's actor to the expert (``ExpertImitation``), then save it as
+    the run's checkpoint at step 0 (unless the recipe averages the actor), so that a run killed
+    later resumes without fitting again."""
+    from experiments._training.imitation import imitate
+
+    if recipe.normalize is not None and recipe.normalize.get("norm_obs", True):
+        raise ValueError("ExpertImitation: the recipe normalises the observations "
+                         "(normalize.norm_obs); the actor is fitted on raw observations, set "
+                         "normalize: \"{'norm_obs': False, ...}\" or false")
+    record = imitate(model, recipe.imitation, recipe.env_kwargs, args.seed)
+    progress["imitation"] = record
+    if recipe.actor_average is not None:  # a step-0 checkpoint would lack the average
+        return
+    ckpt_dir = args.run_dir / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    model.save(str(ckpt_dir / "rl_model_0_steps.zip"))
+    if args.algo == "sac":
+        model.save_replay_buffer(str(ckpt_dir / "rl_model_replay_buffer_0_steps.pkl"))
+    if recipe.normalize is not None:
+        venv.save(str(ckpt_dir / "rl_model_vecnormalize_0_steps.pkl"))
+    snap = dict(progress, wall_time_s=progress["wall_time_s"] + record["wall_time_s"])
+    write_text_atomic(args.run_dir / "progress.json", json.dumps(snap, indent=2) + "\n")
+    write_text_atomic(ckpt_dir / "latest.json", json.dumps({"steps": 0}) + "\n")
 
 
 def _eval_callback(args: TrainArgs, recipe: Recipe, eval_env, latest, config: dict[str, Any]):

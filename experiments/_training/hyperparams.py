@@ -5,7 +5,8 @@ A file maps env ids to blocks of rl-zoo3 hyperparameters (``n_envs``, ``n_timest
 keyword arguments), so ``python -m rl_zoo3.train --conf-file`` runs it as it stands.  Wrappers
 and callbacks are ``module.Class`` names, optionally with a kwargs dict.  The project's
 training recipes are callbacks of :mod:`experiments._training.callbacks`
-(``ResidualInit``, ``ExpertWarmStart``, ``ActorDelay``, ``ActorAverage``); the settings
+(``ResidualInit``, ``ExpertWarmStart``, ``ExpertImitation``, ``ActorDelay``,
+``ActorAverage``); the settings
 rl-zoo3 has no key for, the evaluation env's wrappers and the vectorisation of the training envs,
 are top-level ``eval_env_wrapper:`` and ``vec_env:`` sections keyed by env id, which rl-zoo3
 ignores (it only reads the block of its ``--env``).
@@ -194,6 +195,9 @@ class Recipe:
     actor_delay: int = 0
     actor_average: dict[str, Any] | None = None
     """``{"start": <env steps>, "decay": <float or None>}`` of ``ActorAverage``."""
+    imitation: Any = None
+    """The :class:`~experiments._training.imitation.ImitationSettings` of ``ExpertImitation``
+    (``None``: no imitation)."""
     callbacks: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
     """Other ``callback`` entries, instantiated as rl-zoo3 does."""
     vec_env: str = "native"
@@ -245,6 +249,8 @@ def resolve(block: dict[str, Any], *, timesteps: int = 0, n_envs: int = 0,
         elif cls is cbs.ActorAverage:
             cb = cls(**kw)
             recipe.actor_average = {"start": cb.start, "decay": cb.decay}
+        elif cls is cbs.ExpertImitation:
+            recipe.imitation = cls(**kw).settings
         else:
             recipe.callbacks.append((name, kw))
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):

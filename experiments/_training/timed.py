@@ -34,7 +34,7 @@ def load_recipe(name: str):
     if recipe.env_wrapper:
         raise ValueError(f"recipe {name!r}: env_wrapper is not supported by the timed runs")
     if (recipe.warmstart_steps or recipe.actor_delay or recipe.actor_average
-            or recipe.callbacks):
+            or recipe.imitation is not None or recipe.callbacks):
         raise ValueError(f"recipe {name!r}: only the ResidualInit callback is supported by "
                          "the timed runs")
     return recipe
