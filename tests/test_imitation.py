@@ -72,6 +72,35 @@ def test_noise_moves_the_flight():
     assert np.abs(noisy_x[-2:] - clean_x[-2:]).max() > 1e-3  # the perturbed flight departs
 
 
+def test_dagger_rows_fly_the_learner_and_keep_the_teachers_labels():
+    s = im.ImitationSettings(rounds=1, envs=2, noise=(0.0,), learner=1.0)
+    venv = im.collection_env(s, SHORT)
+    rng = np.random.default_rng(0)
+    hover = lambda obs: np.zeros((len(obs), 6), np.float32)  # noqa: E731
+    x, y = im.collect_round(venv, s, 5, 0, rng, hover, np.array([True, False]))
+    pure = gym.make("QuadSMC-v0", **SHORT)
+    obs, _ = pure.reset(seed=5 + im.SEED_OFFSET)
+    for k in range(30):  # row 0 flies the zero action: the pure env's flight
+        np.testing.assert_array_equal(x[2 * k], obs)
+        obs = pure.step(np.zeros(6, np.float32))[0]
+    clean, clean_y = im.collect(im.ImitationSettings(rounds=1, envs=2, noise=(0.0,)), SHORT, 5)
+    np.testing.assert_array_equal(x[1::2], clean[1::2])  # row 1 flies the teacher
+    np.testing.assert_array_equal(y[1::2], clean_y[1::2])
+    assert np.abs(y[2::2]).max() > 0.01  # row 0's labels are the teacher's, not the zeros flown
+
+
+def test_dagger_fits_after_every_round():
+    env = gym.make("QuadSMC-v0", **SHORT)
+    model = PPO("MlpPolicy", env, seed=0, device="cpu")
+    s = im.ImitationSettings(rounds=3, envs=2, learner=0.5, epochs=2, batch_size=32)
+    rec = im.imitate(model, s, SHORT, 0)
+    assert len(rec["epoch_loss"]) == 3 and all(len(v) == 2 for v in rec["epoch_loss"])
+    assert rec["samples"] == 3 * 2 * 30 and rec["learner"] == 0.5
+    dart = im.imitate(PPO("MlpPolicy", env, seed=0, device="cpu"),
+                      im.ImitationSettings(rounds=3, envs=2, epochs=2, batch_size=32), SHORT, 0)
+    assert len(dart["epoch_loss"]) == 1  # DART: one fit on all the rounds
+
+
 def test_seeds_stay_clear_of_the_suite():
     s = im.ImitationSettings(rounds=12, envs=128)
     assert 4 + im.SEED_OFFSET + s.rounds * s.envs < SUITE_FIRST_SEED
@@ -122,6 +151,7 @@ def test_fit_regresses_the_actor_and_only_the_actor(algo):
     ({"noise": [0.1, 2.0]}, r"ExpertImitation.noise\[1\] must be a finite number in \[0, 1\]"),
     ({"noise": [float("nan")]}, r"ExpertImitation.noise\[0\]"),
     ({"expert": ""}, r"ExpertImitation.expert must be a registered controller"),
+    ({"learner": 1.5}, r"ExpertImitation.learner must be a finite number in \[0, 1\]"),
     ({"epoch": 3}, r"unknown setting\(s\) \['epoch'\]"),
 ])
 def test_bad_settings_name_the_field(kwargs, match):
@@ -161,7 +191,8 @@ def test_train_imitates_then_learns_records_it_and_resumes_from_step_0(tmp_path)
                            eval_freq=10_000, quiet=True)
     progress = train.main(args)
     rec = progress["imitation"]
-    assert rec["samples"] == 2 * 4 * 30 and len(rec["epoch_loss"]) == 2
+    assert rec["samples"] == 2 * 4 * 30 and len(rec["epoch_loss"]) == 1
+    assert len(rec["epoch_loss"][0]) == 2
     assert rec["noise"] == [0.0, 0.1] and rec["wall_time_s"] > 0
     assert progress["num_timesteps"] == 128
     run = tmp_path / "runs" / "ppo-pure-s1"

@@ -51,13 +51,16 @@ class ImitationSettings:
     noise: Sequence[float] = (0.0, 0.02, 0.05, 0.1)
     """Standard deviations of the action noise, in action units; each row of each round draws
     one of them (uniformly), so the data holds clean and perturbed flights."""
+    learner: float = 0.0
+    """DAgger: the probability that a row of a round after the first is flown by the policy
+    fitted so far instead of the teacher (0: DART only, the teacher flies every row)."""
     epochs: int = 10
-    """Passes of the regression over the whole data."""
+    """Passes of each fit over the data (the data so far: DAgger fits after every round)."""
     batch_size: int = 1024
     learning_rate: float = 1e-3
     """Adam's initial step size, annealed to 0 by a cosine over the epochs."""
     expert: str = "expert-tanh"
-    """The registered controller imitated (:mod:`baselines.registry`)."""
+    """The teacher: the registered controller imitated (:mod:`baselines.registry`)."""
     noise_levels: tuple[float, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -67,6 +70,7 @@ class ImitationSettings:
         integer("ExpertImitation.epochs", self.epochs, low=1)
         integer("ExpertImitation.batch_size", self.batch_size, low=1)
         real("ExpertImitation.learning_rate", self.learning_rate, low=0.0, low_open=True)
+        real("ExpertImitation.learner", self.learner, low=0.0, high=1.0)
         if isinstance(self.noise, (str, bytes)) or not isinstance(self.noise, Sequence) \
                 or len(self.noise) == 0:
             raise ValueError(f"ExpertImitation.noise must be a non-empty list of numbers in "
@@ -81,7 +85,7 @@ class ImitationSettings:
     def record(self) -> dict[str, Any]:
         """The settings as a JSON-able dict (``progress.json``, ``config.json``)."""
         return {"rounds": self.rounds, "envs": self.envs, "steps": self.steps,
-                "noise": list(self.noise_levels), "epochs": self.epochs,
+                "noise": list(self.noise_levels), "learner": self.learner, "epochs": self.epochs,
                 "batch_size": self.batch_size, "learning_rate": self.learning_rate,
                 "expert": self.expert}
 
@@ -89,8 +93,8 @@ class ImitationSettings:
 def settings_from(kwargs: Mapping[str, Any] | None) -> ImitationSettings:
     """:class:`ImitationSettings` of a callback's keyword arguments (unknown names refused)."""
     kw = dict(kwargs or {})
-    known = {"rounds", "envs", "steps", "noise", "epochs", "batch_size", "learning_rate",
-             "expert"}
+    known = {"rounds", "envs", "steps", "noise", "learner", "epochs", "batch_size",
+             "learning_rate", "expert"}
     unknown = sorted(set(kw) - known)
     if unknown:
         raise ValueError(f"ExpertImitation: unknown setting(s) {unknown}; the settings are "
@@ -100,37 +104,62 @@ def settings_from(kwargs: Mapping[str, Any] | None) -> ImitationSettings:
     return ImitationSettings(**kw)
 
 
-def collect(settings: ImitationSettings, env_kwargs: Mapping[str, Any], seed: int
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """The imitation data: base observations ``(n, 33)`` and the expert's actions ``(n, 6)``
-    (float32), ``n = rounds * envs * steps``, from the expert flying ``env_kwargs``' scenario
-    with its applied action perturbed (:class:`ImitationSettings`)."""
+def collection_env(settings: ImitationSettings, env_kwargs: Mapping[str, Any]):
+    """The env the teacher flies: the residual vector env of ``env_kwargs``' scenario with
+    ``residual_scale = 1`` and the teacher as its expert (its observation's entries
+    ``33:39`` are the teacher's action)."""
     from quadsmc_gym.residual_vector import QuadSMCResidualVectorEnv
 
     kw = dict(env_kwargs)
     scenario = kw.pop("scenario", "paper-abrupt")
-    venv = QuadSMCResidualVectorEnv(settings.envs, scenario, expert=settings.expert,
+    return QuadSMCResidualVectorEnv(settings.envs, scenario, expert=settings.expert,
                                     residual_scale=1.0, info_keys=(), **kw)
+
+
+def collect_round(venv, settings: ImitationSettings, seed: int, r: int,
+                  rng: np.random.Generator, policy=None, learner=None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Round ``r`` of the data: every row of ``venv`` reset (row ``i`` seeded ``seed +
+    SEED_OFFSET + r * envs + i``), flown for ``steps`` control steps, each observation stored
+    with the teacher's action in it.  The applied action is ``clip(a + n)``: ``a`` the
+    teacher's, or for the rows of the boolean mask ``learner`` the action of ``policy`` (a
+    function of the ``(rows, 33)`` observations; the nearest action the residual env reaches
+    when it differs from the teacher's by more than 1), ``n`` Gaussian noise of the row's
+    level (one of ``settings.noise``, drawn per row and round from ``rng``)."""
+    n_rows = settings.envs
     steps = settings.steps or venv.max_episode_steps
-    n_rows, n_total = settings.envs, settings.rounds * settings.envs * steps
-    obs_x = np.empty((n_total, N_OBS), dtype=np.float32)
-    act_y = np.empty((n_total, 6), dtype=np.float32)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), SEED_OFFSET]))
     levels = np.asarray(settings.noise_levels, dtype=np.float32)
+    obs_x = np.empty((steps * n_rows, N_OBS), dtype=np.float32)
+    act_y = np.empty((steps * n_rows, 6), dtype=np.float32)
+    obs, _ = venv.reset(seed=int(seed) + SEED_OFFSET + r * n_rows)
+    sigma = levels[rng.integers(0, len(levels), size=n_rows)][:, None]
+    fly = None if learner is None or not np.any(learner) else np.flatnonzero(learner)
     k = 0
+    for _ in range(steps):
+        a_teacher = obs[:, N_OBS:N_OBS + 6]  # the augmented entries: a_E
+        obs_x[k:k + n_rows] = obs[:, :N_OBS]
+        act_y[k:k + n_rows] = a_teacher
+        k += n_rows
+        delta = (sigma * rng.standard_normal((n_rows, 6))).astype(np.float32)
+        if fly is not None:
+            own = np.clip(np.asarray(policy(obs[fly, :N_OBS]), dtype=np.float32), -1.0, 1.0)
+            delta[fly] += own - a_teacher[fly]
+        obs, *_ = venv.step(np.clip(delta, -1.0, 1.0))
+    return obs_x, act_y
+
+
+def collect(settings: ImitationSettings, env_kwargs: Mapping[str, Any], seed: int
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """DART data of every round (:func:`collect_round`, the teacher flying every row): base
+    observations ``(n, 33)`` and the teacher's actions ``(n, 6)`` (float32), ``n = rounds *
+    envs * steps``."""
+    venv = collection_env(settings, env_kwargs)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), SEED_OFFSET]))
     try:
-        for r in range(settings.rounds):
-            obs, _ = venv.reset(seed=int(seed) + SEED_OFFSET + r * n_rows)
-            sigma = levels[rng.integers(0, len(levels), size=n_rows)][:, None]
-            for _ in range(steps):
-                obs_x[k:k + n_rows] = obs[:, :N_OBS]
-                act_y[k:k + n_rows] = obs[:, N_OBS:N_OBS + 6]  # a_E, the augmented entries
-                k += n_rows
-                noise = (sigma * rng.standard_normal((n_rows, 6))).astype(np.float32)
-                obs, *_ = venv.step(np.clip(noise, -1.0, 1.0))
+        parts = [collect_round(venv, settings, seed, r, rng) for r in range(settings.rounds)]
     finally:
         venv.close()
-    return obs_x, act_y
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
 
 
 def deterministic_action(model, obs):
@@ -192,19 +221,47 @@ def fit(model, obs_x: np.ndarray, act_y: np.ndarray, settings: ImitationSettings
 
 def imitate(model, settings: ImitationSettings, env_kwargs: Mapping[str, Any], seed: int
             ) -> dict[str, Any]:
-    """Collect (:func:`collect`) and fit (:func:`fit`) an untrained pure model; returns the
-    record ``progress.json`` keeps: the settings, the number of samples, each epoch's loss and
-    the wall time."""
+    """Fit an untrained pure model's actor to the teacher; returns the record
+    ``progress.json`` keeps: the settings, the number of samples, each fit's epoch losses and
+    the wall time.
+
+    ``learner = 0``: DART, one fit on every round's data (:func:`collect`).  ``learner > 0``:
+    DAgger with noise, the first round flown by the teacher, each later round's rows flown by
+    the model as fitted so far with probability ``learner`` (drawn per row), and a fit on all
+    the data so far after every round."""
     import gymnasium as gym
+    import torch
 
     space = model.observation_space
     if not isinstance(space, gym.spaces.Box) or tuple(space.shape) != (N_OBS,):
         raise ValueError(f"ExpertImitation needs a pure policy of the {N_OBS}-entry "
                          f"observation (QuadSMC-v0), got observation space {space}")
     t0 = time.perf_counter()
-    obs_x, act_y = collect(settings, env_kwargs, seed)
-    t1 = time.perf_counter()
-    losses = fit(model, obs_x, act_y, settings, seed)
-    t2 = time.perf_counter()
-    return {**settings.record(), "samples": int(len(obs_x)), "epoch_loss": losses,
-            "collect_s": t1 - t0, "fit_s": t2 - t1, "wall_time_s": t2 - t0}
+    fit_s = 0.0
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), SEED_OFFSET]))
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return deterministic_action(model, torch.as_tensor(obs)).numpy()
+
+    xs, ys, losses = [], [], []
+    venv = collection_env(settings, env_kwargs)
+    try:
+        for r in range(settings.rounds):
+            learner = None
+            if settings.learner > 0 and r > 0:
+                learner = rng.random(settings.envs) < settings.learner
+            x, y = collect_round(venv, settings, seed, r, rng, policy, learner)
+            xs.append(x)
+            ys.append(y)
+            if settings.learner > 0 or r == settings.rounds - 1:
+                t1 = time.perf_counter()
+                losses.append(fit(model, np.concatenate(xs), np.concatenate(ys), settings,
+                                  int(seed) + r))
+                fit_s += time.perf_counter() - t1
+    finally:
+        venv.close()
+    wall = time.perf_counter() - t0
+    return {**settings.record(), "samples": int(sum(len(x) for x in xs)),
+            "epoch_loss": losses, "collect_s": wall - fit_s, "fit_s": fit_s,
+            "wall_time_s": wall}
