@@ -323,7 +323,15 @@ def _imitate(args: TrainArgs, recipe: Recipe, model, venv, progress: dict[str, A
         raise ValueError("ExpertImitation: the recipe normalises the observations "
                          "(normalize.norm_obs); the actor is fitted on raw observations, set "
                          "normalize: \"{'norm_obs': False, ...}\" or false")
-    record = imitate(model, recipe.imitation, recipe.env_kwargs, args.seed)
+    from experiments._training.callbacks import Say
+
+    say = Say(args.quiet)
+    st = recipe.imitation
+    say(f"{args.name}: imitating {st.expert} on {recipe.env_kwargs.get('scenario', 'paper-abrupt')}"
+        f" ({st.rounds} rounds x {st.envs} envs, {'DAgger' if st.learner > 0 else 'DART'}) "
+        f"before {recipe.timesteps} RL steps")
+    record = imitate(model, recipe.imitation, recipe.env_kwargs, args.seed,
+                     report=lambda line: say(f"{args.name}: {line}"))
     progress["imitation"] = record
     if recipe.actor_average is not None:  # a step-0 checkpoint would lack the average
         return

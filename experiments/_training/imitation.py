@@ -22,7 +22,7 @@ same data and the same weights, bit for bit.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -219,8 +219,8 @@ def fit(model, obs_x: np.ndarray, act_y: np.ndarray, settings: ImitationSettings
     return losses
 
 
-def imitate(model, settings: ImitationSettings, env_kwargs: Mapping[str, Any], seed: int
-            ) -> dict[str, Any]:
+def imitate(model, settings: ImitationSettings, env_kwargs: Mapping[str, Any], seed: int,
+            report: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Fit an untrained pure model's actor to the teacher; returns the record
     ``progress.json`` keeps: the settings, the number of samples, each fit's epoch losses and
     the wall time.
@@ -228,7 +228,7 @@ def imitate(model, settings: ImitationSettings, env_kwargs: Mapping[str, Any], s
     ``learner = 0``: DART, one fit on every round's data (:func:`collect`).  ``learner > 0``:
     DAgger with noise, the first round flown by the teacher, each later round's rows flown by
     the model as fitted so far with probability ``learner`` (drawn per row), and a fit on all
-    the data so far after every round."""
+    the data so far after every round.  ``report`` (if given) gets one line per round."""
     import gymnasium as gym
     import torch
 
@@ -259,6 +259,12 @@ def imitate(model, settings: ImitationSettings, env_kwargs: Mapping[str, Any], s
                 losses.append(fit(model, np.concatenate(xs), np.concatenate(ys), settings,
                                   int(seed) + r))
                 fit_s += time.perf_counter() - t1
+            if report is not None:
+                loss = f", loss {losses[-1][-1]:.3g}" if len(losses) and (
+                    settings.learner > 0 or r == settings.rounds - 1) else ""
+                report(f"imitation round {r + 1}/{settings.rounds}: "
+                       f"{sum(len(v) for v in xs)} samples{loss}, "
+                       f"{time.perf_counter() - t0:.0f} s")
     finally:
         venv.close()
     wall = time.perf_counter() - t0
