@@ -172,14 +172,15 @@ def budgets(models_dir: Path) -> pd.DataFrame:
         rows.append({"controller": name, "train_seed": int(a["seed"]),
                      "train_steps": tr.get("total_timesteps", tr.get("num_timesteps", math.nan)),
                      "warmstart_steps": tr.get("total_warmstart_steps", tr.get("warmstart_steps", 0)),
+                     "imitation_samples": (tr.get("imitation") or {}).get("samples", 0),
                      "train_wall_min": tr.get("total_wall_time_s",
                                               tr.get("wall_time_s", math.nan)) / 60.0})
     if not rows:
-        return pd.DataFrame(columns=["train_steps", "warmstart_steps", "train_wall_min",
-                                     "train_wall_min_total"])
+        return pd.DataFrame(columns=["train_steps", "warmstart_steps", "imitation_samples",
+                                     "train_wall_min", "train_wall_min_total"])
     df = pd.DataFrame(rows)
     g = df.groupby("controller")
-    out = g[["train_steps", "warmstart_steps", "train_wall_min"]].mean()
+    out = g[["train_steps", "warmstart_steps", "imitation_samples", "train_wall_min"]].mean()
     out["train_wall_min_total"] = g["train_wall_min"].sum()
     return out
 
@@ -198,7 +199,9 @@ def _lead_cells(name: str, r: pd.Series) -> list[str]:
     wall = r.get("train_wall_min", math.nan)
     return [name, "-" if r["kind"] == "classical" else str(int(r["n_seeds"])),
             "-" if not np.isfinite(steps) else f"{steps:,.0f}"
-            + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else ""),
+            + (f" (+{r['warmstart_steps']:,.0f} expert)" if r.get("warmstart_steps", 0) else "")
+            + (f" (+{r['imitation_samples']:,.0f} imitated)" if r.get("imitation_samples", 0)
+               else ""),
             "-" if not np.isfinite(wall) else f"{wall:.1f}"]
 
 

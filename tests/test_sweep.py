@@ -124,7 +124,7 @@ def test_benchmark_sweeps_reproduce_the_shipped_runs():
         "experiments/hyperparams/ppo-suite.yml", "experiments/hyperparams/ppo-suite-gated.yml",
         "experiments/hyperparams/ppo-suite-guarded.yml", "experiments/hyperparams/ppo-suite-pure.yml",
         "experiments/hyperparams/sac-suite-guarded.yml",
-        "experiments/hyperparams/sac-suite-pure.yml"}
+        "experiments/hyperparams/sac-suite-pure.yml", "experiments/hyperparams/ppo-suite-dagger.yml"}
     assert {t.config["env_kwargs"] == {} for t in s.trials} == {True}
     assert set(sweep.controller_labels(s.trials).values()) == {
         "ppo-resid", "ppo-pure", "sac-resid", "sac-pure"}

@@ -6,7 +6,9 @@
 # residual never pushes sigma away from 0; residual SAC gated and guarded
 # (experiments/hyperparams/sac-suite-guarded.yml; sac-suite-guarded-resid-s0..s4); pure PPO
 # (experiments/hyperparams/ppo-suite-pure.yml; ppo-suite-pure-s0..s4); pure SAC
-# (experiments/hyperparams/sac-suite-pure.yml; sac-suite-pure-s0..s4).  Each is evaluated as
+# (experiments/hyperparams/sac-suite-pure.yml; sac-suite-pure-s0..s4); a pure policy fitted by
+# DAgger to the PID, with no RL step (experiments/hyperparams/ppo-suite-dagger.yml;
+# dagger-suite-pure-s0..s4).  Each is evaluated as
 # experiments.evaluate evaluates the shipped models.
 # The generalisation table scores them on the held-out families (python -m experiments.generalise).
 #
@@ -15,7 +17,7 @@
 # Cost per seed (one torch thread, two trainings on the 2 cores): residual PPO 3-5 min (2-3 M
 # env steps, 64 native vector envs), residual SAC about 8 min (40 k steps and 10 k expert
 # warm-start steps, one env), pure PPO about 13-16 min (2.5 M steps, 8 envs), pure SAC about
-# 35 min (500 k steps, 4 envs).
+# 35 min (500 k steps, 4 envs), the DAgger policy about 18 min (8 rounds of 128 episodes).
 
 name: suite
 out: runs/sweeps/suite
@@ -85,6 +87,15 @@ grid:
     residual: false
     seed: [0, 1, 2, 3, 4]
     hyperparams: experiments/hyperparams/sac-suite-pure.yml
+    timesteps: 0
+    checkpoint_freq: 50000
+    eval_freq: 20000
+  # python -m experiments.train --algo ppo --no-residual --seed S
+  #     --hyperparams experiments/hyperparams/ppo-suite-dagger.yml --run-name dagger-suite-pure-sS
+  - algo: ppo
+    residual: false
+    seed: [0, 1, 2, 3, 4]
+    hyperparams: experiments/hyperparams/ppo-suite-dagger.yml
     timesteps: 0
     checkpoint_freq: 50000
     eval_freq: 20000
