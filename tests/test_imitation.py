@@ -132,12 +132,12 @@ def test_fit_regresses_the_actor_and_only_the_actor(algo):
     s = im.ImitationSettings(epochs=8, batch_size=256, learning_rate=3e-3)
     losses = im.fit(model, x, y, s, seed=1)
     assert len(losses) == 8 and losses[-1] < 0.1 * before
-    for p, q in zip(critic.parameters(), critic_before):
+    for p, q in zip(critic.parameters(), critic_before, strict=True):
         assert torch.equal(p, q)  # the critic is not the regression's
     # same seed and start, same weights
     model2 = (PPO if algo == "ppo" else SAC)("MlpPolicy", env, seed=0, device="cpu")
     assert im.fit(model2, x, y, s, seed=1) == losses
-    for p, q in zip(im.actor_parameters(model), im.actor_parameters(model2)):
+    for p, q in zip(im.actor_parameters(model), im.actor_parameters(model2), strict=True):
         assert torch.equal(p, q)
 
 

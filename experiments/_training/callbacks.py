@@ -7,13 +7,14 @@ A hyperparameter file names them in its ``callback:`` list (rl-zoo3's format)::
       - experiments._training.callbacks.ExpertWarmStart: {steps: 10000, noise: 0.3}
       - experiments._training.callbacks.ActorDelay: {steps: 5000}
       - experiments._training.callbacks.ActorAverage: {start: 300000, decay: null}
-      - experiments._training.callbacks.ExpertImitation: {rounds: 12, epochs: 10}
+
+and a pure recipe may start from a teacher (``ExpertImitation: {expert: pid, learner: 1.0}``).
 
 ``python -m rl_zoo3.train`` instantiates them and passes them to ``model.learn``.
 ``experiments.train`` reads their settings (:func:`experiments._training.hyperparams.resolve`)
-and applies ``ResidualInit``, ``ExpertWarmStart`` and ``ExpertImitation`` before ``learn`` (so a resumed run or a
-``--trained-agent`` continuation is never re-initialised), and uses ``ActorDelay`` and
-``ActorAverage`` as callbacks, the average saved with every checkpoint.
+and applies ``ResidualInit``, ``ExpertWarmStart`` and ``ExpertImitation`` before ``learn`` (so
+a resumed run or a ``--trained-agent`` continuation is never re-initialised), and uses
+``ActorDelay`` and ``ActorAverage`` as callbacks, the average saved with every checkpoint.
 """
 
 from __future__ import annotations

@@ -314,7 +314,7 @@ def _build_model(args: TrainArgs, recipe: Recipe, venv, latest, progress: dict[s
 
 
 def _imitate(args: TrainArgs, recipe: Recipe, model, venv, progress: dict[str, Any]) -> None:
-    """Fit a fresh pure model's actor to the expert (``ExpertImitation``), then save it as
+    """Fit a fresh pure model's actor to the teacher (``ExpertImitation``), then save it as
     the run's checkpoint at step 0 (unless the recipe averages the actor), so that a run killed
     later resumes without fitting again."""
     from experiments._training.imitation import imitate

@@ -1,22 +1,28 @@
-"""Imitation of the expert by a pure policy: the actor of an untrained PPO or SAC model
-regressed onto the tanh barrier NTSMC's actions, before reinforcement learning.
+"""Imitation of a registered controller (the teacher) by a pure policy: the actor of an
+untrained PPO or SAC model regressed onto the teacher's actions, before reinforcement learning
+or instead of it.
 
-The data is DART's (Laskey et al. 2017, "DART: Noise injection for robust imitation
-learning"): the expert flies the training scenario, its applied action perturbed by Gaussian
-noise, and every visited state is labelled with the expert's own (clean) action.  The
-perturbations put the states a slightly wrong policy reaches into the data, while the expert
-stays in control, so its adaptive gains stay those of its own closed loop.  DAgger (Ross et
-al. 2011), which lets the learner fly and asks the expert along the learner's states, does not
-suit a stateful expert: along a trajectory it does not control, the barrier-adaptive gain
-``Qhat`` stays small where its own loop would have raised it, and the labels there do not
-correct the error (docs/training.md, section 2).
+Two ways to collect the data, both labelling every visited state with the teacher's own action:
+
+* DART (Laskey et al. 2017, "DART: Noise injection for robust imitation learning"): the teacher
+  flies the training scenario, its applied action perturbed by Gaussian noise, so the states a
+  slightly wrong policy reaches are in the data while the teacher stays in control.
+* DAgger (Ross et al. 2011): after a first round flown by the teacher, the policy fitted so far
+  flies (``learner``: the share of rows), the teacher labels the states it reaches, and the
+  actor is fitted again on all the data after every round.
+
+A label is the teacher's action given its own state, so DAgger suits a teacher whose state the
+policy observes: the PID, whose only state is the error integral of the observation.  The
+barrier-adaptive NTSMC's gain ``Qhat`` and its sliding integral are not observed; along a
+flight it does not control, its labels do not correct the policy (docs/training.md, section 2).
 
 The collection runs on the native residual vector env (:class:`quadsmc_gym.residual_vector.
-QuadSMCResidualVectorEnv` with ``residual_scale = 1``: the applied action is ``clip(a_E +
-n)``, ``n`` the noise) with the expert's batched compiled law; the regression is a plain
-mean-squared error on the deterministic action (PPO: the Gaussian mean; SAC: ``tanh`` of the
-mean), over the base observation's 33 entries.  Everything is seeded: the same seed gives the
-same data and the same weights, bit for bit.
+QuadSMCResidualVectorEnv` with the teacher as its expert and ``residual_scale = 1``: the
+applied action is ``clip(a_E + r)``, ``r`` the noise plus, on a learner's row, the policy's
+action minus the teacher's); the regression is a plain mean-squared error on the deterministic
+action (PPO: the Gaussian mean; SAC: ``tanh`` of the mean) over the base observation's 33
+entries.  Everything is seeded: the same seed gives the same data and the same weights, bit for
+bit.
 """
 
 from __future__ import annotations
@@ -188,8 +194,8 @@ def fit(model, obs_x: np.ndarray, act_y: np.ndarray, settings: ImitationSettings
         ) -> list[float]:
     """Regress the model's deterministic action onto ``act_y`` (mean-squared error, Adam,
     cosine-annealed step size, shuffled minibatches from a generator seeded ``seed``).  The
-    model's own optimiser is untouched; SAC's target networks get the trained actor's
-    weights (they hold none of the actor).  Returns the mean loss of each epoch."""
+    model's own optimisers are untouched, and so are its critics (SAC's target networks hold
+    no actor).  Returns the mean loss of each epoch."""
     import torch
 
     x = torch.as_tensor(obs_x)
