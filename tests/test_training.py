@@ -439,6 +439,7 @@ def _flat_resolution(block: dict) -> dict:
     spec = hp.pop("actor_average", None)
     out["actor_average"] = None if not spec else {"start": int(float(spec["start"])),
                                                   "decay": spec.get("decay")}
+    out["imitation"] = None  # no former-format key: imitation came with the rl-zoo3 format
     if isinstance(hp.get("policy_kwargs"), str):
         hp["policy_kwargs"] = hyperparams.eval_expr(hp["policy_kwargs"])
     for key in hyperparams.SCHEDULED_KEYS:

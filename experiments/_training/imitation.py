@@ -34,8 +34,28 @@ from typing import Any
 
 import numpy as np
 
-from quadsmc_gym._validate import integer, real
 from quadsmc_gym.layout import N_OBS
+
+
+def integer(name: str, value: Any, *, low: int) -> int:
+    """``value`` as an ``int >= low`` (not a bool or a float), else ``ValueError`` naming it."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or int(value) < low:
+        raise ValueError(f"{name} must be an integer in [{low}, inf], got {value!r}")
+    return int(value)
+
+
+def real(name: str, value: Any, *, low: float, high: float = float("inf"),
+         low_open: bool = False) -> float:
+    """``value`` as a finite float in ``[low, high]`` (``(low, high]`` if ``low_open``), else
+    ``ValueError`` naming it."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_))
+    v = float(value) if ok else float("nan")
+    if not (np.isfinite(v) and (v > low if low_open else v >= low) and v <= high):
+        rng = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+        raise ValueError(f"{name} must be a finite number in {rng}, got {value!r}")
+    return v
 
 SEED_OFFSET = 20_000
 """The collection env of a run seeded ``s`` is seeded ``s + SEED_OFFSET`` (row ``i`` of round
