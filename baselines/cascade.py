@@ -225,7 +225,9 @@ class CascadeNTSMC:
         q_d[:, IPHI:ITHETA + 1] = f[:, :, 0]
         dq_d[:, IPHI:ITHETA + 1] = f[:, :, 1]
         ddq_d[:, IPHI:ITHETA + 1] = acc
-        self._filter = f @ self._ad.T + cmd[:, :, None] * self._bd
+        ad = self._ad  # f @ ad.T term by term: the same bits for one row and a batch, any host
+        self._filter = np.stack([f[:, :, 0] * ad[r, 0] + f[:, :, 1] * ad[r, 1] for r in range(2)],
+                                axis=-1) + cmd[:, :, None] * self._bd
 
         # 4. attitude loop
         err, derr = q - q_d, dq - dq_d

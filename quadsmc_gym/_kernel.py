@@ -1211,6 +1211,8 @@ def _rows_output(z, k, integ, cfg, out, abuf, rows, lo, n_rows, nsat, memo, slot
         for j in range(N_STATE):
             if not math.isfinite(z[i, j]):
                 finite = False
+                if z[i, j] != z[i, j]:  # one NaN: its sign and payload depend on the code path
+                    z[i, j] = math.nan
         err_cost = 0.0
         for j in range(6):
             e = z[i, 2 * j] - out[i, O_REF + j]

@@ -562,19 +562,62 @@ class Noise(Term):
             if amp.any() else []
 
 
+def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` of small matrices summed term by term in index order: the same bits on every
+    host (a BLAS kernel's order and fused multiply-adds depend on the CPU it dispatches to)."""
+    n, k = a.shape
+    m = b.shape[1]
+    out = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            v = 0.0
+            for c in range(k):
+                v += float(a[i, c]) * float(b[c, j])
+            out[i, j] = v
+    return out
+
+
 def _expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential (scaling and squaring with a Taylor series; small matrices)."""
-    norm = float(np.abs(a).sum(axis=1).max())
+    norm = max(sum(abs(float(x)) for x in row) for row in a)
     k = max(0, int(math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0)
     b = a / 2.0**k
     out = np.eye(a.shape[0])
     term = np.eye(a.shape[0])
     for j in range(1, 20):
-        term = term @ b / j
+        term = _matmul(term, b) / j
         out = out + term
     for _ in range(k):
-        out = out @ out
+        out = _matmul(out, out)
     return out
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``x`` of ``a x = b`` for a small square ``a`` (Gaussian elimination with partial
+    pivoting, in index order: host-independent bits, unlike LAPACK)."""
+    n = a.shape[0]
+    m = [[float(v) for v in row] + [float(r)] for row, r in zip(a, b, strict=True)]
+    for c in range(n):
+        p = max(range(c, n), key=lambda r: abs(m[r][c]))
+        m[c], m[p] = m[p], m[c]
+        for r in range(c + 1, n):
+            f = m[r][c] / m[c][c]
+            for j in range(c, n + 1):
+                m[r][j] -= f * m[c][j]
+    x = [0.0] * n
+    for r in range(n - 1, -1, -1):
+        v = m[r][n]
+        for j in range(r + 1, n):
+            v -= m[r][j] * x[j]
+        x[r] = v / m[r][r]
+    return np.array(x)
+
+
+def _cholesky2(p: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor of a symmetric positive definite 2 x 2 matrix."""
+    l00 = math.sqrt(float(p[0, 0]))
+    l10 = float(p[1, 0]) / l00
+    return np.array([[l00, 0.0], [l10, math.sqrt(max(float(p[1, 1]) - l10 * l10, 0.0))]])
 
 
 def _coloured(rng: np.random.Generator, n: int, dt: float, tau: float, form: str,
@@ -605,20 +648,21 @@ def _filter(dt: float, tau: float, form: str) -> tuple:
     B = np.array([[0.0], [1.0 / tau**2]])
     C = np.array([1.0, math.sqrt(3.0) * tau])
     # Van Loan: exact discretisation of dx = A x dt + B dW
+    # (small matrices in index order throughout: the same bits on every host)
     M = np.zeros((4, 4))
     M[:2, :2] = -A
-    M[:2, 2:] = B @ B.T
+    M[:2, 2:] = _matmul(B, B.T)
     M[2:, 2:] = A.T
     E = _expm(M * dt)
-    Phi = E[2:, 2:].T
-    Q = Phi @ E[:2, 2:]
+    Phi = np.ascontiguousarray(E[2:, 2:].T)
+    Q = _matmul(Phi, E[:2, 2:])
     Q = 0.5 * (Q + Q.T)
     # stationary covariance: P = Phi P Phi^T + Q
-    P = np.linalg.solve(np.eye(4) - np.kron(Phi, Phi), Q.reshape(-1)).reshape(2, 2)
+    P = _solve(np.eye(4) - np.kron(Phi, Phi), Q.reshape(-1)).reshape(2, 2)
     P = 0.5 * (P + P.T)
-    scale = 1.0 / math.sqrt(float(C @ P @ C))
-    Lq = np.linalg.cholesky(Q + 1e-300 * np.eye(2))
-    Lp = np.linalg.cholesky(P)
+    scale = 1.0 / math.sqrt(float(_matmul(_matmul(C[None, :], P), C[:, None])[0, 0]))
+    Lq = _cholesky2(Q + 1e-300 * np.eye(2))
+    Lp = _cholesky2(P)
     for arr in (Phi, Lq, Lp, C):
         arr.flags.writeable = False
     return Phi, Lq, Lp, C, scale
@@ -635,8 +679,9 @@ def _filtered(w: np.ndarray, coeffs: tuple, axes: tuple[int, ...]) -> np.ndarray
         _kernel.first_order(w.reshape(-1), np.array([[0.0, n, *coeffs, 0.0, m]]), idx, x)
         return x.reshape(n, 6)
     Phi, Lq, Lp, C, scale = coeffs
-    x = _kernel.linear_recursion(Phi, Lq, Lp @ w[0], w)
-    y = scale * np.einsum("k,nkj->nj", C, x)
+    x0 = np.stack([Lp[r, 0] * w[0, 0] + Lp[r, 1] * w[0, 1] for r in range(2)])
+    x = _kernel.linear_recursion(Phi, Lq, x0, w)
+    y = scale * (C[0] * x[:, 0] + C[1] * x[:, 1])
     if m == 6:
         return y
     out = np.zeros((n, 6))
