@@ -404,8 +404,8 @@ def disturbance_grid(t0, dt, n_sub, d, grid):
     the rows are those of :func:`disturbance`: the grid equals the direct evaluation at each
     ``t_m`` bit for bit, except for the sines and cosines of blocks of
     :data:`FAST_TRIG_MIN_ROWS` rows or more (about ``1e-16``; with step tables ``1e-15``)."""
-    grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)), 0,
-                            int(d[0]), False)
+    grid[:, :] = _grid_into(t0, dt, n_sub, d, np.empty(_grid_floats(int(d[0]), n_sub)),
+                            np.int64(0), int(d[0]), np.bool_(False))
 
 
 @njit(inline="always", **_JIT)
@@ -900,7 +900,7 @@ def _rk4_hold(z, u, t0, cfg, n_sub, dt, work, omega_bar, allow_grid):
             buf = work[7:].reshape(-1)
         else:
             buf = np.empty(need)
-        grid = _grid_into(t0, dt, n_sub, d, buf, 0, int(d[0]), False)
+        grid = _grid_into(t0, dt, n_sub, d, buf, np.int64(0), int(d[0]), np.bool_(False))
     if not rotor:
         _rk4_held(z, us, t0, p, d, grid, use_grid, n_sub, dt, work, ob,
                   p[P_ODD_FRICTION] != 0.0)
@@ -1329,6 +1329,17 @@ _NO_ABUF = np.zeros((0, 6))
 """No shared step values (:func:`step_batch_parallel_memo`): the empty arguments of the
 other steps."""
 
+
+@njit(**_JIT)
+def _no_memo():
+    """``(memo, slot, table, skip)`` of a step without shared step values, as new (writable)
+    arrays.  The big step functions are compiled once per type signature, and a global
+    array is typed read-only, so :func:`_step_rows` gets these, not :data:`_NO_MEMO` and its
+    kin, in every caller; for the same reason the callers pass run-time ``np.bool_`` and
+    ``np.int64`` values where a constant would be typed as a literal."""
+    return (np.empty(0, dtype=np.bool_), np.empty(0, dtype=np.int64), np.empty((0, 1)),
+            np.empty(0, dtype=np.int64))
+
 N_ENDS = 24
 """Values of a shared step's end (:func:`_step_ends`) at the head of a table row of
 :func:`step_batch_parallel_memo`: ``q_d``, ``q_d'``, ``q_d''`` and ``Delta`` at ``t_{k+1}``."""
@@ -1354,7 +1365,7 @@ def _step_ends(step_index, cfg, dst):
 
 
 @njit(**_JIT)
-def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf, r1=-1):
+def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf, r1):
     """``Delta`` of the block ``d`` at the times of :func:`rk4_hold` from ``t0`` into
     ``dst[(6 m + i) stride + off]`` (time ``m``, axis ``i``), evaluated as :func:`rk4_hold`
     evaluates it (on the step's grid, :func:`_grid_into`, or at each time,
@@ -1368,7 +1379,8 @@ def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf, r1=-1):
             buf = work[7:].reshape(-1)
         else:
             buf = np.empty(need)
-        g = _grid_into(t0, dt, n_sub, d, buf, 0, int(d[0]) if r1 < 0 else r1, False)
+        g = _grid_into(t0, dt, n_sub, d, buf, np.int64(0), int(d[0]) if r1 < 0 else r1,
+                       np.bool_(False))
         for m in range(m_all):
             for i in range(6):
                 dst[(6 * m + i) * stride + off] = g[m, i]
@@ -1390,7 +1402,7 @@ def _grid_to(t0, dt, n_sub, d, work, dst, stride, off, dbuf, r1=-1):
 @njit(**_JIT)
 def _lane_grid(t0, dt, n_sub, d, work, grid, ln, dbuf):
     """Lane ``ln`` of the lanes' disturbance grid (:func:`_grid_to`)."""
-    _grid_to(t0, dt, n_sub, d, work, grid, LANES, ln, dbuf)
+    _grid_to(t0, dt, n_sub, d, work, grid, np.int64(LANES), ln, dbuf, np.int64(-1))
 
 
 @njit(**_JIT)
@@ -1422,7 +1434,7 @@ def _lane_grid_from(t0, dt, n_sub, d, work, grid, ln, table, srow, r0):
     for m in range(m_all):
         for i in range(6):
             buf[ga + np.uint64(i) * um + np.uint64(m)] = table[srow, N_PRE + 6 * m + i]
-    g = _grid_into(t0, dt, n_sub, d, buf, r0, int(d[0]), True)
+    g = _grid_into(t0, dt, n_sub, d, buf, r0, int(d[0]), np.bool_(True))
     for m in range(m_all):
         for i in range(6):
             grid[(6 * m + i) * LANES + ln] = g[m, i]
@@ -1576,8 +1588,8 @@ def _step_into(z, k, integ, a, cfg, normalized, out, use_lanes):
     """The step of :func:`step_batch` into ``out`` (the actions already checked)."""
     n = z.shape[0]
     if use_lanes and n >= LANE_MIN_ROWS:
-        _step_rows(z, k, integ, a, cfg, normalized, out, 0, n, work_rows(cfg), _max_sub(cfg),
-                   True, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
+        _step_rows(z, k, integ, a, cfg, normalized, out, np.int64(0), n, work_rows(cfg),
+                   _max_sub(cfg), np.bool_(True), *_no_memo())
     else:  # (no lane group: spare the lanes' scratch)
         work = np.empty((work_rows(cfg), N_STATE))
         abuf = np.empty((1, 6))
@@ -1622,7 +1634,7 @@ def step_batch_parallel(z, k, integ, a, cfg, normalized, use_lanes=True):
     for c in prange(n_chunks):
         lo = c * per
         _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + per, n), w_rows, max_sub,
-                   use_lanes, _NO_MEMO, _NO_SLOT, _NO_TABLE, _NO_SLOT)
+                   use_lanes, *_no_memo())
     return out
 
 
@@ -1645,7 +1657,8 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     if not _all_finite(a):
         return np.empty((0, N_OUT))
     out = np.empty((n, N_OUT))
-    left, first = memo_prepare(k, cfg, memo, slot, table, keys, _NO_SLOT)
+    no_skip = np.empty(0, dtype=np.int64)
+    left, first = memo_prepare(k, cfg, memo, slot, table, keys, no_skip)
     w_rows = work_rows(cfg)
     max_sub = _max_sub(cfg)
     for f in prange((left + FILL_ROWS - 1) // FILL_ROWS):
@@ -1656,7 +1669,7 @@ def step_batch_parallel_memo(z, k, integ, a, cfg, normalized, memo, slot, table,
     for c in prange(n_chunks):
         lo = c * per
         _step_rows(z, k, integ, a, cfg, normalized, out, lo, min(lo + per, n), w_rows, max_sub,
-                   True, memo, slot, table, _NO_SLOT)
+                   np.bool_(True), memo, slot, table, no_skip)
     return out
 
 
@@ -1702,7 +1715,8 @@ def memo_rows(keys, lo, hi, c, table, w_rows):
     flat = table.reshape(-1)
     r1 = shared_rows(d)
     for j in range(lo, hi):
-        _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, 1, j * width + N_PRE, dbuf, r1)
+        _grid_to(keys[j] * ctrl, dt, n_sub, d, work, flat, np.int64(1), j * width + N_PRE, dbuf,
+                 r1)
         _step_ends(keys[j], c, table[j])
 
 
@@ -1721,7 +1735,7 @@ def memo_prepare(k, cfg, memo, slot, table, keys, skip):
         return 0, 0
     c = cfg[first]
     if n_keys * max(1, int(c[C_DIST])) <= MEMO_SERIAL_WORK:
-        memo_rows(keys, 0, n_keys, c, table, work_rows(cfg))
+        memo_rows(keys, np.int64(0), n_keys, c, table, work_rows(cfg))
         return 0, first
     return n_keys, first
 

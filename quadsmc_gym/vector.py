@@ -756,8 +756,8 @@ def _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed, ended,
     number of nonzero statuses)``.
     """
     _scatter_reset(out, rows, z0, z, k, integ, cfg, ctl[5] != 0.0)
-    count, n_status = _finish_rows(out, 0, out.shape[0], values, flags, obs, k, elapsed, ended,
-                                   last, ctl)
+    count, n_status = _finish_rows(out, np.int64(0), out.shape[0], values, flags, obs, k,
+                                   elapsed, ended, last, ctl)
     for j in range(rows.shape[0]):
         elapsed[rows[j]] = 0
     return count, n_status
@@ -832,7 +832,7 @@ def _scatter_reset(out, rows, z0, z, k, integ, cfg, same_cfg):
     """Reset envs ``rows`` (:func:`_reset_row`): state ``z0[j]`` (row 0 for all if ``z0`` has
     one row), step 0, integral 0, and their rows of ``out`` replaced by the output at the
     reset (computed once if the rows start alike and ``same_cfg``)."""
-    src = -1
+    src = np.int64(-1)
     for j in range(rows.shape[0]):
         src = _reset_row(rows[j], j, src, out, z0, z, k, integ, cfg, same_cfg)
 
@@ -939,9 +939,9 @@ def _step_threaded(a, rows, z0, values, flags, obs, out, a64, pos, z, k, integ, 
     for c in prange(n_chunks):
         lo = c * per
         hi = min(lo + per, n)
-        _kernel._step_rows(z, k, integ, a64, cfg, True, out, lo, hi, w_rows, max_sub, True,
-                           memo, slot, table, pos)
-        src = -1
+        _kernel._step_rows(z, k, integ, a64, cfg, np.bool_(True), out, lo, hi, w_rows, max_sub,
+                           np.bool_(True), memo, slot, table, pos)
+        src = np.int64(-1)
         for i in range(lo, hi):
             if pos[i] >= 0:
                 src = _reset_row(i, pos[i], src, out, z0, z, k, integ, cfg, same_cfg)
@@ -990,7 +990,7 @@ def _step_fused(a, rows, z0, values, flags, obs, out, a64, z, k, integ, cfg, ela
     calling a ``parallel=True`` one crashes when loaded from numba's cache.)
     """
     a64[:] = a
-    if not _kernel.step_batch_into(z, k, integ, a64, cfg, True, out):
+    if not _kernel.step_batch_into(z, k, integ, a64, cfg, np.bool_(True), out):
         return False, 0, 0
     count, n_status = _finish(out, rows, z0, values, flags, obs, z, k, integ, cfg, elapsed,
                               ended, last, ctl)

@@ -11,9 +11,17 @@
 
 Hypothesis runs a modest number of examples with no deadline (the first call of a numba
 function loads it from the cache, which would trip the default 200 ms deadline).
+
+Under ``pytest -n`` the controller first fills numba's cache (``tests/_warm_numba.py``, two
+processes side by side), so that the workers and the fresh interpreters the tests start load
+the kernels instead of each compiling them.
 """
 
 from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +37,22 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 settings.load_profile("quadsmc")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under ``-n`` (in the controller, before the workers start): warm numba's cache."""
+    if (hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None)
+            or config.option.collectonly):
+        return
+    script = Path(__file__).with_name("_warm_numba.py")
+    procs = [subprocess.Popen([sys.executable, str(script), part], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+             for part in ("single", "vector")]
+    for proc in procs:
+        _, err = proc.communicate()
+        if proc.returncode != 0:  # the tests that need those kernels compile them and fail
+            print(f"numba cache warm-up failed ({proc.args[-1]}):\n{err[-2000:]}",
+                  file=sys.stderr)
 
 DISTINCT_PARAMS = QuadParams(
     mass=0.7,

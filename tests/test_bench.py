@@ -5,6 +5,7 @@ numbers that are not timings (integration errors, their order) must be right."""
 from __future__ import annotations
 
 import math
+import os
 import re
 
 import pytest
@@ -17,7 +18,7 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--vector-env-steps", "200", "--sync-env-steps", "40", "--vector-repeats", "1",
          "--vector-min-steps", "5",
          "--expert-episodes", "4", "--no-threading-variants", "--coldstart-repeats", "1",
-         "--cold-repeats", "1", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
+         "--cold-repeats", "0", "--accuracy-duration", "0.5", "--sb3-timesteps", "64",
          "--sb3-n-steps", "16", "--sb3-envs", "2", "--sb3-repeats", "1",
          "--steady-sizes", "1", "4", "--residual-sizes", "1", "4", "--steady-steps", "5",
          "--steady-warmup", "5", "--load-size", "4", "--load-steps", "3",
@@ -26,7 +27,9 @@ SMOKE = ["--steps", "200", "--repeats", "1", "--warmup", "10", "--vector-sizes",
          "--scenario-vector-warmup", "2", "--scenario-kernel-calls", "3",
          "--scenario-repeats", "1", "--reference-commit", "",
          "--training-budget-s", "2", "--training-eval-s", "1"]
-"""(The comparison with ``reference_commit`` is tested in ``tests/test_bench_scenarios.py``.)"""
+"""(The comparison with ``reference_commit`` is tested in ``tests/test_bench_scenarios.py``; the
+cold-cache row of ``coldstart``, a full compile of the kernels, in
+:func:`test_coldstart_cold_row_compiles_into_an_empty_cache` with the interpreter stubbed.)"""
 
 
 def _tables(text: str) -> dict[str, list[dict[str, str]]]:
@@ -60,7 +63,7 @@ def test_report_has_every_section_with_ratios(smoke):
     assert "machine load before the run" in text and "commit:" in text
     for name, rows in results.items():
         lines = tables[name]
-        assert len(lines) == len(rows) >= 3, name
+        assert len(lines) == len(rows) >= (2 if name == "coldstart" else 3), name
         by_case = {r.case: r for r in rows}
         ref = [r for r in rows if r.reference]
         assert len(ref) == 1, name
@@ -170,12 +173,38 @@ def test_expert_breakdown_is_a_split_of_the_profiled_run(smoke):
     assert sum(r.value for r in named) <= prof.value * (1 + 1e-9)  # nothing counted twice
 
 
-def test_coldstart_cold_cache_costs_more_than_warm(smoke):
+def test_coldstart_warm_rows_split_the_fresh_interpreter(smoke):
     rows = {r.case.split(",")[-1].strip(): r for r in smoke[0]["coldstart"]}
-    cold = rows["numba cache cold (empty NUMBA_CACHE_DIR)"]
+    assert set(rows) == {"Pendulum-v1", "numba cache warm"}  # --cold-repeats 0
     warm = rows["numba cache warm"]
-    assert cold.value > warm.value  # cold compiles every kernel function (seconds)
-    assert "reset" in warm.note and "import" in cold.note
+    assert all(part in warm.note for part in ("import", "make", "reset", "step"))
+    assert "target <=" in warm.note
+
+
+def test_coldstart_cold_row_compiles_into_an_empty_cache(monkeypatch):
+    """The cold row runs each fresh interpreter with ``NUMBA_CACHE_DIR`` set to a new empty
+    folder, removed afterwards; the interpreter is stubbed (a real one compiles every kernel,
+    minutes on a shared machine)."""
+    from experiments._bench import coldstart
+
+    calls = []
+
+    def fake(env_id, extra_import, env):
+        cache = env.get("NUMBA_CACHE_DIR")
+        calls.append((env_id, cache, cache is not None and os.listdir(cache) == []))
+        split = {"import": 0.1, "make": 0.01, "reset": 0.02, "step": 0.03}
+        return (9.0 if cache else 1.0), split
+
+    monkeypatch.setattr(coldstart, "_coldstart", fake)
+    args = bench.BenchArgs(sections=("coldstart",), coldstart_repeats=1, cold_repeats=2)
+    rows = {r.case: r for r in coldstart.bench_coldstart(args)}
+    cold = [c for c in calls if c[1] is not None]
+    assert len(cold) == 2 and all(empty for _, _, empty in cold)
+    assert len({c[1] for c in cold}) == 2 and not any(os.path.exists(c[1]) for c in cold)
+    assert all(c[0] == "QuadSMC-v0" for c in cold)
+    row = rows["QuadSMC-v0, numba cache cold (empty NUMBA_CACHE_DIR)"]
+    assert row.value == 9.0 and "import 0.100" in row.note
+    assert rows["QuadSMC-v0, numba cache warm"].value == 1.0
 
 
 def test_child_measurement_runs_in_a_fresh_interpreter():

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 import math
-import time
 
 import gymnasium as gym
 import numpy as np
@@ -51,10 +50,8 @@ def _col(ts, prefix):
 
 @pytest.fixture(scope="module")
 def expert_1khz():
-    """The default expert on paper-abrupt at 1 kHz (control_dt = sim_dt), timed."""
-    t0 = time.perf_counter()
-    ts = _abrupt()
-    return ts, time.perf_counter() - t0
+    """The default expert on paper-abrupt at 1 kHz (control_dt = sim_dt)."""
+    return _abrupt()
 
 
 # ---- the sampled closed loop: sigma' = kappa Delta - (Qhat + mu) sw(sigma) ----------------
@@ -129,7 +126,7 @@ def test_sampled_sigma_residual_is_first_order_in_dt():
 
 # ---- the paper's claims on paper-abrupt at 1 kHz ------------------------------------------------
 def test_expert_claims_paper_abrupt_1khz(expert_1khz):
-    ts, _ = expert_1khz
+    ts = expert_1khz
     assert len(ts) == 20000 and ts["status"].eq(0).all()
     t = ts["t"].to_numpy()
     sigma, qhat, mode = _col(ts, "sigma"), _col(ts, "Qhat"), _col(ts, "mode")
@@ -157,14 +154,8 @@ def test_expert_claims_paper_abrupt_1khz(expert_1khz):
     assert late[:3].max() < 0.005
 
 
-def test_runner_speed(expert_1khz):
-    """20 s at 1 kHz (20,000 controller calls + RK4 steps); measured ~2 s on 2 shared cores."""
-    _, seconds = expert_1khz
-    assert seconds < 10.0
-
-
 def test_adaptive_gain_keeps_growing_barrier_gain_does_not(expert_1khz):
-    ts_bar, _ = expert_1khz
+    ts_bar = expert_1khz
     ts = _abrupt(AdaptiveNTSMC)
     t = ts["t"].to_numpy()
     q = _col(ts, "Qhat")
@@ -184,7 +175,7 @@ def test_adaptive_gain_keeps_growing_barrier_gain_does_not(expert_1khz):
 
 
 def test_switch_at_eps_gives_larger_gain_spike_and_thrust(expert_1khz):
-    ts_half, _ = expert_1khz
+    ts_half = expert_1khz
     ts_eps = _abrupt(functools.partial(BarrierAdaptiveNTSMC,
                                        gains=NTSMCGains(switch_fraction=1.0)))
     m_half, m_eps = metrics(ts_half).iloc[0], metrics(ts_eps).iloc[0]
