@@ -14,7 +14,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 
-import quadsmc_gym
+import quadsmc_gym  # noqa: F401  (registers the envs)
 from quadsmc_gym import Simulator, get_scenario
 
 SCENARIOS = ("paper-abrupt", "suite-noise")
@@ -52,6 +52,5 @@ def vector() -> None:
 PARTS = {"single": single, "vector": vector}
 
 if __name__ == "__main__":
-    assert quadsmc_gym.__version__
     for part in sys.argv[1:]:
         PARTS[part]()
