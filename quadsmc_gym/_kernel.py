@@ -14,7 +14,6 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ._bitgen import normals_into
 from ._lanes import (
     L_ARM,
     L_CD,
@@ -119,6 +118,7 @@ from ._layout import (
     RT_SINUSOID,
     RT_SMOOTHSTEP,
 )
+from ._bitgen import normals_into
 from ._trig import fcos, fsin, fsincos
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
