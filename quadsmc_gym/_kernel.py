@@ -118,7 +118,6 @@ from ._layout import (
     RT_SINUSOID,
     RT_SMOOTHSTEP,
 )
-from ._bitgen import normals_into
 from ._trig import fcos, fsin, fsincos
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -1804,15 +1803,6 @@ def noise_rows(w, spec, axes, x, block, fills, cfg, rows, c_dist):
         for q in range(m):
             cfg[i, c_dist + q] = block[q]
         noise_fill(x[j], fills, cfg[i, c_dist:])
-
-
-@njit(**_JIT)
-def noise_rows_drawn(addr, w, spec, axes, x, block, fills, cfg, rows, c_dist):
-    """:func:`noise_rows` with the white noise drawn here: row ``j`` of ``w`` from the
-    generator of row ``j`` of ``addr`` (:func:`quadsmc_gym._bitgen.normals_into`: the values
-    and the generator's state of ``Generator.standard_normal(out=w[j])``)."""
-    normals_into(addr, w)
-    noise_rows(w, spec, axes, x, block, fills, cfg, rows, c_dist)
 
 
 @njit(**_JIT)

@@ -963,22 +963,17 @@ class Disturbance:
             return None
         return template[0], template[1], plan
 
-    def _sample_rows(self, rngs, plan, draw: bool = True
-                     ) -> tuple[list[Disturbance], np.ndarray, np.ndarray]:
+    def _sample_rows(self, rngs, plan) -> tuple[list[Disturbance], np.ndarray, np.ndarray]:
         """:meth:`sample` for each generator of ``rngs`` with the plan ``plan`` (the same
         values): the draws, their white noise ``(len(rngs), total)`` (drawn here, one call per
-        generator in order; ``draw=False``: left to the caller, who draws row ``j`` from
-        ``rngs[j]``, :func:`quadsmc_gym._kernel.noise_rows_drawn`) and the array ``(len(rngs),
-        size)`` their first-order values go to (filled by the caller,
-        :func:`quadsmc_gym._kernel.noise_rows`)."""
+        generator in order) and the array ``(len(rngs), size)`` their first-order values go to
+        (filled by the caller, :func:`quadsmc_gym._kernel.noise_rows`)."""
         total, size = plan[2], plan[5]
         w = np.empty((len(rngs), total))
-        if draw:
-            for j, rng in enumerate(rngs):
-                rng.standard_normal(out=w[j])
+        for j, rng in enumerate(rngs):
+            rng.standard_normal(out=w[j])
         x = np.empty((len(rngs), size))
-        drawn = self._drawn
-        return [drawn(w[j], x[j], plan) for j in range(len(rngs))], w, x
+        return [self._drawn(w[j], x[j], plan) for j in range(len(rngs))], w, x
 
     def _drawn_terms(self) -> tuple[Term, ...]:
         """The terms of a draw (:meth:`sample`): the source's, its noise terms with the drawn

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _bitgen, _kernel
+from . import _kernel
 from . import disturbances as _dist
 from . import references as _refs
 from ._layout import (
@@ -328,8 +328,6 @@ class Simulator:
         # a disturbance drawn per episode whose blocks share their leading rows (the rows
         # before the first noise row): whether they do, found at the first noisy reset
         self._noisy_shares = None
-        self._bitgens: list | None = None  # the generators of the noisy reset's rows, and
-        self._bitgen_addr = None  # their C interface (_bitgen_addresses)
         if self._can_share:
             try:
                 horizon = scenario.max_steps * scenario.control_dt
@@ -504,13 +502,8 @@ class Simulator:
                 self.reset_env(i, rng)
         idx = np.array([rows[j] for j in batch], dtype=np.int64)
         gens = [rngs[j] for j in batch]
-        if _bitgen.available():  # the white noise drawn in the compiled call
-            draws, w, x = noisy[0]._sample_rows(gens, plan, draw=False)
-            _kernel.noise_rows_drawn(self._bitgen_addresses(idx, gens), w, plan[3], plan[4], x,
-                                     block, fills, self.cfg, idx, C_DIST)
-        else:
-            draws, w, x = noisy[0]._sample_rows(gens, plan)
-            _kernel.noise_rows(w, plan[3], plan[4], x, block, fills, self.cfg, idx, C_DIST)
+        draws, w, x = noisy[0]._sample_rows(gens, plan)
+        _kernel.noise_rows(w, plan[3], plan[4], x, block, fills, self.cfg, idx, C_DIST)
         x.flags.writeable = False
         for i, d in zip(idx.tolist(), draws, strict=True):
             self.disturbances[i] = d
@@ -521,19 +514,6 @@ class Simulator:
         else:  # each row's z(0) after its disturbance, from its generator
             self.z[idx] = np.stack([sc.sample_initial_state(g) for g in gens])
         self.integ[idx] = 0.0
-
-    def _bitgen_addresses(self, idx: np.ndarray, gens: list) -> np.ndarray:
-        """The C interface of the generators ``gens`` of rows ``idx``
-        (:func:`_bitgen.addresses`), cached per row while the row keeps its generator."""
-        if self._bitgens is None:
-            self._bitgens = [None] * self.num
-            self._bitgen_addr = np.zeros((self.num, _bitgen.N_ADDR), dtype=np.int64)
-        held, addr = self._bitgens, self._bitgen_addr
-        for i, g in zip(idx.tolist(), gens, strict=True):
-            if held[i] is not g:
-                _bitgen.addresses(g, addr[i])
-                held[i] = g
-        return addr[idx]
 
     def _shares_rows(self, i: int) -> bool:
         """Whether the rows of the noisy reset share the leading rows of their disturbance

@@ -24,7 +24,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 PRIVATE_TESTS = {
-    "test_bitgen.py": "checks the compiled standard normal against NumPy's",
     "test_controllers.py": "compares the controllers with the compiled model derivative",
     "test_dynamics.py": "checks the kernel's output row and config offsets",
     "test_lanes.py": "checks the kernel's lockstep lanes against its row-by-row step",

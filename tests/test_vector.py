@@ -164,10 +164,6 @@ def test_noise_rows_reset_together_equal_sync(initial_noise):
             assert r_big[4][key][:N].tobytes() == out_native[4][key].tobytes(), key
         ended += out_native[2] | out_native[3]
     assert np.all(ended >= 2) and max(calls) > 20  # many rows reset together
-    from quadsmc_gym import _bitgen
-
-    # with numba's JIT the white noise was drawn in the compiled call, from each row's generator
-    assert (big.sim._bitgens is not None) == _bitgen.available()
     # the threaded rows share the grid of the rows before the noise per step index
     assert big.sim.shares_steps and big.sim._memo.all()
     for g_native, g_sync in zip(native.np_random, sync.np_random, strict=True):
