@@ -377,6 +377,25 @@ def test_readme_headline_table_is_the_generated_one():
         replace_headline("no markers", block)
 
 
+def test_shipped_results_come_from_clean_commits():
+    """Every shipped table and data file outside ``results/models/`` (the trained runs, whose
+    records docs/training.md discusses) names the commit that produced it, and none names a
+    working tree with uncommitted changes."""
+    files = [p for p in (ROOT / "results").rglob("*") if p.suffix in (".csv", ".md")
+             and "models" not in p.relative_to(ROOT / "results").parts]
+    assert len(files) > 30
+    named, dirty = [], []
+    for p in files:
+        text = p.read_text(encoding="utf-8")
+        head = text[:4000] if p.suffix == ".csv" else text
+        if re.search(r"(^# commit: |^- commit: `)[0-9a-f]{40}", head, re.M):
+            named.append(p)
+        if "# dirty: true" in head or "(with uncommitted changes outside results/)" in head:
+            dirty.append(p.relative_to(ROOT).as_posix())
+    assert dirty == []
+    assert len(named) == len(files)
+
+
 def test_an_installed_copy_inside_another_repository_records_no_commit(tmp_path, monkeypatch):
     """The commit recorded is the code's own checkout's: a copy of the code below another git
     repository (an install into a venv inside a project) reports ``unknown``, and its outputs
