@@ -15,7 +15,7 @@ QuadSMC-Residual-v0:
     residual_gate: [3.0, 10.0]
     residual_guard: true
   n_envs: 64
-  n_timesteps: !!float 3e6
+  n_timesteps: !!float 5e6
   policy: 'MlpPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': True, 'gamma': 0.99}"
   n_steps: 64
