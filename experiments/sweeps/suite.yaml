@@ -14,10 +14,11 @@
 #
 #   python -m experiments.sweep experiments/sweeps/suite.yaml      # -> runs/sweeps/suite
 #
-# Cost per seed (one torch thread, two trainings on the 2 cores): residual PPO 3-9 min (2-5 M
-# env steps, 64 native vector envs), residual SAC about 8 min (40 k steps and 10 k expert
-# warm-start steps, one env), pure PPO about 13-16 min (2.5 M steps, 8 envs), pure SAC about
-# 35 min (500 k steps, 4 envs), the DAgger policy about 18 min (8 rounds of 128 episodes).
+# Cost per seed (one torch thread, two trainings on the 2 cores): residual PPO 3-5 min (2 M
+# env steps, 64 native vector envs; the guarded recipe's 5 M about 11 min, 20 min beside two
+# other jobs), residual SAC about 8 min (40 k steps and 10 k expert warm-start steps, one env),
+# pure PPO about 13-16 min (2.5 M steps, 8 envs), pure SAC about 35 min (500 k steps, 4 envs),
+# the DAgger policy about 18 min (8 rounds of 128 episodes).
 
 name: suite
 out: runs/sweeps/suite
